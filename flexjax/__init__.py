@@ -1,0 +1,14 @@
+"""flexjax: the flexible MPC gait generator of Dong et al. 2020 in JAX (batched, differentiable)."""
+
+from flexjax.config import MPCConfig, Params, SolverConfig, validate_params
+from flexjax.exceptions import ConfigError, FlexjaxError, ParamsError, StateError
+from flexjax.mpc import GaitState, Plan, build_qp, initial_state, plan
+from flexjax.qp import Status, solve_qp
+
+__all__ = [
+    "MPCConfig", "Params", "SolverConfig", "validate_params",
+    "FlexjaxError", "ConfigError", "ParamsError", "StateError",
+    "GaitState", "Plan", "build_qp", "initial_state", "plan",
+    "Status", "solve_qp",
+]
+__version__ = "0.1.0"

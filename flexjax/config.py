@@ -1,0 +1,287 @@
+"""Static MPC configuration and the batchable, differentiable parameter pytree.
+
+`MPCConfig` holds everything that changes array shapes or control flow (horizon length, number of
+planned steps, sample period, constraint forms, objective, timing mode). It is a frozen, hashable
+dataclass and is passed to jitted functions as a static argument.
+
+`Params` holds the numbers of the paper's Table 2 (weights a1..a6, limits, omega^2, velocity
+reference, timing). Its fields are pytree leaves, so a `Params` can be batched with `vmap` and
+differentiated with `grad`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from flexjax.exceptions import ConfigError, ParamsError
+
+DSForm = Literal["rotated", "midpoint", "coincide"]
+Objective = Literal["walk", "recover_one", "recover_multi"]
+Timing = Literal["variable", "fixed"]
+Discretisation = Literal["exact", "taylor"]
+CostScaling = Literal["time", "sample"]
+
+DS_FORMS = ("rotated", "midpoint", "coincide")
+OBJECTIVES = ("walk", "recover_one", "recover_multi")
+TIMINGS = ("variable", "fixed")
+DISCRETISATIONS = ("exact", "taylor")
+COST_SCALINGS = ("time", "sample")
+SOLVERS = ("ipm", "osqp")
+
+#: Sample period [s] at which the paper's weights (Table 2) are stated; used by cost_scaling="time".
+PAPER_SAMPLE_PERIOD = 0.01
+
+
+@jax.tree_util.register_static
+@dataclasses.dataclass(frozen=True)
+class SolverConfig:
+    """Static solver settings.
+
+    Attributes:
+        backend: "ipm" (fixed-iteration Mehrotra interior point, default) or "osqp" (jaxopt's OSQP).
+        iterations: number of interior-point iterations (fixed: no data-dependent loop under vmap).
+        tol: convergence tolerance on scaled residuals and complementarity.
+    """
+
+    backend: str = "ipm"
+    iterations: int = 40
+    tol: float = 1e-9
+
+    def __post_init__(self):
+        if self.backend not in SOLVERS:
+            raise ConfigError(f"solver backend {self.backend!r} unknown; choose one of {SOLVERS}")
+        if int(self.iterations) != self.iterations or self.iterations < 1:
+            raise ConfigError(f"solver iterations must be a positive integer, got {self.iterations!r}")
+        if not (0.0 < self.tol < 1.0):
+            raise ConfigError(f"solver tol must lie in (0, 1), got {self.tol!r}")
+
+
+@jax.tree_util.register_static
+@dataclasses.dataclass(frozen=True)
+class MPCConfig:
+    """Static configuration of the flexible MPC (hashable; changes shapes or control flow).
+
+    Attributes:
+        N: number of samples in the horizon.
+        M: number of planned footholds (the paper uses M = 3).
+        T: sample period [s]; the controller re-plans every T.
+        ds_form: double-support CoP constraint: "rotated" (eq. 20, rotation fixed to the previous
+            plan so the QP stays convex), "midpoint" (eq. 22) or "coincide" (Fig. 6c).
+        objective: "walk" (eq. 12), "recover_one" (eq. 26, Fig. 7a) or "recover_multi" (Fig. 7b).
+        timing: "variable" (the paper: the optimised step duration sets the next schedule) or
+            "fixed" (Herdt et al. 2010: step duration pinned to t_step).
+        discretisation: "exact" (matrix exponential, default) or "taylor" (the paper's eq. 3).
+        cost_scaling: "time" scales per-sample terms by T / 0.01 s so that Table 2's weights mean the
+            same at any sample period (identical to "sample" at T = 0.01 s); "sample" sums literally.
+        solver: `SolverConfig`.
+    """
+
+    N: int = 16
+    M: int = 3
+    T: float = 0.1
+    ds_form: str = "rotated"
+    objective: str = "walk"
+    timing: str = "variable"
+    discretisation: str = "exact"
+    cost_scaling: str = "time"
+    solver: SolverConfig = SolverConfig()
+
+    def __post_init__(self):
+        for name, value, allowed in (
+            ("ds_form", self.ds_form, DS_FORMS),
+            ("objective", self.objective, OBJECTIVES),
+            ("timing", self.timing, TIMINGS),
+            ("discretisation", self.discretisation, DISCRETISATIONS),
+            ("cost_scaling", self.cost_scaling, COST_SCALINGS),
+        ):
+            if value not in allowed:
+                raise ConfigError(f"{name}={value!r} unknown; choose one of {allowed}")
+        if not isinstance(self.N, int) or self.N < 2:
+            raise ConfigError(f"horizon N must be an integer >= 2, got {self.N!r}")
+        if not isinstance(self.M, int) or self.M < 1:
+            raise ConfigError(f"number of planned steps M must be an integer >= 1, got {self.M!r}")
+        if not (isinstance(self.T, (int, float)) and math.isfinite(self.T) and self.T > 0):
+            raise ConfigError(f"sample period T must be a positive finite number of seconds, got {self.T!r}")
+
+    # -- sizes ---------------------------------------------------------------------------------
+    @property
+    def n_axis(self) -> int:
+        """Decision variables per axis: N CoP changes, M footholds, 1 step duration (eq. 13)."""
+        return self.N + self.M + 1
+
+    @property
+    def n_var(self) -> int:
+        """Size of the decision vector [u_x, x_f, T_x, u_y, y_f, T_y] (eq. 13)."""
+        return 2 * self.n_axis
+
+    def replace(self, **kw) -> "MPCConfig":
+        return dataclasses.replace(self, **kw)
+
+    @classmethod
+    def herdt(cls, **kw) -> "MPCConfig":
+        """Herdt et al. 2010 problem size: T = 0.1 s, N = 16 (1.6 s horizon)."""
+        return cls(N=16, T=0.1, **kw)
+
+    @classmethod
+    def paper(cls, **kw) -> "MPCConfig":
+        """The paper's size (Table 2): T = 0.01 s, a horizon of M = 3 steps of 0.5 s (N = 150)."""
+        return cls(N=150, T=0.01, **kw)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Params:
+    """Numbers of the MPC (pytree leaves: batchable, differentiable). Defaults are Table 2.
+
+    All fields are float arrays; lengths in [m], times in [s], velocities in [m/s].
+
+    Attributes:
+        weights: (6,) a1..a6 of eq. (12): CoM position, velocity, acceleration, CoP change,
+            foothold, step duration.
+        v_ref: (2,) reference CoM velocity (x, y) [m/s].
+        omega2: omega^2 = g / z_c [1/s^2] (eq. 1).
+        t_step: nominal step duration [s] (T_step^target of eq. 12).
+        t_double: double-support duration at the start of each step [s].
+        t_step_min: minimum step duration [s] (a real robot's swing-time limit).
+        t_step_max: maximum step duration [s] (upper bound on T_step).
+        step_max: (2,) maximum step length Delta_dx, Delta_dy [m] (eq. 23, 25).
+        lateral_min: minimum lateral foot spacing Delta_min_y [m] (eq. 24).
+        step_width: lateral step-width reference d [m] (references after eq. 12).
+        cop_margins: (4,) single-support CoP margins Delta_1..Delta_4 [m] (eq. 14): x behind,
+            x ahead, y right (-y), y left (+y) of the stance foot.
+        ds_rotated: (2,) rotated double-support margins (perpendicular to the foot line,
+            beyond each foot along it) [m] (eq. 17).
+        ds_midpoint: (2,) midpoint double-support box half-widths Delta_x, Delta_y [m] (eq. 22).
+    """
+
+    weights: jax.Array = dataclasses.field(
+        default_factory=lambda: np.array([1e-2, 1e-2, 0.3, 1e-3, 1e-2, 1e-4])
+    )
+    v_ref: jax.Array = dataclasses.field(default_factory=lambda: np.array([0.5, 0.1]))
+    omega2: jax.Array = dataclasses.field(default_factory=lambda: np.array(9.81))
+    t_step: jax.Array = dataclasses.field(default_factory=lambda: np.array(0.5))
+    t_double: jax.Array = dataclasses.field(default_factory=lambda: np.array(0.1))
+    t_step_min: jax.Array = dataclasses.field(default_factory=lambda: np.array(0.3))
+    t_step_max: jax.Array = dataclasses.field(default_factory=lambda: np.array(1.0))
+    step_max: jax.Array = dataclasses.field(default_factory=lambda: np.array([0.3, 0.3]))
+    lateral_min: jax.Array = dataclasses.field(default_factory=lambda: np.array(0.2))
+    step_width: jax.Array = dataclasses.field(default_factory=lambda: np.array(0.2))
+    cop_margins: jax.Array = dataclasses.field(
+        default_factory=lambda: np.array([0.06, 0.06, 0.04, 0.04])
+    )
+    ds_rotated: jax.Array = dataclasses.field(default_factory=lambda: np.array([0.06, 0.04]))
+    ds_midpoint: jax.Array = dataclasses.field(default_factory=lambda: np.array([0.06, 0.04]))
+
+    def replace(self, **kw) -> "Params":
+        return dataclasses.replace(self, **kw)
+
+    def astype(self, dtype) -> "Params":
+        """All leaves as `dtype` JAX arrays."""
+        return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), self)
+
+    @property
+    def omega(self):
+        return jnp.sqrt(self.omega2)
+
+    def to_dict(self) -> dict:
+        return {f.name: np.asarray(getattr(self, f.name)).tolist() for f in dataclasses.fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Params":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ParamsError(f"unknown parameter(s) {sorted(unknown)}; valid names are {sorted(names)}")
+        return cls(**{k: np.asarray(v, dtype=float) for k, v in d.items()})
+
+
+PARAM_SHAPES = {
+    "weights": (6,),
+    "v_ref": (2,),
+    "omega2": (),
+    "t_step": (),
+    "t_double": (),
+    "t_step_min": (),
+    "t_step_max": (),
+    "step_max": (2,),
+    "lateral_min": (),
+    "step_width": (),
+    "cop_margins": (4,),
+    "ds_rotated": (2,),
+    "ds_midpoint": (2,),
+}
+
+
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def validate_params(params: Params, config: MPCConfig, *, batch_ndim: int | None = None) -> None:
+    """Check shapes and values of `params` against `config` before anything is compiled.
+
+    Shapes must be `PARAM_SHAPES` with an optional common leading batch shape. Values are checked
+    only when concrete (not under a JAX trace). Raises `ParamsError` with the offending field.
+    """
+    if not isinstance(params, Params):
+        raise ParamsError(f"params must be a flexjax.Params, got {type(params).__name__}")
+    if not isinstance(config, MPCConfig):
+        raise ConfigError(f"config must be a flexjax.MPCConfig, got {type(config).__name__}")
+    batch_shape = None
+    for name, shape in PARAM_SHAPES.items():
+        a = getattr(params, name)
+        s = tuple(np.shape(a))
+        if len(s) < len(shape) or s[len(s) - len(shape):] != shape:
+            raise ParamsError(f"params.{name} must have shape {shape} (plus batch dims), got {s}")
+        b = s[: len(s) - len(shape)]
+        if batch_ndim is not None and len(b) != batch_ndim:
+            raise ParamsError(f"params.{name} has batch shape {b}, expected {batch_ndim} batch dim(s)")
+        if batch_shape is None:
+            batch_shape = b
+        elif b != batch_shape and b != () and batch_shape != ():
+            raise ParamsError(f"params.{name} has batch shape {b}, others have {batch_shape}")
+    if not all(_is_concrete(getattr(params, n)) for n in PARAM_SHAPES):
+        return
+    p = {n: np.asarray(getattr(params, n), dtype=float) for n in PARAM_SHAPES}
+    for name, a in p.items():
+        if not np.all(np.isfinite(a)):
+            raise ParamsError(f"params.{name} contains NaN or inf: {a}")
+    checks = [
+        (np.all(p["weights"] >= 0), "weights a1..a6 must be non-negative"),
+        (np.all(p["weights"][..., 3:6] > 0), "weights a4, a5, a6 must be positive (they make the QP strictly convex)"),
+        (np.all(p["omega2"] > 0), "omega2 = g / z_c must be positive"),
+        (np.all(p["t_step"] > 0), "t_step must be positive"),
+        (np.all(p["t_double"] >= 0), "t_double must be non-negative"),
+        (np.all(p["t_step_min"] > p["t_double"]), "t_step_min must exceed t_double (a step needs a single-support phase)"),
+        (np.all(p["t_step_min"] <= p["t_step"]), "t_step_min must not exceed the nominal t_step"),
+        (np.all(p["t_step_max"] >= p["t_step"]), "t_step_max must be at least the nominal t_step"),
+        (np.all(p["step_max"] > 0), "step_max (Delta_dx, Delta_dy) must be positive"),
+        (np.all(p["lateral_min"] >= 0), "lateral_min must be non-negative"),
+        (np.all(p["lateral_min"] <= p["step_max"][..., 1]),
+         "contradictory limits: lateral_min (minimum lateral spacing, eq. 24) exceeds the maximum lateral step step_max[1] (eq. 23)"),
+        (np.all(p["cop_margins"] >= 0), "cop_margins must be non-negative"),
+        (np.all(p["ds_rotated"] >= 0), "ds_rotated margins must be non-negative"),
+        (np.all(p["ds_midpoint"] >= 0), "ds_midpoint margins must be non-negative"),
+    ]
+    for ok, msg in checks:
+        if not ok:
+            raise ParamsError(msg)
+    T = config.T
+    n_step = np.rint(p["t_step"] / T)
+    n_min = np.rint(p["t_step_min"] / T)
+    n_ds = np.rint(p["t_double"] / T)
+    if np.any(n_min <= n_ds):
+        raise ParamsError(
+            f"at T = {T} s the minimum step ({p['t_step_min']} s) leaves no single-support sample after "
+            f"the double support ({p['t_double']} s)"
+        )
+    if np.any(config.N < config.M * n_step):
+        raise ConfigError(
+            f"horizon too short: N*T = {config.N * T:.3g} s cannot hold M = {config.M} steps of "
+            f"t_step = {np.max(p['t_step'])} s; use N >= {int(np.max(config.M * n_step))}"
+        )

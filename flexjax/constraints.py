@@ -1,0 +1,115 @@
+"""Linear inequality constraints G z <= h of the flexible MPC (eqs. 14-25).
+
+Per axis (1-D, shared by x and y):
+  * CoP in the support region at every sample (eq. 16 in single support; in double support the
+    midpoint box of eq. 22, or the single-support box of the new stance foot for the "coincide"
+    form of Fig. 6c). Rows of samples that are constrained by the rotated 2-D form instead are
+    inactive (zero row, h = 1).
+  * step length (eq. 23) and lateral no-crossing (eq. 24) as bounds on f_i - f_{i-1};
+  * step duration (eq. 25) with the robot's minimum step time: t_min <= T_step <= clip(Delta_d /
+    |c_dot_0|, t_min, t_max). When eq. 25 alone would demand a step faster than t_min, it is
+    relaxed to t_min (the robot cannot step faster); the plan then reaches the step limit anyway.
+
+Coupled (2-D): the rotated double-support box of eqs. (17)-(20). Eq. (20) is bilinear (CoP times
+future foot positions). We keep it convex by fixing the foot-line direction and length to the
+previous plan's footholds (exact for the current double support, whose feet are both known),
+while the box's position follows the decision footholds linearly.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from flexjax.condensed import AxisMaps, step_time_row
+from flexjax.phases import Schedule
+
+
+def _rows(A, b, lo, hi, active):
+    """lo <= A z + b <= hi as [A; -A] z <= [hi - b; b - lo]; inactive rows become 0 <= 1."""
+    act = active.astype(A.dtype)
+    G = jnp.concatenate([A * act[:, None], -A * act[:, None]], axis=0)
+    h = jnp.concatenate(
+        [jnp.where(active, hi - b, 1.0), jnp.where(active, b - lo, 1.0)]
+    )
+    return G, h
+
+
+def cop_axis(maps: AxisMaps, sched: Schedule, *, ss_lo, ss_hi, ds_half, ds_form: str, M: int):
+    """CoP rows of one axis (2N rows).
+
+    Args:
+        ss_lo, ss_hi: single-support CoP box relative to the stance foot, e.g. (-Delta_1, Delta_2) [m].
+        ds_half: midpoint double-support half-width (Delta_x or Delta_y of eq. 22) [m].
+        ds_form: static double-support form.
+    """
+    dtype = maps.cop_A.dtype
+    idx = jnp.arange(M + 2)
+    newest = (idx[None, :] == sched.foot[:, None] + 1).astype(dtype)  # f_i
+    previous = (idx[None, :] == sched.foot[:, None]).astype(dtype)  # f_{i-1}
+    if ds_form == "midpoint":
+        ref = jnp.where(sched.double[:, None], 0.5 * (newest + previous), newest)
+        lo = jnp.where(sched.double, -ds_half, ss_lo)
+        hi = jnp.where(sched.double, ds_half, ss_hi)
+        active = jnp.ones_like(sched.double)
+    else:
+        ref = newest
+        lo = jnp.full(sched.foot.shape, ss_lo, dtype)
+        hi = jnp.full(sched.foot.shape, ss_hi, dtype)
+        active = ~sched.double if ds_form == "rotated" else jnp.ones_like(sched.double)
+    A = maps.cop_A - ref @ maps.feet_A
+    b = maps.cop_b - ref @ maps.feet_b
+    return _rows(A, b, lo, hi, active)
+
+
+def steps_axis(maps: AxisMaps, *, lo, hi):
+    """Step rows of one axis (2M rows): lo_i <= f_i - f_{i-1} <= hi_i (eqs. 23, 24).
+
+    lo, hi: (M,) bounds [m]; on y they alternate with the side of each step, e.g.
+    [Delta_min, Delta_dy] for a step to the left and [-Delta_dy, -Delta_min] to the right.
+    """
+    A = maps.feet_A[2:] - maps.feet_A[1:-1]
+    b = maps.feet_b[2:] - maps.feet_b[1:-1]
+    return _rows(A, b, lo, hi, jnp.ones(lo.shape, bool))
+
+
+def step_time_axis(maps: AxisMaps, *, lo, hi, active, N: int, M: int):
+    """Step-duration rows of one axis (2 rows): lo <= T_step <= hi (eq. 25 and t_min)."""
+    dtype = maps.cop_A.dtype
+    A = step_time_row(N, M, dtype)[None, :]
+    return _rows(A, jnp.zeros((1,), dtype), jnp.reshape(lo, (1,)), jnp.reshape(hi, (1,)),
+                 jnp.reshape(active, (1,)))
+
+
+def rotated_ds(maps_x: AxisMaps, maps_y: AxisMaps, sched: Schedule, feet_fixed, margins, M: int):
+    """Rotated double-support rows (eqs. 17-20), 4N rows over the stacked [z_x, z_y].
+
+    Args:
+        feet_fixed: (M + 2, 2) footholds [f_{-1}, f_0, f_1..f_M] that fix the foot-line direction
+            and length (f_{-1}, f_0 exact; f_1..f_M from the previous plan).
+        margins: (2,) (perpendicular to the foot line, beyond each foot along it) [m].
+
+    Rows are active only at double-support samples.
+    """
+    dtype = maps_x.cop_A.dtype
+    a = feet_fixed[sched.foot]  # f_{i-1} in extended indexing is index i
+    b = feet_fixed[sched.foot + 1]
+    d = b - a
+    length = jnp.sqrt(jnp.sum(d * d, axis=-1) + 1e-12)
+    t_hat = jnp.where((length > 1e-6)[:, None], d / length[:, None], jnp.array([0.0, 1.0], dtype))
+    n_hat = jnp.stack([-t_hat[:, 1], t_hat[:, 0]], axis=-1)
+    idx = jnp.arange(M + 2)
+    mid_w = 0.5 * ((idx[None, :] == sched.foot[:, None]) + (idx[None, :] == sched.foot[:, None] + 1)).astype(dtype)
+    # CoP minus box centre, per axis: A_a z_a + b_a
+    Ax = maps_x.cop_A - mid_w @ maps_x.feet_A
+    bx = maps_x.cop_b - mid_w @ maps_x.feet_b
+    Ay = maps_y.cop_A - mid_w @ maps_y.feet_A
+    by = maps_y.cop_b - mid_w @ maps_y.feet_b
+    Gs, hs = [], []
+    for u_hat, half in ((n_hat, jnp.full(length.shape, margins[0], dtype)),
+                        (t_hat, 0.5 * length + margins[1])):
+        A = jnp.concatenate([u_hat[:, :1] * Ax, u_hat[:, 1:] * Ay], axis=1)
+        bb = u_hat[:, 0] * bx + u_hat[:, 1] * by
+        G, h = _rows(A, bb, -half, half, sched.double)
+        Gs.append(G)
+        hs.append(h)
+    return jnp.concatenate(Gs, axis=0), jnp.concatenate(hs)

@@ -1,0 +1,246 @@
+"""One solve of the flexible MPC: state + params + config -> QP (eq. 11) -> Plan.
+
+`plan(state, params, config)` handles one instance; batch it with `jax.vmap` and compile it with
+`jax.jit` (config static). It is differentiable (reverse mode) with respect to the floating-point
+leaves of `state` and `params` through the implicit gradients of the QP solve.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from flexjax import constraints, objectives
+from flexjax.condensed import axis_maps
+from flexjax.config import MPCConfig, Params, validate_params
+from flexjax.exceptions import StateError
+from flexjax.phases import Schedule, schedule
+from flexjax.qp import solve_qp
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class GaitState:
+    """What the MPC measures at a solve. Lengths in [m], velocities in [m/s], world frame.
+
+    Attributes:
+        com: (2,) CoM position (x, y).
+        com_vel: (2,) CoM velocity.
+        cop: (2,) CoP applied during the last sample.
+        stance: (2,) stance foot f_0 (the newest foot on the ground).
+        other: (2,) the other foot f_{-1} (on the ground in double support, then swinging).
+        k: () int, samples elapsed in the current step.
+        n_step: () int, current step duration in samples.
+        feet_plan: (M, 2) footholds f_1..f_M of the previous plan (they fix the rotation of the
+            rotated double-support box, eq. 20).
+    """
+
+    com: jax.Array
+    com_vel: jax.Array
+    cop: jax.Array
+    stance: jax.Array
+    other: jax.Array
+    k: jax.Array
+    n_step: jax.Array
+    feet_plan: jax.Array
+
+    def replace(self, **kw) -> "GaitState":
+        return dataclasses.replace(self, **kw)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """Result of one MPC solve (horizon of N samples).
+
+    Attributes:
+        z: (2(N+M+1),) decision vector [u_x, x_f, T_x, u_y, y_f, T_y] (eq. 13).
+        cop: (N, 2) CoP on each sample [m]; cop[0] is applied now.
+        com, com_vel, com_acc: (N, 2) CoM position [m], velocity [m/s], acceleration [m/s^2] at t = T..NT.
+        footholds: (M, 2) f_1..f_M [m].
+        step_durations: (2,) T_xstep, T_ystep [s].
+        step_duration: () min(T_xstep, T_ystep) [s], the duration the next solve schedules.
+        status: () int32 `flexjax.Status` code of the solve.
+        schedule: the support `Schedule` the QP was built on.
+    """
+
+    z: jax.Array
+    cop: jax.Array
+    com: jax.Array
+    com_vel: jax.Array
+    com_acc: jax.Array
+    footholds: jax.Array
+    step_durations: jax.Array
+    step_duration: jax.Array
+    status: jax.Array
+    schedule: Schedule
+
+
+def sample_counts(params: Params, T: float):
+    """Integer sample counts (nominal step, double support, minimum and maximum step) at period T."""
+    r = lambda x: jnp.round(x / T).astype(jnp.int32)
+    return r(params.t_step), r(params.t_double), r(params.t_step_min), r(params.t_step_max)
+
+
+def nominal_feet_plan(stance, other, params: Params, M: int):
+    """Footholds of a nominal gait from the current feet: (M, 2) [m].
+
+    Stride v_ref * t_step on both axes plus the alternating lateral width (eq. 12's references),
+    starting on the side of the other foot.
+    """
+    side = jnp.where(other[1] >= stance[1], 1.0, -1.0)
+    i = jnp.arange(1, M + 1)
+    stride = params.v_ref * params.t_step
+    x = stance[0] + stride[0] * i
+    # lateral: alternate between the stance line and stance + side * width
+    y = stance[1] + stride[1] * i + params.step_width * side * (i % 2 == 1)
+    return jnp.stack([x, y], axis=-1)
+
+
+def initial_state(params: Params, config: MPCConfig, *, com=(0.0, 0.0), com_vel=(0.0, 0.0),
+                  stance=(0.0, -0.1), other=(0.0, 0.1), cop=None, dtype=None) -> GaitState:
+    """A gait state at the start of a step (double support), with a nominal previous plan.
+
+    The paper's walking scenario starts from x0 = [0, 0.2, 0, 0, 0 | 0, 0, 0, 0.1, -0.1]:
+    CoM at rest at the origin except c_dot_x = 0.2 m/s, feet at y = +-0.1.
+    """
+    dtype = dtype or jnp.result_type(float)
+    f = lambda v: jnp.asarray(v, dtype)
+    stance_, other_ = f(stance), f(other)
+    cop_ = f(cop) if cop is not None else 0.5 * (stance_ + other_)
+    n_step = sample_counts(params, config.T)[0]
+    return GaitState(
+        com=f(com), com_vel=f(com_vel), cop=cop_, stance=stance_, other=other_,
+        k=jnp.asarray(0, jnp.int32), n_step=jnp.asarray(n_step, jnp.int32),
+        feet_plan=nominal_feet_plan(stance_, other_, params.astype(dtype), config.M).astype(dtype),
+    )
+
+
+def validate_state(state: GaitState, config: MPCConfig) -> None:
+    """Shape and finiteness checks (concrete values only) before compilation."""
+    if not isinstance(state, GaitState):
+        raise StateError(f"state must be a flexjax.GaitState, got {type(state).__name__}")
+    shapes = {"com": (2,), "com_vel": (2,), "cop": (2,), "stance": (2,), "other": (2,), "k": (),
+              "n_step": (), "feet_plan": (config.M, 2)}
+    for name, shape in shapes.items():
+        s = tuple(np.shape(getattr(state, name)))
+        if s[len(s) - len(shape):] != shape or len(s) < len(shape):
+            raise StateError(f"state.{name} must have shape {shape} (plus batch dims), got {s}")
+        a = getattr(state, name)
+        if not isinstance(a, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(a, dtype=float))):
+            raise StateError(f"state.{name} contains NaN or inf")
+
+
+def build_qp(state: GaitState, params: Params, config: MPCConfig):
+    """Assemble the QP of eq. (11) for one instance.
+
+    Returns:
+        (H (n, n), g (n,), G (m, n), h (m,), schedule, maps) with n = 2(N+M+1); the decision
+        vector is [u_x, x_f, T_x, u_y, y_f, T_y] (eq. 13).
+    """
+    N, M, T = config.N, config.M, config.T
+    omega = params.omega
+    n_nom, n_ds, _, _ = sample_counts(params, T)
+    sched = schedule(state.k, state.n_step, n_ds, N, M)
+    side = jnp.where(state.other[1] >= state.stance[1], 1.0, -1.0)  # sign(y_s0 - y_f0)
+    steps = jnp.arange(1, M + 1)
+    step_side = side * jnp.where(steps % 2 == 1, 1.0, -1.0)  # side of f_i relative to f_{i-1}
+    m = params.cop_margins
+    v0 = state.com_vel
+    fixed = config.timing == "fixed"
+    axes = []
+    for a in range(2):
+        maps = axis_maps(
+            jnp.stack([state.com[a], state.com_vel[a]]), state.cop[a], state.other[a],
+            state.stance[a], omega, T, N, M, config.discretisation,
+        )
+        if a == 0:
+            offsets = jnp.full((M,), params.v_ref[0] * params.t_step)
+            rec_off = 0.0
+            lo_step = jnp.full((M,), -params.step_max[0])
+            hi_step = jnp.full((M,), params.step_max[0])
+            ss_lo, ss_hi, ds_half = -m[0], m[1], params.ds_midpoint[0]
+        else:
+            offsets = params.v_ref[1] * params.t_step + params.step_width * step_side
+            rec_off = params.step_width * side
+            lo_step = jnp.where(step_side > 0, params.lateral_min, -params.step_max[1])
+            hi_step = jnp.where(step_side > 0, params.step_max[1], -params.lateral_min)
+            ss_lo, ss_hi, ds_half = -m[2], m[3], params.ds_midpoint[1]
+        H, g = objectives.axis_cost(
+            maps, weights=params.weights, v_ref=params.v_ref[a], foot_offsets=offsets,
+            recovery_offset=rec_off, t_step=params.t_step, T=T, N=N, M=M,
+            objective=config.objective, cost_scaling=config.cost_scaling,
+        )
+        # eq. (25): |c_dot_0| T_step <= Delta_d, with t_min <= T_step <= t_max
+        t_hi = jnp.clip(params.step_max[a] / jnp.maximum(jnp.abs(v0[a]), 1e-9),
+                        params.t_step_min, params.t_step_max)
+        blocks = [
+            constraints.cop_axis(maps, sched, ss_lo=ss_lo, ss_hi=ss_hi, ds_half=ds_half,
+                                 ds_form=config.ds_form, M=M),
+            constraints.steps_axis(maps, lo=lo_step, hi=hi_step),
+            constraints.step_time_axis(maps, lo=params.t_step_min, hi=t_hi, active=not fixed, N=N, M=M),
+        ]
+        Ga = jnp.concatenate([b[0] for b in blocks], axis=0)
+        ha = jnp.concatenate([b[1] for b in blocks])
+        axes.append((maps, H, g, Ga, ha))
+    (mx, Hx, gx, Gx, hx), (my, Hy, gy, Gy, hy) = axes
+    n_a = config.n_axis
+    Z = jnp.zeros((n_a, n_a), Hx.dtype)
+    H = jnp.block([[Hx, Z], [Z, Hy]])
+    g = jnp.concatenate([gx, gy])
+    G = jnp.block([[Gx, jnp.zeros((Gx.shape[0], n_a), Gx.dtype)],
+                   [jnp.zeros((Gy.shape[0], n_a), Gy.dtype), Gy]])
+    h = jnp.concatenate([hx, hy])
+    if config.ds_form == "rotated":
+        feet_fixed = jnp.concatenate([state.other[None], state.stance[None], state.feet_plan], axis=0)
+        Gr, hr = constraints.rotated_ds(mx, my, sched, feet_fixed, params.ds_rotated, M)
+        G = jnp.concatenate([G, Gr], axis=0)
+        h = jnp.concatenate([h, hr])
+    return H, g, G, h, sched, (mx, my)
+
+
+def _plan(state: GaitState, params: Params, config: MPCConfig) -> Plan:
+    with jax.default_matmul_precision("highest"):
+        H, g, G, h, sched, (mx, my) = build_qp(state, params, config)
+        sol = solve_qp(H, g, G, h, config.solver)
+        N, M = config.N, config.M
+        n_a = config.n_axis
+        zx, zy = sol.z[:n_a], sol.z[n_a:]
+        col = lambda A, b, z: A @ z + b
+        stack = lambda f: jnp.stack([f(mx, zx), f(my, zy)], axis=-1)
+        cop = stack(lambda mp, z: col(mp.cop_A, mp.cop_b, z))
+        com = stack(lambda mp, z: col(mp.com_A, mp.com_b, z))
+        vel = stack(lambda mp, z: col(mp.vel_A, mp.vel_b, z))
+        acc = stack(lambda mp, z: col(mp.acc_A, mp.acc_b, z))
+        feet = jnp.stack([zx[N : N + M], zy[N : N + M]], axis=-1)
+        Ts = jnp.stack([zx[N + M], zy[N + M]])
+    return Plan(z=sol.z, cop=cop, com=com, com_vel=vel, com_acc=acc, footholds=feet,
+                step_durations=Ts, step_duration=jnp.min(Ts), status=sol.status, schedule=sched)
+
+
+def plan(state: GaitState, params: Params, config: MPCConfig) -> Plan:
+    """One solve of the flexible MPC (eqs. 4-25) for one instance.
+
+    Args:
+        state: `GaitState` (see its shapes). Batch with `jax.vmap`.
+        params: `Params` (Table 2 by default).
+        config: static `MPCConfig`.
+
+    Returns:
+        `Plan`. Differentiable with respect to the float leaves of `state` and `params`.
+
+    Shapes, NaN and contradictory limits raise `flexjax.FlexjaxError` here, before any compilation,
+    when the inputs are concrete; under a trace they are checked for shape only and traced NaN
+    comes back as status BAD_INPUT.
+    """
+    validate_params(params, config)
+    validate_state(state, config)
+    return _plan_jit(state, params, config)
+
+
+_plan_jit = jax.jit(_plan, static_argnums=2)
+_plan_jit.__doc__ = "plan() without the Python-side validation (for use inside jit/vmap/scan)."

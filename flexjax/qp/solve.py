@@ -1,0 +1,91 @@
+"""Backend dispatch and implicit differentiation of the QP solve.
+
+Gradients: at the solution (z, lam, s) the KKT conditions
+    H z + g + G^T lam = 0,   lam_i s_i = 0 (relaxed: = mu),   s = h - G z
+are differentiated (implicit function theorem). The linearised system
+    [[H, G^T], [-diag(lam) G, diag(s)]] [dz; dlam] = [-(dH z + dg + dG^T lam); -diag(lam)(dh - dG z)]
+is solved (transposed) in the backward pass with an LU factorisation of the (n + m) system, which
+stays well conditioned when complementarity is nearly exact (no 1/s blow-up).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from flexjax.config import SolverConfig
+from flexjax.qp import ipm
+from flexjax.qp.status import Status
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class QPSolution:
+    """Solution of one QP. z: (n,), lam: (m,) multipliers of G z <= h, s: (m,) slacks,
+    status: () int32 `Status` code."""
+
+    z: jax.Array
+    lam: jax.Array
+    s: jax.Array
+    status: jax.Array
+
+
+def _backend_solve(H, g, G, h, cfg: SolverConfig, init=None):
+    if cfg.backend == "ipm":
+        return ipm.solve(H, g, G, h, iterations=cfg.iterations, tol=cfg.tol, init=init)
+    if cfg.backend == "osqp":
+        from flexjax.qp import osqp
+
+        return osqp.solve(H, g, G, h, iterations=cfg.iterations, tol=cfg.tol, init=init)
+    raise ValueError(f"unknown backend {cfg.backend!r}")
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(4,))
+def _solve(H, g, G, h, cfg):
+    z, lam, s, status = _backend_solve(H, g, G, h, cfg)
+    return z, lam, s, status
+
+
+def _solve_fwd(H, g, G, h, cfg):
+    z, lam, s, status = _backend_solve(H, g, G, h, cfg)
+    return (z, lam, s, status), (H, G, z, lam, s, status)
+
+
+def _solve_bwd(cfg, res, cts):
+    H, G, z, lam, s, status = res
+    v_z, v_lam, _, _ = cts
+    n, m = z.shape[0], lam.shape[0]
+    K = jnp.block([[H, G.T], [-lam[:, None] * G, jnp.diag(s)]])
+    rhs = jnp.concatenate([v_z, v_lam])
+    w = jnp.linalg.solve(K.T, rhs)
+    ok = (status == Status.SOLVED) & jnp.all(jnp.isfinite(w))
+    w = jnp.where(ok, w, 0.0)
+    wz, wl = w[:n], w[n:]
+    lw = lam * wl
+    dg = -wz
+    dH = -0.5 * (jnp.outer(wz, z) + jnp.outer(z, wz))
+    dh = -lw
+    dG = -jnp.outer(lam, wz) + jnp.outer(lw, z)
+    return dH, dg, dG, dh
+
+
+_solve.defvjp(_solve_fwd, _solve_bwd)
+
+
+def solve_qp(H, g, G, h, cfg: SolverConfig = SolverConfig()) -> QPSolution:
+    """Solve  min 1/2 z^T H z + g^T z  s.t.  G z <= h  for one instance (vmap for batches).
+
+    Args:
+        H: (n, n) symmetric positive definite; g: (n,); G: (m, n); h: (m,).
+        cfg: static `SolverConfig` (backend, iterations, tolerance).
+
+    Returns:
+        `QPSolution`; outputs are finite even for infeasible or non-finite input (see `status`).
+        Differentiable (reverse mode) in H, g, G, h through z and lam by the implicit function
+        theorem; gradients of unsolved instances are zero.
+    """
+    z, lam, s, status = _solve(H, g, G, h, cfg)
+    return QPSolution(z=z, lam=lam, s=s, status=jax.lax.stop_gradient(status))

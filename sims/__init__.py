@@ -1,0 +1,1 @@
+"""MJX models and simulations for flexjax (the 12-DoF biped plant); filled by the MJX issue."""
