@@ -37,6 +37,15 @@ SOLVERS = ("ipm", "osqp")
 #: Sample period [s] at which the paper's weights (Table 2) are stated; used by cost_scaling="time".
 PAPER_SAMPLE_PERIOD = 0.01
 
+#: Named weight sets a1..a6. "paper" is Table 2 read literally; with it the CoM acceleration term
+#: (a3 = 0.3) dominates and nominal walking barely moves (measured: 0.01 m/s after 8 s for a 0.4 m/s
+#: reference, Herdt size, README). "tracking" raises the velocity weight and lowers the acceleration
+#: weight so that nominal walking reaches the reference (0.398 m/s, 90 % within 0.3 s).
+WEIGHT_SETS = {
+    "paper": (1e-2, 1e-2, 0.3, 1e-3, 1e-2, 1e-4),
+    "tracking": (1e-2, 1.0, 1e-3, 1e-3, 1e-2, 1e-4),
+}
+
 
 @jax.tree_util.register_static
 @dataclasses.dataclass(frozen=True)
@@ -180,6 +189,15 @@ class Params:
 
     def replace(self, **kw) -> "Params":
         return dataclasses.replace(self, **kw)
+
+    @classmethod
+    def with_weights(cls, name_or_values, **kw) -> "Params":
+        """Params with a named weight set from `WEIGHT_SETS` ("paper", "tracking") or 6 values."""
+        if isinstance(name_or_values, str):
+            if name_or_values not in WEIGHT_SETS:
+                raise ParamsError(f"weight set {name_or_values!r} unknown; choose one of {sorted(WEIGHT_SETS)}")
+            name_or_values = WEIGHT_SETS[name_or_values]
+        return cls(weights=np.asarray(name_or_values, dtype=float), **kw)
 
     def astype(self, dtype) -> "Params":
         """All leaves as `dtype` JAX arrays."""

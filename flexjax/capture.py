@@ -1,0 +1,108 @@
+"""Capturability of the LIP: the physical limit that no controller can beat.
+
+Koolen et al. 2012 (IJRR, Part 1, eq. 26): with CoP reach r, maximum step L and minimum step time
+T_min, a LIP is N-step capturable iff its capture point xi = c + c_dot / omega lies within
+d_N = r + L sum_{i=1..N} exp(-i omega T_min) of the stance ankle, and d_inf = r + L / (exp(omega T_min) - 1).
+
+Here in 2-D with the project's limits, as a support function h_C(e) of the infinite-step viable set
+C of capture points relative to the stance foot, in a unit direction e:
+
+    h_C(e) = h_R(e) + sum_{i>=1} q^i h_{S_i}(e),   q = exp(-omega T_min),
+
+where R is the CoP region (the hull of both feet, widened by the largest CoP margin of any form,
+so it bounds every double-support form) and S_i the reachable displacement of step i: |dx| <= Delta_dx,
+and laterally s_i dy in [Delta_min, Delta_dy], the side s_i alternating (no crossing, eq. 24). A
+capture point with e . (xi - f_0) > h_C(e) for some e cannot be brought back by any sequence of
+steps: the robot falls. A push dv along e moves xi by dv / omega, so the largest push any controller
+can recover from is omega (h_C(e) - e . (xi_0 - f_0)).
+
+These bounds are necessary conditions (upper bounds): they relax the swing foot's position during
+single support and allow the first step after T_min.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from flexjax.config import Params
+
+
+def cop_reach(e, params: Params):
+    """Support function of the CoP region around one foot, in direction e (..., 2) [m].
+
+    The largest of the single-support box (eq. 14) and the double-support margins (eqs. 17, 22;
+    the rotated box bounded by the disc of radius sqrt(perp^2 + along^2) around its foot line).
+    """
+    m = params.cop_margins
+    ex, ey = e[..., 0], e[..., 1]
+    h_ss = m[1] * jnp.maximum(ex, 0) + m[0] * jnp.maximum(-ex, 0) + m[3] * jnp.maximum(ey, 0) + m[2] * jnp.maximum(-ey, 0)
+    h_rot = jnp.sqrt(jnp.sum(params.ds_rotated**2)) * jnp.sqrt(ex**2 + ey**2)
+    h_mid = params.ds_midpoint[0] * jnp.abs(ex) + params.ds_midpoint[1] * jnp.abs(ey)
+    return jnp.maximum(h_ss, jnp.maximum(h_rot, h_mid))
+
+
+def viable_support(e, other_rel, side, params: Params):
+    """h_C(e): support function of the infinite-step viable capture region, relative to f_0 [m].
+
+    Args:
+        e: (..., 2) unit directions.
+        other_rel: (2,) the other foot relative to the stance foot [m] (in double support).
+        side: +1 if the next step goes to +y (the other foot is on the +y side), else -1.
+        params: limits (cop_margins, ds margins, step_max, lateral_min, t_step_min, omega2).
+    """
+    omega = params.omega
+    q = jnp.exp(-omega * params.t_step_min)
+    ex, ey = e[..., 0], e[..., 1]
+    feet = jnp.maximum(0.0, ex * other_rel[0] + ey * other_rel[1])
+    h_R = feet + cop_reach(e, params)
+    L = params.step_max
+    s_odd = side * ey  # lateral component towards the side of odd steps
+    lat_odd = jnp.maximum(s_odd * params.lateral_min, s_odd * L[1])
+    lat_even = jnp.maximum(-s_odd * params.lateral_min, -s_odd * L[1])
+    sum_odd = q / (1.0 - q**2)
+    sum_even = q**2 / (1.0 - q**2)
+    h_steps = L[0] * jnp.abs(ex) * (sum_odd + sum_even) + lat_odd * sum_odd + lat_even * sum_even
+    return h_R + h_steps
+
+
+def viable_box(other_rel, side, params: Params):
+    """Axis-aligned bounds (lo (2,), hi (2,)) of the viable capture region relative to f_0 [m]."""
+    dirs = jnp.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+    h = viable_support(dirs, other_rel, side, params)
+    return -jnp.stack([h[2], h[3]]), jnp.stack([h[0], h[1]])
+
+
+def push_direction(direction_deg):
+    """Unit push vector for the paper's angle convention: 90 deg = +x (forward), 0 deg = -y."""
+    th = jnp.deg2rad(direction_deg)
+    return jnp.stack([jnp.sin(th), -jnp.cos(th)], axis=-1)
+
+
+def capture_limit(direction_deg, xi_rel, other_rel, side, params: Params):
+    """Largest push velocity [m/s] from which any controller can recover, per direction.
+
+    Args:
+        direction_deg: (D,) push directions [deg] (90 = +x, 0 = -y).
+        xi_rel: (2,) capture point relative to the stance foot just before the push [m].
+        other_rel: (2,) other foot relative to the stance foot [m].
+        side: +1 / -1, side of the next step.
+        params: `Params`.
+
+    Returns:
+        (D,) limits >= 0. Differentiable in params and xi_rel.
+    """
+    e = push_direction(jnp.asarray(direction_deg))
+    h = viable_support(e, other_rel, side, params)
+    return jnp.maximum(params.omega * (h - e @ xi_rel), 0.0)
+
+
+def standing_limit(params: Params):
+    """Koolen's d_inf * omega for a standing robot along x with r = Delta_2 and L = Delta_dx [m/s]."""
+    omega = params.omega
+    d_inf = params.cop_margins[1] + params.step_max[0] / (jnp.exp(omega * params.t_step_min) - 1.0)
+    return omega * d_inf
+
+
+__all__ = ["capture_limit", "viable_support", "viable_box", "push_direction", "cop_reach", "standing_limit"]
+_ = jax

@@ -1,0 +1,165 @@
+"""Receding-horizon closed loop with `lax.scan`: re-plan every sample, apply the first CoP, step.
+
+Every control period T the MPC plans from the measured state, the first CoP of the plan is
+applied to the plant (saturated to the physical support region), and when the current step's
+duration has elapsed the swing foot lands at the plan's first foothold. With timing "variable" the
+plan's step duration min(T_xstep, T_ystep) becomes the duration of the current step in the next
+solve (never shorter than the samples already spent in it, never below t_step_min); with "fixed"
+it stays t_step (Herdt et al. 2010).
+
+A push is an instantaneous change of the CoM velocity at the start of a given step (sample `k`
+within step `step`, counting steps from 0). After the capture point leaves the viable region
+(`flexjax.capture`), the robot has fallen: the state freezes and `fallen` stays true.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from flexjax import capture, support
+from flexjax.config import MPCConfig, Params
+from flexjax.mpc import GaitState, _plan, sample_counts
+from flexjax.plants import LIPPlant
+from flexjax.qp import Status
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Push:
+    """A CoM velocity change dv (2,) [m/s] applied at sample `k` of step `step` (ints)."""
+
+    dv: jax.Array
+    step: jax.Array
+    k: jax.Array
+
+    @classmethod
+    def none(cls, dtype=None):
+        return cls(dv=jnp.zeros((2,), dtype or jnp.result_type(float)), step=jnp.asarray(-1), k=jnp.asarray(0))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """Closed-loop record, one entry per sample (K samples). Positions [m], velocities [m/s].
+
+    Attributes:
+        t: (K,) time at the start of the sample [s].
+        com, com_vel: (K, 2) CoM at the start of the sample (after a push applied then).
+        cop: (K, 2) realised CoP held during the sample; cop_cmd: (K, 2) the plan's first CoP.
+        stance, other: (K, 2) stance foot and other foot.
+        support: (K,) 0 double support, 1 left foot, 2 right foot.
+        status: (K,) solver status of the plan made at this sample.
+        step_index: (K,) steps taken so far; k: (K,) sample within the step; n_step: (K,) step
+            duration in samples used by this sample's plan.
+        step_duration: (K,) the plan's min(T_xstep, T_ystep) [s].
+        capture_point: (K, 2) c + c_dot / omega [m].
+        fallen: (K,) bool, the capture point has left the viable region (sticky).
+        cop_violation: (K,) distance between commanded and realised CoP [m].
+        footholds: (K, M, 2) the plan's footholds.
+    """
+
+    t: jax.Array
+    com: jax.Array
+    com_vel: jax.Array
+    cop: jax.Array
+    cop_cmd: jax.Array
+    stance: jax.Array
+    other: jax.Array
+    support: jax.Array
+    status: jax.Array
+    step_index: jax.Array
+    k: jax.Array
+    n_step: jax.Array
+    step_duration: jax.Array
+    capture_point: jax.Array
+    fallen: jax.Array
+    cop_violation: jax.Array
+    footholds: jax.Array
+
+
+def _shift_plan(feet, params: Params):
+    """Previous plan's footholds after a step: drop f_1, extend by one nominal stride."""
+    last, before = feet[-1], feet[-2] if feet.shape[0] > 1 else feet[-1]
+    stride = jnp.stack([params.v_ref[0] * params.t_step, last[1] - before[1]])
+    nxt = jnp.stack([last[0] + stride[0], before[1] + params.v_ref[1] * 2 * params.t_step])
+    return jnp.concatenate([feet[1:], nxt[None]], axis=0)
+
+
+def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
+             push: Push | None = None, plant=LIPPlant()) -> Trajectory:
+    """Run the closed loop for `n_samples` control periods (one instance; vmap for batches).
+
+    Args:
+        init: initial `GaitState` (e.g. `flexjax.initial_state`).
+        params: `Params`. config: static `MPCConfig`. n_samples: static number of samples K.
+        push: optional `Push`.
+        plant: static plant with init/step/measure/push (default: exact LIP).
+
+    Returns:
+        `Trajectory` of K samples. Differentiable (reverse mode) in params and the initial state
+        through the implicit gradients of each solve (the support switching is piecewise constant).
+    """
+    push = Push.none(init.com.dtype) if push is None else push
+    T = config.T
+    n_nom, n_ds, n_min, n_max = sample_counts(params, T)
+    omega = params.omega
+
+    def body(carry, i):
+        gs, ps, step_idx, pushed, fallen = carry
+        hit = (step_idx == push.step) & (gs.k == push.k) & ~pushed
+        ps = jax.tree_util.tree_map(lambda a, b: jnp.where(hit & ~fallen, a, b), plant.push(ps, push.dv), ps)
+        pushed = pushed | hit
+        com, vel = plant.measure(ps)
+        gs = gs.replace(com=com, com_vel=vel)
+        pl = _plan(gs, params, config)
+        double = gs.k < n_ds
+        cop_cmd = pl.cop[0]
+        cop = support.project_cop(cop_cmd, gs.stance, gs.other, double, params, config.ds_form)
+        violation = jnp.sqrt(jnp.sum((cop - cop_cmd) ** 2))
+        xi = com + vel / omega
+        side = jnp.where(gs.other[1] >= gs.stance[1], 1.0, -1.0)
+        lo, hi = capture.viable_box(gs.other - gs.stance, side, params)
+        rel = xi - gs.stance
+        fallen_now = fallen | jnp.any(rel < lo) | jnp.any(rel > hi) | ~jnp.all(jnp.isfinite(rel))
+        left = gs.stance[1] > gs.other[1]
+        rec = dict(
+            t=i * T, com=com, com_vel=vel, cop=cop, cop_cmd=cop_cmd, stance=gs.stance, other=gs.other,
+            support=jnp.where(double, 0, jnp.where(left, 1, 2)).astype(jnp.int32),
+            status=pl.status, step_index=step_idx, k=gs.k, n_step=gs.n_step,
+            step_duration=pl.step_duration, capture_point=xi, fallen=fallen_now,
+            cop_violation=violation, footholds=pl.footholds,
+        )
+        # plant
+        ps_next = plant.step(ps, cop, params, T)
+        ps_next = jax.tree_util.tree_map(lambda a, b: jnp.where(fallen_now, b, a), ps_next, ps)
+        # timing (the paper: T = min(T_xstep, T_ystep) for the next QP)
+        k_next = gs.k + 1
+        if config.timing == "variable":
+            n_plan = jnp.clip(jnp.round(pl.step_duration / T).astype(jnp.int32), n_min, n_max)
+            n_next = jnp.where(pl.status == Status.SOLVED, n_plan, gs.n_step)
+        else:
+            n_next = n_nom
+        land = k_next >= jnp.maximum(n_next, 1)
+        land = land & ~fallen_now
+        new_stance = jnp.where(land, pl.footholds[0], gs.stance)
+        new_other = jnp.where(land, gs.stance, gs.other)
+        feet_plan = jnp.where(land, _shift_plan(pl.footholds, params), pl.footholds)
+        gs_next = gs.replace(
+            stance=new_stance, other=new_other,
+            k=jnp.where(land, 0, k_next).astype(jnp.int32),
+            n_step=jnp.asarray(n_next, jnp.int32),
+            cop=cop, feet_plan=feet_plan,
+        )
+        step_next = step_idx + land.astype(step_idx.dtype)
+        return (gs_next, ps_next, step_next, pushed, fallen_now), rec
+
+    ps0 = plant.init(init.com, init.com_vel)
+    carry0 = (init, ps0, jnp.asarray(0, jnp.int32), jnp.asarray(False), jnp.asarray(False))
+    _, rec = jax.lax.scan(body, carry0, jnp.arange(n_samples))
+    return Trajectory(**rec)
+
+
+simulate_jit = jax.jit(simulate, static_argnums=(2, 3, 5))
