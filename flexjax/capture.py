@@ -42,7 +42,7 @@ def cop_reach(e, params: Params):
     return jnp.maximum(h_ss, jnp.maximum(h_rot, h_mid))
 
 
-def viable_support(e, other_rel, side, params: Params):
+def viable_support(e, other_rel, side, params: Params, t_elapsed=0.0):
     """h_C(e): support function of the infinite-step viable capture region, relative to f_0 [m].
 
     Args:
@@ -50,9 +50,12 @@ def viable_support(e, other_rel, side, params: Params):
         other_rel: (2,) the other foot relative to the stance foot [m] (in double support).
         side: +1 if the next step goes to +y (the other foot is on the +y side), else -1.
         params: limits (cop_margins, ds margins, step_max, lateral_min, t_step_min, omega2).
+        t_elapsed: time since the current step started [s]; the next foot can land after
+            max(t_step_min - t_elapsed, 0), the later ones t_step_min apart.
     """
     omega = params.omega
     q = jnp.exp(-omega * params.t_step_min)
+    first = jnp.exp(omega * jnp.minimum(t_elapsed, params.t_step_min))  # e^{-w tau_1} / q
     ex, ey = e[..., 0], e[..., 1]
     feet = jnp.maximum(0.0, ex * other_rel[0] + ey * other_rel[1])
     h_R = feet + cop_reach(e, params)
@@ -63,13 +66,13 @@ def viable_support(e, other_rel, side, params: Params):
     sum_odd = q / (1.0 - q**2)
     sum_even = q**2 / (1.0 - q**2)
     h_steps = L[0] * jnp.abs(ex) * (sum_odd + sum_even) + lat_odd * sum_odd + lat_even * sum_even
-    return h_R + h_steps
+    return h_R + first * h_steps
 
 
-def viable_box(other_rel, side, params: Params):
+def viable_box(other_rel, side, params: Params, t_elapsed=0.0):
     """Axis-aligned bounds (lo (2,), hi (2,)) of the viable capture region relative to f_0 [m]."""
     dirs = jnp.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
-    h = viable_support(dirs, other_rel, side, params)
+    h = viable_support(dirs, other_rel, side, params, t_elapsed)
     return -jnp.stack([h[2], h[3]]), jnp.stack([h[0], h[1]])
 
 

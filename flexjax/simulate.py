@@ -121,7 +121,7 @@ def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
         violation = jnp.sqrt(jnp.sum((cop - cop_cmd) ** 2))
         xi = com + vel / omega
         side = jnp.where(gs.other[1] >= gs.stance[1], 1.0, -1.0)
-        lo, hi = capture.viable_box(gs.other - gs.stance, side, params)
+        lo, hi = capture.viable_box(gs.other - gs.stance, side, params, gs.k * T)
         rel = xi - gs.stance
         fallen_now = fallen | jnp.any(rel < lo) | jnp.any(rel > hi) | ~jnp.all(jnp.isfinite(rel))
         left = gs.stance[1] > gs.other[1]

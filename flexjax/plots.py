@@ -1,0 +1,73 @@
+"""PNG plots of closed-loop runs (Figs. 8-11, 14-15) and sweeps (Fig. 12b, 12c)."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def plot_walk(tr: dict, out_dir, title: str, cop_margins=(0.06, 0.06, 0.04, 0.04)) -> list:
+    """Write walk_xy.png (CoM/CoP/footholds in the plane, Figs. 8-9) and walk_time.png (Figs. 10-11)."""
+    paths = []
+    fig, ax = plt.subplots(figsize=(10, 4))
+    for f in tr["footholds_m"]:
+        ax.add_patch(plt.Rectangle((f[0] - cop_margins[0], f[1] - cop_margins[2]), cop_margins[0] + cop_margins[1],
+                                   cop_margins[2] + cop_margins[3], fill=False, color="0.5"))
+    ax.plot(tr["cop_m"][:, 0], tr["cop_m"][:, 1], "r-", lw=1, label="CoP")
+    ax.plot(tr["com_m"][:, 0], tr["com_m"][:, 1], "b-", lw=2, label="CoM")
+    if "push_index" in tr and tr["push_index"] >= 0:
+        i = int(tr["push_index"])
+        ax.plot(*tr["com_m"][i], "k*", ms=12, label="push")
+    ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]"); ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(title); ax.legend(loc="best")
+    p = f"{out_dir}/walk_xy.png"; fig.tight_layout(); fig.savefig(p, dpi=110); plt.close(fig); paths.append(p)
+
+    fig, axs = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    t = tr["t_s"]
+    for a, lab in enumerate("xy"):
+        axs[0].plot(t, tr["com_m"][:, a], label=f"CoM {lab}")
+        axs[0].plot(t, tr["cop_m"][:, a], "--", label=f"CoP {lab}")
+        axs[1].plot(t, tr["com_vel_mps"][:, a], label=f"CoM velocity {lab}")
+    axs[0].set_ylabel("position [m]"); axs[0].legend(ncol=4, fontsize=8)
+    axs[1].set_ylabel("velocity [m/s]"); axs[1].legend(fontsize=8)
+    axs[2].step(t, tr["planned_step_duration_s"], where="post", label="planned step duration")
+    starts = np.concatenate([[0.0], np.cumsum(tr["step_durations_s"])[:-1]])
+    axs[2].bar(starts, tr["step_durations_s"], width=tr["step_durations_s"], align="edge", alpha=0.3, label="realised steps")
+    axs[2].set_ylabel("step duration [s]"); axs[2].set_xlabel("t [s]"); axs[2].legend(fontsize=8)
+    axs[0].set_title(title)
+    p = f"{out_dir}/walk_time.png"; fig.tight_layout(); fig.savefig(p, dpi=110); plt.close(fig); paths.append(p)
+    return paths
+
+
+def plot_sweep(rows: list, out_dir) -> list:
+    """sweep_polar.png (max recoverable push per direction with the capture limit, Fig. 12b) and
+    sweep_recovery_time.png (Fig. 12c)."""
+    methods = sorted({r["method"] for r in rows})
+    paths = []
+    fig = plt.figure(figsize=(7, 5))
+    ax = fig.add_subplot(111, projection="polar")
+    limit_drawn = False
+    for m in methods:
+        rs = sorted([r for r in rows if r["method"] == m], key=lambda r: r["direction_deg"])
+        th = np.deg2rad([r["direction_deg"] for r in rs])
+        ax.plot(th, [r["max_push_mps"] for r in rs], "o-", ms=3, label=m)
+        if not limit_drawn:
+            ax.plot(th, [r["capture_limit_mps"] for r in rs], "k--", lw=1, label="capturability limit")
+            limit_drawn = True
+    ax.set_thetamin(0); ax.set_thetamax(180)
+    ax.set_title("max recoverable push [m/s] (90 deg = +x, 0 deg = -y)")
+    ax.legend(loc="lower left", bbox_to_anchor=(-0.1, -0.25), ncol=3, fontsize=8)
+    p = f"{out_dir}/sweep_polar.png"; fig.tight_layout(); fig.savefig(p, dpi=110); plt.close(fig); paths.append(p)
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for m in methods:
+        rs = sorted([r for r in rows if r["method"] == m], key=lambda r: r["direction_deg"])
+        ax.plot([r["direction_deg"] for r in rs], [r["recovery_time_common_s"] for r in rs], "o-", ms=3, label=m)
+    ax.set_xlabel("push direction [deg]"); ax.set_ylabel("recovery time [s]")
+    ax.set_title("recovery time at the common recoverable push (min over methods)")
+    ax.legend()
+    p = f"{out_dir}/sweep_recovery_time.png"; fig.tight_layout(); fig.savefig(p, dpi=110); plt.close(fig); paths.append(p)
+    return paths

@@ -1,0 +1,167 @@
+"""ADMM backend (jaxopt's BoxOSQP) for  minimise 1/2 z^T H z + g^T z  subject to  G z <= h.
+
+Same contract as `flexjax.qp.ipm.solve`, so `flexjax.qp.solve_qp` (and its implicit gradients)
+can dispatch to either. Selected with `SolverConfig(backend="osqp")`; the interior point method
+stays the default.
+
+Caveats (see DESIGN.md section 3):
+  * jaxopt is archived (no maintenance since 2025-04). This backend is kept for comparison only.
+  * ADMM converges to modest accuracy: use tol ~ 1e-3..1e-5 with it, not the IPM's 1e-9.
+  * Under `vmap`, jaxopt's `while_loop` runs every instance until the slowest one has converged
+    (or `maxiter`), and its `lax.cond`s (step-size update, termination check) become selects that
+    evaluate both branches, including a fresh LU factorisation, every iteration.
+
+What this wrapper adds to jaxopt:
+  * Ruiz equilibration of the KKT matrix plus cost scaling (as OSQP does; jaxopt does not). The
+    flexjax QPs need it: the Hessian's diagonal spans about 1e-4 .. 4e6.
+  * A direct (LU) solve of the ADMM linear system (`eq_qp_solve="lu"`), refactored only when the
+    step size changes.
+  * Infeasibility detection under jit (jaxopt's certificate test, forced on), and a final status
+    computed here on the unscaled problem with the IPM's criterion: residuals relative to
+    1 + |g|_inf (dual) and 1 + |h|_inf (primal).
+  * Non-finite input is replaced by a trivial problem and reported as BAD_INPUT.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from flexjax.qp.status import Status
+
+HIGHEST = jax.lax.Precision.HIGHEST
+
+#: Ruiz equilibration sweeps (OSQP's default is 10).
+RUIZ_ITERATIONS = 10
+_SCALE_MIN, _SCALE_MAX = 1e-4, 1e4
+
+
+def _mv(A, x):
+    return jnp.matmul(A, x, precision=HIGHEST)
+
+
+def max_iterations(iterations: int) -> int:
+    """ADMM iteration cap for a given `SolverConfig.iterations` (IPM iteration count)."""
+    return max(int(iterations) * 100, 4000)
+
+
+def _tolerance(tol, dtype):
+    """`tol`, floored where the dtype cannot reach it (float32: about 1e-4)."""
+    eps = float(jnp.finfo(dtype).eps)
+    return max(float(tol), 1e3 * eps)
+
+
+def _safe_inv_sqrt(norm):
+    norm = jnp.where(norm < _SCALE_MIN, 1.0, norm)  # empty rows / columns are left unscaled
+    return 1.0 / jnp.sqrt(jnp.clip(norm, _SCALE_MIN, _SCALE_MAX))
+
+
+def ruiz(H, g, G, h, iterations: int = RUIZ_ITERATIONS):
+    """Ruiz equilibration of [[H, G^T], [G, 0]] and cost scaling (OSQP's algorithm).
+
+    Returns (Hs, gs, Gs, hs, D, E, c) with Hs = c D H D, gs = c D g, Gs = E G D, hs = E h, so that
+    z = D zs, and lam = E lam_s / c.
+    """
+    n, m = H.shape[0], G.shape[0]
+    D = jnp.ones((n,), H.dtype)
+    E = jnp.ones((m,), H.dtype)
+    Hs, Gs, gs = H, G, g
+
+    def sweep(carry, _):
+        Hs, Gs, gs, D, E = carry
+        col = jnp.maximum(jnp.max(jnp.abs(Hs), axis=0), jnp.max(jnp.abs(Gs), axis=0))
+        row = jnp.max(jnp.abs(Gs), axis=1)
+        d, e = _safe_inv_sqrt(col), _safe_inv_sqrt(row)
+        Hs = d[:, None] * Hs * d[None, :]
+        Gs = e[:, None] * Gs * d[None, :]
+        gs = d * gs
+        return (Hs, Gs, gs, D * d, E * e), None
+
+    (Hs, Gs, gs, D, E), _ = jax.lax.scan(sweep, (Hs, Gs, gs, D, E), None, length=iterations)
+    mean_col = jnp.mean(jnp.max(jnp.abs(Hs), axis=0))
+    c = 1.0 / jnp.clip(jnp.maximum(mean_col, jnp.max(jnp.abs(gs))), _SCALE_MIN, _SCALE_MAX)
+    return c * Hs, c * gs, Gs, E * h, D, E, c
+
+
+def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
+    """Solve one QP with ADMM (jaxopt BoxOSQP); vmap for a batch.
+
+    Args:
+        H: (n, n) symmetric positive definite. g: (n,). G: (m, n). h: (m,).
+        iterations: the IPM iteration count of `SolverConfig`; ADMM runs at most
+            `max_iterations(iterations)` = max(100 * iterations, 4000) iterations.
+        tol: tolerance on residuals relative to 1 + |g|_inf (dual) and 1 + |h|_inf (primal), as
+            in the IPM; floored at 1e3 * eps of the dtype (about 1.2e-4 in float32). ADMM reaches
+            about 1e-6 on the flexjax QPs in float64; tighter tolerances end at MAX_ITERATIONS.
+        init: optional (n,) warm start of the primal variable.
+
+    Returns:
+        (z (n,), lam (m,), s (m,), status ()) as `ipm.solve`: lam >= 0 multipliers of G z <= h,
+        s = max(h - G z, 0) slacks, status a `Status` code. Outputs are finite for any input.
+        Not differentiable by itself: `flexjax.qp.solve_qp` wraps it with implicit gradients.
+    """
+    from jaxopt import BoxOSQP  # optional, archived dependency: import only when selected
+
+    dtype = jnp.result_type(H, g, G, h, float)
+    H, g, G, h = (jnp.asarray(a, dtype) for a in (H, g, G, h))
+    n, m = H.shape[0], G.shape[0]
+    finite = (
+        jnp.all(jnp.isfinite(H)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(G)) & jnp.all(jnp.isfinite(h))
+    )
+    H = jnp.where(finite, H, jnp.eye(n, dtype=dtype))
+    g = jnp.where(finite, g, 0.0)
+    G = jnp.where(finite, G, 0.0)
+    h = jnp.where(finite, h, 1.0)
+    tol = _tolerance(tol, dtype)
+    eps = jnp.finfo(dtype).eps
+    dscale, pscale = 1.0 + jnp.max(jnp.abs(g)), 1.0 + jnp.max(jnp.abs(h))
+
+    with jax.default_matmul_precision("highest"):
+        Hs, gs, Gs, hs, D, E, c = ruiz(H, g, G, h)
+        # jaxopt's test is absolute on the scaled residuals: choose it so that passing it implies
+        # the unscaled relative criterion below (z = D zs, rp = rp_s / E, rd = rd_s / (c D)).
+        tol_s = tol * jnp.minimum(pscale * jnp.min(E), dscale * c * jnp.min(D))
+        tol_s = jnp.maximum(tol_s, 10.0 * eps)
+        solver = BoxOSQP(
+            eq_qp_solve="lu",
+            check_primal_dual_infeasability=True,
+            maxiter=max_iterations(iterations),
+            tol=1.0,  # replaced below: jaxopt's tol must be static, ours depends on the data
+            implicit_diff=False,
+            unroll=False,  # a lax.while_loop, not a scan over maxiter
+            jit=True,
+        )
+        # jaxopt compares state.error > self.tol in its loop; a traced tol is fine there.
+        object.__setattr__(solver, "tol", tol_s)
+        lo = jnp.full((m,), -jnp.inf, dtype)
+        if init is not None:
+            x0 = jnp.where(jnp.all(jnp.isfinite(init)), jnp.asarray(init, dtype) / D, 0.0)
+        else:
+            x0 = jnp.zeros((n,), dtype)
+        init_params = solver.init_params(x0, (Hs, gs), Gs, (lo, hs))
+        sol, state = solver.run(init_params, params_obj=(Hs, gs), params_eq=Gs, params_ineq=(lo, hs))
+        xs, ys = sol.primal[0], sol.dual_eq
+
+        z = D * xs
+        lam = jnp.maximum(E * ys / c, 0.0)
+        r = h - _mv(G, z)
+        rp = jnp.max(jnp.maximum(-r, 0.0))
+        rd = jnp.max(jnp.abs(_mv(H, z) + g + _mv(G.T, lam)))
+    ok = jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(lam))
+    converged = ok & (rp <= tol * pscale) & (rd <= tol * dscale)
+    infeasible = ~converged & (state.status == BoxOSQP.PRIMAL_INFEASIBLE)
+    status = jnp.where(
+        ~finite,
+        Status.BAD_INPUT,
+        jnp.where(converged, Status.SOLVED, jnp.where(infeasible, Status.PRIMAL_INFEASIBLE, Status.MAX_ITERATIONS)),
+    ).astype(jnp.int32)
+    # Slack floored at a tiny positive value so the implicit-gradient KKT system stays regular for
+    # constraints that are weakly active (lam = 0 and s = 0).
+    s = jnp.maximum(r, jnp.sqrt(jnp.finfo(dtype).tiny))
+    zero = ~finite | ~ok
+    return (
+        jnp.where(zero, 0.0, z),
+        jnp.where(zero, 0.0, lam),
+        jnp.where(zero, 1.0, s),
+        status,
+    )

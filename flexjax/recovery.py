@@ -1,0 +1,96 @@
+"""Recovered or not, recovery time, and the maximum recoverable push by batched bisection.
+
+Definitions (documented in the README):
+
+* The reference is the same robot's unpushed run over the same time window (not v_ref: a sluggish
+  gait would otherwise count a forward push as help).
+* Velocities are compared as centred moving averages over two nominal steps (2 t_step), which
+  removes the lateral sway of walking and the phase shift that step timing introduces.
+* recovered: over the window after the push, every solve succeeded, the realised CoP never had to
+  be saturated (it stayed in the support region), the capture point stayed in the viable region of
+  the step limits (`flexjax.capture`), and at the end of the window the averaged CoM velocity is
+  within `tol` (Euclidean, m/s) of the unpushed run's.
+* recovery time: time from the push until the averaged velocity returns to, and stays within,
+  `tol` of the unpushed run's.
+* maximum recoverable push: bisection on the push magnitude in [0, v_max] per direction, assuming
+  the recoverable set is an interval [0, v*] along each direction; the result is the largest push
+  verified as recovered, within `resolution` of the boundary.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+from flexjax.config import MPCConfig, Params
+from flexjax.qp import Status
+from flexjax.simulate import Trajectory
+
+COP_TOL = 1e-6  # [m] commanded minus realised CoP beyond which the CoP counts as saturated
+
+
+@dataclasses.dataclass(frozen=True)
+class RecoveryCriteria:
+    """Static settings of the recovery test.
+
+    Attributes:
+        window_s: time after the push over which the robot must stay up and recover [s].
+        tol_mps: velocity tolerance against the unpushed run [m/s].
+        push_step: the push is applied at the start (sample 0, double support) of this step
+            (0-based: 4 is the paper's 5th step).
+    """
+
+    window_s: float = 6.0
+    tol_mps: float = 0.05
+    push_step: int = 4
+
+
+def n_samples(params_t_step: float, config: MPCConfig, crit: RecoveryCriteria) -> int:
+    """Samples to simulate: up to the nominal push time, the window, and half an averaging window."""
+    return int(math.ceil((crit.push_step * params_t_step + crit.window_s + params_t_step) / config.T)) + 1
+
+
+def _centred_average(v, n: int):
+    """Centred moving average over n samples along axis 0 (edges: shorter windows)."""
+    K = v.shape[0]
+    c = jnp.concatenate([jnp.zeros((1,) + v.shape[1:], v.dtype), jnp.cumsum(v, axis=0)])
+    i = jnp.arange(K)
+    lo = jnp.clip(i - n // 2, 0, K)
+    hi = jnp.clip(i - n // 2 + n, 0, K)
+    return (c[hi] - c[lo]) / (hi - lo)[:, None]
+
+
+def push_index(ref: Trajectory, push_step: int):
+    """Sample at which the push is applied (start of step `push_step` in the unpushed run)."""
+    hit = (ref.step_index == push_step) & (ref.k == 0)
+    return jnp.where(jnp.any(hit), jnp.argmax(hit), ref.t.shape[0])
+
+
+def assess(tr: Trajectory, ref: Trajectory, params: Params, config: MPCConfig, crit: RecoveryCriteria):
+    """Recovered flag and recovery time of one pushed run against its unpushed reference.
+
+    Returns:
+        (recovered () bool, recovery_time_s () float, inf when never within tolerance).
+    """
+    T = config.T
+    K = tr.t.shape[0]
+    n_avg = jnp.maximum(1, jnp.round(2 * params.t_step / T)).astype(jnp.int32)
+    i0 = push_index(ref, crit.push_step)
+    i_end = jnp.minimum(i0 + int(round(crit.window_s / T)), K - 1 - n_avg // 2)
+    idx = jnp.arange(K)
+    after = (idx >= i0) & (idx <= i_end)
+    dev = jnp.linalg.norm(_centred_average(tr.com_vel, n_avg) - _centred_average(ref.com_vel, n_avg), axis=-1)
+    ok_dev = (dev <= crit.tol_mps) | ~after
+    solved = jnp.all((tr.status == Status.SOLVED) | ~after)
+    in_support = jnp.all((tr.cop_violation <= COP_TOL) | ~after)
+    upright = ~jnp.any(tr.fallen & after)
+    end_ok = dev[i_end] <= crit.tol_mps
+    recovered = solved & in_support & upright & end_ok & (i0 < K)
+    # first sample after which every later sample (to i_end) is within tolerance
+    bad_after = jnp.flip(jnp.cumsum(jnp.flip(~ok_dev))) > 0  # some violation at or after idx
+    first_ok = jnp.argmax(~bad_after & after)
+    rt = jnp.where(recovered, (first_ok - i0) * T, jnp.inf)
+    return recovered, rt

@@ -1,0 +1,68 @@
+"""Named scenarios of the paper (Figs. 8-11, 14-15), as (config, params, initial state, push, duration)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from flexjax.config import MPCConfig, Params
+from flexjax.exceptions import ConfigError
+from flexjax.mpc import GaitState, initial_state
+from flexjax.simulate import Push
+
+SIZES = {"herdt": MPCConfig.herdt, "paper": MPCConfig.paper}
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    config: MPCConfig
+    params: Params
+    init: GaitState
+    push: Push
+    duration_s: float
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.duration_s / self.config.T))
+
+
+def _x0_state(params, config, com_vel):
+    # The paper's x0 = [0, c_dot_x, 0, 0, 0 | 0, c_dot_y, 0, 0.1, -0.1]: feet at y = +-0.1, right foot stance.
+    return initial_state(params, config, com=(0.0, 0.0), com_vel=com_vel, stance=(0.0, -0.1), other=(0.0, 0.1))
+
+
+def make(name: str, *, size: str = "herdt", weights: str = "tracking") -> Scenario:
+    """Build a named scenario.
+
+    Names:
+        walk_push_variable / walk_push_fixed: walking from x0 (c_dot_x = 0.2 m/s), v_ref = (0.5, 0.1)
+            m/s, push (0.3, 0.1) m/s at the start of the 5th step; rotated double support (eq. 20);
+            variable (the paper) or fixed (Herdt et al.) step timing (Figs. 8-11).
+        recover_one / recover_multi: push recovery from an initial CoM velocity (0.5, 0.2) m/s with
+            step limits (0.5, 0.3) m; one-step mode (Fig. 7a, Fig. 14) with the rotated double support,
+            multi-step mode (Fig. 7b, Fig. 15) with the midpoint box of eq. (22).
+    """
+    if size not in SIZES:
+        raise ConfigError(f"size {size!r} unknown; choose one of {sorted(SIZES)}")
+    base = SIZES[size]
+    if name in ("walk_push_variable", "walk_push_fixed"):
+        timing = "variable" if name.endswith("variable") else "fixed"
+        config = base(timing=timing, ds_form="rotated", objective="walk")
+        params = Params.with_weights(weights, v_ref=np.array([0.5, 0.1]))
+        init = _x0_state(params, config, (0.2, 0.0))
+        push = Push(dv=np.array([0.3, 0.1]), step=np.asarray(4), k=np.asarray(0))
+        return Scenario(name, f"walking push at the 5th step, {timing} timing", config, params, init, push, 8.0)
+    if name in ("recover_one", "recover_multi"):
+        one = name == "recover_one"
+        config = base(objective=name, ds_form="rotated" if one else "midpoint", timing="variable")
+        params = Params.with_weights(weights, v_ref=np.array([0.0, 0.0]), step_max=np.array([0.5, 0.3]))
+        init = _x0_state(params, config, (0.5, 0.2))
+        return Scenario(name, f"push recovery from (0.5, 0.2) m/s, {'one' if one else 'multi'}-step mode",
+                        config, params, init, Push.none(), 5.0)
+    raise ConfigError(f"scenario {name!r} unknown; choose one of {NAMES}")
+
+
+NAMES = ("walk_push_variable", "walk_push_fixed", "recover_one", "recover_multi")

@@ -1,0 +1,434 @@
+"""Batch robustness sweeps: maximum recoverable push per direction, resumable and sharded.
+
+`max_recoverable_push` runs the batched bisection of `flexjax.recovery` for a batch of push
+directions (and optionally a batch of `Params`, e.g. weight settings, of the same length) on one
+method (a static `MPCConfig`). `run_sweep` is the `flexjax sweep` main job: the paper's Fig. 12
+comparison of variable (the paper) and fixed (Herdt et al. 2010) step timing, written as
+sweep.csv / sweep.json / PNG plots. Work is split into chunks of directions; each finished chunk
+is written atomically to `DIR/chunks/`, so an interrupted sweep started again with the same
+arguments resumes without recomputing or losing anything, and yields the same table.
+
+Batches are sharded over all local devices (`jax.sharding`, 1-D mesh over the batch axis).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import platform
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from flexjax import capture, recovery, scenarios
+from flexjax.config import WEIGHT_SETS, MPCConfig, Params, validate_params
+from flexjax.exceptions import ConfigError
+from flexjax.mpc import GaitState, initial_state, validate_state
+from flexjax.simulate import Push, simulate
+
+METHODS = {"variable": "variable", "fixed": "fixed"}
+
+
+# ----------------------------------------------------------------------------------------------
+# batched bisection
+
+
+@jax.tree_util.register_static
+@dataclasses.dataclass(frozen=True)
+class _Static:
+    config: MPCConfig
+    crit: recovery.RecoveryCriteria
+    K: int
+
+
+def _reference(init, params, st: _Static):
+    return simulate(init, params, st.config, st.K, None)
+
+
+def _trial(init, params, ref, dv, st: _Static):
+    push = Push(dv=dv, step=jnp.asarray(st.crit.push_step), k=jnp.asarray(0))
+    tr = simulate(init, params, st.config, st.K, push)
+    return recovery.assess(tr, ref, params, st.config, st.crit)
+
+
+def _params_axis(params: Params):
+    return 0 if np.ndim(params.weights) == 2 else None
+
+
+def _mesh():
+    devs = np.array(jax.local_devices())
+    return Mesh(devs, ("batch",))
+
+
+def _pad(x, n):
+    pad = n - x.shape[0]
+    return np.concatenate([x, np.repeat(x[-1:], pad, axis=0)], axis=0) if pad else x
+
+
+def _shard_batch(tree, B_padded, mesh):
+    sh = NamedSharding(mesh, PartitionSpec("batch"))
+    return jax.tree_util.tree_map(lambda a: jax.device_put(_pad(np.asarray(a), B_padded), sh), tree)
+
+
+@jax.jit
+def _ref_batched(init, params, st):
+    return jax.vmap(_reference, in_axes=(None, 0, None))(init, params, st)
+
+
+def _trial_batched_impl(init, params, refs, dvs, st):
+    return jax.vmap(_trial, in_axes=(None, 0, 0, 0, None))(init, params, refs, dvs, st)
+
+
+_trial_batched = jax.jit(_trial_batched_impl)
+
+
+def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init: GaitState, *,
+                         criteria: recovery.RecoveryCriteria = recovery.RecoveryCriteria(),
+                         resolution: float = 0.01, v_max: float = 3.0, progress=None) -> dict:
+    """Largest recoverable push per direction by batched bisection on the push magnitude.
+
+    Args:
+        directions_deg: (B,) push directions [deg] (90 = +x, 0 = -y).
+        params: `Params`, unbatched or batched with leading dimension B (e.g. weight settings).
+        config: static `MPCConfig` of the method (its `timing` selects variable or fixed timing).
+        init: initial `GaitState` (unbatched).
+        criteria: `RecoveryCriteria` (window, tolerance, push step).
+        resolution: bisection resolution [m/s]; v_max: upper end of the search [m/s].
+        progress: optional callable(done_iterations, total_iterations).
+
+    Returns:
+        dict of numpy arrays (B,): max_push_mps, recovery_time_s (at max_push; inf if none),
+        capture_limit_mps (`flexjax.capture`), saturated (recovered even at v_max),
+        reference_ok (the unpushed run itself stayed up).
+    """
+    dirs = np.asarray(directions_deg, dtype=float).reshape(-1)
+    B = dirs.shape[0]
+    if B == 0:
+        raise ConfigError("directions_deg is empty")
+    if not (resolution > 0 and v_max > resolution):
+        raise ConfigError(f"need 0 < resolution < v_max, got resolution={resolution}, v_max={v_max}")
+    validate_params(params, config)
+    validate_state(init, config)
+    t_step = float(np.max(np.asarray(params.t_step)))
+    st = _Static(config, criteria, recovery.n_samples(t_step, config, criteria))
+    ndev = len(jax.local_devices())
+    Bp = int(math.ceil(B / ndev) * ndev)
+    mesh = _mesh()
+    dtype = jnp.asarray(init.com).dtype
+    pb = params if _params_axis(params) == 0 else jax.tree_util.tree_map(
+        lambda a: np.broadcast_to(np.asarray(a), (B,) + np.shape(a)), params)
+    pb = _shard_batch(pb, Bp, mesh)
+    refs = _ref_batched(init, pb, st)
+    # capture limit from the unpushed state at the push
+    i0 = jax.vmap(lambda r: recovery.push_index(r, criteria.push_step))(refs)
+    take = lambda a: np.asarray(a)[np.arange(Bp), np.minimum(np.asarray(i0), st.K - 1)]
+    xi, stance, other = take(refs.capture_point), take(refs.stance), take(refs.other)
+    ref_ok = ~np.asarray(refs.fallen).any(axis=1) & (np.asarray(i0) < st.K)
+    e = np.asarray(capture.push_direction(_pad(dirs, Bp)))
+    params_np = jax.tree_util.tree_map(np.asarray, pb)
+    limit = np.asarray(jax.vmap(lambda d, x, s, o, p: capture.capture_limit(
+        d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), p)[0])(
+        _pad(dirs, Bp), xi, stance, other, params_np))
+    n_iter = int(math.ceil(math.log2(v_max / resolution)))
+    total = n_iter + 1
+    lo = np.zeros(Bp)
+    hi = np.full(Bp, v_max)
+    rt_lo = np.zeros(Bp)  # recovery time at lo (0 push: recovers at once)
+    sh = NamedSharding(mesh, PartitionSpec("batch"))
+
+    def trial(mags):
+        dv = jax.device_put((e * mags[:, None]).astype(dtype), sh)
+        rec, rt = _trial_batched(init, pb, refs, dv, st)
+        return np.asarray(rec), np.asarray(rt)
+
+    rec_hi, rt_hi = trial(hi)
+    saturated = rec_hi.copy()
+    lo = np.where(saturated, hi, lo)
+    rt_lo = np.where(saturated, rt_hi, rt_lo)
+    if progress:
+        progress(1, total)
+    for it in range(n_iter):
+        active = ~saturated & (hi - lo > resolution * (1 - 1e-9))
+        if not active.any():
+            if progress:
+                progress(total, total)
+            break
+        mid = 0.5 * (lo + hi)
+        rec, rt = trial(mid)
+        upd = active & rec
+        lo = np.where(upd, mid, lo)
+        rt_lo = np.where(upd, rt, rt_lo)
+        hi = np.where(active & ~rec, mid, hi)
+        if progress:
+            progress(it + 2, total)
+    lo = np.where(ref_ok, lo, 0.0)
+    return {
+        "max_push_mps": np.round(lo[:B], 12),
+        "recovery_time_s": rt_lo[:B],
+        "capture_limit_mps": limit[:B],
+        "saturated": saturated[:B],
+        "reference_ok": ref_ok[:B],
+    }
+
+
+def recovery_times(directions_deg, magnitudes, params: Params, config: MPCConfig, init: GaitState, *,
+                   criteria: recovery.RecoveryCriteria = recovery.RecoveryCriteria()):
+    """(recovered (B,), recovery_time_s (B,)) for pushes of given magnitudes [m/s] per direction."""
+    dirs = np.asarray(directions_deg, dtype=float).reshape(-1)
+    mags = np.asarray(magnitudes, dtype=float).reshape(-1)
+    B = dirs.shape[0]
+    t_step = float(np.max(np.asarray(params.t_step)))
+    st = _Static(config, criteria, recovery.n_samples(t_step, config, criteria))
+    ndev = len(jax.local_devices())
+    Bp = int(math.ceil(B / ndev) * ndev)
+    mesh = _mesh()
+    pb = params if _params_axis(params) == 0 else jax.tree_util.tree_map(
+        lambda a: np.broadcast_to(np.asarray(a), (B,) + np.shape(a)), params)
+    pb = _shard_batch(pb, Bp, mesh)
+    refs = _ref_batched(init, pb, st)
+    e = np.asarray(capture.push_direction(_pad(dirs, Bp)))
+    dv = _shard_batch((e * _pad(mags, Bp)[:, None]).astype(np.asarray(init.com).dtype), Bp, mesh)
+    rec, rt = _trial_batched(init, pb, refs, dv, st)
+    return np.asarray(rec)[:B], np.asarray(rt)[:B]
+
+
+# ----------------------------------------------------------------------------------------------
+# the main job
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """Everything that determines a sweep's table (its hash names the resumable chunk files).
+
+    Attributes:
+        directions_deg: push directions [deg] (90 = +x, 0 = -y).
+        methods: timing modes to compare ("variable": the paper; "fixed": Herdt et al. 2010).
+        size: "herdt" (T = 0.1 s, N = 16) or "paper" (T = 0.01 s, N = 150).
+        weights: 6 weights a1..a6.
+        v_ref: (2,) walking velocity reference [m/s] (the paper's Fig. 12 uses 0.4 m/s forward).
+        ds_form: double-support form.
+        resolution_mps, v_max_mps: bisection resolution and upper end [m/s].
+        window_s, tol_mps, push_step: `RecoveryCriteria`.
+        chunk_size: directions per chunk file.
+        dtype: "float64" or "float32".
+    """
+
+    directions_deg: tuple = tuple(float(d) for d in range(0, 181, 10))
+    methods: tuple = ("variable", "fixed")
+    size: str = "herdt"
+    weights: tuple = WEIGHT_SETS["tracking"]
+    v_ref: tuple = (0.4, 0.0)
+    ds_form: str = "rotated"
+    resolution_mps: float = 0.01
+    v_max_mps: float = 3.0
+    window_s: float = 6.0
+    tol_mps: float = 0.05
+    push_step: int = 4
+    chunk_size: int = 64
+    dtype: str = "float64"
+
+    def __post_init__(self):
+        for m in self.methods:
+            if m not in METHODS:
+                raise ConfigError(f"method {m!r} unknown; choose from {sorted(METHODS)}")
+        if self.size not in scenarios.SIZES:
+            raise ConfigError(f"size {self.size!r} unknown; choose one of {sorted(scenarios.SIZES)}")
+        if len(self.weights) != 6 or any(w < 0 for w in self.weights):
+            raise ConfigError(f"weights must be 6 non-negative numbers, got {self.weights}")
+        if not self.directions_deg:
+            raise ConfigError("no push directions")
+        if self.chunk_size < 1:
+            raise ConfigError("chunk_size must be >= 1")
+        if self.dtype not in ("float64", "float32"):
+            raise ConfigError(f"dtype must be float64 or float32, got {self.dtype!r}")
+
+    def key(self) -> str:
+        blob = json.dumps(dataclasses.asdict(self), sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    def config(self, method: str) -> MPCConfig:
+        return scenarios.SIZES[self.size](timing=METHODS[method], ds_form=self.ds_form, objective="walk")
+
+    def params(self) -> Params:
+        return Params(weights=np.asarray(self.weights, float), v_ref=np.asarray(self.v_ref, float))
+
+    def criteria(self) -> recovery.RecoveryCriteria:
+        return recovery.RecoveryCriteria(window_s=self.window_s, tol_mps=self.tol_mps, push_step=self.push_step)
+
+    def init(self, config: MPCConfig) -> GaitState:
+        p = self.params()
+        return initial_state(p, config, com_vel=(0.0, 0.0), dtype=jnp.dtype(self.dtype))
+
+
+class _Progress:
+    def __init__(self, total: int, stream=sys.stderr):
+        self.total, self.done, self.t0, self.stream = max(total, 1), 0, time.time(), stream
+
+    def advance(self, n=1):
+        self.done += n
+        el = time.time() - self.t0
+        eta = el / self.done * (self.total - self.done) if self.done else float("nan")
+        w = 30
+        f = int(w * self.done / self.total)
+        self.stream.write(f"\r[{'#' * f}{'.' * (w - f)}] {self.done}/{self.total}  elapsed {el:6.1f}s  ETA {eta:6.1f}s")
+        self.stream.flush()
+
+    def close(self):
+        self.stream.write("\n")
+
+
+def _atomic_json(path, obj):
+    tmp = f"{path}.tmp.{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _load_chunk(path, key):
+    try:
+        with open(path) as f:
+            d = json.load(f)
+        return d if d.get("key") == key else None
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _jsonable(a):
+    a = np.asarray(a)
+    if a.dtype == bool:
+        return a.tolist()
+    return [None if not np.isfinite(x) else float(x) for x in a.astype(float)]
+
+
+def _floats(lst):
+    return np.array([np.inf if x is None else x for x in lst], dtype=float)
+
+
+def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True) -> list:
+    """Run (or resume) the sweep and write sweep.csv, sweep.json and the plots into out_dir.
+
+    Returns the table rows (list of dicts), one per method and direction.
+    """
+    t0 = time.time()
+    os.makedirs(os.path.join(out_dir, "chunks"), exist_ok=True)
+    key = spec.key()
+    dirs = np.asarray(spec.directions_deg, float)
+    chunks = [dirs[i : i + spec.chunk_size] for i in range(0, len(dirs), spec.chunk_size)]
+    n_iter = int(math.ceil(math.log2(spec.v_max_mps / spec.resolution_mps))) + 1
+    todo = sum(1 for m in spec.methods for c in range(len(chunks))
+               if _load_chunk(os.path.join(out_dir, "chunks", f"{m}_{c:04d}.json"), key) is None)
+    bar = _Progress(todo * n_iter + len(spec.methods) * len(chunks)) if progress else None
+    params = spec.params()
+    if spec.dtype == "float32":
+        params = params.astype(jnp.float32)
+    results = {}
+    for m in spec.methods:
+        cfg = spec.config(m)
+        init = spec.init(cfg)
+        parts = []
+        for c, d in enumerate(chunks):
+            path = os.path.join(out_dir, "chunks", f"{m}_{c:04d}.json")
+            got = _load_chunk(path, key)
+            if got is None:
+                base = bar.done if bar else 0
+                cb = (lambda i, tot, base=base: (setattr(bar, "done", base + i - 1), bar.advance())) if bar else None
+                r = max_recoverable_push(d, params, cfg, init, criteria=spec.criteria(),
+                                         resolution=spec.resolution_mps, v_max=spec.v_max_mps, progress=cb)
+                if bar:
+                    bar.done = base + n_iter
+                got = {"key": key, "method": m, "chunk": c, "directions_deg": d.tolist(),
+                       **{k: _jsonable(v) for k, v in r.items()}}
+                _atomic_json(path, got)
+            parts.append(got)
+        results[m] = {
+            k: np.concatenate([_floats(p[k]) if k not in ("saturated", "reference_ok") else np.asarray(p[k])
+                               for p in parts]) for k in ("max_push_mps", "recovery_time_s", "capture_limit_mps",
+                                                          "saturated", "reference_ok")
+        }
+    # recovery time of every method at the common recoverable push (Fig. 12c)
+    common = np.min(np.stack([results[m]["max_push_mps"] for m in spec.methods]), axis=0)
+    for m in spec.methods:
+        cfg = spec.config(m)
+        init = spec.init(cfg)
+        rts = []
+        for c, d in enumerate(chunks):
+            path = os.path.join(out_dir, "chunks", f"common_{m}_{c:04d}.json")
+            got = _load_chunk(path, key)
+            sl = slice(c * spec.chunk_size, c * spec.chunk_size + len(d))
+            if got is None:
+                rec, rt = recovery_times(d, common[sl], params, cfg, init, criteria=spec.criteria())
+                got = {"key": key, "recovered": _jsonable(rec), "recovery_time_s": _jsonable(rt)}
+                _atomic_json(path, got)
+            if bar:
+                bar.advance()
+            rts.append(_floats(got["recovery_time_s"]))
+        results[m]["recovery_time_common_s"] = np.concatenate(rts)
+    if bar:
+        bar.close()
+    rows = []
+    for m in spec.methods:
+        r = results[m]
+        for i, d in enumerate(dirs):
+            lim = float(r["capture_limit_mps"][i])
+            rows.append({
+                "method": m, "direction_deg": float(d), "max_push_mps": float(r["max_push_mps"][i]),
+                "recovery_time_s": float(r["recovery_time_s"][i]),
+                "recovery_time_common_s": float(r["recovery_time_common_s"][i]),
+                "common_push_mps": float(common[i]),
+                "capture_limit_mps": lim,
+                "fraction_of_limit": float(r["max_push_mps"][i]) / lim if lim > 0 else float("nan"),
+                "saturated": bool(r["saturated"][i]), "reference_ok": bool(r["reference_ok"][i]),
+                "size": spec.size, "T_s": spec.config(m).T, "N": spec.config(m).N, "M": spec.config(m).M,
+                "ds_form": spec.ds_form, "weights": " ".join(f"{w:g}" for w in spec.weights),
+                "v_ref_x_mps": spec.v_ref[0], "v_ref_y_mps": spec.v_ref[1],
+                "resolution_mps": spec.resolution_mps, "window_s": spec.window_s, "tol_mps": spec.tol_mps,
+                "dtype": spec.dtype,
+            })
+    write_table(rows, out_dir)
+    from flexjax import plots
+
+    png = plots.plot_sweep(rows, out_dir)
+    area = {m: _polar_area([r for r in rows if r["method"] == m]) for m in spec.methods}
+    meta = {
+        "spec": dataclasses.asdict(spec), "key": key, "wall_time_s": time.time() - t0,
+        "versions": {"jax": jax.__version__, "numpy": np.__version__, "python": platform.python_version()},
+        "devices": [str(d) for d in jax.devices()], "platform": jax.default_backend(),
+        "recoverable_area_m2ps2": area, "plots": png,
+    }
+    if "variable" in area and "fixed" in area and area["fixed"] > 0:
+        meta["area_ratio_variable_over_fixed"] = area["variable"] / area["fixed"]
+    with open(os.path.join(out_dir, "sweep.json"), "w") as f:
+        json.dump(meta, f, indent=2, default=str)
+    return rows
+
+
+def _polar_area(rows) -> float:
+    """Area of the recoverable region in the push-velocity plane over the swept directions [m^2/s^2]."""
+    rs = sorted(rows, key=lambda r: r["direction_deg"])
+    th = np.deg2rad([r["direction_deg"] for r in rs])
+    v = np.array([r["max_push_mps"] for r in rs])
+    if len(th) < 2:
+        return 0.0
+    return float(np.sum(0.5 * 0.5 * (v[1:] ** 2 + v[:-1] ** 2) * np.diff(th)))
+
+
+def write_table(rows: list, out_dir: str) -> str:
+    path = os.path.join(out_dir, "sweep.csv")
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    os.replace(tmp, path)
+    return path
