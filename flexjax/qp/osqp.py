@@ -51,36 +51,42 @@ def _tolerance(tol, dtype):
     return max(float(tol), 1e3 * eps)
 
 
+def _limit(norm):
+    """OSQP's limit_scaling: norms below 1e-4 count as 1 (empty rows stay unscaled), cap at 1e4."""
+    return jnp.minimum(jnp.where(norm < _SCALE_MIN, 1.0, norm), _SCALE_MAX)
+
+
 def _safe_inv_sqrt(norm):
-    norm = jnp.where(norm < _SCALE_MIN, 1.0, norm)  # empty rows / columns are left unscaled
-    return 1.0 / jnp.sqrt(jnp.clip(norm, _SCALE_MIN, _SCALE_MAX))
+    return 1.0 / jnp.sqrt(_limit(norm))
 
 
 def ruiz(H, g, G, h, iterations: int = RUIZ_ITERATIONS):
-    """Ruiz equilibration of [[H, G^T], [G, 0]] and cost scaling (OSQP's algorithm).
+    """Ruiz equilibration of [[H, G^T], [G, 0]] with cost scaling, as OSQP's `scale_data`.
+
+    Each sweep scales columns (D) and constraint rows (E) by the inverse square roots of their
+    infinity norms in the KKT matrix, then rescales the cost by 1 / max(mean column norm of H,
+    |g|_inf). Norms below 1e-4 are left alone and factors are limited to [1e-4, 1e4].
 
     Returns (Hs, gs, Gs, hs, D, E, c) with Hs = c D H D, gs = c D g, Gs = E G D, hs = E h, so that
-    z = D zs, and lam = E lam_s / c.
+    z = D zs and lam = E lam_s / c.
     """
     n, m = H.shape[0], G.shape[0]
-    D = jnp.ones((n,), H.dtype)
-    E = jnp.ones((m,), H.dtype)
-    Hs, Gs, gs = H, G, g
 
     def sweep(carry, _):
-        Hs, Gs, gs, D, E = carry
+        Hs, Gs, gs, D, E, c = carry
         col = jnp.maximum(jnp.max(jnp.abs(Hs), axis=0), jnp.max(jnp.abs(Gs), axis=0))
         row = jnp.max(jnp.abs(Gs), axis=1)
         d, e = _safe_inv_sqrt(col), _safe_inv_sqrt(row)
         Hs = d[:, None] * Hs * d[None, :]
         Gs = e[:, None] * Gs * d[None, :]
         gs = d * gs
-        return (Hs, Gs, gs, D * d, E * e), None
+        cost = jnp.maximum(jnp.mean(jnp.max(jnp.abs(Hs), axis=0)), _limit(jnp.max(jnp.abs(gs))))
+        ct = 1.0 / _limit(cost)
+        return (ct * Hs, Gs, ct * gs, D * d, E * e, c * ct), None
 
-    (Hs, Gs, gs, D, E), _ = jax.lax.scan(sweep, (Hs, Gs, gs, D, E), None, length=iterations)
-    mean_col = jnp.mean(jnp.max(jnp.abs(Hs), axis=0))
-    c = 1.0 / jnp.clip(jnp.maximum(mean_col, jnp.max(jnp.abs(gs))), _SCALE_MIN, _SCALE_MAX)
-    return c * Hs, c * gs, Gs, E * h, D, E, c
+    init = (H, G, g, jnp.ones((n,), H.dtype), jnp.ones((m,), H.dtype), jnp.ones((), H.dtype))
+    (Hs, Gs, gs, D, E, c), _ = jax.lax.scan(sweep, init, None, length=iterations)
+    return Hs, gs, Gs, E * h, D, E, c
 
 
 def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):

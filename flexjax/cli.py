@@ -1,0 +1,165 @@
+"""Command line: `flexjax walk`, `flexjax sweep`, `flexjax bench qp`."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+
+import numpy as np
+
+
+def _enable_x64(dtype: str):
+    import jax
+
+    jax.config.update("jax_enable_x64", dtype == "float64")
+
+
+def trajectory_arrays(tr, T: float, push_index: int = -1) -> dict:
+    """The `trajectory.npz` arrays (K samples, S steps) from a `Trajectory`."""
+    g = {k: np.asarray(getattr(tr, k)) for k in ("t", "com", "com_vel", "cop", "stance", "support", "status",
+                                                  "step_index", "step_duration")}
+    landings = np.flatnonzero(np.diff(g["step_index"]) > 0) + 1
+    starts = np.concatenate([[0], landings])
+    footholds = g["stance"][starts]
+    ends = np.concatenate([landings, [len(g["t"])]])
+    return {
+        "t_s": g["t"], "com_m": g["com"], "com_vel_mps": g["com_vel"], "cop_m": g["cop"],
+        "stance_foot_m": g["stance"], "support": g["support"], "status": g["status"],
+        "footholds_m": footholds, "step_durations_s": (ends - starts) * T,
+        "planned_step_duration_s": g["step_duration"], "push_index": np.asarray(push_index),
+    }
+
+
+def cmd_walk(a) -> int:
+    _enable_x64(a.dtype)
+    import jax.numpy as jnp
+
+    from flexjax import plots, recovery, scenarios
+    from flexjax.simulate import simulate_jit
+
+    sc = scenarios.make(a.scenario, size=a.size, weights=a.weights)
+    os.makedirs(a.out, exist_ok=True)
+    K = int(round((a.duration or sc.duration_s) / sc.config.T))
+    tr = simulate_jit(sc.init, sc.params, sc.config, K, sc.push)
+    pi = int(recovery.push_index(tr, int(sc.push.step))) if int(sc.push.step) >= 0 else -1
+    arrs = trajectory_arrays(tr, sc.config.T, pi if pi < K else -1)
+    np.savez(os.path.join(a.out, "trajectory.npz"), **arrs)
+    meta = {"scenario": sc.name, "description": sc.description, "config": dataclasses.asdict(sc.config),
+            "params": sc.params.to_dict(), "push": {"dv_mps": np.asarray(sc.push.dv).tolist(),
+                                                    "step": int(sc.push.step), "k": int(sc.push.k)},
+            "duration_s": K * sc.config.T, "weights_name": a.weights, "dtype": a.dtype}
+    with open(os.path.join(a.out, "scenario.json"), "w") as f:
+        json.dump(meta, f, indent=2)
+    plots.plot_walk(arrs, a.out, f"{sc.name} ({a.size} size, {a.weights} weights)",
+                    tuple(np.asarray(sc.params.cop_margins).tolist()))
+    fallen = bool(np.asarray(tr.fallen).any())
+    v = arrs["com_vel_mps"]
+    print(f"{sc.name}: {K} samples, {len(arrs['footholds_m'])} steps, fallen={fallen}, "
+          f"final 1 s mean velocity = ({v[-int(1 / sc.config.T):, 0].mean():.3f}, {v[-int(1 / sc.config.T):, 1].mean():.3f}) m/s, "
+          f"step durations [s] = {np.round(arrs['step_durations_s'], 3).tolist()}")
+    print(f"wrote {a.out}/trajectory.npz, scenario.json, walk_xy.png, walk_time.png")
+    return 0
+
+
+def cmd_sweep(a) -> int:
+    _enable_x64(a.dtype)
+    from flexjax.config import WEIGHT_SETS
+    from flexjax.exceptions import ConfigError
+    from flexjax.sweep import SweepSpec, run_sweep
+
+    if a.weights in WEIGHT_SETS:
+        weights = WEIGHT_SETS[a.weights]
+    else:
+        with open(a.weights) as f:
+            w = json.load(f)
+        weights = w["weights"] if isinstance(w, dict) else w
+        if len(weights) != 6:
+            raise ConfigError(f"{a.weights}: expected 6 weights a1..a6, got {weights}")
+    if a.directions:
+        dirs = tuple(float(x) for x in a.directions.split(","))
+    else:
+        dirs = tuple(float(d) for d in np.arange(a.dir_start, a.dir_stop + 1e-9, a.dir_step))
+    spec = SweepSpec(directions_deg=dirs, methods=tuple(a.methods.split(",")), size=a.size,
+                     weights=tuple(float(x) for x in weights), v_ref=(a.v_ref, 0.0), ds_form=a.ds_form,
+                     resolution_mps=a.resolution, v_max_mps=a.v_max, window_s=a.window, tol_mps=a.tol,
+                     chunk_size=a.chunk_size, dtype=a.dtype)
+    rows = run_sweep(spec, a.out, progress=not a.quiet)
+    with open(os.path.join(a.out, "sweep.json")) as f:
+        meta = json.load(f)
+    for m in spec.methods:
+        rs = [r for r in rows if r["method"] == m]
+        print(f"{m:>9}: mean max push {np.mean([r['max_push_mps'] for r in rs]):.3f} m/s, "
+              f"mean fraction of capture limit {np.nanmean([r['fraction_of_limit'] for r in rs]):.2f}, "
+              f"region area {meta['recoverable_area_m2ps2'][m]:.3f} m^2/s^2")
+    if "area_ratio_variable_over_fixed" in meta:
+        print(f"area ratio variable / fixed = {meta['area_ratio_variable_over_fixed']:.2f}")
+    print(f"wall time {meta['wall_time_s']:.1f} s; wrote {a.out}/sweep.csv, sweep.json, sweep_polar.png, sweep_recovery_time.png")
+    return 0
+
+
+def cmd_bench(a) -> int:
+    _enable_x64("float64")
+    from flexjax import bench
+
+    bench.bench_qp(a.out, quick=a.quick)
+    print(f"wrote {a.out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from flexjax.scenarios import NAMES, SIZES
+
+    p = argparse.ArgumentParser(prog="flexjax", description="Flexible MPC gait generation (Dong et al. 2020) in JAX")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    w = sub.add_parser("walk", help="run a paper scenario in closed loop on the LIP")
+    w.add_argument("--scenario", default="walk_push_variable", choices=NAMES)
+    w.add_argument("--out", default="runs/walk")
+    w.add_argument("--size", default="herdt", choices=sorted(SIZES))
+    w.add_argument("--weights", default="tracking", choices=["tracking", "paper"])
+    w.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
+    w.add_argument("--dtype", default="float64", choices=["float64", "float32"])
+    w.set_defaults(func=cmd_walk)
+    s = sub.add_parser("sweep", help="max recoverable push per direction, variable vs fixed timing (Fig. 12)")
+    s.add_argument("--out", default="runs/sweep")
+    s.add_argument("--size", default="herdt", choices=sorted(SIZES))
+    s.add_argument("--methods", default="variable,fixed")
+    s.add_argument("--directions", default=None, help="comma-separated degrees (overrides --dir-*)")
+    s.add_argument("--dir-start", type=float, default=0.0)
+    s.add_argument("--dir-stop", type=float, default=180.0)
+    s.add_argument("--dir-step", type=float, default=10.0)
+    s.add_argument("--resolution", type=float, default=0.01, help="m/s")
+    s.add_argument("--v-max", type=float, default=3.0, help="m/s, upper end of the bisection")
+    s.add_argument("--window", type=float, default=6.0, help="s after the push")
+    s.add_argument("--tol", type=float, default=0.05, help="m/s, velocity tolerance against the unpushed run")
+    s.add_argument("--v-ref", type=float, default=0.4, help="forward velocity reference m/s")
+    s.add_argument("--ds-form", default="rotated", choices=["rotated", "midpoint", "coincide"])
+    s.add_argument("--weights", default="tracking", help="'tracking', 'paper', or a JSON file with 6 weights")
+    s.add_argument("--chunk-size", type=int, default=64)
+    s.add_argument("--dtype", default="float64", choices=["float64", "float32"])
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_sweep)
+    b = sub.add_parser("bench", help="benchmarks (writes JSON)")
+    bsub = b.add_subparsers(dest="what", required=True)
+    bq = bsub.add_parser("qp", help="QP solver latency, throughput and accuracy")
+    bq.add_argument("--out", default="runs/bench_qp.json")
+    bq.add_argument("--quick", action="store_true", help="small sizes (smoke test)")
+    bq.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv=None) -> int:
+    from flexjax.exceptions import FlexjaxError
+
+    a = build_parser().parse_args(argv)
+    try:
+        return a.func(a)
+    except FlexjaxError as e:
+        print(f"flexjax: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,119 @@
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np
+import pytest
+
+import flexjax as fj
+from flexjax import scenarios
+from flexjax.simulate import Push, simulate_jit
+
+DS_FORMS = ("rotated", "midpoint", "coincide")
+
+
+@pytest.fixture(scope="module")
+def walks():
+    """Nominal walking (tracking weights) with each double-support form, plus a pushed run."""
+    out = {}
+    p = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))
+    for form in DS_FORMS:
+        cfg = fj.MPCConfig.herdt(ds_form=form)
+        init = fj.initial_state(p, cfg)
+        out[form] = (cfg, p, simulate_jit(init, p, cfg, 60, None))
+    cfg = fj.MPCConfig.herdt()
+    init = fj.initial_state(p, cfg)
+    out["pushed"] = (cfg, p, simulate_jit(init, p, cfg, 60, Push(dv=np.array([0.3, 0.1]), step=np.asarray(4), k=np.asarray(0))))
+    return out
+
+
+def _lip_rollout(com0, vel0, cop, omega, T, dv=None, push_at=None):
+    """Independent closed-form LIP solution per sample (cosh / sinh), both axes."""
+    c, v = np.array(com0, float), np.array(vel0, float)
+    cs, vs = [], []
+    for j in range(cop.shape[0]):
+        if push_at is not None and j == push_at:
+            v = v + dv
+        cs.append(c.copy()); vs.append(v.copy())
+        ch, sh = np.cosh(omega * T), np.sinh(omega * T)
+        c, v = cop[j] + (c - cop[j]) * ch + v / omega * sh, (c - cop[j]) * omega * sh + v * ch
+    return np.array(cs), np.array(vs)
+
+
+@pytest.mark.parametrize("name", ["rotated", "midpoint", "coincide", "pushed"])
+def test_com_follows_exact_lip_for_realised_cop(walks, name):
+    cfg, p, tr = walks[name]
+    cop = np.asarray(tr.cop)
+    push_at = None
+    dv = None
+    if name == "pushed":
+        push_at = int(np.flatnonzero((np.asarray(tr.step_index) == 4) & (np.asarray(tr.k) == 0))[0])
+        dv = np.array([0.3, 0.1])
+    cs, vs = _lip_rollout(tr.com[0], tr.com_vel[0], cop, np.sqrt(9.81), cfg.T, dv, push_at)
+    fallen = np.asarray(tr.fallen)
+    # after a fall the state freezes; compare up to and including the first fallen sample
+    K = int(np.argmax(fallen)) + 1 if fallen.any() else len(fallen)
+    assert K > 5
+    np.testing.assert_allclose(np.asarray(tr.com)[:K], cs[:K], atol=1e-9)
+    np.testing.assert_allclose(np.asarray(tr.com_vel)[:K], vs[:K], atol=1e-9)
+
+
+def test_coincide_form_falls_sideways_from_standing(walks):
+    """Fig. 6c from a standing start: the CoP cannot move between the feet, the robot falls (DESIGN.md)."""
+    cfg, p, tr = walks["coincide"]
+    assert np.asarray(tr.fallen).any()
+    i = int(np.argmax(np.asarray(tr.fallen)))
+    assert i < 3 * 5  # within three steps
+
+
+@pytest.mark.parametrize("form", ["rotated", "midpoint"])
+def test_realised_cop_in_support_and_steps_within_limits(walks, form):
+    cfg, p, tr = walks[form]
+    assert np.all(np.asarray(tr.status) == fj.Status.SOLVED)
+    assert not np.asarray(tr.fallen).any()
+    # the plan's first CoP already lies in the support region: no saturation needed
+    assert np.max(np.asarray(tr.cop_violation)) < 1e-7
+    cop, st, ot, sup = (np.asarray(a) for a in (tr.cop, tr.stance, tr.other, tr.support))
+    m = np.asarray(p.cop_margins)
+    ss = sup > 0
+    rel = cop[ss] - st[ss]
+    assert np.all(rel[:, 0] >= -m[0] - 1e-9) and np.all(rel[:, 0] <= m[1] + 1e-9)
+    assert np.all(rel[:, 1] >= -m[2] - 1e-9) and np.all(rel[:, 1] <= m[3] + 1e-9)
+    # realised footholds against eqs. (23), (24)
+    idx = np.flatnonzero(np.diff(np.asarray(tr.step_index)) > 0) + 1
+    feet = np.concatenate([st[:1], st[idx]])
+    d = np.diff(feet, axis=0)
+    assert len(d) >= 8
+    assert np.all(np.abs(d[:, 0]) <= 0.3 + 1e-9)
+    assert np.all(np.abs(d[:, 1]) <= 0.3 + 1e-9) and np.all(np.abs(d[:, 1]) >= 0.2 - 1e-9)
+    assert np.all(np.sign(d[1:, 1]) == -np.sign(d[:-1, 1]))  # alternating sides, no crossing
+
+
+def test_nominal_walking_reaches_reference(walks):
+    cfg, p, tr = walks["rotated"]
+    v = np.asarray(tr.com_vel)
+    assert abs(v[-20:, 0].mean() - 0.4) < 0.01
+    assert abs(v[-20:, 1].mean()) < 0.01
+
+
+def test_paper_weights_walk_slowly():
+    """Table 2's weights read literally barely track the velocity reference (documented finding)."""
+    p = fj.Params(v_ref=np.array([0.4, 0.0]))
+    cfg = fj.MPCConfig.herdt()
+    tr = simulate_jit(fj.initial_state(p, cfg), p, cfg, 60, None)
+    assert np.asarray(tr.com_vel)[-20:, 0].mean() < 0.1
+
+
+def test_variable_timing_shortens_steps_after_forward_push():
+    res = {}
+    for timing in ("variable", "fixed"):
+        sc = scenarios.make("walk_push_variable")
+        cfg = sc.config.replace(timing=timing)
+        p = sc.params.replace(v_ref=np.array([0.4, 0.0]))
+        tr = simulate_jit(fj.initial_state(p, cfg), p, cfg, 50, Push(dv=np.array([0.5, 0.0]), step=np.asarray(4), k=np.asarray(0)))
+        res[timing] = tr
+    n_var = np.asarray(res["variable"].n_step)
+    assert n_var.min() < 5 and n_var.min() >= 3  # shortened, never below t_step_min = 0.3 s
+    assert np.all(np.asarray(res["fixed"].n_step) == 5)
+    assert not np.asarray(res["variable"].fallen).any()
+    assert np.asarray(res["fixed"].fallen).any()
