@@ -131,7 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dir-stop", type=float, default=180.0)
     s.add_argument("--dir-step", type=float, default=10.0)
     s.add_argument("--resolution", type=float, default=0.01, help="m/s")
-    s.add_argument("--v-max", type=float, default=3.0, help="m/s, upper end of the bisection")
+    s.add_argument("--v-max", type=float, default=1.5, help="m/s, upper end of the search (pushes recovered even there are flagged 'saturated')")
     s.add_argument("--window", type=float, default=6.0, help="s after the push")
     s.add_argument("--tol", type=float, default=0.05, help="m/s, velocity tolerance against the unpushed run")
     s.add_argument("--v-ref", type=float, default=0.4, help="forward velocity reference m/s")

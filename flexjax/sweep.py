@@ -1,6 +1,6 @@
 """Batch robustness sweeps: maximum recoverable push per direction, resumable and sharded.
 
-`max_recoverable_push` runs the batched bisection of `flexjax.recovery` for a batch of push
+`max_recoverable_push` runs a batched coarse-to-fine grid search (`flexjax.recovery`) for a batch of push
 directions (and optionally a batch of `Params`, e.g. weight settings, of the same length) on one
 method (a static `MPCConfig`). `run_sweep` is the `flexjax sweep` main job: the paper's Fig. 12
 comparison of variable (the paper) and fixed (Herdt et al. 2010) step timing, written as
@@ -35,10 +35,11 @@ from flexjax.mpc import GaitState, initial_state, validate_state
 from flexjax.simulate import Push, simulate
 
 METHODS = {"variable": "variable", "fixed": "fixed"}
+ALGORITHM_VERSION = 2  # part of the chunk key: results of an older search are never reused
 
 
 # ----------------------------------------------------------------------------------------------
-# batched bisection
+# batched coarse-to-fine grid search
 
 
 @jax.tree_util.register_static
@@ -92,8 +93,13 @@ _trial_batched = jax.jit(_trial_batched_impl)
 
 def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init: GaitState, *,
                          criteria: recovery.RecoveryCriteria = recovery.RecoveryCriteria(),
-                         resolution: float = 0.01, v_max: float = 3.0, progress=None) -> dict:
-    """Largest recoverable push per direction by batched bisection on the push magnitude.
+                         resolution: float = 0.01, v_max: float = 1.5, progress=None) -> dict:
+    """Largest recoverable push per direction, by a batched grid refined around the boundary.
+
+    A coarse grid (spacing `coarse_step`) over (0, v_max] is simulated for every direction at once;
+    the recoverable set is taken as the pushes recovered contiguously from zero (a recovery at a
+    larger push after a failure is flagged, not counted). The interval after the last coarse success
+    is then bisected down to `resolution`.
 
     Args:
         directions_deg: (B,) push directions [deg] (90 = +x, 0 = -y).
@@ -101,13 +107,14 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
         config: static `MPCConfig` of the method (its `timing` selects variable or fixed timing).
         init: initial `GaitState` (unbatched).
         criteria: `RecoveryCriteria` (window, tolerance, push step).
-        resolution: bisection resolution [m/s]; v_max: upper end of the search [m/s].
+        resolution: resolution of the result [m/s]; v_max: upper end of the search [m/s].
         progress: optional callable(done_iterations, total_iterations).
 
     Returns:
         dict of numpy arrays (B,): max_push_mps, recovery_time_s (at max_push; inf if none),
         capture_limit_mps (`flexjax.capture`), saturated (recovered even at v_max),
-        reference_ok (the unpushed run itself stayed up).
+        reference_ok (the unpushed run itself stayed up), recovers_above_max (some
+        larger coarse-grid push was recovered again: the recoverable set is not an interval).
     """
     dirs = np.asarray(directions_deg, dtype=float).reshape(-1)
     B = dirs.shape[0]
@@ -137,38 +144,47 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
     limit = np.asarray(jax.vmap(lambda d, x, s, o, p: capture.capture_limit(
         d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), p)[0])(
         _pad(dirs, Bp), xi, stance, other, params_np))
-    n_iter = int(math.ceil(math.log2(v_max / resolution)))
-    total = n_iter + 1
-    lo = np.zeros(Bp)
-    hi = np.full(Bp, v_max)
-    rt_lo = np.zeros(Bp)  # recovery time at lo (0 push: recovers at once)
-    sh = NamedSharding(mesh, PartitionSpec("batch"))
+    coarse = coarse_step(resolution, v_max)
+    grids = [np.arange(1, int(round(v_max / coarse)) + 1) * coarse]
+    total = 1 + int(math.ceil(math.log2(coarse / resolution - 1e-9)))
+    rep = lambda tree, n: jax.tree_util.tree_map(lambda a: jnp.repeat(a, n, axis=0), tree)
 
-    def trial(mags):
-        dv = jax.device_put((e * mags[:, None]).astype(dtype), sh)
-        rec, rt = _trial_batched(init, pb, refs, dv, st)
-        return np.asarray(rec), np.asarray(rt)
+    def trial(mags):  # mags (Bp, G) -> recovered, recovery time (Bp, G)
+        G = mags.shape[1]
+        dv = (e[:, None, :] * mags[..., None]).reshape(Bp * G, 2).astype(dtype)
+        rec, rt = _trial_batched(init, rep(pb, G), rep(refs, G), jnp.asarray(dv), st)
+        return np.asarray(rec).reshape(Bp, G), np.asarray(rt).reshape(Bp, G)
 
-    rec_hi, rt_hi = trial(hi)
-    saturated = rec_hi.copy()
-    lo = np.where(saturated, hi, lo)
-    rt_lo = np.where(saturated, rt_hi, rt_lo)
+    def contiguous(rec):  # number of leading recovered grid points per row
+        return np.argmin(np.concatenate([rec, np.zeros((rec.shape[0], 1), bool)], axis=1), axis=1)
+
+    # 1) coarse grid over (0, v_max]: the recoverable set must be contiguous from zero
+    cg = np.broadcast_to(grids[0], (Bp, grids[0].size))
+    rec_c, rt_c = trial(cg)
+    nc = contiguous(rec_c)
+    saturated = nc == grids[0].size
+    lo = np.where(nc > 0, cg[np.arange(Bp), np.maximum(nc - 1, 0)], 0.0)
+    rt_lo = np.where(nc > 0, rt_c[np.arange(Bp), np.maximum(nc - 1, 0)], 0.0)
+    above = np.array([rec_c[b, nc[b] + 1:].any() for b in range(Bp)])
     if progress:
         progress(1, total)
-    for it in range(n_iter):
-        active = ~saturated & (hi - lo > resolution * (1 - 1e-9))
+    # 2) bisection between the last coarse success and the first coarse failure
+    hi = np.where(saturated, lo, lo + coarse)
+    n_bis = int(math.ceil(math.log2(coarse / resolution - 1e-9)))
+    for it in range(n_bis):
+        active = ~saturated & (hi - lo > resolution * (1 + 1e-9))
         if not active.any():
-            if progress:
-                progress(total, total)
             break
-        mid = 0.5 * (lo + hi)
-        rec, rt = trial(mid)
-        upd = active & rec
-        lo = np.where(upd, mid, lo)
-        rt_lo = np.where(upd, rt, rt_lo)
-        hi = np.where(active & ~rec, mid, hi)
+        mid = np.round(0.5 * (lo + hi), 12)
+        rec, rt = trial(mid[:, None])
+        ok = active & rec[:, 0]
+        lo = np.where(ok, mid, lo)
+        rt_lo = np.where(ok, rt[:, 0], rt_lo)
+        hi = np.where(active & ~rec[:, 0], mid, hi)
         if progress:
-            progress(it + 2, total)
+            progress(2 + it, total)
+    if progress:
+        progress(total, total)
     lo = np.where(ref_ok, lo, 0.0)
     return {
         "max_push_mps": np.round(lo[:B], 12),
@@ -176,7 +192,13 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
         "capture_limit_mps": limit[:B],
         "saturated": saturated[:B],
         "reference_ok": ref_ok[:B],
+        "recovers_above_max": above[:B],
     }
+
+
+def coarse_step(resolution: float, v_max: float) -> float:
+    """Spacing of the coarse grid: v_max / 10, but at least 2 resolutions [m/s]."""
+    return max(v_max / 10, 2 * resolution)
 
 
 def recovery_times(directions_deg, magnitudes, params: Params, config: MPCConfig, init: GaitState, *,
@@ -215,7 +237,7 @@ class SweepSpec:
         weights: 6 weights a1..a6.
         v_ref: (2,) walking velocity reference [m/s] (the paper's Fig. 12 uses 0.4 m/s forward).
         ds_form: double-support form.
-        resolution_mps, v_max_mps: bisection resolution and upper end [m/s].
+        resolution_mps, v_max_mps: search resolution and upper end [m/s].
         window_s, tol_mps, push_step: `RecoveryCriteria`.
         chunk_size: directions per chunk file.
         dtype: "float64" or "float32".
@@ -228,7 +250,7 @@ class SweepSpec:
     v_ref: tuple = (0.4, 0.0)
     ds_form: str = "rotated"
     resolution_mps: float = 0.01
-    v_max_mps: float = 3.0
+    v_max_mps: float = 1.5
     window_s: float = 6.0
     tol_mps: float = 0.05
     push_step: int = 4
@@ -251,7 +273,7 @@ class SweepSpec:
             raise ConfigError(f"dtype must be float64 or float32, got {self.dtype!r}")
 
     def key(self) -> str:
-        blob = json.dumps(dataclasses.asdict(self), sort_keys=True)
+        blob = json.dumps({"spec": dataclasses.asdict(self), "algorithm": ALGORITHM_VERSION}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     def config(self, method: str) -> MPCConfig:
@@ -324,7 +346,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True) -> list:
     key = spec.key()
     dirs = np.asarray(spec.directions_deg, float)
     chunks = [dirs[i : i + spec.chunk_size] for i in range(0, len(dirs), spec.chunk_size)]
-    n_iter = int(math.ceil(math.log2(spec.v_max_mps / spec.resolution_mps))) + 1
+    n_iter = 1 + int(math.ceil(math.log2(coarse_step(spec.resolution_mps, spec.v_max_mps) / spec.resolution_mps - 1e-9)))
     todo = sum(1 for m in spec.methods for c in range(len(chunks))
                if _load_chunk(os.path.join(out_dir, "chunks", f"{m}_{c:04d}.json"), key) is None)
     bar = _Progress(todo * n_iter + len(spec.methods) * len(chunks)) if progress else None
@@ -351,9 +373,9 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True) -> list:
                 _atomic_json(path, got)
             parts.append(got)
         results[m] = {
-            k: np.concatenate([_floats(p[k]) if k not in ("saturated", "reference_ok") else np.asarray(p[k])
+            k: np.concatenate([_floats(p[k]) if k not in ("saturated", "reference_ok", "recovers_above_max") else np.asarray(p[k])
                                for p in parts]) for k in ("max_push_mps", "recovery_time_s", "capture_limit_mps",
-                                                          "saturated", "reference_ok")
+                                                          "saturated", "reference_ok", "recovers_above_max")
         }
     # recovery time of every method at the common recoverable push (Fig. 12c)
     common = np.min(np.stack([results[m]["max_push_mps"] for m in spec.methods]), axis=0)
@@ -388,6 +410,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True) -> list:
                 "capture_limit_mps": lim,
                 "fraction_of_limit": float(r["max_push_mps"][i]) / lim if lim > 0 else float("nan"),
                 "saturated": bool(r["saturated"][i]), "reference_ok": bool(r["reference_ok"][i]),
+                "recovers_above_max": bool(r["recovers_above_max"][i]),
                 "size": spec.size, "T_s": spec.config(m).T, "N": spec.config(m).N, "M": spec.config(m).M,
                 "ds_form": spec.ds_form, "weights": " ".join(f"{w:g}" for w in spec.weights),
                 "v_ref_x_mps": spec.v_ref[0], "v_ref_y_mps": spec.v_ref[1],

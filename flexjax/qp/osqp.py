@@ -34,6 +34,8 @@ HIGHEST = jax.lax.Precision.HIGHEST
 #: Ruiz equilibration sweeps (OSQP's default is 10).
 RUIZ_ITERATIONS = 10
 _SCALE_MIN, _SCALE_MAX = 1e-4, 1e4
+#: Active-set passes of the solution polishing (each costs one Cholesky, like an IPM iteration).
+POLISH_PASSES = 8
 
 
 def _mv(A, x):
@@ -42,7 +44,7 @@ def _mv(A, x):
 
 def max_iterations(iterations: int) -> int:
     """ADMM iteration cap for a given `SolverConfig.iterations` (IPM iteration count)."""
-    return max(int(iterations) * 100, 4000)
+    return max(int(iterations) * 50, 4000)
 
 
 def _tolerance(tol, dtype):
@@ -89,22 +91,55 @@ def ruiz(H, g, G, h, iterations: int = RUIZ_ITERATIONS):
     return Hs, gs, Gs, E * h, D, E, c
 
 
-def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
+def _polish(Hs, gs, Gs, hs, active, delta, refine: int):
+    """Equality-constrained QP on a guessed active set (OSQP's solution polishing), scaled data.
+
+    Solves  min 1/2 x^T Hs x + gs^T x  s.t.  Gs_A x = hs_A  through the regularised KKT system
+    [[Hs, Gs_A^T], [Gs_A, -delta I]] (eliminating the multipliers: one Cholesky of
+    Hs + Gs_A^T Gs_A / delta, the cost of one IPM iteration), then `refine` steps of iterative
+    refinement on the unregularised KKT residual. Returns (x, y) with y = 0 off the active set.
+    """
+    a = active.astype(Hs.dtype)
+    Ga = Gs * a[:, None]
+    K = Hs + jnp.matmul(Ga.T, Ga, precision=HIGHEST) / delta
+    L = jnp.linalg.cholesky(K)
+
+    def correction(r1, r2):
+        dx = jax.scipy.linalg.cho_solve((L, True), r1 + _mv(Ga.T, r2) / delta)
+        dy = (_mv(Ga, dx) - r2) / delta
+        return dx, dy
+
+    x = jnp.zeros_like(gs)
+    y = jnp.zeros_like(hs)
+    for _ in range(refine + 1):
+        r1 = -gs - _mv(Hs, x) - _mv(Ga.T, y)
+        r2 = a * hs - _mv(Ga, x)
+        dx, dy = correction(r1, r2)
+        x, y = x + dx, y + a * dy
+    return x, y
+
+
+def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, polish: bool = True):
     """Solve one QP with ADMM (jaxopt BoxOSQP); vmap for a batch.
 
     Args:
         H: (n, n) symmetric positive definite. g: (n,). G: (m, n). h: (m,).
         iterations: the IPM iteration count of `SolverConfig`; ADMM runs at most
-            `max_iterations(iterations)` = max(100 * iterations, 4000) iterations.
+            `max_iterations(iterations)` = max(50 * iterations, 4000) iterations.
         tol: tolerance on residuals relative to 1 + |g|_inf (dual) and 1 + |h|_inf (primal), as
-            in the IPM; floored at 1e3 * eps of the dtype (about 1.2e-4 in float32). ADMM reaches
-            about 1e-6 on the flexjax QPs in float64; tighter tolerances end at MAX_ITERATIONS.
+            in the IPM; floored at 1e3 * eps of the dtype (about 1.2e-4 in float32). ADMM alone
+            rarely gets below about 1e-6 on the flexjax QPs (they are badly conditioned: the
+            Hessian's eigenvalues span 1e-4 .. 1e7); `polish` usually lands on the exact solution.
+            ADMM stops at `tol` (scaled), so a loose tol (1e-4) plus polishing is the fast choice.
         init: optional (n,) warm start of the primal variable.
+        polish: static; after ADMM, solve the equality-constrained QP on the active set that ADMM
+            found (as OSQP's `polishing`) and keep it when its residuals are smaller.
 
     Returns:
         (z (n,), lam (m,), s (m,), status ()) as `ipm.solve`: lam >= 0 multipliers of G z <= h,
-        s = max(h - G z, 0) slacks, status a `Status` code. Outputs are finite for any input.
-        Not differentiable by itself: `flexjax.qp.solve_qp` wraps it with implicit gradients.
+        s slacks h - G z (floored at a tiny positive number), status a `Status` code. Outputs are
+        finite for any input. Not differentiable by itself: `flexjax.qp.solve_qp` wraps it with
+        implicit gradients.
     """
     from jaxopt import BoxOSQP  # optional, archived dependency: import only when selected
 
@@ -119,25 +154,38 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
     G = jnp.where(finite, G, 0.0)
     h = jnp.where(finite, h, 1.0)
     tol = _tolerance(tol, dtype)
-    eps = jnp.finfo(dtype).eps
+    eps = float(jnp.finfo(dtype).eps)
+    tiny = float(jnp.finfo(dtype).tiny) ** 0.5
     dscale, pscale = 1.0 + jnp.max(jnp.abs(g)), 1.0 + jnp.max(jnp.abs(h))
+
+    def unscaled(xs, ys):
+        z = D * xs
+        lam = jnp.maximum(E * ys / c, 0.0)
+        r = h - _mv(G, z)
+        rp = jnp.max(jnp.maximum(-r, 0.0)) / pscale
+        rd = jnp.max(jnp.abs(_mv(H, z) + g + _mv(G.T, lam))) / dscale
+        ok = jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(lam))
+        return z, lam, r, jnp.where(ok, jnp.maximum(rp, rd), jnp.inf)
 
     with jax.default_matmul_precision("highest"):
         Hs, gs, Gs, hs, D, E, c = ruiz(H, g, G, h)
-        # jaxopt's test is absolute on the scaled residuals: choose it so that passing it implies
-        # the unscaled relative criterion below (z = D zs, rp = rp_s / E, rd = rd_s / (c D)).
+        # jaxopt's stopping test is absolute on the scaled residuals: choose its tolerance so that
+        # passing it implies the unscaled relative criterion (z = D zs, rp = rp_s / E,
+        # rd = rd_s / (c D)).
         tol_s = tol * jnp.minimum(pscale * jnp.min(E), dscale * c * jnp.min(D))
         tol_s = jnp.maximum(tol_s, 10.0 * eps)
         solver = BoxOSQP(
-            eq_qp_solve="lu",
-            check_primal_dual_infeasability=True,
+            eq_qp_solve="lu",  # dense LU of Hs + sigma I + rho Gs^T Gs, refactored when rho changes
+            check_primal_dual_infeasability=True,  # jaxopt's default turns it off under jit
+            stepsize_updates_frequency=50,  # every 10 (jaxopt's default) can cycle on these QPs
             maxiter=max_iterations(iterations),
-            tol=1.0,  # replaced below: jaxopt's tol must be static, ours depends on the data
-            implicit_diff=False,
+            tol=1.0,  # placeholder: replaced by the data-dependent tol_s below
+            implicit_diff=False,  # solve_qp differentiates (custom_vjp); no custom_root here
             unroll=False,  # a lax.while_loop, not a scan over maxiter
             jit=True,
         )
-        # jaxopt compares state.error > self.tol in its loop; a traced tol is fine there.
+        # jaxopt reads self.tol only inside traced code (the loop condition and its status), so a
+        # traced tolerance works; a dataclass field cannot be passed one through __init__ checks.
         object.__setattr__(solver, "tol", tol_s)
         lo = jnp.full((m,), -jnp.inf, dtype)
         if init is not None:
@@ -146,25 +194,36 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
             x0 = jnp.zeros((n,), dtype)
         init_params = solver.init_params(x0, (Hs, gs), Gs, (lo, hs))
         sol, state = solver.run(init_params, params_obj=(Hs, gs), params_eq=Gs, params_ineq=(lo, hs))
-        xs, ys = sol.primal[0], sol.dual_eq
-
-        z = D * xs
-        lam = jnp.maximum(E * ys / c, 0.0)
-        r = h - _mv(G, z)
-        rp = jnp.max(jnp.maximum(-r, 0.0))
-        rd = jnp.max(jnp.abs(_mv(H, z) + g + _mv(G.T, lam)))
-    ok = jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(lam))
-    converged = ok & (rp <= tol * pscale) & (rd <= tol * dscale)
-    infeasible = ~converged & (state.status == BoxOSQP.PRIMAL_INFEASIBLE)
+        xs, zbox, ys = sol.primal[0], sol.primal[1], sol.dual_eq
+        z, lam, r, err = unscaled(xs, ys)
+        if polish:
+            # OSQP's active-set guess for an upper bound, then a few primal-dual active-set
+            # updates A <- {i : y_i + (Gs x - hs)_i > 0}, keeping the best iterate.
+            active = (hs - zbox) < ys
+            delta = max(1e-6, eps**0.5)
+            refine = 3 if dtype == jnp.float64 else 5
+            for _ in range(POLISH_PASSES):
+                xp, yp = _polish(Hs, gs, Gs, hs, active, delta, refine)
+                zp, lamp, rp_, errp = unscaled(xp, yp)
+                better = errp < err
+                z, lam, r, err = (jnp.where(better, a, b) for a, b in ((zp, z), (lamp, lam), (rp_, r), (errp, err)))
+                active = (yp + _mv(Gs, xp) - hs) > 0
+        # Farkas certificate of primal infeasibility from the (diverging) ADMM multipliers.
+        y_n = jnp.maximum(ys, 0.0) * E
+        y_n = y_n / jnp.maximum(jnp.max(y_n), tiny)
+        gnorm = jnp.max(jnp.abs(_mv(G.T, y_n))) / (1.0 + jnp.max(jnp.abs(G)))
+        certificate = (jnp.dot(h, y_n) < -1e-6) & (gnorm < 1e-3)
+    converged = err <= tol
+    infeasible = ~converged & ((state.status == BoxOSQP.PRIMAL_INFEASIBLE) | certificate)
     status = jnp.where(
         ~finite,
         Status.BAD_INPUT,
         jnp.where(converged, Status.SOLVED, jnp.where(infeasible, Status.PRIMAL_INFEASIBLE, Status.MAX_ITERATIONS)),
     ).astype(jnp.int32)
     # Slack floored at a tiny positive value so the implicit-gradient KKT system stays regular for
-    # constraints that are weakly active (lam = 0 and s = 0).
-    s = jnp.maximum(r, jnp.sqrt(jnp.finfo(dtype).tiny))
-    zero = ~finite | ~ok
+    # weakly active constraints (lam = 0 and s = 0).
+    s = jnp.maximum(r, tiny)
+    zero = ~finite | ~jnp.isfinite(err)
     return (
         jnp.where(zero, 0.0, z),
         jnp.where(zero, 0.0, lam),

@@ -1,0 +1,43 @@
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np
+
+import flexjax as fj
+from flexjax import capture
+
+
+def test_forward_reach_is_koolen_d_inf():
+    p = fj.Params()
+    w = np.sqrt(9.81)
+    # standing on one foot, other foot at the stance foot (no double-support extension)
+    h = capture.viable_support(np.array([1.0, 0.0]), np.zeros(2), 1.0, p)
+    r = max(0.06, np.hypot(0.06, 0.04), 0.06)  # largest CoP reach forward over the forms
+    d_inf = r + 0.3 / (np.exp(w * 0.3) - 1.0)
+    np.testing.assert_allclose(float(h), d_inf, rtol=1e-12)
+    # N-step partial sums converge to d_inf
+    d = [r + 0.3 * sum(np.exp(-i * w * 0.3) for i in range(1, n + 1)) for n in (1, 2, 10, 60)]
+    assert d[0] < d[1] < d[2] < d_inf and abs(d[3] - d_inf) < 1e-12
+
+
+def test_lateral_limit_is_asymmetric_and_directional():
+    p = fj.Params()
+    other = np.array([0.0, 0.2])  # next step goes to +y
+    lim = np.asarray(capture.capture_limit(np.array([0.0, 90.0, 180.0]), np.zeros(2), other, 1.0, p))
+    # 0 deg pushes towards -y (the stance side): the first step must go +y, so the reach is smallest
+    assert lim[0] < lim[1] and lim[0] < lim[2]
+    assert np.all(lim > 0)
+
+
+def test_capture_limit_decreases_with_minimum_step_time():
+    p = fj.Params()
+    a = capture.capture_limit(np.array([90.0]), np.zeros(2), np.array([0.0, 0.2]), 1.0, p)
+    b = capture.capture_limit(np.array([90.0]), np.zeros(2), np.array([0.0, 0.2]), 1.0,
+                              p.replace(t_step_min=np.array(0.45)))
+    assert float(b[0]) < float(a[0])
+
+
+def test_push_direction_convention():
+    np.testing.assert_allclose(np.asarray(capture.push_direction(np.array([90.0, 0.0, 180.0]))),
+                               [[1, 0], [0, -1], [0, 1]], atol=1e-12)

@@ -1,0 +1,107 @@
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import flexjax as fj
+from flexjax.sweep import SweepSpec, max_recoverable_push, run_sweep
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def default_sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    rows = run_sweep(SweepSpec(), str(out), progress=False)
+    return rows, out
+
+
+def test_default_sweep_never_beats_the_capturability_limit(default_sweep):
+    rows, out = default_sweep
+    assert len(rows) == 2 * 19
+    for r in rows:
+        assert r["reference_ok"]
+        assert not r["saturated"]
+        assert r["max_push_mps"] <= r["capture_limit_mps"] + 1e-9, r
+        assert r["max_push_mps"] > 0.0, r
+
+
+def test_default_sweep_outputs(default_sweep):
+    rows, out = default_sweep
+    for f in ("sweep.csv", "sweep.json", "sweep_polar.png", "sweep_recovery_time.png"):
+        assert os.path.getsize(os.path.join(out, f)) > 0
+    with open(os.path.join(out, "sweep.csv")) as f:
+        table = list(csv.DictReader(f))
+    assert {"method", "direction_deg", "max_push_mps", "recovery_time_s", "capture_limit_mps"} <= set(table[0])
+    assert len(table) == len(rows)
+    for r, t in zip(rows, table):
+        assert abs(float(t["max_push_mps"]) - r["max_push_mps"]) < 1e-5
+
+
+def test_bisection_boundary_is_consistent():
+    """The reported maximum is recovered, and maximum + 2 * resolution is not."""
+    from flexjax.sweep import recovery_times
+
+    p = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))
+    cfg = fj.MPCConfig.herdt(timing="fixed")
+    init = fj.initial_state(p, cfg)
+    dirs = np.array([60.0, 120.0])
+    r = max_recoverable_push(dirs, p, cfg, init, resolution=0.02)
+    rec, _ = recovery_times(dirs, r["max_push_mps"], p, cfg, init)
+    assert rec.all()
+    rec, _ = recovery_times(dirs, r["max_push_mps"] + 0.02, p, cfg, init)
+    assert not rec.any()
+
+
+def _cli(out, extra=()):
+    return [sys.executable, "-m", "flexjax.cli", "sweep", "--out", str(out), "--directions", "0,90,180",
+            "--chunk-size", "1", "--resolution", "0.1", "--v-max", "1.0", "--window", "3", "--quiet", *extra]
+
+
+def test_killed_sweep_resumes_to_the_same_table(tmp_path):
+    ref_dir, run_dir = tmp_path / "ref", tmp_path / "run"
+    subprocess.run(_cli(ref_dir), check=True, cwd=ROOT, capture_output=True)
+    proc = subprocess.Popen(_cli(run_dir), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    first = run_dir / "chunks" / "variable_0000.json"
+    t0 = time.time()
+    while not first.exists() and time.time() - t0 < 300 and proc.poll() is None:
+        time.sleep(0.05)
+    assert first.exists() and proc.poll() is None, "the sweep finished before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (run_dir / "sweep.csv").exists()
+    done_before = sorted(p.name for p in (run_dir / "chunks").glob("*.json"))
+    mtimes = {n: (run_dir / "chunks" / n).stat().st_mtime_ns for n in done_before}
+    subprocess.run(_cli(run_dir), check=True, cwd=ROOT, capture_output=True)
+    for n in done_before:  # finished chunks were kept, not recomputed
+        assert (run_dir / "chunks" / n).stat().st_mtime_ns == mtimes[n]
+    assert (ref_dir / "sweep.csv").read_text() == (run_dir / "sweep.csv").read_text()
+
+
+def test_sharded_over_four_cpu_devices_matches_single_device(tmp_path):
+    code = (
+        "import jax; jax.config.update('jax_enable_x64', True)\n"
+        "import numpy as np, flexjax as fj, json, sys\n"
+        "from flexjax.sweep import max_recoverable_push\n"
+        "assert len(jax.local_devices()) == int(sys.argv[1])\n"
+        "p = fj.Params.with_weights('tracking', v_ref=np.array([0.4, 0.0]))\n"
+        "cfg = fj.MPCConfig.herdt()\n"
+        "r = max_recoverable_push(np.array([0.0, 45.0, 90.0, 135.0, 180.0]), p, cfg, fj.initial_state(p, cfg), resolution=0.1, v_max=1.0)\n"
+        "print(json.dumps([float(x) for x in r['max_push_mps']]))\n"
+    )
+    outs = []
+    for n in (1, 4):
+        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}", JAX_PLATFORMS="cpu")
+        res = subprocess.run([sys.executable, "-c", code, str(n)], env=env, cwd=ROOT, capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr[-2000:]
+        outs.append(res.stdout.strip().splitlines()[-1])
+    assert outs[0] == outs[1]
