@@ -35,7 +35,7 @@ HIGHEST = jax.lax.Precision.HIGHEST
 RUIZ_ITERATIONS = 10
 _SCALE_MIN, _SCALE_MAX = 1e-4, 1e4
 #: Active-set passes of the solution polishing (each costs one Cholesky, like an IPM iteration).
-POLISH_PASSES = 8
+POLISH_PASSES = 12
 
 
 def _mv(A, x):
@@ -197,17 +197,22 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
         xs, zbox, ys = sol.primal[0], sol.primal[1], sol.dual_eq
         z, lam, r, err = unscaled(xs, ys)
         if polish:
-            # OSQP's active-set guess for an upper bound, then a few primal-dual active-set
-            # updates A <- {i : y_i + (Gs x - hs)_i > 0}, keeping the best iterate.
-            active = (hs - zbox) < ys
+            # OSQP's active-set guess for an upper bound, then primal-dual active-set updates
+            # A <- {i : y_i + (Gs x - hs)_i > 0}; the iterate with the smallest residual is kept.
             delta = max(1e-6, eps**0.5)
             refine = 3 if dtype == jnp.float64 else 5
-            for _ in range(POLISH_PASSES):
+
+            def polish_pass(carry, _):
+                active, best = carry
                 xp, yp = _polish(Hs, gs, Gs, hs, active, delta, refine)
-                zp, lamp, rp_, errp = unscaled(xp, yp)
-                better = errp < err
-                z, lam, r, err = (jnp.where(better, a, b) for a, b in ((zp, z), (lamp, lam), (rp_, r), (errp, err)))
-                active = (yp + _mv(Gs, xp) - hs) > 0
+                cand = unscaled(xp, yp)
+                better = cand[3] < best[3]
+                best = tuple(jnp.where(better, a, b) for a, b in zip(cand, best))
+                return ((yp + _mv(Gs, xp) - hs) > 0, best), None
+
+            (_, (z, lam, r, err)), _ = jax.lax.scan(
+                polish_pass, ((hs - zbox) < ys, (z, lam, r, err)), None, length=POLISH_PASSES
+            )
         # Farkas certificate of primal infeasibility from the (diverging) ADMM multipliers.
         y_n = jnp.maximum(ys, 0.0) * E
         y_n = y_n / jnp.maximum(jnp.max(y_n), tiny)
