@@ -25,6 +25,7 @@ def default_sweep(tmp_path_factory):
     return rows, out
 
 
+@pytest.mark.slow
 def test_default_sweep_never_beats_the_capturability_limit(default_sweep):
     rows, out = default_sweep
     assert len(rows) == 2 * 19
@@ -35,6 +36,7 @@ def test_default_sweep_never_beats_the_capturability_limit(default_sweep):
         assert r["max_push_mps"] > 0.0, r
 
 
+@pytest.mark.slow
 def test_default_sweep_outputs(default_sweep):
     rows, out = default_sweep
     for f in ("sweep.csv", "sweep.json", "sweep_polar.png", "sweep_recovery_time.png"):
@@ -87,6 +89,7 @@ def test_killed_sweep_resumes_to_the_same_table(tmp_path):
     assert (ref_dir / "sweep.csv").read_text() == (run_dir / "sweep.csv").read_text()
 
 
+@pytest.mark.slow
 def test_sharded_over_four_cpu_devices_matches_single_device(tmp_path):
     code = (
         "import jax; jax.config.update('jax_enable_x64', True)\n"

@@ -91,6 +91,35 @@ def ruiz(H, g, G, h, iterations: int = RUIZ_ITERATIONS):
     return Hs, gs, Gs, E * h, D, E, c
 
 
+class _CholeskySolver:
+    """Direct solver of ADMM's linear system (Hs + sigma I + rho Gs^T Gs) x = b for jaxopt.
+
+    Replaces jaxopt's `OSQPLUSolver`: the matrix is symmetric positive definite, so Cholesky is
+    enough, and it keeps the input dtype (jaxopt's builds `jnp.eye` in the default dtype, which
+    silently promotes float32 problems to float64 when x64 is enabled). Refactored only when
+    jaxopt changes the step size rho.
+    """
+
+    @staticmethod
+    def _factor(Q, A, sigma, rho_bar):
+        n = Q.shape[0]
+        K = Q + jnp.asarray(sigma, Q.dtype) * jnp.eye(n, dtype=Q.dtype)
+        K = K + jnp.asarray(rho_bar, Q.dtype) * jnp.matmul(A.T, A, precision=HIGHEST)
+        return jnp.linalg.cholesky(K)
+
+    def init_state(self, init_params, params_Q, params_A, sigma, rho_bar):
+        return (params_Q, params_A, sigma), self._factor(params_Q, params_A, sigma, rho_bar)
+
+    def update_stepsize(self, solver_state, rho_bar):
+        (Q, A, sigma), _ = solver_state
+        return (Q, A, sigma), self._factor(Q, A, sigma, rho_bar)
+
+    def run(self, b, osqp_state):
+        _, L = osqp_state.solver_state
+        x = jax.scipy.linalg.cho_solve((L, True), b.astype(L.dtype))
+        return x, osqp_state.solver_state
+
+
 def _polish(Hs, gs, Gs, hs, active, delta, refine: int):
     """Equality-constrained QP on a guessed active set (OSQP's solution polishing), scaled data.
 
@@ -175,8 +204,11 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
         tol_s = tol * jnp.minimum(pscale * jnp.min(E), dscale * c * jnp.min(D))
         tol_s = jnp.maximum(tol_s, 10.0 * eps)
         solver = BoxOSQP(
-            eq_qp_solve="lu",  # dense LU of Hs + sigma I + rho Gs^T Gs, refactored when rho changes
-            check_primal_dual_infeasability=True,  # jaxopt's default turns it off under jit
+            eq_qp_solve="lu",  # direct solve; the factorisation is replaced by _CholeskySolver
+            # jaxopt's default turns the infeasibility test off under jit; its branches return
+            # Python floats, which breaks lax.cond for float32 data when x64 is enabled, so
+            # float32 relies on the certificate test below only.
+            check_primal_dual_infeasability=dtype == jnp.float64,
             stepsize_updates_frequency=50,  # every 10 (jaxopt's default) can cycle on these QPs
             maxiter=max_iterations(iterations),
             tol=1.0,  # placeholder: replaced by the data-dependent tol_s below
@@ -187,6 +219,16 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
         # jaxopt reads self.tol only inside traced code (the loop condition and its status), so a
         # traced tolerance works; a dataclass field cannot be passed one through __init__ checks.
         object.__setattr__(solver, "tol", tol_s)
+        object.__setattr__(solver, "_eq_qp_solve_impl", _CholeskySolver())
+        # jaxopt starts error and rho_bar as Python floats (float64 under x64): cast them to the
+        # problem's dtype so that float32 problems stay float32 through its lax.cond branches.
+        init_state = solver.init_state
+
+        def typed_init_state(*args, **kwargs):
+            st = init_state(*args, **kwargs)
+            return st._replace(error=jnp.asarray(jnp.inf, dtype), rho_bar=jnp.asarray(st.rho_bar, dtype))
+
+        object.__setattr__(solver, "init_state", typed_init_state)
         lo = jnp.full((m,), -jnp.inf, dtype)
         if init is not None:
             x0 = jnp.where(jnp.all(jnp.isfinite(init)), jnp.asarray(init, dtype) / D, 0.0)
@@ -194,7 +236,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
             x0 = jnp.zeros((n,), dtype)
         init_params = solver.init_params(x0, (Hs, gs), Gs, (lo, hs))
         sol, state = solver.run(init_params, params_obj=(Hs, gs), params_eq=Gs, params_ineq=(lo, hs))
-        xs, zbox, ys = sol.primal[0], sol.primal[1], sol.dual_eq
+        xs, zbox, ys = (a.astype(dtype) for a in (sol.primal[0], sol.primal[1], sol.dual_eq))
         z, lam, r, err = unscaled(xs, ys)
         if polish:
             # OSQP's active-set guess for an upper bound, then primal-dual active-set updates
@@ -225,9 +267,9 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
         Status.BAD_INPUT,
         jnp.where(converged, Status.SOLVED, jnp.where(infeasible, Status.PRIMAL_INFEASIBLE, Status.MAX_ITERATIONS)),
     ).astype(jnp.int32)
-    # Slack floored at a tiny positive value so the implicit-gradient KKT system stays regular for
-    # weakly active constraints (lam = 0 and s = 0).
-    s = jnp.maximum(r, tiny)
+    # Slack floored at eps * (1 + |h|_inf) > 0 so that the implicit-gradient KKT system stays
+    # regular at weakly active constraints (ADMM and polishing give lam = 0 and s = 0 exactly).
+    s = jnp.maximum(r, eps * pscale)
     zero = ~finite | ~jnp.isfinite(err)
     return (
         jnp.where(zero, 0.0, z),
