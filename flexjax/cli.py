@@ -102,8 +102,11 @@ def cmd_sweep(a) -> int:
 
 def cmd_bench(a) -> int:
     _enable_x64("float64")
-    from flexjax import bench
-
+    try:
+        from flexjax import bench
+    except ImportError:
+        print("flexjax: error: the QP benchmark (flexjax/bench.py, issue 3) is not in this version yet", file=sys.stderr)
+        return 2
     bench.bench_qp(a.out, quick=a.quick)
     print(f"wrote {a.out}")
     return 0
