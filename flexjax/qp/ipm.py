@@ -7,6 +7,16 @@ Cholesky and solves twice (predictor, corrector). The number of iterations is fi
 has no data-dependent control flow: `vmap` costs nothing extra and one slow instance never makes the
 batch iterate longer. Iterates of an instance that has converged are frozen.
 
+Polishing: the IPM ends at a point of the central path (every s_i lam_i ~ mu > 0), and the flexjax
+QPs are badly conditioned (Hessian eigenvalues from 1e-4 to 1e7, KKT condition number ~1e13): near
+convergence the Cholesky of H + G^T diag(lam / s) G breaks down, and the weakly weighted variables
+(step durations, last footholds) can still be off by 1e-4 when the scaled residuals pass. So the
+solve ends with a fixed-cost polish (`polish`): it takes the active set that the IPM identified
+(lam_i > s_i), solves the equality-constrained QP on it exactly (regularised KKT system plus
+iterative refinement), corrects the active set a few times (primal-dual active-set updates) and
+keeps whichever point has the smallest KKT residual. Its cost is one Cholesky per pass, as one IPM
+iteration.
+
 Robustness: non-finite input is replaced by a trivial problem and reported as BAD_INPUT; slacks and
 multipliers are floored; H is regularised by a tiny multiple of the identity. Every matrix product
 uses precision HIGHEST (no TF32 on GPU).
@@ -35,6 +45,7 @@ class IPMState:
     s: jax.Array  # (m,) slack, G z + s = h
     lam: jax.Array  # (m,) multiplier
     done: jax.Array  # () bool
+    best: tuple  # (z, s, lam, err): the iterate with the smallest scaled KKT error so far
 
 
 def _residuals(H, g, G, h, z, s, lam):
@@ -56,6 +67,13 @@ def _converged(rd, rp, mu, dscale, pscale, tol):
     )
 
 
+def _error(rd, rp, mu, dscale, pscale):
+    """Scaled KKT error: `_converged` holds iff it is <= tol (inf where non-finite)."""
+    err = jnp.maximum(jnp.max(jnp.abs(rd)) / dscale, jnp.max(jnp.abs(rp)) / pscale)
+    err = jnp.maximum(err, 1e3 * mu)
+    return jnp.where(jnp.isfinite(err), err, jnp.inf)
+
+
 def _max_step(v, dv):
     """Largest alpha in (0, 1] with v + alpha dv >= 0 (v > 0)."""
     ratio = jnp.where(dv < 0, -v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
@@ -75,6 +93,8 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
     Returns:
         (z (n,), lam (m,), s (m,), status ()) with status a `Status` code. Outputs are finite for any
         input. Not differentiable by itself: `flexjax.qp.solve_qp` wraps it with implicit gradients.
+        The point returned is the polished one when polishing improved the KKT error (then s_i = 0
+        exactly on active rows and lam_i = 0 off them), else the best IPM iterate.
     """
     dtype = jnp.result_type(H, g, G, h, float)
     n, m = H.shape[0], G.shape[0]
@@ -113,6 +133,11 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
         z, s, lam = state.z, state.s, state.lam
         rd, rp, mu = _residuals(H, g, G, h, z, s, lam)
         done = state.done | _converged(rd, rp, mu, dscale, pscale, tol)
+        # Near convergence, in float32 or on badly conditioned problems, Newton steps can make the
+        # iterate worse again: remember the best one.
+        err = _error(rd, rp, mu, dscale, pscale)
+        better = err < state.best[3]
+        best = tuple(jnp.where(better, a, b) for a, b in zip((z, s, lam, err), state.best))
         W = lam / s
         K = Hr + jnp.matmul(G.T * W[None, :], G, precision=HIGHEST)
         L = jnp.linalg.cholesky(K)
@@ -135,18 +160,26 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
             s=jnp.where(keep, s, s_n),
             lam=jnp.where(keep, lam, lam_n),
             done=done | ~ok,
+            best=best,
         )
         return new, None
 
-    state = IPMState(z=z0, s=s0, lam=lam0, done=jnp.array(False))
+    inf = jnp.array(jnp.inf, dtype)
+    state = IPMState(z=z0, s=s0, lam=lam0, done=jnp.array(False), best=(z0, s0, lam0, inf))
     state, _ = jax.lax.scan(body, state, None, length=iterations)
     z, s, lam = state.z, state.s, state.lam
-    rd, rp, mu = _residuals(H, g, G, h, z, s, lam)
-    converged = _converged(rd, rp, mu, dscale, pscale, tol)
-    # Farkas certificate of primal infeasibility: lam >= 0, G^T lam ~ 0, h^T lam < 0.
+    # Farkas certificate of primal infeasibility: lam >= 0, G^T lam ~ 0, h^T lam < 0 (from the
+    # last IPM multipliers, which diverge on infeasible problems; polishing cannot produce one).
     lam_n = lam / jnp.maximum(jnp.max(lam), floor)
     gnorm = jnp.max(jnp.abs(_mv(G.T, lam_n))) / (1.0 + jnp.max(jnp.abs(G)))
-    infeasible = (jnp.dot(h, lam_n) < -1e-6) & (gnorm < 1e-5) & ~converged
+    certificate = (jnp.dot(h, lam_n) < -1e-6) & (gnorm < 1e-5)
+    rd, rp, mu = _residuals(H, g, G, h, z, s, lam)
+    last_better = _error(rd, rp, mu, dscale, pscale) <= state.best[3]
+    z, s, lam = (jnp.where(last_better, a, b) for a, b in zip((z, s, lam), state.best[:3]))
+    z, s, lam = polish(H, g, G, h, z, s, lam)
+    rd, rp, mu = _residuals(H, g, G, h, z, s, lam)
+    converged = _converged(rd, rp, mu, dscale, pscale, tol)
+    infeasible = certificate & ~converged
     status = jnp.where(
         ~finite,
         Status.BAD_INPUT,
@@ -159,3 +192,84 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
         jnp.where(zero, 0.0, s),
         status,
     )
+
+
+def kkt_error(H, g, G, h, z, s, lam):
+    """Scaled KKT error of (z, s, lam): the solve's convergence test is `kkt_error <= tol`.
+
+    max(|H z + g + G^T lam|_inf / (1 + |g|_inf), |G z + s - h|_inf / (1 + |h|_inf), 1e3 mu) with
+    mu = mean(s * lam); inf where anything is non-finite.
+    """
+    rd, rp, mu = _residuals(H, g, G, h, z, s, lam)
+    dscale, pscale = _scales(H, g, G, h)
+    ok = jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(s)) & jnp.all(jnp.isfinite(lam))
+    return jnp.where(ok, _error(rd, rp, mu, dscale, pscale), jnp.inf)
+
+
+def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=None):
+    """Active-set polishing of an approximate solution (z (n,), s (m,), lam (m,)) of the QP.
+
+    Starting from the active set A = {i : lam_i > s_i}, each of the `passes` (static) solves
+
+        min 1/2 x^T H x + g^T x   s.t.   G_A x = h_A
+
+    in a Jacobi-scaled space (unit diagonal of H, unit inf-norm rows of G) through the regularised
+    system (H + G_A^T G_A / delta) x = ... (one Cholesky) and `refine` steps of iterative
+    refinement on the unregularised KKT residual, then updates A <- {i : y_i + (G x - h)_i > 0}
+    (a primal-dual active-set step: add violated rows, drop negative multipliers). Candidates get
+    s_i = 0 on the rows of A with y_i > 0 (exact complementarity) and lam_i = max(y_i, 0).
+
+    Returns whichever of the input and the candidates has the smallest `kkt_error`, so polishing
+    never makes a solution worse (a wrong active set, a failed factorisation or an infeasible
+    problem just keep the input).
+    """
+    dtype = H.dtype
+    eps = float(jnp.finfo(dtype).eps)
+    if delta is None:
+        # float64: small enough that refinement contracts (rate ~ delta / (delta + sigma) with
+        # sigma the smallest eigenvalue of the scaled G_A H^-1 G_A^T, down to ~1e-8 on the flexjax
+        # QPs), large enough for a stable Cholesky (1e-10 broke down now and then under vmap).
+        delta = 1e-9 if dtype == jnp.float64 else 1e-5
+    floor = eps * (1.0 + jnp.max(jnp.abs(h)))
+    dH = jnp.diag(H)
+    okd = jnp.isfinite(dH) & (dH > 0)
+    d = 1.0 / jnp.sqrt(jnp.where(okd, dH, 1.0))
+    Gd = G * d[None, :]
+    row = jnp.max(jnp.abs(Gd), axis=1)
+    e = 1.0 / jnp.where(row > 0, row, 1.0)
+    Hs = d[:, None] * H * d[None, :]
+    gs = d * g
+    Gs = e[:, None] * Gd
+    hs = e * h
+
+    def eqp(active):
+        a = active.astype(dtype)
+        Ga = Gs * a[:, None]
+        L = jnp.linalg.cholesky(Hs + jnp.matmul(Ga.T, Ga, precision=HIGHEST) / delta)
+
+        def refinement(xy, _):
+            x, y = xy
+            r1 = -gs - _mv(Hs, x) - _mv(Ga.T, y)
+            r2 = a * hs - _mv(Ga, x)
+            dx = jax.scipy.linalg.cho_solve((L, True), r1 + _mv(Ga.T, r2) / delta)
+            dy = (_mv(Ga, dx) - r2) / delta
+            return (x + dx, y + a * dy), None
+
+        (x, y), _ = jax.lax.scan(refinement, (jnp.zeros_like(gs), jnp.zeros_like(hs)), None, length=refine + 1)
+        return x, y
+
+    def step(carry, _):
+        active, best = carry
+        xs, ys = eqp(active)
+        zp = d * xs
+        lp = jnp.maximum(e * ys, 0.0)
+        on = active & (ys > 0)
+        sp = jnp.where(on, 0.0, jnp.maximum(h - _mv(G, zp), floor))
+        cand = (zp, sp, lp, kkt_error(H, g, G, h, zp, sp, lp))
+        better = cand[3] < best[3]
+        best = tuple(jnp.where(better, a, b) for a, b in zip(cand, best))
+        return ((ys + _mv(Gs, xs) - hs) > 0, best), None
+
+    best = (z, s, lam, kkt_error(H, g, G, h, z, s, lam))
+    (_, best), _ = jax.lax.scan(step, (lam > s, best), None, length=passes)
+    return best[:3]

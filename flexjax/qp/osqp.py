@@ -6,19 +6,24 @@ stays the default.
 
 Caveats (see DESIGN.md section 3):
   * jaxopt is archived (no maintenance since 2025-04). This backend is kept for comparison only.
-  * ADMM converges to modest accuracy: use tol ~ 1e-3..1e-5 with it, not the IPM's 1e-9.
+  * ADMM converges to modest accuracy: use tol ~ 1e-3..1e-5 with it, not the IPM's 1e-9 (at 1e-9
+    it runs all `max_iterations` and relies on polishing). Mind that the tolerance is relative to
+    1 + |g|_inf (~2e5 on the herdt QPs), so a SOLVED status at 1e-3 can leave weakly weighted
+    components (last CoP changes, far footholds, step durations) off by 0.1.
   * Under `vmap`, jaxopt's `while_loop` runs every instance until the slowest one has converged
     (or `maxiter`), and its `lax.cond`s (step-size update, termination check) become selects that
-    evaluate both branches, including a fresh LU factorisation, every iteration.
+    evaluate both branches, including a fresh factorisation, every iteration.
 
 What this wrapper adds to jaxopt:
   * Ruiz equilibration of the KKT matrix plus cost scaling (as OSQP does; jaxopt does not). The
     flexjax QPs need it: the Hessian's diagonal spans about 1e-4 .. 4e6.
-  * A direct (LU) solve of the ADMM linear system (`eq_qp_solve="lu"`), refactored only when the
-    step size changes.
-  * Infeasibility detection under jit (jaxopt's certificate test, forced on), and a final status
-    computed here on the unscaled problem with the IPM's criterion: residuals relative to
-    1 + |g|_inf (dual) and 1 + |h|_inf (primal).
+  * A direct (Cholesky) solve of the ADMM linear system, refactored only when the step size
+    changes, that keeps float32 data in float32.
+  * Solution polishing on the active set ADMM found (`flexjax.qp.ipm.polish`, as OSQP's
+    `polishing` plus a few active-set corrections): ADMM alone gets z only to ~1e-1 on these QPs.
+  * A status computed here with the IPM's criterion (`ipm.kkt_error <= tol`), and primal
+    infeasibility from a Farkas certificate built from the diverging ADMM multipliers (jaxopt's
+    own test is off: it fires falsely on feasible flexjax QPs).
   * Non-finite input is replaced by a trivial problem and reported as BAD_INPUT.
 """
 
@@ -27,6 +32,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from flexjax.qp import ipm
 from flexjax.qp.status import Status
 
 HIGHEST = jax.lax.Precision.HIGHEST
@@ -120,34 +126,6 @@ class _CholeskySolver:
         return x, osqp_state.solver_state
 
 
-def _polish(Hs, gs, Gs, hs, active, delta, refine: int):
-    """Equality-constrained QP on a guessed active set (OSQP's solution polishing), scaled data.
-
-    Solves  min 1/2 x^T Hs x + gs^T x  s.t.  Gs_A x = hs_A  through the regularised KKT system
-    [[Hs, Gs_A^T], [Gs_A, -delta I]] (eliminating the multipliers: one Cholesky of
-    Hs + Gs_A^T Gs_A / delta, the cost of one IPM iteration), then `refine` steps of iterative
-    refinement on the unregularised KKT residual. Returns (x, y) with y = 0 off the active set.
-    """
-    a = active.astype(Hs.dtype)
-    Ga = Gs * a[:, None]
-    K = Hs + jnp.matmul(Ga.T, Ga, precision=HIGHEST) / delta
-    L = jnp.linalg.cholesky(K)
-
-    def correction(r1, r2):
-        dx = jax.scipy.linalg.cho_solve((L, True), r1 + _mv(Ga.T, r2) / delta)
-        dy = (_mv(Ga, dx) - r2) / delta
-        return dx, dy
-
-    x = jnp.zeros_like(gs)
-    y = jnp.zeros_like(hs)
-    for _ in range(refine + 1):
-        r1 = -gs - _mv(Hs, x) - _mv(Ga.T, y)
-        r2 = a * hs - _mv(Ga, x)
-        dx, dy = correction(r1, r2)
-        x, y = x + dx, y + a * dy
-    return x, y
-
-
 def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, polish: bool = True):
     """Solve one QP with ADMM (jaxopt BoxOSQP); vmap for a batch.
 
@@ -187,15 +165,6 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
     tiny = float(jnp.finfo(dtype).tiny) ** 0.5
     dscale, pscale = 1.0 + jnp.max(jnp.abs(g)), 1.0 + jnp.max(jnp.abs(h))
 
-    def unscaled(xs, ys):
-        z = D * xs
-        lam = jnp.maximum(E * ys / c, 0.0)
-        r = h - _mv(G, z)
-        rp = jnp.max(jnp.maximum(-r, 0.0)) / pscale
-        rd = jnp.max(jnp.abs(_mv(H, z) + g + _mv(G.T, lam))) / dscale
-        ok = jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(lam))
-        return z, lam, r, jnp.where(ok, jnp.maximum(rp, rd), jnp.inf)
-
     with jax.default_matmul_precision("highest"):
         Hs, gs, Gs, hs, D, E, c = ruiz(H, g, G, h)
         # jaxopt's stopping test is absolute on the scaled residuals: choose its tolerance so that
@@ -205,10 +174,11 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
         tol_s = jnp.maximum(tol_s, 10.0 * eps)
         solver = BoxOSQP(
             eq_qp_solve="lu",  # direct solve; the factorisation is replaced by _CholeskySolver
-            # jaxopt's default turns the infeasibility test off under jit; its branches return
-            # Python floats, which breaks lax.cond for float32 data when x64 is enabled, so
-            # float32 relies on the certificate test below only.
-            check_primal_dual_infeasability=dtype == jnp.float64,
+            # jaxopt's infeasibility test (off by default under jit) fires falsely on feasible
+            # flexjax QPs within the first iterations (its certificate uses one ADMM step's
+            # dual change, unnormalised) and then stops the loop; its branches also break
+            # lax.cond for float32 data under x64. The certificate test below replaces it.
+            check_primal_dual_infeasability=False,
             stepsize_updates_frequency=50,  # every 10 (jaxopt's default) can cycle on these QPs
             maxiter=max_iterations(iterations),
             tol=1.0,  # placeholder: replaced by the data-dependent tol_s below
@@ -236,40 +206,29 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
             x0 = jnp.zeros((n,), dtype)
         init_params = solver.init_params(x0, (Hs, gs), Gs, (lo, hs))
         sol, state = solver.run(init_params, params_obj=(Hs, gs), params_eq=Gs, params_ineq=(lo, hs))
-        xs, zbox, ys = (a.astype(dtype) for a in (sol.primal[0], sol.primal[1], sol.dual_eq))
-        z, lam, r, err = unscaled(xs, ys)
+        xs, ys = (a.astype(dtype) for a in (sol.primal[0], sol.dual_eq))
+        z = D * xs
+        lam = jnp.maximum(E * ys / c, 0.0)
+        # Slack floored at eps * (1 + |h|_inf) > 0 so that the implicit-gradient KKT system stays
+        # regular at weakly active constraints (ADMM gives lam = 0 and s = 0 there exactly).
+        s = jnp.maximum(h - _mv(G, z), eps * pscale)
         if polish:
-            # OSQP's active-set guess for an upper bound, then primal-dual active-set updates
-            # A <- {i : y_i + (Gs x - hs)_i > 0}; the iterate with the smallest residual is kept.
-            delta = max(1e-6, eps**0.5)
-            refine = 3 if dtype == jnp.float64 else 5
-
-            def polish_pass(carry, _):
-                active, best = carry
-                xp, yp = _polish(Hs, gs, Gs, hs, active, delta, refine)
-                cand = unscaled(xp, yp)
-                better = cand[3] < best[3]
-                best = tuple(jnp.where(better, a, b) for a, b in zip(cand, best))
-                return ((yp + _mv(Gs, xp) - hs) > 0, best), None
-
-            (_, (z, lam, r, err)), _ = jax.lax.scan(
-                polish_pass, ((hs - zbox) < ys, (z, lam, r, err)), None, length=POLISH_PASSES
-            )
+            # The ADMM point identifies the active set; solve the equality-constrained QP on it
+            # (OSQP's "polishing", plus a few active-set corrections). Never makes it worse.
+            z, s, lam = ipm.polish(H, g, G, h, z, s, lam, passes=POLISH_PASSES)
+        err = ipm.kkt_error(H, g, G, h, z, s, lam)
         # Farkas certificate of primal infeasibility from the (diverging) ADMM multipliers.
         y_n = jnp.maximum(ys, 0.0) * E
         y_n = y_n / jnp.maximum(jnp.max(y_n), tiny)
         gnorm = jnp.max(jnp.abs(_mv(G.T, y_n))) / (1.0 + jnp.max(jnp.abs(G)))
         certificate = (jnp.dot(h, y_n) < -1e-6) & (gnorm < 1e-3)
     converged = err <= tol
-    infeasible = ~converged & ((state.status == BoxOSQP.PRIMAL_INFEASIBLE) | certificate)
+    infeasible = ~converged & certificate
     status = jnp.where(
         ~finite,
         Status.BAD_INPUT,
         jnp.where(converged, Status.SOLVED, jnp.where(infeasible, Status.PRIMAL_INFEASIBLE, Status.MAX_ITERATIONS)),
     ).astype(jnp.int32)
-    # Slack floored at eps * (1 + |h|_inf) > 0 so that the implicit-gradient KKT system stays
-    # regular at weakly active constraints (ADMM and polishing give lam = 0 and s = 0 exactly).
-    s = jnp.maximum(r, eps * pscale)
     zero = ~finite | ~jnp.isfinite(err)
     return (
         jnp.where(zero, 0.0, z),

@@ -56,19 +56,22 @@ def _solve_fwd(H, g, G, h, cfg):
 
 def _solve_bwd(cfg, res, cts):
     H, G, z, lam, s, status = res
-    v_z, v_lam, _, _ = cts
+    v_z, v_lam, v_s, _ = cts
     n, m = z.shape[0], lam.shape[0]
+    # The slack is s = h - G z at the solution: its cotangent enters through z and directly.
+    v_z = v_z - jnp.matmul(G.T, v_s, precision=jax.lax.Precision.HIGHEST)
     K = jnp.block([[H, G.T], [-lam[:, None] * G, jnp.diag(s)]])
     rhs = jnp.concatenate([v_z, v_lam])
     w = jnp.linalg.solve(K.T, rhs)
     ok = (status == Status.SOLVED) & jnp.all(jnp.isfinite(w))
     w = jnp.where(ok, w, 0.0)
+    v_s = jnp.where(ok, v_s, 0.0)
     wz, wl = w[:n], w[n:]
     lw = lam * wl
     dg = -wz
     dH = -0.5 * (jnp.outer(wz, z) + jnp.outer(z, wz))
-    dh = -lw
-    dG = -jnp.outer(lam, wz) + jnp.outer(lw, z)
+    dh = -lw + v_s
+    dG = -jnp.outer(lam, wz) + jnp.outer(lw, z) - jnp.outer(v_s, z)
     return dH, dg, dG, dh
 
 
@@ -84,8 +87,8 @@ def solve_qp(H, g, G, h, cfg: SolverConfig = SolverConfig()) -> QPSolution:
 
     Returns:
         `QPSolution`; outputs are finite even for infeasible or non-finite input (see `status`).
-        Differentiable (reverse mode) in H, g, G, h through z and lam by the implicit function
-        theorem; gradients of unsolved instances are zero.
+        Differentiable (reverse mode) in H, g, G, h through z, lam and s (= h - G z) by the
+        implicit function theorem; gradients of unsolved instances are zero.
     """
     z, lam, s, status = _solve(H, g, G, h, cfg)
     return QPSolution(z=z, lam=lam, s=s, status=jax.lax.stop_gradient(status))

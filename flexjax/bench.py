@@ -1,0 +1,454 @@
+"""QP benchmark: latency, batched throughput and accuracy of the flexjax solvers on flexjax's own QPs.
+
+`bench_qp(out_path)` builds the QPs of random gait states (`build_qp`) for the "herdt" size
+(T = 0.1 s, N = 16: n = 40 variables, m = 144 constraints) and the "paper" size (T = 0.01 s,
+N = 150: n = 308, m = 1216) and measures, in one run, on the current default JAX device:
+
+  * single-instance latency after jit of each JAX backend (ipm, osqp), median over repeats;
+  * the CPU reference solvers (proxqp, osqp, daqp, quadprog through qpsolvers) on the identical QP;
+  * batched throughput jit(vmap(solve)) at each batch size in solves/s (compile time excluded and
+    reported separately; block_until_ready around every timed call);
+  * accuracy: max |z - z_ref| against quadprog (ProxQP at eps 1e-12 where quadprog fails), and the
+    statuses;
+  * for float64 and float32 (float32 solves the float32-rounded QP; its accuracy is still measured
+    against the float64 reference of the float64 QP).
+
+Batch sizes whose estimated memory exceeds the budget, or whose estimated time (from the previous
+batch size) exceeds `max_seconds`, are recorded as skipped with the reason. Results go to a JSON
+file with device and version information and timestamps.
+
+CLI: `flexjax bench qp --out FILE.json [--quick]` (or `python -m flexjax.bench --out FILE.json`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime as _dt
+import functools
+import json
+import os
+import platform
+import sys
+import time
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from flexjax.config import MPCConfig, Params, SolverConfig
+from flexjax.mpc import GaitState, build_qp, nominal_feet_plan, sample_counts
+from flexjax.qp import solve_qp
+from flexjax.qp.status import Status
+
+SIZES = {"herdt": MPCConfig.herdt, "paper": MPCConfig.paper}
+BACKENDS = ("ipm", "osqp")
+REFERENCE_SOLVERS = ("proxqp", "osqp", "daqp", "quadprog")
+#: Solver settings of the benchmark (osqp: ADMM to 1e-5 then polishing, see flexjax.qp.osqp).
+SOLVER_CONFIGS = {"ipm": SolverConfig(backend="ipm"), "osqp": SolverConfig(backend="osqp", tol=1e-5)}
+#: Settings passed to the qpsolvers back-ends.
+REFERENCE_SETTINGS = {
+    "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0},
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 100000, "verbose": False},
+    "daqp": {},
+    "quadprog": {},
+}
+
+
+# ----------------------------------------------------------------------------------------------
+# Random gait states
+# ----------------------------------------------------------------------------------------------
+
+
+def random_states(rng: np.random.Generator, params: Params, config: MPCConfig, n: int, *,
+                  vel_range: float = 0.8, com_offset: float = 0.05, step_x: float = 0.2,
+                  dtype=np.float64) -> GaitState:
+    """A batch of `n` random, legal gait states (leading axis n) as a `GaitState` of numpy arrays.
+
+    * feet: the other foot f_{-1} lies on the left or the right of the stance foot f_0 (both
+      stance sides) with |dy| in [lateral_min, step_max[1]] and |dx| <= step_x [m];
+    * CoM between the feet (+- com_offset [m]), velocity uniform in [-vel_range, vel_range]^2 [m/s];
+    * k uniform in [0, n_step) (double or single support), n_step the nominal step;
+    * the CoP applied last: between the feet in double support, near the stance foot otherwise;
+    * the previous plan: the nominal footholds from the current feet, perturbed by +-2 cm.
+    """
+    p = jax.tree_util.tree_map(np.asarray, params)
+    n_step, n_ds, _, _ = (int(v) for v in sample_counts(params, config.T))
+    lat_lo, lat_hi = float(p.lateral_min), float(p.step_max[1])
+    stance = np.stack([rng.uniform(-0.1, 0.1, n), rng.uniform(-0.15, 0.15, n)], axis=-1)
+    side = rng.choice([-1.0, 1.0], n)  # other foot left (+1) or right (-1) of the stance foot
+    other = stance + np.stack([rng.uniform(-step_x, step_x, n), side * rng.uniform(lat_lo, lat_hi, n)], axis=-1)
+    com = 0.5 * (stance + other) + rng.uniform(-com_offset, com_offset, (n, 2))
+    com_vel = rng.uniform(-vel_range, vel_range, (n, 2))
+    k = rng.integers(0, n_step, n)
+    double = k < n_ds
+    a = rng.uniform(0.0, 1.0, (n, 1))
+    cop = np.where(double[:, None], a * other + (1 - a) * stance, stance + rng.uniform(-0.02, 0.02, (n, 2)))
+    feet_plan = np.asarray(jax.vmap(lambda s, o: nominal_feet_plan(s, o, params, config.M))(
+        jnp.asarray(stance), jnp.asarray(other)))
+    feet_plan = feet_plan + rng.uniform(-0.02, 0.02, feet_plan.shape)
+    f = lambda x: np.asarray(x, dtype)
+    return GaitState(com=f(com), com_vel=f(com_vel), cop=f(cop), stance=f(stance), other=f(other),
+                     k=k.astype(np.int32), n_step=np.full(n, n_step, np.int32), feet_plan=f(feet_plan))
+
+
+# ----------------------------------------------------------------------------------------------
+# Helpers
+# ----------------------------------------------------------------------------------------------
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _timed(fn, *args, repeats: int, budget_s: float):
+    """Median wall time of fn(*args) (block_until_ready), at least 1 and at most `repeats` runs,
+    stopping early once `budget_s` seconds have been spent. Returns (median, min, count)."""
+    times = []
+    t_start = time.perf_counter()
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+        if time.perf_counter() - t_start > budget_s:
+            break
+    return float(np.median(times)), float(np.min(times)), len(times)
+
+
+def _first_call(fn, *args):
+    """Time of the first call (compilation plus one run) and its output."""
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    return time.perf_counter() - t0, out
+
+
+def reference_solve(H, g, G, h):
+    """quadprog solution (ProxQP at eps 1e-12 if quadprog fails), float64; None if both fail."""
+    import qpsolvers
+
+    H, g, G, h = (np.array(a, dtype=np.float64, copy=True) for a in (H, g, G, h))
+    problem = qpsolvers.Problem(0.5 * (H + H.T), g, G, h)
+    for solver, kw in (("quadprog", {}), ("proxqp", {"eps_abs": 1e-12, "eps_rel": 0.0})):
+        try:
+            sol = qpsolvers.solve_problem(problem, solver=solver, **kw)
+        except Exception:
+            continue
+        if sol.found and sol.x is not None and np.all(np.isfinite(sol.x)):
+            return sol.x
+    return None
+
+
+def _reference_timing(H, g, G, h, solvers, repeats: int, budget_s: float, z_ref):
+    """Median time of each qpsolvers back-end on one QP, and its max |z - z_ref|."""
+    import qpsolvers
+    import scipy.sparse as sp
+
+    out = {}
+    # Copies: qpsolvers' back-ends reject read-only buffers (np.asarray of a jax.Array is one).
+    H, g, G, h = (np.array(a, dtype=np.float64, copy=True) for a in (H, g, G, h))
+    H = 0.5 * (H + H.T)
+    for name in solvers:
+        if name not in qpsolvers.available_solvers:
+            out[name] = {"skipped": "not installed"}
+            continue
+        P, A = (sp.csc_matrix(H), sp.csc_matrix(G)) if name == "osqp" else (H, G)
+        kw = REFERENCE_SETTINGS.get(name, {})
+        run = lambda: qpsolvers.solve_qp(P, g, A, h, solver=name, **kw)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                x = run()
+                times = []
+                t_start = time.perf_counter()
+                for _ in range(max(1, repeats)):
+                    t0 = time.perf_counter()
+                    run()
+                    times.append(time.perf_counter() - t0)
+                    if time.perf_counter() - t_start > budget_s:
+                        break
+        except Exception as e:  # a back-end failing is a result, not a crash of the benchmark
+            out[name] = {"error": f"{type(e).__name__}: {e}"}
+            continue
+        entry = {"median_s": float(np.median(times)), "min_s": float(np.min(times)), "repeats": len(times),
+                 "settings": kw}
+        if x is not None and z_ref is not None:
+            entry["max_abs_dz"] = float(np.max(np.abs(np.asarray(x) - z_ref)))
+        else:
+            entry["max_abs_dz"] = None
+        out[name] = entry
+    return out
+
+
+def _bytes_per_instance(n: int, m: int, itemsize: int, backend: str) -> int:
+    """Rough working memory of one solve (data, KKT matrices, iterates, temporaries)."""
+    per = 4 * n * n + 3 * m * n + 30 * (n + m)
+    if backend == "osqp":
+        per += 2 * m * n  # Ruiz-scaled copies
+    return int(per * itemsize)
+
+
+def _memory_budget() -> int:
+    """Bytes the batched runs may use: half the accelerator's memory, else a quarter of the host's."""
+    dev = jax.devices()[0]
+    try:
+        stats = dev.memory_stats() or {}
+        limit = stats.get("bytes_limit")
+        if limit:
+            return int(0.5 * limit)
+    except Exception:
+        pass
+    try:
+        host = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+        return int(0.25 * host)
+    except (ValueError, OSError, AttributeError):
+        return 4 << 30
+
+
+def device_info() -> dict:
+    devs = jax.devices()
+    info = {
+        "default_backend": jax.default_backend(),
+        "devices": [str(d) for d in devs],
+        "device_kind": devs[0].device_kind,
+        "platform": devs[0].platform,
+        "device_count": len(devs),
+        "x64_enabled": bool(jax.config.jax_enable_x64),
+        "jax_version": jax.__version__,
+        "jaxlib_version": getattr(jax.lib, "__version__", None) or _version("jaxlib"),
+        "numpy_version": np.__version__,
+        "python": sys.version.split()[0],
+        "host_platform": platform.platform(),
+        "host_cpu_count": os.cpu_count(),
+        "host_node": platform.node(),
+        "flexjax_version": _version_flexjax(),
+    }
+    try:
+        stats = devs[0].memory_stats()
+        if stats:
+            info["device_memory_bytes"] = int(stats.get("bytes_limit", 0))
+    except Exception:
+        pass
+    for pkg in ("jaxopt", "qpsolvers", "proxsuite", "osqp", "daqp", "quadprog"):
+        info[f"{pkg}_version"] = _version(pkg)
+    return info
+
+
+def _version(pkg: str):
+    try:
+        from importlib.metadata import version
+
+        return version(pkg)
+    except Exception:
+        return None
+
+
+def _version_flexjax():
+    import flexjax
+
+    return getattr(flexjax, "__version__", None)
+
+
+# ----------------------------------------------------------------------------------------------
+# The benchmark
+# ----------------------------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=None)
+def _single_solver(backend: str):
+    cfg = SOLVER_CONFIGS[backend]
+    return jax.jit(lambda H, g, G, h: solve_qp(H, g, G, h, cfg))
+
+
+@functools.lru_cache(maxsize=None)
+def _batched_solver(backend: str):
+    cfg = SOLVER_CONFIGS[backend]
+
+    def statuses_and_z(H, g, G, h):
+        sol = jax.vmap(lambda *a: solve_qp(*a, cfg))(H, g, G, h)
+        return sol.z, sol.status
+
+    return jax.jit(statuses_and_z)
+
+
+def _status_counts(status) -> dict:
+    c = np.bincount(np.asarray(status).ravel(), minlength=len(Status))
+    return {Status(i).name: int(c[i]) for i in range(len(Status))}
+
+
+def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solvers, n_problems,
+                max_seconds, memory_budget, seed, log) -> dict:
+    config = SIZES[size]()
+    params = Params().astype(jnp.float64)
+    rng = np.random.default_rng(seed)
+    states = random_states(rng, params, config, n_problems)
+    build = jax.jit(jax.vmap(lambda s: build_qp(s, params, config)[:4]))
+    with jax.default_matmul_precision("highest"):
+        qps64 = [np.asarray(a) for a in build(states)]
+    n, m = qps64[0].shape[-1], qps64[2].shape[-2]
+    log(f"[{size}] n = {n}, m = {m}: reference solutions of {n_problems} QPs")
+    refs = [reference_solve(*(a[i] for a in qps64)) for i in range(n_problems)]
+    res = {"size": size, "config": {"N": config.N, "M": config.M, "T": config.T, "ds_form": config.ds_form,
+                                    "objective": config.objective, "timing": config.timing},
+           "n": int(n), "m": int(m), "n_problems": n_problems,
+           "n_reference_failed": int(sum(r is None for r in refs)),
+           "reference": _reference_timing(*(a[0] for a in qps64), reference_solvers, repeats, max_seconds / 4, refs[0]),
+           "dtypes": {}}
+    for dtype_name in dtypes:
+        dtype = jnp.float64 if dtype_name == "float64" else jnp.float32
+        qps = [jnp.asarray(a, dtype) for a in qps64]
+        itemsize = jnp.dtype(dtype).itemsize
+        dres = {}
+        for backend in backends:
+            log(f"[{size} {dtype_name} {backend}] single-instance latency and accuracy")
+            entry = {"solver_config": {"backend": SOLVER_CONFIGS[backend].backend,
+                                       "iterations": SOLVER_CONFIGS[backend].iterations,
+                                       "tol": SOLVER_CONFIGS[backend].tol}}
+            single = _single_solver(backend)
+            one = [a[0] for a in qps]
+            compile_s, _ = _first_call(single, *one)
+            med, mn, cnt = _timed(single, *one, repeats=repeats, budget_s=max_seconds / 4)
+            entry["single"] = {"median_s": med, "min_s": mn, "repeats": cnt, "compile_s": compile_s - med}
+            # accuracy over the distinct problems (unbatched solves)
+            errs, status = [], []
+            t_acc = time.perf_counter()
+            for i in range(n_problems):
+                sol = single(*(a[i] for a in qps))
+                status.append(int(sol.status))
+                if refs[i] is not None:
+                    errs.append(float(np.max(np.abs(np.asarray(sol.z, np.float64) - refs[i]))))
+                if time.perf_counter() - t_acc > max_seconds:
+                    break
+            errs = np.asarray(errs)
+            solved = np.asarray(status)[: len(errs)] == Status.SOLVED if len(errs) else np.zeros(0, bool)
+            entry["accuracy"] = {
+                "reference": "quadprog (float64 QP)",
+                "n_problems": len(status),
+                "max_abs_dz": float(errs.max()) if len(errs) else None,
+                "median_abs_dz": float(np.median(errs)) if len(errs) else None,
+                "max_abs_dz_solved": float(errs[solved].max()) if solved.any() else None,
+                "fraction_within_1e-6": float(np.mean(errs <= 1e-6)) if len(errs) else None,
+                "statuses": _status_counts(status),
+            }
+            # batched throughput
+            bres = []
+            rate = None
+            batched = _batched_solver(backend)
+            for b in batches:
+                need = b * _bytes_per_instance(n, m, itemsize, backend)
+                if need > memory_budget:
+                    bres.append({"batch": b, "skipped": f"memory: needs ~{need / 2**30:.1f} GiB, "
+                                                         f"budget {memory_budget / 2**30:.1f} GiB"})
+                    continue
+                if rate is not None and 2.0 * b / rate > max_seconds:
+                    bres.append({"batch": b, "skipped": f"time: ~{b / rate:.0f} s per call at the measured "
+                                                         f"{rate:.3g} solves/s, limit {max_seconds:.0f} s"})
+                    continue
+                log(f"[{size} {dtype_name} {backend}] batch {b}")
+                idx = np.arange(b) % n_problems
+                data = [a[idx] for a in qps]
+                try:
+                    first_s, (_, st) = _first_call(batched, *data)
+                    med, mn, cnt = _timed(batched, *data, repeats=repeats, budget_s=max_seconds)
+                except Exception as e:  # e.g. RESOURCE_EXHAUSTED on the device
+                    bres.append({"batch": b, "error": f"{type(e).__name__}: {str(e)[:300]}"})
+                    continue
+                rate = b / med
+                bres.append({"batch": b, "median_s": med, "min_s": mn, "repeats": cnt,
+                             "compile_s": max(first_s - med, 0.0), "solves_per_s": rate,
+                             "statuses": _status_counts(st)})
+                del data
+            entry["batched"] = bres
+            dres[backend] = entry
+        res["dtypes"][dtype_name] = dres
+    return res
+
+
+def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384), repeats: int = 20, *,
+             dtypes=("float64", "float32"), backends=BACKENDS, reference_solvers=REFERENCE_SOLVERS,
+             n_problems: int | None = None, max_seconds: float = 120.0, memory_budget: int | None = None,
+             seed: int = 0, quick: bool = False, verbose: bool = True) -> dict:
+    """Run the QP benchmark and write JSON to `out_path` (parent folders are created).
+
+    Args:
+        out_path: JSON file to write.
+        sizes: problem sizes, a subset of ("herdt", "paper").
+        batches: batch sizes of the jit(vmap(solve)) throughput runs.
+        repeats: timed repetitions per measurement (median reported; fewer when a measurement
+            exceeds its time budget).
+        dtypes: "float64" and/or "float32".
+        backends: JAX backends, a subset of ("ipm", "osqp").
+        reference_solvers: qpsolvers back-ends timed on the same QP.
+        n_problems: distinct random QPs per size (accuracy; batches cycle through them). Default
+            32 for herdt and 8 for paper.
+        max_seconds: time budget of one measurement; a batch size predicted to exceed it from
+            the previous one is skipped.
+        memory_budget: bytes for batched data and work (default: half the accelerator memory, or a
+            quarter of the host's on CPU).
+        seed: random seed of the gait states.
+        quick: smoke-test settings (herdt only, batches (1, 8), 3 repeats, 4 problems, float64,
+            10 s budget) overriding the above.
+        verbose: print progress to stderr.
+
+    Returns:
+        The dict written to `out_path`.
+    """
+    if not jax.config.jax_enable_x64:
+        jax.config.update("jax_enable_x64", True)  # float64 results need it; float32 is cast explicitly
+    if quick:
+        sizes, batches, repeats, dtypes, max_seconds = ("herdt",), (1, 8), 3, ("float64",), 10.0
+        n_problems = n_problems or 4
+    unknown = set(sizes) - set(SIZES)
+    if unknown:
+        raise ValueError(f"unknown size(s) {sorted(unknown)}; choose from {sorted(SIZES)}")
+    unknown = set(backends) - set(BACKENDS)
+    if unknown:
+        raise ValueError(f"unknown backend(s) {sorted(unknown)}; choose from {BACKENDS}")
+    log = (lambda msg: print(msg, file=sys.stderr, flush=True)) if verbose else (lambda msg: None)
+    budget = memory_budget or _memory_budget()
+    t0 = time.perf_counter()
+    result = {
+        "benchmark": "flexjax qp",
+        "started": _now(),
+        "device": device_info(),
+        "settings": {"sizes": list(sizes), "batches": list(batches), "repeats": repeats, "dtypes": list(dtypes),
+                     "backends": list(backends), "reference_solvers": list(reference_solvers),
+                     "max_seconds": max_seconds, "memory_budget_bytes": budget, "seed": seed, "quick": quick,
+                     "solver_configs": {k: dataclasses.asdict(v) for k, v in SOLVER_CONFIGS.items() if k in backends}},
+        "results": [],
+    }
+    for size in sizes:
+        npb = n_problems or (32 if size == "herdt" else 8)
+        result["results"].append(_bench_size(
+            size, dtypes=dtypes, backends=backends, batches=batches, repeats=repeats,
+            reference_solvers=reference_solvers, n_problems=npb, max_seconds=max_seconds,
+            memory_budget=budget, seed=seed, log=log))
+    result["finished"] = _now()
+    result["wall_time_s"] = time.perf_counter() - t0
+    out_dir = os.path.dirname(os.path.abspath(out_path))
+    os.makedirs(out_dir, exist_ok=True)
+    with open(out_path, "w") as f:
+        json.dump(result, f, indent=1)
+    return result
+
+
+def main_bench(argv=None) -> int:
+    """`python -m flexjax.bench --out FILE.json [--quick] [--sizes herdt paper] [--batches 1 1024]`."""
+    ap = argparse.ArgumentParser(prog="flexjax bench qp", description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="runs/bench_qp.json")
+    ap.add_argument("--quick", action="store_true", help="smoke-test sizes")
+    ap.add_argument("--sizes", nargs="+", default=["herdt", "paper"], choices=sorted(SIZES))
+    ap.add_argument("--batches", nargs="+", type=int, default=[1, 1024, 4096, 16384])
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"], choices=["float64", "float32"])
+    ap.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=list(BACKENDS))
+    ap.add_argument("--max-seconds", type=float, default=120.0)
+    a = ap.parse_args(argv)
+    bench_qp(a.out, sizes=tuple(a.sizes), batches=tuple(a.batches), repeats=a.repeats, dtypes=tuple(a.dtypes),
+             backends=tuple(a.backends), max_seconds=a.max_seconds, quick=a.quick)
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main_bench())

@@ -1,0 +1,57 @@
+"""Shared test set-up: float64 on, random gait states, and a CPU reference QP solver.
+
+float64 is enabled at import (before any test module builds arrays); tests that need float32 cast
+explicitly (`cast_tree`).
+"""
+
+from __future__ import annotations
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+
+from flexjax.bench import random_states  # noqa: E402,F401  (random legal gait states)
+
+
+def index(tree, i):
+    """Instance i of a batched pytree."""
+    return jax.tree_util.tree_map(lambda a: a[i], tree)
+
+
+def cast_tree(tree, dtype):
+    """Floating-point leaves of `tree` cast to `dtype` (integer leaves untouched)."""
+    def cast(a):
+        a = jnp.asarray(a)
+        return a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a
+    return jax.tree_util.tree_map(cast, tree)
+
+
+def reference_solve(H, g, G, h):
+    """CPU reference solution of  min 1/2 z'Hz + g'z  s.t.  Gz <= h  (float64 numpy).
+
+    quadprog (dual active set, exact up to rounding) through qpsolvers; ProxQP with eps_abs = 1e-12
+    when quadprog fails. Returns (z, lam) or (None, None) if both fail (e.g. infeasible).
+    """
+    import qpsolvers
+
+    # copy=True: qpsolvers' back-ends reject read-only buffers, as np.asarray of a jax.Array is.
+    H, g, G, h = (np.array(a, dtype=np.float64, copy=True) for a in (H, g, G, h))
+    problem = qpsolvers.Problem(0.5 * (H + H.T), g, G, h)
+    for solver, kw in (("quadprog", {}), ("proxqp", {"eps_abs": 1e-12, "eps_rel": 0.0})):
+        try:
+            sol = qpsolvers.solve_problem(problem, solver=solver, **kw)
+        except Exception:  # quadprog raises ValueError on infeasible / degenerate problems
+            continue
+        if sol.found and sol.x is not None and np.all(np.isfinite(sol.x)):
+            return sol.x, sol.z
+    return None, None
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20240601)

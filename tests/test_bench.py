@@ -1,0 +1,52 @@
+"""Smoke test of the QP benchmark: a tiny run writes JSON with every field the report needs."""
+
+from __future__ import annotations
+
+import json
+
+from flexjax import bench
+
+
+def test_bench_qp_quick_writes_json(tmp_path):
+    out = tmp_path / "sub" / "bench.json"
+    result = bench.bench_qp(str(out), quick=True, repeats=2, verbose=False)
+    data = json.loads(out.read_text())
+    assert data == json.loads(json.dumps(result))
+    for key in ("benchmark", "started", "finished", "wall_time_s", "device", "settings", "results"):
+        assert key in data, key
+    dev = data["device"]
+    for key in ("devices", "platform", "default_backend", "jax_version", "x64_enabled"):
+        assert key in dev, key
+    assert dev["devices"] and dev["x64_enabled"]
+    (res,) = data["results"]
+    assert res["size"] == "herdt" and (res["n"], res["m"]) == (40, 144)
+    for name in ("proxqp", "osqp", "daqp", "quadprog"):
+        ref = res["reference"][name]
+        assert ref["median_s"] > 0 and ref["max_abs_dz"] is not None, (name, ref)
+        if name != "osqp":  # OSQP (ADMM, even at eps 1e-9 with polishing) is ~5e-2 off on these QPs
+            assert ref["max_abs_dz"] < 1e-4, (name, ref)
+    for backend in ("ipm", "osqp"):
+        entry = res["dtypes"]["float64"][backend]
+        assert entry["single"]["median_s"] > 0 and entry["single"]["compile_s"] >= 0
+        acc = entry["accuracy"]
+        assert acc["n_problems"] == 4 and acc["max_abs_dz"] is not None
+        assert set(acc["statuses"]) == {"SOLVED", "MAX_ITERATIONS", "PRIMAL_INFEASIBLE", "BAD_INPUT"}
+        batches = {b["batch"]: b for b in entry["batched"]}
+        assert set(batches) == {1, 8}
+        for b in batches.values():
+            assert b["solves_per_s"] > 0 and b["median_s"] > 0, b
+    assert res["dtypes"]["float64"]["ipm"]["accuracy"]["max_abs_dz"] < 1e-6
+
+
+def test_bench_main_bench_cli(tmp_path, monkeypatch):
+    """`main_bench` parses the CLI arguments and writes the file (bench_qp itself is stubbed)."""
+    seen = {}
+
+    def fake(out, **kw):
+        seen.update(kw, out=out)
+        (tmp_path / "x.json").write_text("{}")
+        return {}
+
+    monkeypatch.setattr(bench, "bench_qp", fake)
+    assert bench.main_bench(["--out", str(tmp_path / "x.json"), "--quick", "--sizes", "herdt", "--batches", "1", "2"]) == 0
+    assert seen["quick"] and seen["sizes"] == ("herdt",) and seen["batches"] == (1, 2)

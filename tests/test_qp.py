@@ -1,0 +1,418 @@
+"""QP solver tests: agreement with CPU reference solvers on random gait states, infeasibility and
+NaN handling in batches, implicit gradients against finite differences, float32, jit(vmap), and
+the jaxopt OSQP backend.
+
+Numbers measured on a 2-core CPU are quoted in the comments; run with `-s` to see the summaries.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import flexjax as fj
+from flexjax.mpc import _plan, build_qp
+from flexjax.qp import ipm, osqp, solve_qp
+from flexjax.qp.status import Status
+
+from conftest import cast_tree, index, random_states, reference_solve
+
+P64 = fj.Params().astype(jnp.float64)
+
+# Every ds_form, objective and timing appears; the rotated form (the hardest QP) twice.
+CONFIGS = [
+    fj.MPCConfig.herdt(ds_form="rotated", objective="walk", timing="variable"),
+    fj.MPCConfig.herdt(ds_form="midpoint", objective="recover_one", timing="fixed"),
+    fj.MPCConfig.herdt(ds_form="coincide", objective="recover_multi", timing="variable"),
+    fj.MPCConfig.herdt(ds_form="rotated", objective="recover_multi", timing="fixed"),
+]
+# The first config runs 1024 states (this is also the jit(vmap(plan)) float64 run), the others 128.
+N_STATES = [1024, 128, 128, 128]
+
+
+def batch_params(params: fj.Params, n: int, **override) -> fj.Params:
+    """`params` with every leaf broadcast to a leading batch axis of size n (then overrides)."""
+    p = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(jnp.asarray(a), (n,) + jnp.shape(a)), params)
+    return p.replace(**{k: jnp.asarray(v) for k, v in override.items()})
+
+
+@functools.lru_cache(maxsize=None)
+def plan_and_qp(config: fj.MPCConfig):
+    """jit(vmap) of (plan, (H, g, G, h)) over states and params (one compilation per config)."""
+
+    def one(state, params):
+        return _plan(state, params, config), build_qp(state, params, config)[:4]
+
+    return jax.jit(jax.vmap(one))
+
+
+def v_ref_batch(rng, n):
+    return np.stack([rng.uniform(-0.3, 0.6, n), rng.uniform(-0.2, 0.2, n)], axis=-1)
+
+
+# --------------------------------------------------------------------------------------------
+# Agreement with the CPU reference on random states
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def agreement():
+    """Plans of 1408 random states over CONFIGS, their QPs and the reference solutions."""
+    rng = np.random.default_rng(1234)
+    out = []
+    for config, n in zip(CONFIGS, N_STATES):
+        states = random_states(rng, P64, config, n)
+        params = batch_params(P64, n, v_ref=v_ref_batch(rng, n))
+        plans, qp = jax.block_until_ready(plan_and_qp(config)(states, params))
+        H, g, G, h = (np.asarray(a) for a in qp)
+        refs = [reference_solve(H[i], g[i], G[i], h[i])[0] for i in range(n)]
+        out.append((config, states, plans, H, g, G, h, refs))
+    return out
+
+
+def test_plan_agrees_with_reference(agreement):
+    total = infeasible = 0
+    worst_err = worst_viol = 0.0
+    for config, states, plans, H, g, G, h, refs in agreement:
+        z = np.asarray(plans.z)
+        status = np.asarray(plans.status)
+        for i, ref in enumerate(refs):
+            total += 1
+            if status[i] != Status.SOLVED:
+                # Only a genuinely infeasible QP may come back unsolved.
+                assert status[i] == Status.PRIMAL_INFEASIBLE, (config, i, Status(int(status[i])).name)
+                assert ref is None, (config, i, "reference solved a QP reported infeasible")
+                infeasible += 1
+                continue
+            assert ref is not None, (config, i, "reference failed on a QP the IPM solved")
+            err = np.max(np.abs(z[i] - ref))
+            viol = np.max(G[i] @ z[i] - h[i])
+            worst_err, worst_viol = max(worst_err, err), max(worst_viol, viol)
+            assert err <= 1e-6, (config, i, err)
+            assert viol <= 1e-7, (config, i, viol)
+    print(f"\n[agreement] {total} random states, {infeasible} infeasible, "
+          f"max |z - z_ref| = {worst_err:.2e}, max(Gz - h) = {worst_viol:.2e}")
+    assert total >= 500
+
+
+def test_plan_vmap_float64_1024(agreement):
+    """jit(vmap(plan)) over 1024 states in float64 (the first agreement batch)."""
+    config, states, plans = agreement[0][:3]
+    assert plans.z.shape == (1024, config.n_var) and plans.z.dtype == jnp.float64
+    assert plans.cop.shape == (1024, config.N, 2)
+    for leaf in jax.tree_util.tree_leaves(plans):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+
+
+# --------------------------------------------------------------------------------------------
+# Infeasible and non-finite instances
+# --------------------------------------------------------------------------------------------
+
+
+def _infeasible_params():
+    """Contradictory limits that validate_params rejects when concrete."""
+    return {
+        "lateral_min > step_max[1]": P64.replace(lateral_min=jnp.asarray(0.35)),
+        "empty CoP box": P64.replace(cop_margins=jnp.asarray([-0.06, -0.06, 0.04, 0.04])),
+    }
+
+
+@pytest.mark.parametrize("case", list(_infeasible_params()))
+def test_contradictory_limits_rejected_when_concrete(case):
+    config = CONFIGS[0]
+    state = fj.initial_state(P64, config, com_vel=(0.2, 0.0))
+    with pytest.raises(fj.ParamsError):
+        fj.plan(state, _infeasible_params()[case], config)
+
+
+@pytest.mark.parametrize("backend", ["ipm", "osqp"])
+def test_infeasible_traced_params(backend):
+    """Traced params bypass validation: the solve reports PRIMAL_INFEASIBLE, outputs stay finite."""
+    config = CONFIGS[0].replace(solver=fj.SolverConfig(backend=backend, tol=1e-9 if backend == "ipm" else 1e-5))
+    state = fj.initial_state(P64, config, com_vel=(0.2, 0.0))
+    cases = list(_infeasible_params().values()) + [P64]  # the last one is feasible
+    params = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *cases)
+    plans = jax.jit(jax.vmap(lambda p: _plan(state, p, config)))(params)
+    assert np.asarray(plans.status).tolist() == [Status.PRIMAL_INFEASIBLE] * (len(cases) - 1) + [Status.SOLVED]
+    for leaf in jax.tree_util.tree_leaves(plans):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+
+
+@pytest.mark.parametrize("n", [1024, pytest.param(4096, marks=pytest.mark.slow)])
+def test_batch_with_infeasible_and_nan(n):
+    """A herdt batch with 5 % contradictory limits (traced) and 5 % NaN in the measured CoM.
+
+    All solver outputs (z, footholds, step durations, CoP) are finite; the trajectory of a NaN
+    state (Plan.com, com_vel, com_acc: affine in the measured state) is NaN by construction.
+    n = 1024 reuses the compilation of the agreement test; 4096 (slow) takes ~40 s on 2 CPU cores.
+    """
+    config = CONFIGS[0]
+    rng = np.random.default_rng(99)
+    states = random_states(rng, P64, config, n)
+    kind = rng.permutation(np.repeat([0, 1, 2], [n - 2 * (n // 20), n // 20, n // 20]))  # 0 good, 1 infeasible, 2 NaN
+    lateral_min = np.where(kind == 1, 0.35, float(P64.lateral_min))
+    com = np.where((kind == 2)[:, None], np.nan, states.com)
+    states = states.replace(com=com)
+    params = batch_params(P64, n, lateral_min=lateral_min)
+    plans, _ = plan_and_qp(config)(states, params)
+    status = np.asarray(plans.status)
+    for name in ("z", "cop", "footholds", "step_durations", "step_duration"):
+        assert np.all(np.isfinite(np.asarray(getattr(plans, name)))), name
+    for leaf in jax.tree_util.tree_leaves(plans):
+        assert np.all(np.isfinite(np.asarray(leaf)[kind != 2])), "non-finite output of a finite instance"
+    assert np.all(status[kind == 2] == Status.BAD_INPUT)
+    # Infeasible: never SOLVED. The IPM's Farkas test certifies most; on 4 of 204 in the 4096 batch
+    # the certificate misses its thresholds and the status is MAX_ITERATIONS.
+    bad = status[kind == 1]
+    assert np.all(np.isin(bad, [Status.PRIMAL_INFEASIBLE, Status.MAX_ITERATIONS])), np.bincount(bad, minlength=4)
+    assert np.mean(bad == Status.PRIMAL_INFEASIBLE) >= 0.9, np.bincount(bad, minlength=4)
+    assert np.all(status[kind == 0] == Status.SOLVED), np.bincount(status[kind == 0], minlength=4)
+    # The good instances do not feel the bad ones: compare a sample with unbatched solves.
+    single = jax.jit(lambda s, p: _plan(s, p, config))
+    worst = 0.0
+    for i in rng.choice(np.where(kind == 0)[0], 16, replace=False):
+        ref = single(index(states, i), index(params, i))
+        assert int(ref.status) == Status.SOLVED
+        worst = max(worst, float(np.max(np.abs(np.asarray(ref.z) - np.asarray(plans.z[i])))))
+    print(f"\n[batch {n}] statuses {np.bincount(status, minlength=4).tolist()} (infeasible ones: "
+          f"{np.bincount(bad, minlength=4).tolist()}), "
+          f"max |z_batched - z_single| = {worst:.1e}")
+    assert worst <= 1e-8
+
+
+@pytest.mark.parametrize("backend", ["ipm", "osqp"])
+def test_solver_contract_nan_input(backend):
+    """NaN anywhere in the QP data: finite outputs, status BAD_INPUT, under jit and vmap."""
+    solve = {"ipm": ipm.solve, "osqp": osqp.solve}[backend]
+    rng = np.random.default_rng(3)
+    n, m = 6, 10
+    A = rng.normal(size=(n, n))
+    H = A @ A.T + np.eye(n)
+    g, G, h = rng.normal(size=n), rng.normal(size=(m, n)), rng.uniform(0.5, 1.0, m)
+    batch = [np.stack([x] * 4) for x in (H, g, G, h)]
+    batch[0][1, 0, 0] = np.nan
+    batch[1][2, 3] = np.inf
+    batch[3][3, 0] = np.nan
+    z, lam, s, status = jax.jit(jax.vmap(functools.partial(solve, iterations=40, tol=1e-6)))(*batch)
+    assert status.dtype == jnp.int32
+    assert np.asarray(status).tolist() == [Status.SOLVED] + [Status.BAD_INPUT] * 3
+    for a in (z, lam, s):
+        assert np.all(np.isfinite(np.asarray(a)))
+    ref, _ = reference_solve(H, g, G, h)
+    assert np.max(np.abs(np.asarray(z[0]) - ref)) < 1e-6
+
+
+# --------------------------------------------------------------------------------------------
+# Gradients
+# --------------------------------------------------------------------------------------------
+
+# theta = [log-scale of weights (6), step_max (2), cop_margins (4), com (2), com_vel (2)]
+_GROUPS = {"weights (log)": slice(0, 6), "step_max": slice(6, 8), "cop_margins": slice(8, 12),
+           "com": slice(12, 14), "com_vel": slice(14, 16)}
+_NTHETA = 16
+
+
+def _perturbed(theta, state, params):
+    params = params.replace(weights=params.weights * jnp.exp(theta[:6]),
+                            step_max=params.step_max + theta[6:8],
+                            cop_margins=params.cop_margins + theta[8:12])
+    state = state.replace(com=state.com + theta[12:14], com_vel=state.com_vel + theta[14:16])
+    return state, params
+
+
+def _scalar(plan, w_cop, w_feet):
+    return jnp.sum(plan.cop * w_cop) + jnp.sum(plan.footholds * w_feet)
+
+
+def test_gradients_match_finite_differences():
+    """jax.grad of a scalar of plan() vs central differences (step 1e-6, float64) on 50 problems.
+
+    Weights are perturbed in log space (relative steps), the rest absolutely. Per group of
+    parameters the error is relative to the group's largest derivative, floored at 1 % of the
+    largest derivative of the problem (see below). A problem is skipped
+    when the active set (lam > s) differs between +step and -step or a constraint is degenerate
+    (lam and s both < 1e-9): finite differences across an active-set change are not derivatives.
+    """
+    rng = np.random.default_rng(7)
+    n_prob = 56
+    w_cop = jnp.asarray(rng.normal(size=(CONFIGS[0].N, 2)))
+    w_feet = jnp.asarray(rng.normal(size=(CONFIGS[0].M, 2)))
+    results = []
+    for config in CONFIGS[:2]:
+        states = random_states(rng, P64, config, n_prob // 2)
+
+        def value(theta, state):
+            s, p = _perturbed(theta, state, P64)
+            return _scalar(_plan(s, p, config), w_cop, w_feet)
+
+        def value_and_pattern(theta, state):
+            # The same scalar from one solve, with its active set. (Calling plan() and a second
+            # solve in one program hangs XLA:CPU at this batch size, jaxlib 0.10.2.)
+            s, p = _perturbed(theta, state, P64)
+            H, g, G, h, _, (mx, my) = build_qp(s, p, config)
+            sol = solve_qp(H, g, G, h, config.solver)
+            n_a, N, M = config.n_axis, config.N, config.M
+            zx, zy = sol.z[:n_a], sol.z[n_a:]
+            cop = jnp.stack([mx.cop_A @ zx + mx.cop_b, my.cop_A @ zy + my.cop_b], axis=-1)
+            feet = jnp.stack([zx[N:N + M], zy[N:N + M]], axis=-1)
+            val = jnp.sum(cop * w_cop) + jnp.sum(feet * w_feet)
+            return val, sol.lam > sol.s, jnp.any((sol.lam < 1e-9) & (sol.s < 1e-9)), sol.status
+
+        eps = 1e-6
+        steps = jnp.asarray(np.concatenate([eps * np.eye(_NTHETA), -eps * np.eye(_NTHETA)]))
+        val0, grad = jax.jit(jax.vmap(jax.value_and_grad(value), in_axes=(None, 0)))(jnp.zeros(_NTHETA), states)
+        with jax.default_matmul_precision("highest"):
+            vals, pattern, degenerate, status = jax.jit(
+                jax.vmap(jax.vmap(value_and_pattern, in_axes=(0, None)), in_axes=(None, 0)))(steps, states)
+        # the finite-difference scalar is the plan's scalar
+        np.testing.assert_allclose(0.5 * (vals[:, 0] + vals[:, _NTHETA]), val0, rtol=1e-8, atol=1e-8)
+        fd = (np.asarray(vals[:, :_NTHETA]) - np.asarray(vals[:, _NTHETA:])) / (2 * eps)
+        pattern = np.asarray(pattern)
+        stable = (np.all(pattern == pattern[:, :1], axis=(1, 2)) & ~np.any(np.asarray(degenerate), axis=1)
+                  & np.all(np.asarray(status) == Status.SOLVED, axis=1))
+        results.append((np.asarray(grad), fd, stable))
+    grad = np.concatenate([r[0] for r in results])
+    fd = np.concatenate([r[1] for r in results])
+    stable = np.concatenate([r[2] for r in results])
+    assert stable.sum() >= 50, f"only {stable.sum()} problems with a stable active set"
+    lines = []
+    for name, sl in _GROUPS.items():
+        a, f = grad[stable, sl], fd[stable, sl]
+        # Relative to the group's size, floored at 1 % of the whole gradient's: FD noise is
+        # ~1e-11 / 2e-6 ~ 5e-6 absolute (solver rounding over the step), which would dominate
+        # groups with vanishing derivatives (e.g. a weight whose term is nearly zero).
+        scale = np.maximum(np.max(np.abs(f), axis=1), 1e-2 * np.max(np.abs(fd[stable]), axis=1))
+        rel = np.max(np.abs(a - f), axis=1) / scale
+        nonzero = int(np.sum(np.max(np.abs(f), axis=1) > 1e-6))
+        lines.append(f"{name}: max rel err {rel.max():.1e} (nonzero on {nonzero})")
+        assert rel.max() <= 1e-4, (name, rel.max(), a[np.argmax(rel)], f[np.argmax(rel)])
+    # Some problems must have an active step-length constraint (nonzero d/d step_max).
+    assert np.sum(np.max(np.abs(fd[stable, 6:8]), axis=1) > 1e-6) >= 5
+    print(f"\n[gradients] {stable.sum()} of {len(stable)} problems used; " + "; ".join(lines))
+
+
+def test_solve_qp_gradient_through_z_lam_s():
+    """Implicit VJP of solve_qp through all of z, lam and s (= h - G z) vs central differences."""
+    rng = np.random.default_rng(11)
+    n, m = 5, 12
+    A = rng.normal(size=(n, n))
+    H = jnp.asarray(A @ A.T + 0.5 * np.eye(n))
+    g = jnp.asarray(rng.normal(size=n))
+    G = jnp.asarray(rng.normal(size=(m, n)))
+    h = jnp.asarray(rng.uniform(-0.2, 0.5, m))
+    cz, cl, cs = (jnp.asarray(rng.normal(size=k)) for k in (n, m, m))
+
+    def f(g, h, G):
+        sol = solve_qp(H, g, G, h)
+        return jnp.dot(cz, sol.z) + jnp.dot(cl, sol.lam) + jnp.dot(cs, sol.s)
+
+    sol = jax.jit(solve_qp)(H, g, G, h)
+    assert int(sol.status) == Status.SOLVED and 0 < int(np.sum(sol.lam > sol.s)) < m
+    grads = jax.jit(jax.grad(f, argnums=(0, 1, 2)))(g, h, G)
+    f = jax.jit(f)
+    eps = 1e-6
+    for k, (x, gx) in enumerate(zip((g, h, G), grads)):
+        x = np.asarray(x)
+        fd = np.zeros_like(x)
+        for idx in np.ndindex(x.shape):
+            d = np.zeros_like(x)
+            d[idx] = eps
+            args = [g, h, G]
+            args[k] = jnp.asarray(x + d)
+            fp = f(*args)
+            args[k] = jnp.asarray(x - d)
+            fd[idx] = (fp - f(*args)) / (2 * eps)
+        np.testing.assert_allclose(np.asarray(gx), fd, rtol=1e-5, atol=1e-6 * np.max(np.abs(fd)))
+
+
+# --------------------------------------------------------------------------------------------
+# float32
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def float32_run():
+    """jit(vmap(plan)) over 1024 states in float32, and the float64 plans of the same states."""
+    config = CONFIGS[0]
+    rng = np.random.default_rng(5)
+    states = random_states(rng, P64, config, 1024)
+    params = batch_params(P64, 1024)
+    p32 = cast_tree(params, jnp.float32)
+    plans32, _ = plan_and_qp(config)(cast_tree(states, jnp.float32), p32)
+    return config, states, params, plans32
+
+
+def test_plan_vmap_float32_1024(float32_run):
+    config, _, _, plans = float32_run
+    assert plans.z.dtype == jnp.float32 and plans.cop.dtype == jnp.float32
+    assert plans.z.shape == (1024, config.n_var)
+    for leaf in jax.tree_util.tree_leaves(plans):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+    assert set(np.unique(np.asarray(plans.status))) <= {int(s) for s in Status}
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "float32 IPM does not reach 1e-4: measured on typical herdt states (|v| <= 0.24 m/s) the "
+    "relative error of z vs float64 is ~0.3 (median) to ~1 (max), most statuses MAX_ITERATIONS. "
+    "The condensed QP has Hessian condition ~1e10 and |g|_inf ~2e5; an exact float64 solve of the "
+    "float32-rounded QP already differs by ~5e-5 (median) / 4e-4 (max)."))
+def test_float32_accuracy_typical_states():
+    config = CONFIGS[0]
+    rng = np.random.default_rng(8)
+    states = random_states(rng, P64, config, 64)
+    states = states.replace(com_vel=0.3 * states.com_vel)  # typical walking speeds
+    params = batch_params(P64, 64)
+    plans64, _ = plan_and_qp(config)(states, params)
+    plans32, _ = plan_and_qp(config)(cast_tree(states, jnp.float32), cast_tree(params, jnp.float32))
+    a = np.asarray(plans32.z, np.float64)
+    b = np.asarray(plans64.z)
+    rel = np.max(np.abs(a - b), axis=1) / np.max(np.abs(b), axis=1)
+    print(f"\n[float32] rel err of z: median {np.median(rel):.1e}, max {rel.max():.1e}; "
+          f"statuses {np.bincount(np.asarray(plans32.status), minlength=4).tolist()}")
+    assert rel.max() < 1e-4
+
+
+# --------------------------------------------------------------------------------------------
+# jaxopt OSQP backend
+# --------------------------------------------------------------------------------------------
+
+
+def test_osqp_backend_matches_reference():
+    """ADMM (jaxopt BoxOSQP + polishing) at tol 1e-5 against quadprog on 48 random states.
+
+    ADMM alone gets z to ~1e-1 here (weakly weighted components: last CoP changes, far footholds,
+    step durations); polishing lands most instances on the exact solution. Checked: the status,
+    the objective gap and feasibility of every SOLVED instance, and z within 1e-3 for most.
+    """
+    rng = np.random.default_rng(21)
+    errs, gaps, viols, statuses = [], [], [], []
+    for config in (CONFIGS[0], CONFIGS[1]):
+        config = config.replace(solver=fj.SolverConfig(backend="osqp", tol=1e-5))
+        n = 24
+        states = random_states(rng, P64, config, n)
+        params = batch_params(P64, n)
+        plans, qp = plan_and_qp(config)(states, params)
+        H, g, G, h = (np.asarray(a) for a in qp)
+        z = np.asarray(plans.z)
+        for i in range(n):
+            ref, _ = reference_solve(H[i], g[i], G[i], h[i])
+            f = lambda x: 0.5 * x @ H[i] @ x + g[i] @ x
+            statuses.append(int(plans.status[i]))
+            errs.append(np.max(np.abs(z[i] - ref)))
+            gaps.append((f(z[i]) - f(ref)) / max(1.0, abs(f(ref))))
+            viols.append(np.max(G[i] @ z[i] - h[i]))
+    errs, gaps, viols, statuses = map(np.asarray, (errs, gaps, viols, statuses))
+    solved = statuses == Status.SOLVED
+    print(f"\n[osqp] statuses {np.bincount(statuses, minlength=4).tolist()}; z err median {np.median(errs):.1e}, "
+          f"within 1e-3: {np.mean(errs <= 1e-3):.0%}; solved: max objective gap {gaps[solved].max():.1e}, "
+          f"max violation {viols[solved].max():.1e}")
+    assert solved.mean() >= 0.9
+    assert np.all(statuses[~solved] == Status.MAX_ITERATIONS)
+    assert gaps[solved].max() <= 1e-4
+    assert viols[solved].max() <= 1e-5
+    assert np.median(errs) <= 1e-3
+    assert np.mean(errs <= 1e-3) >= 0.75
