@@ -325,6 +325,15 @@ def _load_chunk(path, key):
         return None
 
 
+def _cached_chunk(path, key, compute):
+    """The chunk stored at `path` under `key`, or `compute()` written there atomically first."""
+    got = _load_chunk(path, key)
+    if got is None:
+        got = {"key": key, **compute()}
+        _atomic_json(path, got)
+    return got
+
+
 def _jsonable(a):
     a = np.asarray(a)
     if a.dtype == bool:
@@ -359,19 +368,17 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True) -> list:
         init = spec.init(cfg)
         parts = []
         for c, d in enumerate(chunks):
-            path = os.path.join(out_dir, "chunks", f"{m}_{c:04d}.json")
-            got = _load_chunk(path, key)
-            if got is None:
+            def compute(d=d, c=c, m=m, cfg=cfg, init=init):
                 base = bar.done if bar else 0
                 cb = (lambda i, tot, base=base: (setattr(bar, "done", base + i - 1), bar.advance())) if bar else None
                 r = max_recoverable_push(d, params, cfg, init, criteria=spec.criteria(),
                                          resolution=spec.resolution_mps, v_max=spec.v_max_mps, progress=cb)
                 if bar:
                     bar.done = base + n_iter
-                got = {"key": key, "method": m, "chunk": c, "directions_deg": d.tolist(),
-                       **{k: _jsonable(v) for k, v in r.items()}}
-                _atomic_json(path, got)
-            parts.append(got)
+                return {"method": m, "chunk": c, "directions_deg": d.tolist(),
+                        **{k: _jsonable(v) for k, v in r.items()}}
+
+            parts.append(_cached_chunk(os.path.join(out_dir, "chunks", f"{m}_{c:04d}.json"), key, compute))
         results[m] = {
             k: np.concatenate([_floats(p[k]) if k not in ("saturated", "reference_ok", "recovers_above_max") else np.asarray(p[k])
                                for p in parts]) for k in ("max_push_mps", "recovery_time_s", "capture_limit_mps",
@@ -384,13 +391,13 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True) -> list:
         init = spec.init(cfg)
         rts = []
         for c, d in enumerate(chunks):
-            path = os.path.join(out_dir, "chunks", f"common_{m}_{c:04d}.json")
-            got = _load_chunk(path, key)
             sl = slice(c * spec.chunk_size, c * spec.chunk_size + len(d))
-            if got is None:
+
+            def compute(d=d, sl=sl, cfg=cfg, init=init):
                 rec, rt = recovery_times(d, common[sl], params, cfg, init, criteria=spec.criteria())
-                got = {"key": key, "recovered": _jsonable(rec), "recovery_time_s": _jsonable(rt)}
-                _atomic_json(path, got)
+                return {"recovered": _jsonable(rec), "recovery_time_s": _jsonable(rt)}
+
+            got = _cached_chunk(os.path.join(out_dir, "chunks", f"common_{m}_{c:04d}.json"), key, compute)
             if bar:
                 bar.advance()
             rts.append(_floats(got["recovery_time_s"]))

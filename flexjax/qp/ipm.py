@@ -48,6 +48,16 @@ class IPMState:
     best: tuple  # (z, s, lam, err): the iterate with the smallest scaled KKT error so far
 
 
+def sanitise(H, g, G, h):
+    """(finite, H, g, G, h): non-finite QP data replaced by the trivial problem H = I, g = 0, G = 0, h = 1."""
+    n = H.shape[0]
+    finite = (
+        jnp.all(jnp.isfinite(H)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(G)) & jnp.all(jnp.isfinite(h))
+    )
+    H = jnp.where(finite, H, jnp.eye(n, dtype=H.dtype))
+    return finite, H, jnp.where(finite, g, 0.0), jnp.where(finite, G, 0.0), jnp.where(finite, h, 1.0)
+
+
 def _residuals(H, g, G, h, z, s, lam):
     rd = _mv(H, z) + g + _mv(G.T, lam)
     rp = _mv(G, z) + s - h
@@ -98,13 +108,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
     """
     dtype = jnp.result_type(H, g, G, h, float)
     n, m = H.shape[0], G.shape[0]
-    finite = (
-        jnp.all(jnp.isfinite(H)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(G)) & jnp.all(jnp.isfinite(h))
-    )
-    H = jnp.where(finite, H, jnp.eye(n, dtype=dtype))
-    g = jnp.where(finite, g, 0.0)
-    G = jnp.where(finite, G, 0.0)
-    h = jnp.where(finite, h, 1.0)
+    finite, H, g, G, h = sanitise(H, g, G, h)
     eps = jnp.finfo(dtype).eps
     reg = 1e3 * eps * (1.0 + jnp.max(jnp.abs(jnp.diag(H))))
     Hr = H + reg * jnp.eye(n, dtype=dtype)

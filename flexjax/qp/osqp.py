@@ -153,13 +153,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
     dtype = jnp.result_type(H, g, G, h, float)
     H, g, G, h = (jnp.asarray(a, dtype) for a in (H, g, G, h))
     n, m = H.shape[0], G.shape[0]
-    finite = (
-        jnp.all(jnp.isfinite(H)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(G)) & jnp.all(jnp.isfinite(h))
-    )
-    H = jnp.where(finite, H, jnp.eye(n, dtype=dtype))
-    g = jnp.where(finite, g, 0.0)
-    G = jnp.where(finite, G, 0.0)
-    h = jnp.where(finite, h, 1.0)
+    finite, H, g, G, h = ipm.sanitise(H, g, G, h)
     tol = _tolerance(tol, dtype)
     eps = float(jnp.finfo(dtype).eps)
     tiny = float(jnp.finfo(dtype).tiny) ** 0.5
