@@ -22,6 +22,7 @@ def test_bench_qp_quick_writes_json(tmp_path):
     assert res["size"] == "herdt" and (res["n"], res["m"]) == (40, 144)
     for name in ("proxqp", "osqp", "daqp", "quadprog"):
         ref = res["reference"][name]
+        assert "error" not in ref, (name, ref)  # every reference solver is a test dependency
         assert ref["median_s"] > 0 and ref["max_abs_dz"] is not None, (name, ref)
         if name != "osqp":  # OSQP (ADMM, even at eps 1e-9 with polishing) is ~5e-2 off on these QPs
             assert ref["max_abs_dz"] < 1e-4, (name, ref)
