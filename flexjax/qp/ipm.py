@@ -3,9 +3,11 @@
     minimise 1/2 z^T H z + g^T z   subject to   G z <= h,
 
 with H symmetric positive definite. Every iteration factors H + G^T diag(lambda / s) G once by
-Cholesky and solves twice (predictor, corrector). The number of iterations is fixed, so the solve
-has no data-dependent control flow: `vmap` costs nothing extra and one slow instance never makes the
-batch iterate longer. Iterates of an instance that has converged are frozen.
+Cholesky and solves twice (predictor, corrector). The loop stops when the iterate has converged or
+after `iterations` iterations (`lax.while_loop`); under `vmap` it runs until every instance of the
+batch has converged or the cap is reached, and the iterates of converged instances are frozen, so
+each instance's result does not depend on the rest of the batch and a batch never iterates longer
+than the cap.
 
 Polishing: the IPM ends at a point of the central path (every s_i lam_i ~ mu > 0), and the flexjax
 QPs are badly conditioned (Hessian eigenvalues from 1e-4 to 1e7, KKT condition number ~1e13): near
@@ -95,7 +97,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
 
     Args:
         H: (n, n) symmetric positive definite. g: (n,). G: (m, n). h: (m,).
-        iterations: static number of interior-point iterations.
+        iterations: static cap on the number of interior-point iterations.
         tol: tolerance on residuals relative to 1 + |g|_inf (dual) and 1 + |h|_inf (primal); the
             average complementarity must fall below tol * 1e-3.
         init: optional (z,) warm start of the primal variable.
@@ -133,15 +135,16 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
         dlam = (-rc - lam * ds) / s
         return dz, ds, dlam
 
-    def body(state: IPMState, _):
-        z, s, lam = state.z, state.s, state.lam
+    def error_of(z, s, lam):
         rd, rp, mu = _residuals(H, g, G, h, z, s, lam)
-        done = state.done | _converged(rd, rp, mu, dscale, pscale, tol)
         # Near convergence, in float32 or on badly conditioned problems, Newton steps can make the
-        # iterate worse again: remember the best one.
-        err = _error(rd, rp, mu, dscale, pscale)
-        better = err < state.best[3]
-        best = tuple(jnp.where(better, a, b) for a, b in zip((z, s, lam, err), state.best))
+        # iterate worse again: the loop remembers the best iterate (smallest scaled KKT error).
+        return rd, rp, mu, _converged(rd, rp, mu, dscale, pscale, tol), _error(rd, rp, mu, dscale, pscale)
+
+    def body(carry):
+        i, state = carry
+        z, s, lam = state.z, state.s, state.lam
+        rd, rp, mu, _, _ = error_of(z, s, lam)
         W = lam / s
         K = Hr + jnp.matmul(G.T * W[None, :], G, precision=HIGHEST)
         L = jnp.linalg.cholesky(K)
@@ -158,29 +161,27 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
         s_n = jnp.maximum(s + alpha * ds, floor)
         lam_n = jnp.maximum(lam + alpha * dl, floor)
         ok = jnp.all(jnp.isfinite(z_n)) & jnp.all(jnp.isfinite(s_n)) & jnp.all(jnp.isfinite(lam_n))
-        keep = done | ~ok
-        new = IPMState(
-            z=jnp.where(keep, z, z_n),
-            s=jnp.where(keep, s, s_n),
-            lam=jnp.where(keep, lam, lam_n),
-            done=done | ~ok,
-            best=best,
-        )
-        return new, None
+        # A non-finite step ends the loop at the current iterate (done, but not converged).
+        z_n, s_n, lam_n = (jnp.where(ok, a, b) for a, b in zip((z_n, s_n, lam_n), (z, s, lam)))
+        _, _, _, conv, err = error_of(z_n, s_n, lam_n)
+        better = err < state.best[3]
+        best = tuple(jnp.where(better, a, b) for a, b in zip((z_n, s_n, lam_n, err), state.best))
+        return i + 1, IPMState(z=z_n, s=s_n, lam=lam_n, done=conv | ~ok, best=best)
 
-    inf = jnp.array(jnp.inf, dtype)
-    state = IPMState(z=z0, s=s0, lam=lam0, done=jnp.array(False), best=(z0, s0, lam0, inf))
-    state, _ = jax.lax.scan(body, state, None, length=iterations)
+    def cond(carry):
+        i, state = carry
+        return (i < iterations) & ~state.done
+
+    _, _, _, conv0, err0 = error_of(z0, s0, lam0)
+    state = IPMState(z=z0, s=s0, lam=lam0, done=conv0, best=(z0, s0, lam0, err0))
+    _, state = jax.lax.while_loop(cond, body, (jnp.array(0, jnp.int32), state))
     z, s, lam = state.z, state.s, state.lam
     # Farkas certificate of primal infeasibility: lam >= 0, G^T lam ~ 0, h^T lam < 0 (from the
     # last IPM multipliers, which diverge on infeasible problems; polishing cannot produce one).
     lam_n = lam / jnp.maximum(jnp.max(lam), floor)
     gnorm = jnp.max(jnp.abs(_mv(G.T, lam_n))) / (1.0 + jnp.max(jnp.abs(G)))
     certificate = (jnp.dot(h, lam_n) < -1e-6) & (gnorm < 1e-5)
-    rd, rp, mu = _residuals(H, g, G, h, z, s, lam)
-    last_better = _error(rd, rp, mu, dscale, pscale) <= state.best[3]
-    z, s, lam = (jnp.where(last_better, a, b) for a, b in zip((z, s, lam), state.best[:3]))
-    z, s, lam = polish(H, g, G, h, z, s, lam)
+    z, s, lam = polish(H, g, G, h, *state.best[:3])
     rd, rp, mu = _residuals(H, g, G, h, z, s, lam)
     converged = _converged(rd, rp, mu, dscale, pscale, tol)
     infeasible = certificate & ~converged
@@ -218,9 +219,10 @@ def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=No
         min 1/2 x^T H x + g^T x   s.t.   G_A x = h_A
 
     in a Jacobi-scaled space (unit diagonal of H, unit inf-norm rows of G) through the regularised
-    system (H + G_A^T G_A / delta) x = ... (one Cholesky) and `refine` steps of iterative
-    refinement on the unregularised KKT residual, then updates A <- {i : y_i + (G x - h)_i > 0}
-    (a primal-dual active-set step: add violated rows, drop negative multipliers). Candidates get
+    system (H + G_A^T G_A / delta) x = ... (one Cholesky) and up to `refine` + 1 steps of iterative
+    refinement on the unregularised KKT residual (stopping once a correction is at rounding level),
+    then updates A <- {i : y_i + (G x - h)_i > 0} (a primal-dual active-set step: add violated rows,
+    drop negative multipliers); a pass that leaves A unchanged is the last. Candidates get
     s_i = 0 on the rows of A with y_i > 0 (exact complementarity) and lam_i = max(y_i, 0).
 
     Returns whichever of the input and the candidates has the smallest `kkt_error`, so polishing
@@ -246,24 +248,36 @@ def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=No
     Gs = e[:, None] * Gd
     hs = e * h
 
+    tiny = 10.0 * eps
+
     def eqp(active):
         a = active.astype(dtype)
         Ga = Gs * a[:, None]
         L = jnp.linalg.cholesky(Hs + jnp.matmul(Ga.T, Ga, precision=HIGHEST) / delta)
 
-        def refinement(xy, _):
-            x, y = xy
+        def refinement(carry):
+            i, x, y, _ = carry
             r1 = -gs - _mv(Hs, x) - _mv(Ga.T, y)
             r2 = a * hs - _mv(Ga, x)
             dx = jax.scipy.linalg.cho_solve((L, True), r1 + _mv(Ga.T, r2) / delta)
-            dy = (_mv(Ga, dx) - r2) / delta
-            return (x + dx, y + a * dy), None
+            dy = a * (_mv(Ga, dx) - r2) / delta
+            x_n, y_n = x + dx, y + dy
+            # stop once the correction is at rounding level (or stops being finite)
+            small = (jnp.max(jnp.abs(dx)) <= tiny * (1.0 + jnp.max(jnp.abs(x_n)))) & (
+                jnp.max(jnp.abs(dy)) <= tiny * (1.0 + jnp.max(jnp.abs(y_n))))
+            ok = jnp.all(jnp.isfinite(x_n)) & jnp.all(jnp.isfinite(y_n))
+            return i + 1, jnp.where(ok, x_n, x), jnp.where(ok, y_n, y), small | ~ok
 
-        (x, y), _ = jax.lax.scan(refinement, (jnp.zeros_like(gs), jnp.zeros_like(hs)), None, length=refine + 1)
+        def more(carry):
+            i, _, _, stop = carry
+            return (i <= refine) & ~stop
+
+        zero = jnp.zeros((), jnp.int32)
+        _, x, y, _ = jax.lax.while_loop(more, refinement, (zero, jnp.zeros_like(gs), jnp.zeros_like(hs), False))
         return x, y
 
-    def step(carry, _):
-        active, best = carry
+    def step(carry):
+        i, active, best, _ = carry
         xs, ys = eqp(active)
         zp = d * xs
         lp = jnp.maximum(e * ys, 0.0)
@@ -272,8 +286,14 @@ def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=No
         cand = (zp, sp, lp, kkt_error(H, g, G, h, zp, sp, lp))
         better = cand[3] < best[3]
         best = tuple(jnp.where(better, a, b) for a, b in zip(cand, best))
-        return ((ys + _mv(Gs, xs) - hs) > 0, best), None
+        new_active = (ys + _mv(Gs, xs) - hs) > 0
+        # a fixed point of the active-set update is final
+        return i + 1, new_active, best, jnp.all(new_active == active)
+
+    def again(carry):
+        i, _, _, stable = carry
+        return (i < passes) & ~stable
 
     best = (z, s, lam, kkt_error(H, g, G, h, z, s, lam))
-    (_, best), _ = jax.lax.scan(step, (lam > s, best), None, length=passes)
+    _, _, best, _ = jax.lax.while_loop(again, step, (jnp.zeros((), jnp.int32), lam > s, best, False))
     return best[:3]
