@@ -70,6 +70,13 @@ def cmd_sweep(a) -> int:
     from flexjax.exceptions import ConfigError
     from flexjax.sweep import SweepSpec, run_sweep
 
+    if a.distributed:
+        import jax
+
+        jax.distributed.initialize(coordinator_address=a.coordinator, num_processes=a.num_processes,
+                                   process_id=a.process_id)
+    elif a.coordinator or a.num_processes or a.process_id is not None:
+        raise ConfigError("--coordinator, --num-processes and --process-id need --distributed")
     if a.weights in WEIGHT_SETS:
         weights = WEIGHT_SETS[a.weights]
     else:
@@ -87,6 +94,9 @@ def cmd_sweep(a) -> int:
                      resolution_mps=a.resolution, v_max_mps=a.v_max, window_s=a.window, tol_mps=a.tol,
                      chunk_size=a.chunk_size, dtype=a.dtype)
     rows = run_sweep(spec, a.out, progress=not a.quiet)
+    if rows is None:
+        print(f"process {a.process_id}: chunks written to {a.out}/chunks; process 0 writes the table")
+        return 0
     with open(os.path.join(a.out, "sweep.json")) as f:
         meta = json.load(f)
     for m in spec.methods:
@@ -143,6 +153,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--chunk-size", type=int, default=64)
     s.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     s.add_argument("--quiet", action="store_true")
+    s.add_argument("--distributed", action="store_true",
+                   help="several processes (hosts) share the sweep through a shared --out: calls "
+                        "jax.distributed.initialize (arguments below, or auto-detected on SLURM/Cloud TPU)")
+    s.add_argument("--coordinator", default=None, help="host:port of process 0 (with --distributed)")
+    s.add_argument("--num-processes", type=int, default=None)
+    s.add_argument("--process-id", type=int, default=None)
     s.set_defaults(func=cmd_sweep)
     b = sub.add_parser("bench", help="benchmarks (writes JSON)")
     bsub = b.add_subparsers(dest="what", required=True)

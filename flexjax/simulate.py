@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from flexjax import capture, support
 from flexjax.config import MPCConfig, Params
-from flexjax.mpc import GaitState, _plan, sample_counts
+from flexjax.mpc import GaitState, _plan, nominal_feet_plan, sample_counts
 from flexjax.plants import LIPPlant
 from flexjax.qp import Status
 
@@ -80,12 +80,11 @@ class Trajectory:
     footholds: jax.Array
 
 
-def _shift_plan(feet, params: Params):
-    """Previous plan's footholds after a step: drop f_1, extend by one nominal stride."""
-    last, before = feet[-1], feet[-2] if feet.shape[0] > 1 else feet[-1]
-    stride = jnp.stack([params.v_ref[0] * params.t_step, last[1] - before[1]])
-    nxt = jnp.stack([last[0] + stride[0], before[1] + params.v_ref[1] * 2 * params.t_step])
-    return jnp.concatenate([feet[1:], nxt[None]], axis=0)
+def _shift_plan(feet, stance, params: Params):
+    """Previous plan's footholds (M, 2) after landing on f_1: drop f_1 and append the nominal gait's
+    next foothold after the last two feet of the sequence [stance, f_1..f_M] (`nominal_feet_plan`)."""
+    seq = jnp.concatenate([stance[None], feet], axis=0)
+    return jnp.concatenate([feet[1:], nominal_feet_plan(seq[-1], seq[-2], params, 1)], axis=0)
 
 
 def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
@@ -146,7 +145,7 @@ def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
         land = land & ~fallen_now
         new_stance = jnp.where(land, pl.footholds[0], gs.stance)
         new_other = jnp.where(land, gs.stance, gs.other)
-        feet_plan = jnp.where(land, _shift_plan(pl.footholds, params), pl.footholds)
+        feet_plan = jnp.where(land, _shift_plan(pl.footholds, gs.stance, params), pl.footholds)
         gs_next = gs.replace(
             stance=new_stance, other=new_other,
             k=jnp.where(land, 0, k_next).astype(jnp.int32),

@@ -91,6 +91,34 @@ def _trial_batched_impl(init, params, refs, dvs, st):
 _trial_batched = jax.jit(_trial_batched_impl)
 
 
+def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,
+                 criteria: recovery.RecoveryCriteria):
+    """Validated, sharded batch of one instance per direction, and its unpushed reference runs.
+
+    Returns (dirs (B,), B, Bp, static, params batched and sharded (Bp, ...), reference
+    `Trajectory` (Bp, K, ...), mesh) with Bp = B padded to a multiple of the local device count.
+    """
+    dirs = np.asarray(directions_deg, dtype=float).reshape(-1)
+    B = dirs.shape[0]
+    if B == 0:
+        raise ConfigError("directions_deg is empty")
+    if not np.all(np.isfinite(dirs)):
+        raise ConfigError("directions_deg must be finite")
+    validate_params(params, config)
+    validate_state(init, config)
+    if _params_axis(params) == 0 and np.shape(params.weights)[0] != B:
+        raise ConfigError(f"batched params have {np.shape(params.weights)[0]} rows for {B} directions")
+    t_step = float(np.max(np.asarray(params.t_step)))
+    st = _Static(config, criteria, recovery.n_samples(t_step, config, criteria))
+    ndev = len(jax.local_devices())
+    Bp = int(math.ceil(B / ndev) * ndev)
+    mesh = _mesh()
+    pb = params if _params_axis(params) == 0 else jax.tree_util.tree_map(
+        lambda a: np.broadcast_to(np.asarray(a), (B,) + np.shape(a)), params)
+    pb = _shard_batch(pb, Bp, mesh)
+    return dirs, B, Bp, st, pb, _ref_batched(init, pb, st), mesh
+
+
 def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init: GaitState, *,
                          criteria: recovery.RecoveryCriteria = recovery.RecoveryCriteria(),
                          resolution: float = 0.01, v_max: float = 1.5, progress=None) -> dict:
@@ -116,24 +144,10 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
         reference_ok (the unpushed run itself stayed up), recovers_above_max (some
         larger coarse-grid push was recovered again: the recoverable set is not an interval).
     """
-    dirs = np.asarray(directions_deg, dtype=float).reshape(-1)
-    B = dirs.shape[0]
-    if B == 0:
-        raise ConfigError("directions_deg is empty")
     if not (resolution > 0 and v_max > resolution):
         raise ConfigError(f"need 0 < resolution < v_max, got resolution={resolution}, v_max={v_max}")
-    validate_params(params, config)
-    validate_state(init, config)
-    t_step = float(np.max(np.asarray(params.t_step)))
-    st = _Static(config, criteria, recovery.n_samples(t_step, config, criteria))
-    ndev = len(jax.local_devices())
-    Bp = int(math.ceil(B / ndev) * ndev)
-    mesh = _mesh()
+    dirs, B, Bp, st, pb, refs, mesh = _batch_setup(directions_deg, params, config, init, criteria)
     dtype = jnp.asarray(init.com).dtype
-    pb = params if _params_axis(params) == 0 else jax.tree_util.tree_map(
-        lambda a: np.broadcast_to(np.asarray(a), (B,) + np.shape(a)), params)
-    pb = _shard_batch(pb, Bp, mesh)
-    refs = _ref_batched(init, pb, st)
     # capture limit from the unpushed state at the push
     i0 = jax.vmap(lambda r: recovery.push_index(r, criteria.push_step))(refs)
     take = lambda a: np.asarray(a)[np.arange(Bp), np.minimum(np.asarray(i0), st.K - 1)]
@@ -204,18 +218,13 @@ def coarse_step(resolution: float, v_max: float) -> float:
 def recovery_times(directions_deg, magnitudes, params: Params, config: MPCConfig, init: GaitState, *,
                    criteria: recovery.RecoveryCriteria = recovery.RecoveryCriteria()):
     """(recovered (B,), recovery_time_s (B,)) for pushes of given magnitudes [m/s] per direction."""
-    dirs = np.asarray(directions_deg, dtype=float).reshape(-1)
     mags = np.asarray(magnitudes, dtype=float).reshape(-1)
-    B = dirs.shape[0]
-    t_step = float(np.max(np.asarray(params.t_step)))
-    st = _Static(config, criteria, recovery.n_samples(t_step, config, criteria))
-    ndev = len(jax.local_devices())
-    Bp = int(math.ceil(B / ndev) * ndev)
-    mesh = _mesh()
-    pb = params if _params_axis(params) == 0 else jax.tree_util.tree_map(
-        lambda a: np.broadcast_to(np.asarray(a), (B,) + np.shape(a)), params)
-    pb = _shard_batch(pb, Bp, mesh)
-    refs = _ref_batched(init, pb, st)
+    if mags.shape != np.shape(np.asarray(directions_deg, dtype=float).reshape(-1)):
+        raise ConfigError(f"need one magnitude per direction, got {mags.shape[0]} magnitudes for "
+                          f"{np.size(directions_deg)} directions")
+    if not np.all(np.isfinite(mags)) or np.any(mags < 0):
+        raise ConfigError("push magnitudes must be finite and >= 0")
+    dirs, B, Bp, st, pb, refs, mesh = _batch_setup(directions_deg, params, config, init, criteria)
     e = np.asarray(capture.push_direction(_pad(dirs, Bp)))
     dv = _shard_batch((e * _pad(mags, Bp)[:, None]).astype(np.asarray(init.com).dtype), Bp, mesh)
     rec, rt = _trial_batched(init, pb, refs, dv, st)
@@ -345,65 +354,97 @@ def _floats(lst):
     return np.array([np.inf if x is None else x for x in lst], dtype=float)
 
 
-def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True) -> list:
+_BOOL_KEYS = ("saturated", "reference_ok", "recovers_above_max")
+_RESULT_KEYS = ("max_push_mps", "recovery_time_s", "capture_limit_mps") + _BOOL_KEYS
+
+
+def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_index: int | None = None,
+              process_count: int | None = None, wait_s: float = 24 * 3600.0, poll_s: float = 2.0):
     """Run (or resume) the sweep and write sweep.csv, sweep.json and the plots into out_dir.
 
-    Returns the table rows (list of dicts), one per method and direction.
+    The directions are split into chunks of `spec.chunk_size`; each chunk is computed for every
+    method (maximum push), then at the chunk's common push (the smallest maximum over the methods,
+    for Fig. 12c's recovery times), and stored as JSON files in `out_dir/chunks/` as soon as it is
+    done. Several processes (e.g. one per host after `jax.distributed.initialize`, all writing to
+    one shared `out_dir`) split the chunks: process i computes the chunks c with c % count == i,
+    each on its own local devices. Process 0 then waits for the others' chunk files (polling every
+    `poll_s` seconds, for at most `wait_s` seconds, after which it computes whatever is still
+    missing itself) and writes the table; the result equals a single-process run.
+
+    Args:
+        process_index, process_count: this process's place among the processes sharing the sweep
+            (default `jax.process_index()`, `jax.process_count()`: 0 and 1 unless JAX's distributed
+            runtime is initialised).
+
+    Returns:
+        The table rows (list of dicts), one per method and direction, on process 0; None elsewhere.
     """
     t0 = time.time()
+    index = jax.process_index() if process_index is None else int(process_index)
+    count = jax.process_count() if process_count is None else int(process_count)
+    if not (count >= 1 and 0 <= index < count):
+        raise ConfigError(f"need 0 <= process_index < process_count, got {index} of {count}")
     os.makedirs(os.path.join(out_dir, "chunks"), exist_ok=True)
     key = spec.key()
     dirs = np.asarray(spec.directions_deg, float)
     chunks = [dirs[i : i + spec.chunk_size] for i in range(0, len(dirs), spec.chunk_size)]
     n_iter = 1 + int(math.ceil(math.log2(coarse_step(spec.resolution_mps, spec.v_max_mps) / spec.resolution_mps - 1e-9)))
-    todo = sum(1 for m in spec.methods for c in range(len(chunks))
-               if _load_chunk(os.path.join(out_dir, "chunks", f"{m}_{c:04d}.json"), key) is None)
-    bar = _Progress(todo * n_iter + len(spec.methods) * len(chunks)) if progress else None
+    path = lambda name, c: os.path.join(out_dir, "chunks", f"{name}_{c:04d}.json")
+    names = [*spec.methods, *(f"common_{m}" for m in spec.methods)]
+    stored = lambda c: all(_load_chunk(path(nm, c), key) is not None for nm in names)
+    mine = [c for c in range(len(chunks)) if c % count == index]
+    todo = sum(1 for m in spec.methods for c in mine if _load_chunk(path(m, c), key) is None)
+    bar = _Progress(todo * n_iter + len(spec.methods) * len(mine)) if progress else None
     params = spec.params()
     if spec.dtype == "float32":
         params = params.astype(jnp.float32)
-    results = {}
-    for m in spec.methods:
-        cfg = spec.config(m)
-        init = spec.init(cfg)
-        parts = []
-        for c, d in enumerate(chunks):
-            def compute(d=d, c=c, m=m, cfg=cfg, init=init):
+    methods = {m: (spec.config(m), spec.init(spec.config(m))) for m in spec.methods}
+
+    def chunk(c):
+        """(max-push parts per method, common-push parts per method) of chunk c, computed or loaded."""
+        d = chunks[c]
+        first = {}
+        for m, (cfg, init) in methods.items():
+            def compute(m=m, cfg=cfg, init=init):
                 base = bar.done if bar else 0
                 cb = (lambda i, tot, base=base: (setattr(bar, "done", base + i - 1), bar.advance())) if bar else None
                 r = max_recoverable_push(d, params, cfg, init, criteria=spec.criteria(),
                                          resolution=spec.resolution_mps, v_max=spec.v_max_mps, progress=cb)
                 if bar:
                     bar.done = base + n_iter
-                return {"method": m, "chunk": c, "directions_deg": d.tolist(),
+                return {"method": m, "chunk": c, "directions_deg": d.tolist(), "process": index,
                         **{k: _jsonable(v) for k, v in r.items()}}
 
-            parts.append(_cached_chunk(os.path.join(out_dir, "chunks", f"{m}_{c:04d}.json"), key, compute))
-        results[m] = {
-            k: np.concatenate([_floats(p[k]) if k not in ("saturated", "reference_ok", "recovers_above_max") else np.asarray(p[k])
-                               for p in parts]) for k in ("max_push_mps", "recovery_time_s", "capture_limit_mps",
-                                                          "saturated", "reference_ok", "recovers_above_max")
-        }
-    # recovery time of every method at the common recoverable push (Fig. 12c)
-    common = np.min(np.stack([results[m]["max_push_mps"] for m in spec.methods]), axis=0)
-    for m in spec.methods:
-        cfg = spec.config(m)
-        init = spec.init(cfg)
-        rts = []
-        for c, d in enumerate(chunks):
-            sl = slice(c * spec.chunk_size, c * spec.chunk_size + len(d))
-
-            def compute(d=d, sl=sl, cfg=cfg, init=init):
-                rec, rt = recovery_times(d, common[sl], params, cfg, init, criteria=spec.criteria())
+            first[m] = _cached_chunk(path(m, c), key, compute)
+        # recovery time of every method at the common recoverable push (Fig. 12c)
+        common = np.min(np.stack([_floats(first[m]["max_push_mps"]) for m in spec.methods]), axis=0)
+        second = {}
+        for m, (cfg, init) in methods.items():
+            def compute(cfg=cfg, init=init):
+                rec, rt = recovery_times(d, common, params, cfg, init, criteria=spec.criteria())
                 return {"recovered": _jsonable(rec), "recovery_time_s": _jsonable(rt)}
 
-            got = _cached_chunk(os.path.join(out_dir, "chunks", f"common_{m}_{c:04d}.json"), key, compute)
-            if bar:
+            second[m] = _cached_chunk(path(f"common_{m}", c), key, compute)
+            if bar and c in mine:
                 bar.advance()
-            rts.append(_floats(got["recovery_time_s"]))
-        results[m]["recovery_time_common_s"] = np.concatenate(rts)
+        return first, second, common
+
+    for c in mine:
+        chunk(c)
     if bar:
         bar.close()
+        bar = None  # chunks process 0 must compute for a process that never delivered: no bar
+    if index != 0:
+        return None
+    deadline = time.time() + wait_s
+    while not all(stored(c) for c in range(len(chunks))) and time.time() < deadline:
+        time.sleep(poll_s)
+    parts = [chunk(c) for c in range(len(chunks))]  # loads every chunk; computes any still missing
+    results = {m: {k: np.concatenate([_floats(p[0][m][k]) if k not in _BOOL_KEYS else np.asarray(p[0][m][k])
+                                      for p in parts]) for k in _RESULT_KEYS} for m in spec.methods}
+    for m in spec.methods:
+        results[m]["recovery_time_common_s"] = np.concatenate([_floats(p[1][m]["recovery_time_s"]) for p in parts])
+    common = np.concatenate([p[2] for p in parts])
     rows = []
     for m in spec.methods:
         r = results[m]
@@ -430,7 +471,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True) -> list:
     png = plots.plot_sweep(rows, out_dir)
     area = {m: _polar_area([r for r in rows if r["method"] == m]) for m in spec.methods}
     meta = {
-        "spec": dataclasses.asdict(spec), "key": key, "wall_time_s": time.time() - t0,
+        "spec": dataclasses.asdict(spec), "key": key, "wall_time_s": time.time() - t0, "processes": count,
         "versions": {"jax": jax.__version__, "numpy": np.__version__, "python": platform.python_version()},
         "devices": [str(d) for d in jax.devices()], "platform": jax.default_backend(),
         "recoverable_area_m2ps2": area, "plots": png,

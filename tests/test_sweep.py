@@ -69,9 +69,16 @@ def _cli(out, extra=()):
             "--chunk-size", "1", "--resolution", "0.1", "--v-max", "1.0", "--window", "3", "--quiet", *extra]
 
 
-def test_killed_sweep_resumes_to_the_same_table(tmp_path):
-    ref_dir, run_dir = tmp_path / "ref", tmp_path / "run"
+@pytest.fixture(scope="module")
+def small_sweep_table(tmp_path_factory):
+    """sweep.csv of the small CLI sweep `_cli`, run once in one process."""
+    ref_dir = tmp_path_factory.mktemp("ref")
     subprocess.run(_cli(ref_dir), check=True, cwd=ROOT, capture_output=True)
+    return (ref_dir / "sweep.csv").read_text()
+
+
+def test_killed_sweep_resumes_to_the_same_table(tmp_path, small_sweep_table):
+    run_dir = tmp_path / "run"
     proc = subprocess.Popen(_cli(run_dir), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = run_dir / "chunks" / "variable_0000.json"
     t0 = time.time()
@@ -86,7 +93,33 @@ def test_killed_sweep_resumes_to_the_same_table(tmp_path):
     subprocess.run(_cli(run_dir), check=True, cwd=ROOT, capture_output=True)
     for n in done_before:  # finished chunks were kept, not recomputed
         assert (run_dir / "chunks" / n).stat().st_mtime_ns == mtimes[n]
-    assert (ref_dir / "sweep.csv").read_text() == (run_dir / "sweep.csv").read_text()
+    assert small_sweep_table == (run_dir / "sweep.csv").read_text()
+
+
+def _free_port():
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("localhost", 0))
+        return sock.getsockname()[1]
+
+
+def test_two_processes_share_a_sweep_through_jax_distributed(tmp_path, small_sweep_table):
+    """Two processes (as on two hosts) with jax.distributed split the chunks and give the same table."""
+    out = tmp_path / "mp"
+    port = _free_port()
+    procs = [subprocess.Popen(_cli(out, ["--distributed", "--coordinator", f"localhost:{port}",
+                                         "--num-processes", "2", "--process-id", str(i)]),
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in (0, 1)]
+    for p in procs:
+        _, err = p.communicate(timeout=900)
+        assert p.returncode == 0, err[-2000:]
+    assert small_sweep_table == (out / "sweep.csv").read_text()
+    import json
+
+    owner = {c: json.loads((out / "chunks" / f"variable_{c:04d}.json").read_text())["process"] for c in range(3)}
+    assert owner == {0: 0, 1: 1, 2: 0}
 
 
 @pytest.mark.slow
