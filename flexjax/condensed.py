@@ -1,6 +1,9 @@
 """Affine maps from one axis's decision vector to the predicted trajectory and footholds.
 
 Per axis the decision vector (eq. 13) is z_a = [u (N), f (M), T_step] with n_a = N + M + 1 entries.
+`axis_maps_dcm` builds the same maps over the equivalent vector y_a = [xi (N), f (M), T_step], with
+xi_j the divergent component of motion (DCM, the unstable mode of the LIP) at t = jT; u is affine
+in y_a (`du_A`, `du_b`), so the two QPs have the same optimum.
 Every predicted quantity is affine in z_a: q = A_q @ z_a + b_q. The footholds are collected in the
 extended vector F = [f_{-1}, f_0, f_1, ..., f_M] (M + 2,) = E @ z_a + F0, where f_{-1} (the other
 foot) and f_0 (the stance foot) are known, and f_1..f_M are decision variables.
@@ -21,7 +24,9 @@ from flexjax import lip
 class AxisMaps:
     """Affine maps (A, b) of one axis: quantity = A @ z_a + b.
 
-    Shapes: cop, com, vel, acc: A (N, n_a), b (N,); feet: A (M + 2, n_a), b (M + 2,).
+    Shapes: cop, com, vel, acc, du: A (N, n_a), b (N,); feet: A (M + 2, n_a), b (M + 2,).
+    du is the CoP change u_j = p_j - p_{j-1} (p_{-1} the CoP applied before the solve): the first N
+    entries of the paper's decision vector (eq. 13), whatever the coordinates of z_a.
     """
 
     cop_A: jax.Array
@@ -34,6 +39,8 @@ class AxisMaps:
     acc_b: jax.Array
     feet_A: jax.Array
     feet_b: jax.Array
+    du_A: jax.Array
+    du_b: jax.Array
 
 
 def axis_maps(x0, p_prev, f_other, f_stance, omega, T: float, N: int, M: int, method: str) -> AxisMaps:
@@ -65,7 +72,63 @@ def axis_maps(x0, p_prev, f_other, f_stance, omega, T: float, N: int, M: int, me
     acc_b = pred["omega2"] * (com_b - cop_b)
     feet_A = jnp.zeros((M + 2, n_a), dtype).at[2:, N : N + M].set(jnp.eye(M, dtype=dtype))
     feet_b = jnp.zeros((M + 2,), dtype).at[0].set(f_other).at[1].set(f_stance)
-    return AxisMaps(cop_A, cop_b, com_A, com_b, vel_A, vel_b, acc_A, acc_b, feet_A, feet_b)
+    du_A = jnp.eye(N, n_a, dtype=dtype)
+    du_b = jnp.zeros((N,), dtype)
+    return AxisMaps(cop_A, cop_b, com_A, com_b, vel_A, vel_b, acc_A, acc_b, feet_A, feet_b, du_A, du_b)
+
+
+def axis_maps_dcm(x0, p_prev, f_other, f_stance, omega, T: float, N: int, M: int, method: str) -> AxisMaps:
+    """`axis_maps` over y_a = [xi_1..xi_N, f (M), T_step]: xi_j is the unstable mode of the sampled LIP.
+
+    Why: in the paper's coordinates (CoP changes u) the CoM at t_j grows like e^{omega t_j} in u,
+    so the condensed Hessian has condition ~1e10 and |g| ~1e5 (Herdt size); rounding the QP to
+    float32 alone moves the optimum by ~1e-4 relative. Here the sampled state is split into its
+    modes (left eigenvectors of the 2x2 transition A): the unstable mode xi becomes the variable,
+    the CoP is a bidiagonal function of it, p_j = (xi_{j+1} - lambda_u xi_j) / kappa_u, and the stable
+    mode is a decaying filter of p. Every map then has O(1) entries (no exponential growth, no
+    cancellation), and the rounded QP is ~50x less sensitive (measured: 1e-6 median, 7e-6 max).
+
+    Args, differentiability: as `axis_maps` (both discretisations: the modes come from A itself).
+    """
+    dtype = jnp.result_type(x0, p_prev, float)
+    A, B = lip.discretise(omega, T, method)
+    A, B = A.astype(dtype), B.astype(dtype)
+    # eigenvalues of A (real, lambda_u > 1 > lambda_s > 0) and left eigenvectors [1, beta]
+    half_tr = 0.5 * (A[0, 0] + A[1, 1])
+    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    root = jnp.sqrt(half_tr**2 - det)
+    lam_u, lam_s = half_tr + root, det / (half_tr + root)  # det / lam_u: no cancellation
+    beta_u, beta_s = (lam_u - A[0, 0]) / A[1, 0], (lam_s - A[0, 0]) / A[1, 0]
+    kap_u, kap_s = B[0] + beta_u * B[1], B[0] + beta_s * B[1]
+    xi0 = x0[0] + beta_u * x0[1]
+    zeta0 = x0[0] + beta_s * x0[1]
+    n_a = N + M + 1
+    j = jnp.arange(N)
+    zero_f = jnp.zeros((N, M + 1), dtype)
+    # p_j = (xi_{j+1} - lambda_u xi_j) / kappa_u, j = 0..N-1 (xi_0 known)
+    P = (jnp.eye(N, dtype=dtype) - lam_u * jnp.eye(N, k=-1, dtype=dtype)) / kap_u
+    cop_A = jnp.concatenate([P, zero_f], axis=1)
+    cop_b = jnp.zeros((N,), dtype).at[0].set(-lam_u * xi0 / kap_u)
+    # zeta_{j+1} = lambda_s zeta_j + kappa_s p_j: zeta = F p + lambda_s^{j+1} zeta_0
+    lag = j[:, None] - j[None, :]
+    F = jnp.where(lag >= 0, kap_s * lam_s ** jnp.maximum(lag, 0).astype(dtype), 0.0)
+    zeta_A = F @ cop_A
+    zeta_b = F @ cop_b + lam_s ** (j + 1).astype(dtype) * zeta0
+    xi_A = jnp.eye(N, n_a, dtype=dtype)
+    # [xi; zeta] = [[1, beta_u], [1, beta_s]] [c; c_dot]
+    vel_A = (xi_A - zeta_A) / (beta_u - beta_s)
+    vel_b = -zeta_b / (beta_u - beta_s)
+    com_A = xi_A - beta_u * vel_A
+    com_b = -beta_u * vel_b
+    prev_A = jnp.concatenate([jnp.zeros((1, n_a), dtype), cop_A[:-1]], axis=0)
+    prev_b = jnp.concatenate([jnp.reshape(p_prev, (1,)).astype(dtype), cop_b[:-1]])
+    omega2 = omega**2
+    acc_A = omega2 * (com_A - prev_A)
+    acc_b = omega2 * (com_b - prev_b)
+    feet_A = jnp.zeros((M + 2, n_a), dtype).at[2:, N : N + M].set(jnp.eye(M, dtype=dtype))
+    feet_b = jnp.zeros((M + 2,), dtype).at[0].set(f_other).at[1].set(f_stance)
+    return AxisMaps(cop_A, cop_b, com_A, com_b, vel_A, vel_b, acc_A, acc_b, feet_A, feet_b,
+                    cop_A - prev_A, cop_b - prev_b)
 
 
 def step_time_row(N: int, M: int, dtype) -> jax.Array:

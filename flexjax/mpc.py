@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from flexjax import constraints, objectives
-from flexjax.condensed import axis_maps
+from flexjax.condensed import axis_maps, axis_maps_dcm
 from flexjax.config import MPCConfig, Params, validate_params
 from flexjax.exceptions import StateError
 from flexjax.phases import Schedule, schedule
@@ -135,13 +135,22 @@ def validate_state(state: GaitState, config: MPCConfig) -> None:
             raise StateError(f"state.{name} contains NaN or inf")
 
 
-def build_qp(state: GaitState, params: Params, config: MPCConfig):
+def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates: str = "paper"):
     """Assemble the QP of eq. (11) for one instance.
 
+    Args:
+        coordinates: static. "paper": the decision vector is [u_x, x_f, T_x, u_y, y_f, T_y]
+            (eq. 13). "dcm": the CoP changes u are replaced by the divergent component of motion
+            xi at t = T..NT ([xi_x, x_f, T_x, xi_y, y_f, T_y], `condensed.axis_maps_dcm`): the same
+            optimum, but a QP that float32 can represent (Jacobi-scaled Hessian condition ~1e3
+            instead of ~3e5, |g| ~5e2 instead of ~8e5); `to_paper` maps its solution back.
+
     Returns:
-        (H (n, n), g (n,), G (m, n), h (m,), schedule, maps) with n = 2(N+M+1); the decision
-        vector is [u_x, x_f, T_x, u_y, y_f, T_y] (eq. 13).
+        (H (n, n), g (n,), G (m, n), h (m,), schedule, maps) with n = 2(N+M+1).
     """
+    if coordinates not in ("paper", "dcm"):
+        raise ValueError(f"coordinates {coordinates!r} unknown; choose 'paper' or 'dcm'")
+    make_maps = axis_maps if coordinates == "paper" else axis_maps_dcm
     N, M, T = config.N, config.M, config.T
     omega = params.omega
     n_nom, n_ds, _, _ = sample_counts(params, T)
@@ -154,7 +163,7 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig):
     fixed = config.timing == "fixed"
     axes = []
     for a in range(2):
-        maps = axis_maps(
+        maps = make_maps(
             jnp.stack([state.com[a], state.com_vel[a]]), state.cop[a], state.other[a],
             state.stance[a], omega, T, N, M, config.discretisation,
         )
@@ -203,9 +212,26 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig):
     return H, g, G, h, sched, (mx, my)
 
 
+def to_paper(z, maps, config: MPCConfig):
+    """The paper's decision vector [u_x, x_f, T_x, u_y, y_f, T_y] (n,) from a solution z (n,) of
+    `build_qp` in any coordinates (`maps`: its (mx, my)); only the first N entries of each axis
+    differ between coordinates, and u = du_A z_a + du_b is exact for both."""
+    n_a, N = config.n_axis, config.N
+    parts = []
+    for a, mp in enumerate(maps):
+        za = z[a * n_a:(a + 1) * n_a]
+        parts += [mp.du_A @ za + mp.du_b, za[N:]]
+    return jnp.concatenate(parts)
+
+
 def _plan(state: GaitState, params: Params, config: MPCConfig) -> Plan:
     with jax.default_matmul_precision("highest"):
-        H, g, G, h, sched, (mx, my) = build_qp(state, params, config)
+        # float32 solves in DCM coordinates: the same optimum as eq. (13), but a QP that float32
+        # can represent (see build_qp). float64 keeps the paper's coordinates: on 1 of 64 midpoint
+        # recover_one states the float64 IPM stopped 3e-5 off in the foothold of the DCM QP.
+        single = jnp.result_type(state.com, state.com_vel, params.weights) == jnp.float32
+        H, g, G, h, sched, (mx, my) = build_qp(state, params, config,
+                                                coordinates="dcm" if single else "paper")
         sol = solve_qp(H, g, G, h, config.solver)
         N, M = config.N, config.M
         n_a = config.n_axis
@@ -218,7 +244,7 @@ def _plan(state: GaitState, params: Params, config: MPCConfig) -> Plan:
         acc = stack(lambda mp, z: col(mp.acc_A, mp.acc_b, z))
         feet = jnp.stack([zx[N : N + M], zy[N : N + M]], axis=-1)
         Ts = jnp.stack([zx[N + M], zy[N + M]])
-    return Plan(z=sol.z, cop=cop, com=com, com_vel=vel, com_acc=acc, footholds=feet,
+    return Plan(z=to_paper(sol.z, (mx, my), config), cop=cop, com=com, com_vel=vel, com_acc=acc, footholds=feet,
                 step_durations=Ts, step_duration=jnp.min(Ts), status=sol.status, schedule=sched)
 
 

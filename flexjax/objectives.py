@@ -60,7 +60,6 @@ def axis_cost(
         H_a (n_a, n_a), g_a (n_a,). Differentiable in every array argument.
     """
     dtype = maps.cop_A.dtype
-    n_a = N + M + 1
     ws, wu = sample_scales(T, cost_scaling)
     a1, a2, a3, a4, a5, a6 = (weights[i] for i in range(6))
     t = T * jnp.arange(1, N + 1, dtype=dtype)
@@ -86,8 +85,8 @@ def axis_cost(
     R_acc = maps.acc_A
     t_acc = -maps.acc_b
 
-    R_du = jnp.eye(N, n_a, dtype=dtype)
-    t_du = jnp.zeros((N,), dtype)
+    R_du = maps.du_A
+    t_du = -maps.du_b
 
     # Footholds: walking tracks the stride f_i - f_{i-1} - offset_i; recovery tracks f_0 + offset.
     sel_new = E[2:]  # f_1..f_M

@@ -356,10 +356,11 @@ def test_plan_vmap_float32_1024(float32_run):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "float32 IPM does not reach 1e-4: measured on typical herdt states (|v| <= 0.24 m/s) the "
-    "relative error of z vs float64 is ~0.3 (median) to ~1 (max), most statuses MAX_ITERATIONS. "
-    "The condensed QP has Hessian condition ~1e10 and |g|_inf ~2e5; an exact float64 solve of the "
-    "float32-rounded QP already differs by ~5e-5 (median) / 4e-4 (max)."))
+    "float32 does not reach 1e-4 on every state: float32 plans solve the QP in DCM coordinates "
+    "(rounding the QP to float32 then moves the optimum by only 1e-6 median / 7e-6 max, against "
+    "6e-5 / 3e-4 in the paper's coordinates) with an equilibrated float32 IPM and an LU polish; "
+    "measured: median rel err 4e-6 (was 0.25), but 8 of 64 states still above 1e-4 (max ~2.5), "
+    "where the float32 IPM stalls before the active set is clear (~30 active rows, multipliers ~1e5)."))
 def test_float32_accuracy_typical_states():
     config = CONFIGS[0]
     rng = np.random.default_rng(8)

@@ -111,18 +111,31 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
     dtype = jnp.result_type(H, g, G, h, float)
     n, m = H.shape[0], G.shape[0]
     finite, H, g, G, h = sanitise(H, g, G, h)
+    single = dtype == jnp.float32
+    # float32: iterate on the equilibrated problem (unit diagonal of H, unit inf-norm rows of G);
+    # unscaled, the float32 IPM stalls on MAX_ITERATIONS (measured on the DCM-coordinate QPs: 29 of
+    # 64, median rel err 8e-3; scaled: 2.9e-6). The loop stops only when both the original and the
+    # scaled problem pass, and the status is judged on the original. float64 iterates unscaled
+    # (unchanged results and latency).
+    H0, g0, G0, h0 = H, g, G, h
+    if single:
+        dvar, drow = equilibrate(H, G)
+        H, g, G, h = dvar[:, None] * H * dvar[None, :], dvar * g, drow[:, None] * G * dvar[None, :], drow * h
+    else:
+        dvar, drow = jnp.ones((n,), dtype), jnp.ones((m,), dtype)
     eps = jnp.finfo(dtype).eps
     reg = 1e3 * eps * (1.0 + jnp.max(jnp.abs(jnp.diag(H))))
     Hr = H + reg * jnp.eye(n, dtype=dtype)
     floor = 1e3 * jnp.finfo(dtype).tiny ** 0.5 if dtype == jnp.float64 else 1e-20
     dscale, pscale = _scales(H, g, G, h)
+    dscale0, pscale0 = _scales(H0, g0, G0, h0)
     tol = jnp.maximum(tol, 100.0 * eps)  # float32 cannot reach float64 tolerances
 
     # Initial point: unconstrained minimiser (or warm start), slack pushed into the interior.
     L0 = jnp.linalg.cholesky(Hr)
     z0 = jax.scipy.linalg.cho_solve((L0, True), -g)
     if init is not None:
-        z0 = jnp.where(jnp.all(jnp.isfinite(init)), init.astype(dtype), z0)
+        z0 = jnp.where(jnp.all(jnp.isfinite(init)), init.astype(dtype) / dvar, z0)
     r0 = h - _mv(G, z0)
     s0 = jnp.maximum(r0, 1.0)
     lam0 = jnp.ones((m,), dtype)
@@ -137,9 +150,16 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
 
     def error_of(z, s, lam):
         rd, rp, mu = _residuals(H, g, G, h, z, s, lam)
+        # residuals of the original problem: rd / dvar, rp / drow (mu is invariant)
+        conv = _converged(rd, rp, mu, dscale, pscale, tol)
+        err = _error(rd, rp, mu, dscale, pscale)
+        if single:
+            rd0, rp0 = rd / dvar, rp / drow
+            conv = conv & _converged(rd0, rp0, mu, dscale0, pscale0, tol)
+            err = jnp.maximum(err, _error(rd0, rp0, mu, dscale0, pscale0))
         # Near convergence, in float32 or on badly conditioned problems, Newton steps can make the
-        # iterate worse again: the loop remembers the best iterate (smallest scaled KKT error).
-        return rd, rp, mu, _converged(rd, rp, mu, dscale, pscale, tol), _error(rd, rp, mu, dscale, pscale)
+        # iterate worse again: the loop remembers the best iterate (smallest KKT error).
+        return rd, rp, mu, conv, err
 
     def body(carry):
         i, state = carry
@@ -147,6 +167,11 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
         rd, rp, mu, _, _ = error_of(z, s, lam)
         W = lam / s
         K = Hr + jnp.matmul(G.T * W[None, :], G, precision=HIGHEST)
+        if single:
+            # float32: near convergence W spans ~1e-8..1e13 and the Cholesky of K breaks down
+            # before the active set is clear; a relative diagonal shift keeps it factorable (an
+            # inexact Newton step; the polish makes the final point exact).
+            K = K + 1e-7 * jnp.diag(jnp.diag(K))
         L = jnp.linalg.cholesky(K)
         # predictor (affine scaling)
         dz_a, ds_a, dl_a = newton(W, L, rd, rp, s * lam, s, lam)
@@ -156,10 +181,14 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
         # corrector
         rc = s * lam + ds_a * dl_a - sigma * mu
         dz, ds, dl = newton(W, L, rd, rp, rc, s, lam)
-        alpha = 0.99 * jnp.minimum(_max_step(s, ds), _max_step(lam, dl))
+        alpha = (0.95 if single else 0.99) * jnp.minimum(_max_step(s, ds), _max_step(lam, dl))
         z_n = z + alpha * dz
         s_n = jnp.maximum(s + alpha * ds, floor)
         lam_n = jnp.maximum(lam + alpha * dl, floor)
+        if single:
+            # float32: keep every s_i lam_i >= 1e-2 mu (centrality), else a few products collapse
+            # long before mu does and W = lam / s overflows the factorisation's range.
+            lam_n = jnp.maximum(lam_n, 1e-2 * (jnp.dot(s_n, lam_n) / m) / s_n)
         ok = jnp.all(jnp.isfinite(z_n)) & jnp.all(jnp.isfinite(s_n)) & jnp.all(jnp.isfinite(lam_n))
         # A non-finite step ends the loop at the current iterate (done, but not converged).
         z_n, s_n, lam_n = (jnp.where(ok, a, b) for a, b in zip((z_n, s_n, lam_n), (z, s, lam)))
@@ -182,8 +211,11 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
     gnorm = jnp.max(jnp.abs(_mv(G.T, lam_n))) / (1.0 + jnp.max(jnp.abs(G)))
     certificate = (jnp.dot(h, lam_n) < -1e-6) & (gnorm < 1e-5)
     z, s, lam = polish(H, g, G, h, *state.best[:3])
+    if single:  # back to the original problem: z = D x, lam = E lam_s, s = s_s / E
+        z, s, lam = dvar * z, s / drow, drow * lam
+        H, g, G, h = H0, g0, G0, h0
     rd, rp, mu = _residuals(H, g, G, h, z, s, lam)
-    converged = _converged(rd, rp, mu, dscale, pscale, tol)
+    converged = _converged(rd, rp, mu, dscale0, pscale0, tol)
     infeasible = certificate & ~converged
     status = jnp.where(
         ~finite,
@@ -197,6 +229,15 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
         jnp.where(zero, 0.0, s),
         status,
     )
+
+
+def equilibrate(H, G):
+    """(d (n,), e (m,)): Jacobi scaling of the variables (d = diag(H)^-1/2) and inf-norm scaling of
+    the rows of G D, so that D H D has unit diagonal and E G D unit rows (zero rows keep 1)."""
+    dH = jnp.diag(H)
+    d = 1.0 / jnp.sqrt(jnp.where(jnp.isfinite(dH) & (dH > 0), dH, 1.0))
+    row = jnp.max(jnp.abs(G * d[None, :]), axis=1)
+    return d, 1.0 / jnp.where(row > 0, row, 1.0)
 
 
 def kkt_error(H, g, G, h, z, s, lam):
@@ -276,9 +317,24 @@ def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=No
         _, x, y, _ = jax.lax.while_loop(more, refinement, (zero, jnp.zeros_like(gs), jnp.zeros_like(hs), False))
         return x, y
 
+    def eqp_lu(active):
+        # float32: the regularised Cholesky + refinement of `eqp` contracts at delta / (delta +
+        # sigma) with sigma down to ~1e-8, i.e. not at all for delta = 1e-5; an LU of the exact
+        # KKT system (inactive rows pinned to y_i = 0) plus two refinement steps is accurate.
+        a = active.astype(dtype)
+        Ga = Gs * a[:, None]
+        K = jnp.block([[Hs, Ga.T], [Ga, -jnp.diag(1.0 - a)]])
+        rhs = jnp.concatenate([-gs, a * hs])
+        lu = jax.scipy.linalg.lu_factor(K)
+        w = jax.scipy.linalg.lu_solve(lu, rhs)
+        for _ in range(2):
+            w = w + jax.scipy.linalg.lu_solve(lu, rhs - _mv(K, w))
+        n_ = Hs.shape[0]
+        return w[:n_], w[n_:]
+
     def step(carry):
         i, active, best, _ = carry
-        xs, ys = eqp(active)
+        xs, ys = (eqp_lu if dtype == jnp.float32 else eqp)(active)
         zp = d * xs
         lp = jnp.maximum(e * ys, 0.0)
         on = active & (ys > 0)
