@@ -20,12 +20,16 @@ def _enable_x64(dtype: str):
 def trajectory_arrays(tr, T: float, push_index: int = -1) -> dict:
     """The `trajectory.npz` arrays (K samples, S steps) from a `Trajectory`."""
     g = {k: np.asarray(getattr(tr, k)) for k in ("t", "com", "com_vel", "cop", "stance", "support", "status",
-                                                  "step_index", "step_duration")}
+                                                  "step_index", "step_duration", "fallen")}
     landings = np.flatnonzero(np.diff(g["step_index"]) > 0) + 1
     starts = np.concatenate([[0], landings])
     footholds = g["stance"][starts]
-    ends = np.concatenate([landings, [len(g["t"])]])
+    # after a fall the state is frozen: the last step ends at the fall, not at the end of the run
+    fall = int(np.argmax(g["fallen"])) if g["fallen"].any() else len(g["t"])
+    ends = np.minimum(np.concatenate([landings, [len(g["t"])]]), max(fall, 1))
+    ends = np.maximum(ends, starts)
     return {
+        "fallen": g["fallen"], "fall_time_s": np.asarray(g["t"][fall] if fall < len(g["t"]) else -1.0),
         "t_s": g["t"], "com_m": g["com"], "com_vel_mps": g["com_vel"], "cop_m": g["cop"],
         "stance_foot_m": g["stance"], "support": g["support"], "status": g["status"],
         "footholds_m": footholds, "step_durations_s": (ends - starts) * T,
@@ -57,7 +61,8 @@ def cmd_walk(a) -> int:
                     tuple(np.asarray(sc.params.cop_margins).tolist()))
     fallen = bool(np.asarray(tr.fallen).any())
     v = arrs["com_vel_mps"]
-    print(f"{sc.name}: {K} samples, {len(arrs['footholds_m'])} steps, fallen={fallen}, "
+    fell = f"fell at t = {float(arrs['fall_time_s']):.2f} s" if fallen else "did not fall"
+    print(f"{sc.name}: {K} samples, {len(arrs['footholds_m'])} steps, {fell}, "
           f"final 1 s mean velocity = ({v[-int(1 / sc.config.T):, 0].mean():.3f}, {v[-int(1 / sc.config.T):, 1].mean():.3f}) m/s, "
           f"step durations [s] = {np.round(arrs['step_durations_s'], 3).tolist()}")
     print(f"wrote {a.out}/trajectory.npz, scenario.json, walk_xy.png, walk_time.png")

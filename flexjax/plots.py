@@ -36,6 +36,11 @@ def plot_walk(tr: dict, out_dir, title: str, cop_margins=(0.06, 0.06, 0.04, 0.04
     axs[2].step(t, tr["planned_step_duration_s"], where="post", label="planned step duration")
     starts = np.concatenate([[0.0], np.cumsum(tr["step_durations_s"])[:-1]])
     axs[2].bar(starts, tr["step_durations_s"], width=tr["step_durations_s"], align="edge", alpha=0.3, label="realised steps")
+    if float(tr.get("fall_time_s", -1.0)) >= 0:  # the state is frozen from the fall on
+        for ax in axs:
+            ax.axvspan(float(tr["fall_time_s"]), float(t[-1]), color="0.85", zorder=0)
+        axs[0].text(float(tr["fall_time_s"]), axs[0].get_ylim()[1], " fallen (capture point outside the viable region)",
+                    va="top", fontsize=8)
     axs[2].set_ylabel("step duration [s]"); axs[2].set_xlabel("t [s]"); axs[2].legend(fontsize=8)
     axs[0].set_title(title)
     p = f"{out_dir}/walk_time.png"; fig.tight_layout(); fig.savefig(p, dpi=110); plt.close(fig); paths.append(p)

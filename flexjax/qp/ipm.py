@@ -162,9 +162,8 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
         return rd, rp, mu, conv, err
 
     def body(carry):
-        i, state = carry
+        i, state, (rd, rp, mu) = carry  # residuals of the current iterate, from the last iteration
         z, s, lam = state.z, state.s, state.lam
-        rd, rp, mu, _, _ = error_of(z, s, lam)
         W = lam / s
         K = Hr + jnp.matmul(G.T * W[None, :], G, precision=HIGHEST)
         if single:
@@ -192,18 +191,18 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
         ok = jnp.all(jnp.isfinite(z_n)) & jnp.all(jnp.isfinite(s_n)) & jnp.all(jnp.isfinite(lam_n))
         # A non-finite step ends the loop at the current iterate (done, but not converged).
         z_n, s_n, lam_n = (jnp.where(ok, a, b) for a, b in zip((z_n, s_n, lam_n), (z, s, lam)))
-        _, _, _, conv, err = error_of(z_n, s_n, lam_n)
+        rd_n, rp_n, mu_n, conv, err = error_of(z_n, s_n, lam_n)
         better = err < state.best[3]
         best = tuple(jnp.where(better, a, b) for a, b in zip((z_n, s_n, lam_n, err), state.best))
-        return i + 1, IPMState(z=z_n, s=s_n, lam=lam_n, done=conv | ~ok, best=best)
+        return i + 1, IPMState(z=z_n, s=s_n, lam=lam_n, done=conv | ~ok, best=best), (rd_n, rp_n, mu_n)
 
     def cond(carry):
-        i, state = carry
+        i, state, _ = carry
         return (i < iterations) & ~state.done
 
-    _, _, _, conv0, err0 = error_of(z0, s0, lam0)
+    rd0, rp0, mu0, conv0, err0 = error_of(z0, s0, lam0)
     state = IPMState(z=z0, s=s0, lam=lam0, done=conv0, best=(z0, s0, lam0, err0))
-    _, state = jax.lax.while_loop(cond, body, (jnp.array(0, jnp.int32), state))
+    _, state, _ = jax.lax.while_loop(cond, body, (jnp.array(0, jnp.int32), state, (rd0, rp0, mu0)))
     z, s, lam = state.z, state.s, state.lam
     # Farkas certificate of primal infeasibility: lam >= 0, G^T lam ~ 0, h^T lam < 0 (from the
     # last IPM multipliers, which diverge on infeasible problems; polishing cannot produce one).

@@ -1,0 +1,35 @@
+"""`flexjax walk`: the files it writes and what they say (issue: trajectory.npz layout, scenario.json, plots)."""
+
+import json
+
+import numpy as np
+
+from flexjax import cli
+
+
+def test_walk_writes_the_documented_trajectory(tmp_path):
+    out = tmp_path / "walk"
+    assert cli.main(["walk", "--scenario", "walk_push_fixed", "--duration", "4.0", "--out", str(out)]) == 0
+    d = np.load(out / "trajectory.npz")
+    K = 40  # 4 s at T = 0.1 s
+    for name, shape in (("t_s", (K,)), ("com_m", (K, 2)), ("com_vel_mps", (K, 2)), ("cop_m", (K, 2)),
+                        ("stance_foot_m", (K, 2)), ("support", (K,)), ("status", (K,)), ("fallen", (K,)),
+                        ("planned_step_duration_s", (K,))):
+        assert d[name].shape == shape, name
+    S = d["footholds_m"].shape[0]
+    assert d["footholds_m"].shape == (S, 2) and d["step_durations_s"].shape == (S,) and S >= 4
+    assert set(np.unique(d["support"])) <= {0, 1, 2}
+    np.testing.assert_allclose(d["t_s"], 0.1 * np.arange(K), atol=1e-12)
+    # the steps tile the run up to the fall (or its end)
+    fall = float(d["fall_time_s"])
+    end = fall if fall >= 0 else K * 0.1
+    np.testing.assert_allclose(d["step_durations_s"].sum(), end, atol=1e-9)
+    if fall >= 0:  # frozen from the fall on, and the flag is sticky
+        i = int(round(fall / 0.1))
+        assert d["fallen"][i:].all() and not d["fallen"][:i].any()
+        assert np.all(d["com_m"][i:] == d["com_m"][i])
+    meta = json.loads((out / "scenario.json").read_text())
+    assert meta["config"]["timing"] == "fixed" and meta["push"]["dv_mps"] == [0.3, 0.1]
+    assert len(meta["params"]["weights"]) == 6
+    for png in ("walk_xy.png", "walk_time.png"):
+        assert (out / png).stat().st_size > 10_000
