@@ -4,7 +4,8 @@
 (T = 0.1 s, N = 16: n = 40 variables, m = 144 constraints) and the "paper" size (T = 0.01 s,
 N = 150: n = 308, m = 1216) and measures, in one run, on the current default JAX device:
 
-  * single-instance latency after jit of each JAX backend (ipm, osqp), median over repeats;
+  * single-instance latency after jit of each JAX backend (ipm, osqp), median over repeats, with
+    `mirrored=True` as `flexjax.plan` solves them (build_qp's rows are [A; -A]);
   * the CPU reference solvers (proxqp, osqp, daqp, quadprog through qpsolvers) on the identical QP;
   * batched throughput jit(vmap(solve)) at each batch size in solves/s (compile time excluded and
     reported separately; block_until_ready around every timed call);
@@ -257,7 +258,7 @@ def _version_flexjax():
 @functools.lru_cache(maxsize=None)
 def _single_solver(backend: str):
     cfg = SOLVER_CONFIGS[backend]
-    return jax.jit(lambda H, g, G, h: solve_qp(H, g, G, h, cfg))
+    return jax.jit(lambda H, g, G, h: solve_qp(H, g, G, h, cfg, mirrored=True))
 
 
 @functools.lru_cache(maxsize=None)
@@ -265,7 +266,7 @@ def _batched_solver(backend: str):
     cfg = SOLVER_CONFIGS[backend]
 
     def statuses_and_z(H, g, G, h):
-        sol = jax.vmap(lambda *a: solve_qp(*a, cfg))(H, g, G, h)
+        sol = jax.vmap(lambda *a: solve_qp(*a, cfg, mirrored=True))(H, g, G, h)
         return sol.z, sol.status
 
     return jax.jit(statuses_and_z)

@@ -34,6 +34,22 @@ def _rows(A, b, lo, hi, active):
     return G, h
 
 
+def mirrored_order(sizes):
+    """Row permutation (numpy, static) of blocks stacked in order, each two-sided [A_b; -A_b] with
+    the given (even) row counts, that puts every block's upper half first and all lower halves
+    after, in the same order: the stacked G becomes [A; -A]."""
+    import numpy as np
+
+    upper, lower, offset = [], [], 0
+    for size in sizes:
+        if size % 2:
+            raise ValueError(f"two-sided blocks have an even number of rows, got {size}")
+        upper.append(offset + np.arange(size // 2))
+        lower.append(offset + size // 2 + np.arange(size // 2))
+        offset += size
+    return np.concatenate(upper + lower)
+
+
 def cop_axis(maps: AxisMaps, sched: Schedule, *, ss_lo, ss_hi, ds_half, ds_form: str, M: int):
     """CoP rows of one axis (2N rows).
 

@@ -146,7 +146,8 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
             instead of ~3e5, |g| ~5e2 instead of ~8e5); `to_paper` maps its solution back.
 
     Returns:
-        (H (n, n), g (n,), G (m, n), h (m,), schedule, maps) with n = 2(N+M+1).
+        (H (n, n), g (n,), G (m, n), h (m,), schedule, maps) with n = 2(N+M+1); the rows of G are
+        ordered [A; -A] (two-sided constraints lo <= A z <= hi, pass `mirrored=True` to `solve_qp`).
     """
     if coordinates not in ("paper", "dcm"):
         raise ValueError(f"coordinates {coordinates!r} unknown; choose 'paper' or 'dcm'")
@@ -161,7 +162,7 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
     m = params.cop_margins
     v0 = state.com_vel
     fixed = config.timing == "fixed"
-    axes = []
+    axes, sizes = [], []  # sizes: row counts of the two-sided blocks [A; -A], in order
     for a in range(2):
         maps = make_maps(
             jnp.stack([state.com[a], state.com_vel[a]]), state.cop[a], state.other[a],
@@ -195,6 +196,7 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
         ]
         Ga = jnp.concatenate([b[0] for b in blocks], axis=0)
         ha = jnp.concatenate([b[1] for b in blocks])
+        sizes += [b[0].shape[0] for b in blocks]
         axes.append((maps, H, g, Ga, ha))
     (mx, Hx, gx, Gx, hx), (my, Hy, gy, Gy, hy) = axes
     n_a = config.n_axis
@@ -209,7 +211,11 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
         Gr, hr = constraints.rotated_ds(mx, my, sched, feet_fixed, params.ds_rotated, M)
         G = jnp.concatenate([G, Gr], axis=0)
         h = jnp.concatenate([h, hr])
-    return H, g, G, h, sched, (mx, my)
+        sizes += [Gr.shape[0] // 2] * 2
+    # Every block is two-sided, [A_b; -A_b]: order the rows as [A; -A] over all blocks, so the
+    # solver can work with A alone (`solve_qp(..., mirrored=True)`).
+    order = constraints.mirrored_order(sizes)
+    return H, g, G[order], h[order], sched, (mx, my)
 
 
 def to_paper(z, maps, config: MPCConfig):
@@ -232,7 +238,7 @@ def _plan(state: GaitState, params: Params, config: MPCConfig) -> Plan:
         single = jnp.result_type(state.com, state.com_vel, params.weights) == jnp.float32
         H, g, G, h, sched, (mx, my) = build_qp(state, params, config,
                                                 coordinates="dcm" if single else "paper")
-        sol = solve_qp(H, g, G, h, config.solver)
+        sol = solve_qp(H, g, G, h, config.solver, mirrored=True)
         N, M = config.N, config.M
         n_a = config.n_axis
         zx, zy = sol.z[:n_a], sol.z[n_a:]

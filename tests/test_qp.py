@@ -206,6 +206,30 @@ def test_solver_contract_nan_input(backend):
     assert np.max(np.abs(np.asarray(z[0]) - ref)) < 1e-6
 
 
+@pytest.mark.parametrize("backend", ["ipm", "osqp"])
+def test_mirrored_rows_solve_the_same_qp(backend):
+    """build_qp's rows are [A; -A]; mirrored=True (products from A alone) gives the dense solve's
+    answer, and a G that is not mirrored is reported BAD_INPUT, not solved wrongly."""
+    cfg = fj.SolverConfig(backend=backend, tol=1e-9 if backend == "ipm" else 1e-5)
+    rng = np.random.default_rng(11)
+    for config in (CONFIGS[0], CONFIGS[1]):
+        states = random_states(rng, P64, config, 8)
+        H, g, G, h = jax.vmap(lambda s: build_qp(s, P64, config)[:4])(states)
+        k = G.shape[1] // 2
+        assert np.array_equal(np.asarray(G[:, k:]), -np.asarray(G[:, :k]))
+        solve = lambda mirrored: jax.jit(jax.vmap(lambda *a: solve_qp(*a, cfg, mirrored=mirrored)))
+        dense, mirrored = solve(False)(H, g, G, h), solve(True)(H, g, G, h)
+        assert np.array_equal(np.asarray(dense.status), np.asarray(mirrored.status))
+        assert np.max(np.abs(np.asarray(dense.z) - np.asarray(mirrored.z))) < 1e-8
+        assert np.max(np.abs(np.asarray(dense.lam) - np.asarray(mirrored.lam))) < 1e-6
+    broken = G.at[0, 0, 0].add(1.0)
+    out = solve(True)(H, g, broken, h)
+    assert int(out.status[0]) == Status.BAD_INPUT and np.all(np.asarray(out.status[1:]) != Status.BAD_INPUT)
+    assert np.all(np.isfinite(np.asarray(out.z)))
+    with pytest.raises(ValueError, match="even number of rows"):
+        ipm.solve(H[0], g[0], G[0, :-1], h[0, :-1], mirrored=True)
+
+
 # --------------------------------------------------------------------------------------------
 # Gradients
 # --------------------------------------------------------------------------------------------

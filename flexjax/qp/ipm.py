@@ -50,19 +50,68 @@ class IPMState:
     best: tuple  # (z, s, lam, err): the iterate with the smallest scaled KKT error so far
 
 
-def sanitise(H, g, G, h):
-    """(finite, H, g, G, h): non-finite QP data replaced by the trivial problem H = I, g = 0, G = 0, h = 1."""
+class Rows:
+    """Products with the constraint matrix G (m, n) of G z <= h.
+
+    With `mirrored` (static), G = [A; -A] with A = G[:m/2] (the two sides lo <= A z <= hi of the
+    same rows, as `flexjax.constraints` emits them and `flexjax.mpc.build_qp` orders them), and every
+    product is computed from A: half the work of the dense products, which dominate the solve
+    (G^T W G costs m n^2).
+    """
+
+    def __init__(self, G, mirrored: bool = False):
+        self.G, self.mirrored, self.m = G, bool(mirrored), G.shape[0]
+        if self.mirrored:
+            if self.m % 2:
+                raise ValueError(f"mirrored constraints need an even number of rows, got {self.m}")
+            self.k = self.m // 2
+            self.A = G[: self.k]
+
+    def is_mirrored(self):
+        """() bool: G really is [A; -A] (always true when not `mirrored`)."""
+        if not self.mirrored:
+            return jnp.array(True)
+        return jnp.all(self.G[self.k:] == -self.A)
+
+    def mv(self, x):
+        """G x (m,)."""
+        if not self.mirrored:
+            return _mv(self.G, x)
+        a = _mv(self.A, x)
+        return jnp.concatenate([a, -a])
+
+    def rmv(self, v):
+        """G^T v (n,)."""
+        if not self.mirrored:
+            return _mv(self.G.T, v)
+        return _mv(self.A.T, v[: self.k] - v[self.k:])
+
+    def gram(self, w):
+        """G^T diag(w) G (n, n)."""
+        if not self.mirrored:
+            return jnp.matmul(self.G.T * w[None, :], self.G, precision=HIGHEST)
+        ww = w[: self.k] + w[self.k:]
+        return jnp.matmul(self.A.T * ww[None, :], self.A, precision=HIGHEST)
+
+    def scaled(self, e, d):
+        """Rows of diag(e) G diag(d) (e (m,) must be mirrored too when G is: row norms are)."""
+        return Rows(e[:, None] * self.G * d[None, :], self.mirrored)
+
+
+def sanitise(H, g, G, h, valid=True):
+    """(finite, H, g, G, h): non-finite QP data (or `valid` false) replaced by the trivial problem
+    H = I, g = 0, G = 0, h = 1."""
     n = H.shape[0]
     finite = (
         jnp.all(jnp.isfinite(H)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(G)) & jnp.all(jnp.isfinite(h))
-    )
+    ) & valid
     H = jnp.where(finite, H, jnp.eye(n, dtype=H.dtype))
     return finite, H, jnp.where(finite, g, 0.0), jnp.where(finite, G, 0.0), jnp.where(finite, h, 1.0)
 
 
-def _residuals(H, g, G, h, z, s, lam):
-    rd = _mv(H, z) + g + _mv(G.T, lam)
-    rp = _mv(G, z) + s - h
+def _residuals(H, g, rows: Rows, h, z, s, lam):
+    rd = _mv(H, z) + g + rows.rmv(lam)
+    rp = rows.mv(z) + s - h
     mu = jnp.dot(s, lam) / s.shape[0]
     return rd, rp, mu
 
@@ -92,7 +141,7 @@ def _max_step(v, dv):
     return jnp.minimum(1.0, jnp.min(ratio))
 
 
-def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
+def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, mirrored: bool = False):
     """Solve one QP (vmap for a batch).
 
     Args:
@@ -101,6 +150,8 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
         tol: tolerance on residuals relative to 1 + |g|_inf (dual) and 1 + |h|_inf (primal); the
             average complementarity must fall below tol * 1e-3.
         init: optional (z,) warm start of the primal variable.
+        mirrored: static; G = [A; -A] (see `Rows`): every product with G costs half. An instance
+            whose G is not mirrored is reported BAD_INPUT.
 
     Returns:
         (z (n,), lam (m,), s (m,), status ()) with status a `Status` code. Outputs are finite for any
@@ -110,7 +161,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
     """
     dtype = jnp.result_type(H, g, G, h, float)
     n, m = H.shape[0], G.shape[0]
-    finite, H, g, G, h = sanitise(H, g, G, h)
+    finite, H, g, G, h = sanitise(H, g, G, h, Rows(G, mirrored).is_mirrored())
     single = dtype == jnp.float32
     # float32: iterate on the equilibrated problem (unit diagonal of H, unit inf-norm rows of G);
     # unscaled, the float32 IPM stalls on MAX_ITERATIONS (measured on the DCM-coordinate QPs: 29 of
@@ -127,6 +178,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
     reg = 1e3 * eps * (1.0 + jnp.max(jnp.abs(jnp.diag(H))))
     Hr = H + reg * jnp.eye(n, dtype=dtype)
     floor = 1e3 * jnp.finfo(dtype).tiny ** 0.5 if dtype == jnp.float64 else 1e-20
+    rows, rows0 = Rows(G, mirrored), Rows(G0, mirrored)
     dscale, pscale = _scales(H, g, G, h)
     dscale0, pscale0 = _scales(H0, g0, G0, h0)
     tol = jnp.maximum(tol, 100.0 * eps)  # float32 cannot reach float64 tolerances
@@ -136,20 +188,20 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
     z0 = jax.scipy.linalg.cho_solve((L0, True), -g)
     if init is not None:
         z0 = jnp.where(jnp.all(jnp.isfinite(init)), init.astype(dtype) / dvar, z0)
-    r0 = h - _mv(G, z0)
+    r0 = h - rows.mv(z0)
     s0 = jnp.maximum(r0, 1.0)
     lam0 = jnp.ones((m,), dtype)
 
     def newton(W, L, rd, rp, rc, s, lam):
         # (H + G^T W G) dz = -rd + G^T ((rc - lam * rp) / s)
-        rhs = -rd + _mv(G.T, (rc - lam * rp) / s)
+        rhs = -rd + rows.rmv((rc - lam * rp) / s)
         dz = jax.scipy.linalg.cho_solve((L, True), rhs)
-        ds = -rp - _mv(G, dz)
+        ds = -rp - rows.mv(dz)
         dlam = (-rc - lam * ds) / s
         return dz, ds, dlam
 
     def error_of(z, s, lam):
-        rd, rp, mu = _residuals(H, g, G, h, z, s, lam)
+        rd, rp, mu = _residuals(H, g, rows, h, z, s, lam)
         # residuals of the original problem: rd / dvar, rp / drow (mu is invariant)
         conv = _converged(rd, rp, mu, dscale, pscale, tol)
         err = _error(rd, rp, mu, dscale, pscale)
@@ -165,7 +217,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
         i, state, (rd, rp, mu) = carry  # residuals of the current iterate, from the last iteration
         z, s, lam = state.z, state.s, state.lam
         W = lam / s
-        K = Hr + jnp.matmul(G.T * W[None, :], G, precision=HIGHEST)
+        K = Hr + rows.gram(W)
         if single:
             # float32: near convergence W spans ~1e-8..1e13 and the Cholesky of K breaks down
             # before the active set is clear; a relative diagonal shift keeps it factorable (an
@@ -207,13 +259,13 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None):
     # Farkas certificate of primal infeasibility: lam >= 0, G^T lam ~ 0, h^T lam < 0 (from the
     # last IPM multipliers, which diverge on infeasible problems; polishing cannot produce one).
     lam_n = lam / jnp.maximum(jnp.max(lam), floor)
-    gnorm = jnp.max(jnp.abs(_mv(G.T, lam_n))) / (1.0 + jnp.max(jnp.abs(G)))
+    gnorm = jnp.max(jnp.abs(rows.rmv(lam_n))) / (1.0 + jnp.max(jnp.abs(G)))
     certificate = (jnp.dot(h, lam_n) < -1e-6) & (gnorm < 1e-5)
-    z, s, lam = polish(H, g, G, h, *state.best[:3])
+    z, s, lam = polish(H, g, G, h, *state.best[:3], mirrored=mirrored)
     if single:  # back to the original problem: z = D x, lam = E lam_s, s = s_s / E
         z, s, lam = dvar * z, s / drow, drow * lam
         H, g, G, h = H0, g0, G0, h0
-    rd, rp, mu = _residuals(H, g, G, h, z, s, lam)
+    rd, rp, mu = _residuals(H, g, rows0, h, z, s, lam)
     converged = _converged(rd, rp, mu, dscale0, pscale0, tol)
     infeasible = certificate & ~converged
     status = jnp.where(
@@ -239,19 +291,19 @@ def equilibrate(H, G):
     return d, 1.0 / jnp.where(row > 0, row, 1.0)
 
 
-def kkt_error(H, g, G, h, z, s, lam):
+def kkt_error(H, g, G, h, z, s, lam, *, mirrored: bool = False):
     """Scaled KKT error of (z, s, lam): the solve's convergence test is `kkt_error <= tol`.
 
     max(|H z + g + G^T lam|_inf / (1 + |g|_inf), |G z + s - h|_inf / (1 + |h|_inf), 1e3 mu) with
-    mu = mean(s * lam); inf where anything is non-finite.
+    mu = mean(s * lam); inf where anything is non-finite. `mirrored`: see `Rows`.
     """
-    rd, rp, mu = _residuals(H, g, G, h, z, s, lam)
-    dscale, pscale = _scales(H, g, G, h)
+    rd, rp, mu = _residuals(H, g, G if isinstance(G, Rows) else Rows(G, mirrored), h, z, s, lam)
+    dscale, pscale = _scales(H, g, None, h)
     ok = jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(s)) & jnp.all(jnp.isfinite(lam))
     return jnp.where(ok, _error(rd, rp, mu, dscale, pscale), jnp.inf)
 
 
-def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=None):
+def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=None, mirrored: bool = False):
     """Active-set polishing of an approximate solution (z (n,), s (m,), lam (m,)) of the QP.
 
     Starting from the active set A = {i : lam_i > s_i}, each of the `passes` (static) solves
@@ -285,22 +337,23 @@ def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=No
     e = 1.0 / jnp.where(row > 0, row, 1.0)
     Hs = d[:, None] * H * d[None, :]
     gs = d * g
-    Gs = e[:, None] * Gd
+    rows = Rows(G, mirrored)
+    srows = rows.scaled(e, d)  # G_s = diag(e) G diag(d); G_A = diag(a) G_s for the active set a
+    Gs = srows.G
     hs = e * h
 
     tiny = 10.0 * eps
 
     def eqp(active):
         a = active.astype(dtype)
-        Ga = Gs * a[:, None]
-        L = jnp.linalg.cholesky(Hs + jnp.matmul(Ga.T, Ga, precision=HIGHEST) / delta)
+        L = jnp.linalg.cholesky(Hs + srows.gram(a) / delta)  # G_A^T G_A = G_s^T diag(a) G_s
 
         def refinement(carry):
             i, x, y, _ = carry
-            r1 = -gs - _mv(Hs, x) - _mv(Ga.T, y)
-            r2 = a * hs - _mv(Ga, x)
-            dx = jax.scipy.linalg.cho_solve((L, True), r1 + _mv(Ga.T, r2) / delta)
-            dy = a * (_mv(Ga, dx) - r2) / delta
+            r1 = -gs - _mv(Hs, x) - srows.rmv(a * y)
+            r2 = a * (hs - srows.mv(x))
+            dx = jax.scipy.linalg.cho_solve((L, True), r1 + srows.rmv(a * r2) / delta)
+            dy = a * (a * srows.mv(dx) - r2) / delta
             x_n, y_n = x + dx, y + dy
             # stop once the correction is at rounding level (or stops being finite)
             small = (jnp.max(jnp.abs(dx)) <= tiny * (1.0 + jnp.max(jnp.abs(x_n)))) & (
@@ -337,11 +390,11 @@ def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=No
         zp = d * xs
         lp = jnp.maximum(e * ys, 0.0)
         on = active & (ys > 0)
-        sp = jnp.where(on, 0.0, jnp.maximum(h - _mv(G, zp), floor))
-        cand = (zp, sp, lp, kkt_error(H, g, G, h, zp, sp, lp))
+        sp = jnp.where(on, 0.0, jnp.maximum(h - rows.mv(zp), floor))
+        cand = (zp, sp, lp, kkt_error(H, g, rows, h, zp, sp, lp))
         better = cand[3] < best[3]
         best = tuple(jnp.where(better, a, b) for a, b in zip(cand, best))
-        new_active = (ys + _mv(Gs, xs) - hs) > 0
+        new_active = (ys + srows.mv(xs) - hs) > 0
         # a fixed point of the active-set update is final
         return i + 1, new_active, best, jnp.all(new_active == active)
 
@@ -349,6 +402,6 @@ def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=No
         i, _, _, stable = carry
         return (i < passes) & ~stable
 
-    best = (z, s, lam, kkt_error(H, g, G, h, z, s, lam))
+    best = (z, s, lam, kkt_error(H, g, rows, h, z, s, lam))
     _, _, best, _ = jax.lax.while_loop(again, step, (jnp.zeros((), jnp.int32), lam > s, best, False))
     return best[:3]

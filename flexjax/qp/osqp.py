@@ -126,7 +126,8 @@ class _CholeskySolver:
         return x, osqp_state.solver_state
 
 
-def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, polish: bool = True):
+def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, polish: bool = True,
+          mirrored: bool = False):
     """Solve one QP with ADMM (jaxopt BoxOSQP); vmap for a batch.
 
     Args:
@@ -141,6 +142,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
         init: optional (n,) warm start of the primal variable.
         polish: static; after ADMM, solve the equality-constrained QP on the active set that ADMM
             found (as OSQP's `polishing`) and keep it when its residuals are smaller.
+        mirrored: static; G = [A; -A] (see `ipm.Rows`), used by the polish; else BAD_INPUT.
 
     Returns:
         (z (n,), lam (m,), s (m,), status ()) as `ipm.solve`: lam >= 0 multipliers of G z <= h,
@@ -153,7 +155,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
     dtype = jnp.result_type(H, g, G, h, float)
     H, g, G, h = (jnp.asarray(a, dtype) for a in (H, g, G, h))
     n, m = H.shape[0], G.shape[0]
-    finite, H, g, G, h = ipm.sanitise(H, g, G, h)
+    finite, H, g, G, h = ipm.sanitise(H, g, G, h, ipm.Rows(G, mirrored).is_mirrored())
     tol = _tolerance(tol, dtype)
     eps = float(jnp.finfo(dtype).eps)
     tiny = float(jnp.finfo(dtype).tiny) ** 0.5
@@ -209,8 +211,8 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
         if polish:
             # The ADMM point identifies the active set; solve the equality-constrained QP on it
             # (OSQP's "polishing", plus a few active-set corrections). Never makes it worse.
-            z, s, lam = ipm.polish(H, g, G, h, z, s, lam, passes=POLISH_PASSES)
-        err = ipm.kkt_error(H, g, G, h, z, s, lam)
+            z, s, lam = ipm.polish(H, g, G, h, z, s, lam, passes=POLISH_PASSES, mirrored=mirrored)
+        err = ipm.kkt_error(H, g, G, h, z, s, lam, mirrored=mirrored)
         # Farkas certificate of primal infeasibility from the (diverging) ADMM multipliers.
         y_n = jnp.maximum(ys, 0.0) * E
         y_n = y_n / jnp.maximum(jnp.max(y_n), tiny)

@@ -33,28 +33,28 @@ class QPSolution:
     status: jax.Array
 
 
-def _backend_solve(H, g, G, h, cfg: SolverConfig, init=None):
+def _backend_solve(H, g, G, h, cfg: SolverConfig, mirrored: bool, init=None):
     if cfg.backend == "ipm":
-        return ipm.solve(H, g, G, h, iterations=cfg.iterations, tol=cfg.tol, init=init)
+        return ipm.solve(H, g, G, h, iterations=cfg.iterations, tol=cfg.tol, init=init, mirrored=mirrored)
     if cfg.backend == "osqp":
         from flexjax.qp import osqp
 
-        return osqp.solve(H, g, G, h, iterations=cfg.iterations, tol=cfg.tol, init=init)
+        return osqp.solve(H, g, G, h, iterations=cfg.iterations, tol=cfg.tol, init=init, mirrored=mirrored)
     raise ValueError(f"unknown backend {cfg.backend!r}")
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(4,))
-def _solve(H, g, G, h, cfg):
-    z, lam, s, status = _backend_solve(H, g, G, h, cfg)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(4, 5))
+def _solve(H, g, G, h, cfg, mirrored):
+    z, lam, s, status = _backend_solve(H, g, G, h, cfg, mirrored)
     return z, lam, s, status
 
 
-def _solve_fwd(H, g, G, h, cfg):
-    z, lam, s, status = _backend_solve(H, g, G, h, cfg)
+def _solve_fwd(H, g, G, h, cfg, mirrored):
+    z, lam, s, status = _backend_solve(H, g, G, h, cfg, mirrored)
     return (z, lam, s, status), (H, G, z, lam, s, status)
 
 
-def _solve_bwd(cfg, res, cts):
+def _solve_bwd(cfg, mirrored, res, cts):
     H, G, z, lam, s, status = res
     v_z, v_lam, v_s, _ = cts
     n, m = z.shape[0], lam.shape[0]
@@ -78,17 +78,20 @@ def _solve_bwd(cfg, res, cts):
 _solve.defvjp(_solve_fwd, _solve_bwd)
 
 
-def solve_qp(H, g, G, h, cfg: SolverConfig = SolverConfig()) -> QPSolution:
+def solve_qp(H, g, G, h, cfg: SolverConfig = SolverConfig(), *, mirrored: bool = False) -> QPSolution:
     """Solve  min 1/2 z^T H z + g^T z  s.t.  G z <= h  for one instance (vmap for batches).
 
     Args:
         H: (n, n) symmetric positive definite; g: (n,); G: (m, n); h: (m,).
         cfg: static `SolverConfig` (backend, iterations, tolerance).
+        mirrored: static; G = [A; -A] (two-sided rows, as `flexjax.mpc.build_qp` emits them): the
+            solver's products with G cost half (`flexjax.qp.ipm.Rows`). A G that is not mirrored
+            makes the instance BAD_INPUT.
 
     Returns:
         `QPSolution`; outputs are finite even for infeasible or non-finite input (see `status`).
         Differentiable (reverse mode) in H, g, G, h through z, lam and s (= h - G z) by the
         implicit function theorem; gradients of unsolved instances are zero.
     """
-    z, lam, s, status = _solve(H, g, G, h, cfg)
+    z, lam, s, status = _solve(H, g, G, h, cfg, bool(mirrored))
     return QPSolution(z=z, lam=lam, s=s, status=jax.lax.stop_gradient(status))
