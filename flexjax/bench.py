@@ -5,7 +5,7 @@
 N = 150: n = 308, m = 1216) and measures, in one run, on the current default JAX device:
 
   * single-instance latency after jit of each JAX backend (ipm, osqp), median over repeats, with
-    `mirrored=True` as `flexjax.plan` solves them (build_qp's rows are [A; -A]);
+    the layout of G (`flexjax.mpc.qp_layout`) exploited, as `flexjax.plan` solves them;
   * the CPU reference solvers (proxqp, osqp, daqp, quadprog through qpsolvers) on the identical QP;
   * batched throughput jit(vmap(solve)) at each batch size in solves/s (compile time excluded and
     reported separately; block_until_ready around every timed call);
@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from flexjax.config import MPCConfig, Params, SolverConfig
-from flexjax.mpc import GaitState, build_qp, nominal_feet_plan, sample_counts
+from flexjax.mpc import GaitState, build_qp, nominal_feet_plan, qp_layout, sample_counts
 from flexjax.qp import solve_qp
 from flexjax.qp.status import Status
 
@@ -256,17 +256,17 @@ def _version_flexjax():
 
 
 @functools.lru_cache(maxsize=None)
-def _single_solver(backend: str):
+def _single_solver(backend: str, layout):
     cfg = SOLVER_CONFIGS[backend]
-    return jax.jit(lambda H, g, G, h: solve_qp(H, g, G, h, cfg, mirrored=True))
+    return jax.jit(lambda H, g, G, h: solve_qp(H, g, G, h, cfg, layout=layout))
 
 
 @functools.lru_cache(maxsize=None)
-def _batched_solver(backend: str):
+def _batched_solver(backend: str, layout):
     cfg = SOLVER_CONFIGS[backend]
 
     def statuses_and_z(H, g, G, h):
-        sol = jax.vmap(lambda *a: solve_qp(*a, cfg, mirrored=True))(H, g, G, h)
+        sol = jax.vmap(lambda *a: solve_qp(*a, cfg, layout=layout))(H, g, G, h)
         return sol.z, sol.status
 
     return jax.jit(statuses_and_z)
@@ -305,7 +305,7 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
             entry = {"solver_config": {"backend": SOLVER_CONFIGS[backend].backend,
                                        "iterations": SOLVER_CONFIGS[backend].iterations,
                                        "tol": SOLVER_CONFIGS[backend].tol}}
-            single = _single_solver(backend)
+            single = _single_solver(backend, qp_layout(config))
             one = [a[0] for a in qps]
             compile_s, _ = _first_call(single, *one)
             med, mn, cnt = _timed(single, *one, repeats=repeats, budget_s=max_seconds / 4)
@@ -334,7 +334,7 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
             # batched throughput
             bres = []
             rate = None
-            batched = _batched_solver(backend)
+            batched = _batched_solver(backend, qp_layout(config))
             for b in batches:
                 need = b * _bytes_per_instance(n, m, itemsize, backend)
                 if need > memory_budget:

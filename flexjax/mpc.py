@@ -19,7 +19,7 @@ from flexjax.condensed import axis_maps, axis_maps_dcm
 from flexjax.config import MPCConfig, Params, validate_params
 from flexjax.exceptions import StateError
 from flexjax.phases import Schedule, schedule
-from flexjax.qp import solve_qp
+from flexjax.qp import Layout, solve_qp
 
 
 @jax.tree_util.register_dataclass
@@ -146,8 +146,9 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
             instead of ~3e5, |g| ~5e2 instead of ~8e5); `to_paper` maps its solution back.
 
     Returns:
-        (H (n, n), g (n,), G (m, n), h (m,), schedule, maps) with n = 2(N+M+1); the rows of G are
-        ordered [A; -A] (two-sided constraints lo <= A z <= hi, pass `mirrored=True` to `solve_qp`).
+        (H (n, n), g (n,), G (m, n), h (m,), schedule, maps) with n = 2(N+M+1); G has the layout
+        `qp_layout(config)` (rows [A; -A]; x rows, y rows, coupled rows), for `solve_qp(...,
+        layout=qp_layout(config))`.
     """
     if coordinates not in ("paper", "dcm"):
         raise ValueError(f"coordinates {coordinates!r} unknown; choose 'paper' or 'dcm'")
@@ -213,9 +214,21 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
         h = jnp.concatenate([h, hr])
         sizes += [Gr.shape[0] // 2] * 2
     # Every block is two-sided, [A_b; -A_b]: order the rows as [A; -A] over all blocks, so the
-    # solver can work with A alone (`solve_qp(..., mirrored=True)`).
+    # solver can work with A alone (`qp_layout`).
     order = constraints.mirrored_order(sizes)
+    assert sum(sizes) // 2 == sum(b[0] for b in qp_layout(config).blocks)
     return H, g, G[order], h[order], sched, (mx, my)
+
+
+def qp_layout(config: MPCConfig) -> Layout:
+    """Static layout of `build_qp`'s G (m, n): G = [A; -A], and A's rows are the N + M + 1 rows of
+    the x axis (CoP, steps, step time; columns of z_x), the same of the y axis (columns of z_y),
+    then the 2N rotated double-support rows over both axes (`ds_form="rotated"` only)."""
+    N, M, n_a = config.N, config.M, config.n_axis
+    blocks = ((N + M + 1, 0, n_a), (N + M + 1, n_a, 2 * n_a))
+    if config.ds_form == "rotated":
+        blocks += ((2 * N, 0, 2 * n_a),)
+    return Layout(mirrored=True, blocks=blocks)
 
 
 def to_paper(z, maps, config: MPCConfig):
@@ -238,7 +251,7 @@ def _plan(state: GaitState, params: Params, config: MPCConfig) -> Plan:
         single = jnp.result_type(state.com, state.com_vel, params.weights) == jnp.float32
         H, g, G, h, sched, (mx, my) = build_qp(state, params, config,
                                                 coordinates="dcm" if single else "paper")
-        sol = solve_qp(H, g, G, h, config.solver, mirrored=True)
+        sol = solve_qp(H, g, G, h, config.solver, layout=qp_layout(config))
         N, M = config.N, config.M
         n_a = config.n_axis
         zx, zy = sol.z[:n_a], sol.z[n_a:]

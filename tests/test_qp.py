@@ -207,27 +207,38 @@ def test_solver_contract_nan_input(backend):
 
 
 @pytest.mark.parametrize("backend", ["ipm", "osqp"])
-def test_mirrored_rows_solve_the_same_qp(backend):
-    """build_qp's rows are [A; -A]; mirrored=True (products from A alone) gives the dense solve's
-    answer, and a G that is not mirrored is reported BAD_INPUT, not solved wrongly."""
+def test_structured_rows_solve_the_same_qp(backend):
+    """build_qp's G has the layout qp_layout(config) (rows [A; -A], x / y / coupled row blocks);
+    solving with it gives the dense solve's answer, and a G without it is reported BAD_INPUT."""
+    from flexjax.mpc import qp_layout
+    from flexjax.qp import Layout
+
     cfg = fj.SolverConfig(backend=backend, tol=1e-9 if backend == "ipm" else 1e-5)
     rng = np.random.default_rng(11)
-    for config in (CONFIGS[0], CONFIGS[1]):
+    solve = lambda layout: jax.jit(jax.vmap(lambda *a: solve_qp(*a, cfg, layout=layout)))
+    for config in (CONFIGS[0], CONFIGS[1]):  # rotated (coupled rows) and midpoint (x and y only)
         states = random_states(rng, P64, config, 8)
         H, g, G, h = jax.vmap(lambda s: build_qp(s, P64, config)[:4])(states)
         k = G.shape[1] // 2
         assert np.array_equal(np.asarray(G[:, k:]), -np.asarray(G[:, :k]))
-        solve = lambda mirrored: jax.jit(jax.vmap(lambda *a: solve_qp(*a, cfg, mirrored=mirrored)))
-        dense, mirrored = solve(False)(H, g, G, h), solve(True)(H, g, G, h)
-        assert np.array_equal(np.asarray(dense.status), np.asarray(mirrored.status))
-        assert np.max(np.abs(np.asarray(dense.z) - np.asarray(mirrored.z))) < 1e-8
-        assert np.max(np.abs(np.asarray(dense.lam) - np.asarray(mirrored.lam))) < 1e-6
-    broken = G.at[0, 0, 0].add(1.0)
-    out = solve(True)(H, g, broken, h)
-    assert int(out.status[0]) == Status.BAD_INPUT and np.all(np.asarray(out.status[1:]) != Status.BAD_INPUT)
-    assert np.all(np.isfinite(np.asarray(out.z)))
+        layout = qp_layout(config)
+        dense = solve(Layout())(H, g, G, h)
+        for lay in (Layout(mirrored=True), layout):
+            got = solve(lay)(H, g, G, h)
+            assert np.array_equal(np.asarray(dense.status), np.asarray(got.status))
+            assert np.max(np.abs(np.asarray(dense.z) - np.asarray(got.z))) < 1e-8
+            assert np.max(np.abs(np.asarray(dense.lam) - np.asarray(got.lam))) < 1e-6
+    # not mirrored, or a non-zero where the layout promises zeros: BAD_INPUT, finite, others fine
+    n_a = config.n_axis
+    for broken in (G.at[0, 0, 0].add(1.0), G.at[0, 0, n_a].set(1.0).at[0, k, n_a].set(-1.0)):
+        out = solve(layout)(H, g, broken, h)
+        assert int(out.status[0]) == Status.BAD_INPUT, out.status
+        assert np.all(np.asarray(out.status[1:]) != Status.BAD_INPUT)
+        assert np.all(np.isfinite(np.asarray(out.z)))
     with pytest.raises(ValueError, match="even number of rows"):
-        ipm.solve(H[0], g[0], G[0, :-1], h[0, :-1], mirrored=True)
+        ipm.solve(H[0], g[0], G[0, :-1], h[0, :-1], layout=Layout(mirrored=True))
+    with pytest.raises(ValueError, match="do not cover"):
+        ipm.solve(H[0], g[0], G[0], h[0], layout=Layout(mirrored=True, blocks=((3, 0, n_a),)))
 
 
 # --------------------------------------------------------------------------------------------

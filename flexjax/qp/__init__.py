@@ -4,7 +4,8 @@
 conditions (`jax.custom_vjp`), so `jax.grad` through a solve works under `jit` and `vmap`.
 """
 
+from flexjax.qp.rows import Layout
 from flexjax.qp.solve import QPSolution, solve_qp
 from flexjax.qp.status import MESSAGES, Status, combine, message
 
-__all__ = ["QPSolution", "solve_qp", "Status", "MESSAGES", "combine", "message"]
+__all__ = ["Layout", "QPSolution", "solve_qp", "Status", "MESSAGES", "combine", "message"]

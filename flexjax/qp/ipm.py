@@ -31,6 +31,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from flexjax.qp.rows import Layout, Rows
 from flexjax.qp.status import Status
 
 HIGHEST = jax.lax.Precision.HIGHEST
@@ -48,54 +49,6 @@ class IPMState:
     lam: jax.Array  # (m,) multiplier
     done: jax.Array  # () bool
     best: tuple  # (z, s, lam, err): the iterate with the smallest scaled KKT error so far
-
-
-class Rows:
-    """Products with the constraint matrix G (m, n) of G z <= h.
-
-    With `mirrored` (static), G = [A; -A] with A = G[:m/2] (the two sides lo <= A z <= hi of the
-    same rows, as `flexjax.constraints` emits them and `flexjax.mpc.build_qp` orders them), and every
-    product is computed from A: half the work of the dense products, which dominate the solve
-    (G^T W G costs m n^2).
-    """
-
-    def __init__(self, G, mirrored: bool = False):
-        self.G, self.mirrored, self.m = G, bool(mirrored), G.shape[0]
-        if self.mirrored:
-            if self.m % 2:
-                raise ValueError(f"mirrored constraints need an even number of rows, got {self.m}")
-            self.k = self.m // 2
-            self.A = G[: self.k]
-
-    def is_mirrored(self):
-        """() bool: G really is [A; -A] (always true when not `mirrored`)."""
-        if not self.mirrored:
-            return jnp.array(True)
-        return jnp.all(self.G[self.k:] == -self.A)
-
-    def mv(self, x):
-        """G x (m,)."""
-        if not self.mirrored:
-            return _mv(self.G, x)
-        a = _mv(self.A, x)
-        return jnp.concatenate([a, -a])
-
-    def rmv(self, v):
-        """G^T v (n,)."""
-        if not self.mirrored:
-            return _mv(self.G.T, v)
-        return _mv(self.A.T, v[: self.k] - v[self.k:])
-
-    def gram(self, w):
-        """G^T diag(w) G (n, n)."""
-        if not self.mirrored:
-            return jnp.matmul(self.G.T * w[None, :], self.G, precision=HIGHEST)
-        ww = w[: self.k] + w[self.k:]
-        return jnp.matmul(self.A.T * ww[None, :], self.A, precision=HIGHEST)
-
-    def scaled(self, e, d):
-        """Rows of diag(e) G diag(d) (e (m,) must be mirrored too when G is: row norms are)."""
-        return Rows(e[:, None] * self.G * d[None, :], self.mirrored)
 
 
 def sanitise(H, g, G, h, valid=True):
@@ -141,7 +94,7 @@ def _max_step(v, dv):
     return jnp.minimum(1.0, jnp.min(ratio))
 
 
-def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, mirrored: bool = False):
+def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, layout: Layout = Layout()):
     """Solve one QP (vmap for a batch).
 
     Args:
@@ -150,8 +103,8 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, mir
         tol: tolerance on residuals relative to 1 + |g|_inf (dual) and 1 + |h|_inf (primal); the
             average complementarity must fall below tol * 1e-3.
         init: optional (z,) warm start of the primal variable.
-        mirrored: static; G = [A; -A] (see `Rows`): every product with G costs half. An instance
-            whose G is not mirrored is reported BAD_INPUT.
+        layout: static `flexjax.qp.rows.Layout` of G (two-sided rows, column blocks) that the
+            products with G exploit; an instance whose G does not have it is reported BAD_INPUT.
 
     Returns:
         (z (n,), lam (m,), s (m,), status ()) with status a `Status` code. Outputs are finite for any
@@ -161,7 +114,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, mir
     """
     dtype = jnp.result_type(H, g, G, h, float)
     n, m = H.shape[0], G.shape[0]
-    finite, H, g, G, h = sanitise(H, g, G, h, Rows(G, mirrored).is_mirrored())
+    finite, H, g, G, h = sanitise(H, g, G, h, Rows(G, layout).conforms())
     single = dtype == jnp.float32
     # float32: iterate on the equilibrated problem (unit diagonal of H, unit inf-norm rows of G);
     # unscaled, the float32 IPM stalls on MAX_ITERATIONS (measured on the DCM-coordinate QPs: 29 of
@@ -178,7 +131,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, mir
     reg = 1e3 * eps * (1.0 + jnp.max(jnp.abs(jnp.diag(H))))
     Hr = H + reg * jnp.eye(n, dtype=dtype)
     floor = 1e3 * jnp.finfo(dtype).tiny ** 0.5 if dtype == jnp.float64 else 1e-20
-    rows, rows0 = Rows(G, mirrored), Rows(G0, mirrored)
+    rows, rows0 = Rows(G, layout), Rows(G0, layout)
     dscale, pscale = _scales(H, g, G, h)
     dscale0, pscale0 = _scales(H0, g0, G0, h0)
     tol = jnp.maximum(tol, 100.0 * eps)  # float32 cannot reach float64 tolerances
@@ -261,7 +214,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, mir
     lam_n = lam / jnp.maximum(jnp.max(lam), floor)
     gnorm = jnp.max(jnp.abs(rows.rmv(lam_n))) / (1.0 + jnp.max(jnp.abs(G)))
     certificate = (jnp.dot(h, lam_n) < -1e-6) & (gnorm < 1e-5)
-    z, s, lam = polish(H, g, G, h, *state.best[:3], mirrored=mirrored)
+    z, s, lam = polish(H, g, G, h, *state.best[:3], layout=layout)
     if single:  # back to the original problem: z = D x, lam = E lam_s, s = s_s / E
         z, s, lam = dvar * z, s / drow, drow * lam
         H, g, G, h = H0, g0, G0, h0
@@ -291,19 +244,19 @@ def equilibrate(H, G):
     return d, 1.0 / jnp.where(row > 0, row, 1.0)
 
 
-def kkt_error(H, g, G, h, z, s, lam, *, mirrored: bool = False):
+def kkt_error(H, g, G, h, z, s, lam, *, layout: Layout = Layout()):
     """Scaled KKT error of (z, s, lam): the solve's convergence test is `kkt_error <= tol`.
 
     max(|H z + g + G^T lam|_inf / (1 + |g|_inf), |G z + s - h|_inf / (1 + |h|_inf), 1e3 mu) with
-    mu = mean(s * lam); inf where anything is non-finite. `mirrored`: see `Rows`.
+    mu = mean(s * lam); inf where anything is non-finite. `layout`: see `flexjax.qp.rows` (G may also be a `Rows`).
     """
-    rd, rp, mu = _residuals(H, g, G if isinstance(G, Rows) else Rows(G, mirrored), h, z, s, lam)
+    rd, rp, mu = _residuals(H, g, G if isinstance(G, Rows) else Rows(G, layout), h, z, s, lam)
     dscale, pscale = _scales(H, g, None, h)
     ok = jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(s)) & jnp.all(jnp.isfinite(lam))
     return jnp.where(ok, _error(rd, rp, mu, dscale, pscale), jnp.inf)
 
 
-def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=None, mirrored: bool = False):
+def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=None, layout: Layout = Layout()):
     """Active-set polishing of an approximate solution (z (n,), s (m,), lam (m,)) of the QP.
 
     Starting from the active set A = {i : lam_i > s_i}, each of the `passes` (static) solves
@@ -337,7 +290,7 @@ def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=No
     e = 1.0 / jnp.where(row > 0, row, 1.0)
     Hs = d[:, None] * H * d[None, :]
     gs = d * g
-    rows = Rows(G, mirrored)
+    rows = Rows(G, layout)
     srows = rows.scaled(e, d)  # G_s = diag(e) G diag(d); G_A = diag(a) G_s for the active set a
     Gs = srows.G
     hs = e * h

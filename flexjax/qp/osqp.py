@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from flexjax.qp import ipm
+from flexjax.qp.rows import Layout, Rows
 from flexjax.qp.status import Status
 
 HIGHEST = jax.lax.Precision.HIGHEST
@@ -127,7 +128,7 @@ class _CholeskySolver:
 
 
 def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, polish: bool = True,
-          mirrored: bool = False):
+          layout: Layout = Layout()):
     """Solve one QP with ADMM (jaxopt BoxOSQP); vmap for a batch.
 
     Args:
@@ -142,7 +143,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
         init: optional (n,) warm start of the primal variable.
         polish: static; after ADMM, solve the equality-constrained QP on the active set that ADMM
             found (as OSQP's `polishing`) and keep it when its residuals are smaller.
-        mirrored: static; G = [A; -A] (see `ipm.Rows`), used by the polish; else BAD_INPUT.
+        layout: static `flexjax.qp.rows.Layout` of G, used by the polish; else BAD_INPUT.
 
     Returns:
         (z (n,), lam (m,), s (m,), status ()) as `ipm.solve`: lam >= 0 multipliers of G z <= h,
@@ -155,7 +156,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
     dtype = jnp.result_type(H, g, G, h, float)
     H, g, G, h = (jnp.asarray(a, dtype) for a in (H, g, G, h))
     n, m = H.shape[0], G.shape[0]
-    finite, H, g, G, h = ipm.sanitise(H, g, G, h, ipm.Rows(G, mirrored).is_mirrored())
+    finite, H, g, G, h = ipm.sanitise(H, g, G, h, Rows(G, layout).conforms())
     tol = _tolerance(tol, dtype)
     eps = float(jnp.finfo(dtype).eps)
     tiny = float(jnp.finfo(dtype).tiny) ** 0.5
@@ -211,8 +212,8 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, pol
         if polish:
             # The ADMM point identifies the active set; solve the equality-constrained QP on it
             # (OSQP's "polishing", plus a few active-set corrections). Never makes it worse.
-            z, s, lam = ipm.polish(H, g, G, h, z, s, lam, passes=POLISH_PASSES, mirrored=mirrored)
-        err = ipm.kkt_error(H, g, G, h, z, s, lam, mirrored=mirrored)
+            z, s, lam = ipm.polish(H, g, G, h, z, s, lam, passes=POLISH_PASSES, layout=layout)
+        err = ipm.kkt_error(H, g, G, h, z, s, lam, layout=layout)
         # Farkas certificate of primal infeasibility from the (diverging) ADMM multipliers.
         y_n = jnp.maximum(ys, 0.0) * E
         y_n = y_n / jnp.maximum(jnp.max(y_n), tiny)

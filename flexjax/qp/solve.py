@@ -18,6 +18,7 @@ import jax.numpy as jnp
 
 from flexjax.config import SolverConfig
 from flexjax.qp import ipm
+from flexjax.qp.rows import Layout
 from flexjax.qp.status import Status
 
 
@@ -33,28 +34,28 @@ class QPSolution:
     status: jax.Array
 
 
-def _backend_solve(H, g, G, h, cfg: SolverConfig, mirrored: bool, init=None):
+def _backend_solve(H, g, G, h, cfg: SolverConfig, layout: Layout, init=None):
     if cfg.backend == "ipm":
-        return ipm.solve(H, g, G, h, iterations=cfg.iterations, tol=cfg.tol, init=init, mirrored=mirrored)
+        return ipm.solve(H, g, G, h, iterations=cfg.iterations, tol=cfg.tol, init=init, layout=layout)
     if cfg.backend == "osqp":
         from flexjax.qp import osqp
 
-        return osqp.solve(H, g, G, h, iterations=cfg.iterations, tol=cfg.tol, init=init, mirrored=mirrored)
+        return osqp.solve(H, g, G, h, iterations=cfg.iterations, tol=cfg.tol, init=init, layout=layout)
     raise ValueError(f"unknown backend {cfg.backend!r}")
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(4, 5))
-def _solve(H, g, G, h, cfg, mirrored):
-    z, lam, s, status = _backend_solve(H, g, G, h, cfg, mirrored)
+def _solve(H, g, G, h, cfg, layout):
+    z, lam, s, status = _backend_solve(H, g, G, h, cfg, layout)
     return z, lam, s, status
 
 
-def _solve_fwd(H, g, G, h, cfg, mirrored):
-    z, lam, s, status = _backend_solve(H, g, G, h, cfg, mirrored)
+def _solve_fwd(H, g, G, h, cfg, layout):
+    z, lam, s, status = _backend_solve(H, g, G, h, cfg, layout)
     return (z, lam, s, status), (H, G, z, lam, s, status)
 
 
-def _solve_bwd(cfg, mirrored, res, cts):
+def _solve_bwd(cfg, layout, res, cts):
     H, G, z, lam, s, status = res
     v_z, v_lam, v_s, _ = cts
     n, m = z.shape[0], lam.shape[0]
@@ -78,20 +79,21 @@ def _solve_bwd(cfg, mirrored, res, cts):
 _solve.defvjp(_solve_fwd, _solve_bwd)
 
 
-def solve_qp(H, g, G, h, cfg: SolverConfig = SolverConfig(), *, mirrored: bool = False) -> QPSolution:
+def solve_qp(H, g, G, h, cfg: SolverConfig = SolverConfig(), *, layout: Layout = Layout()) -> QPSolution:
     """Solve  min 1/2 z^T H z + g^T z  s.t.  G z <= h  for one instance (vmap for batches).
 
     Args:
         H: (n, n) symmetric positive definite; g: (n,); G: (m, n); h: (m,).
         cfg: static `SolverConfig` (backend, iterations, tolerance).
-        mirrored: static; G = [A; -A] (two-sided rows, as `flexjax.mpc.build_qp` emits them): the
-            solver's products with G cost half (`flexjax.qp.ipm.Rows`). A G that is not mirrored
-            makes the instance BAD_INPUT.
+        layout: static `flexjax.qp.rows.Layout` of G (two-sided rows [A; -A], column blocks), as
+            `flexjax.mpc.qp_layout(config)` describes build_qp's G: the solver's products with G
+            then cost a fraction of the dense ones. A G without that layout makes the instance
+            BAD_INPUT.
 
     Returns:
         `QPSolution`; outputs are finite even for infeasible or non-finite input (see `status`).
         Differentiable (reverse mode) in H, g, G, h through z, lam and s (= h - G z) by the
         implicit function theorem; gradients of unsolved instances are zero.
     """
-    z, lam, s, status = _solve(H, g, G, h, cfg, bool(mirrored))
+    z, lam, s, status = _solve(H, g, G, h, cfg, layout)
     return QPSolution(z=z, lam=lam, s=s, status=jax.lax.stop_gradient(status))
