@@ -53,8 +53,8 @@ class SolverConfig:
     """Static solver settings.
 
     Attributes:
-        backend: "ipm" (fixed-iteration Mehrotra interior point, default) or "osqp" (jaxopt's OSQP).
-        iterations: number of interior-point iterations (fixed: no data-dependent loop under vmap).
+        backend: "ipm" (Mehrotra interior point, default) or "osqp" (jaxopt's OSQP).
+        iterations: cap on the interior-point iterations (the loop stops earlier at convergence).
         tol: convergence tolerance on scaled residuals and complementarity.
     """
 
@@ -136,6 +136,12 @@ class MPCConfig:
     def herdt(cls, **kw) -> "MPCConfig":
         """Herdt et al. 2010 problem size: T = 0.1 s, N = 16 (1.6 s horizon)."""
         return cls(N=16, T=0.1, **kw)
+
+    @classmethod
+    def fine(cls, **kw) -> "MPCConfig":
+        """Between the two: T = 0.05 s, N = 32 (the Herdt horizon of 1.6 s, step timing on a
+        0.05 s grid instead of 0.1 s)."""
+        return cls(N=32, T=0.05, **kw)
 
     @classmethod
     def paper(cls, **kw) -> "MPCConfig":

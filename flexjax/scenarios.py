@@ -11,7 +11,7 @@ from flexjax.exceptions import ConfigError
 from flexjax.mpc import GaitState, initial_state
 from flexjax.simulate import Push
 
-SIZES = {"herdt": MPCConfig.herdt, "paper": MPCConfig.paper}
+SIZES = {"herdt": MPCConfig.herdt, "fine": MPCConfig.fine, "paper": MPCConfig.paper}
 
 
 @dataclasses.dataclass(frozen=True)

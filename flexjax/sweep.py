@@ -242,7 +242,7 @@ class SweepSpec:
     Attributes:
         directions_deg: push directions [deg] (90 = +x, 0 = -y).
         methods: timing modes to compare ("variable": the paper; "fixed": Herdt et al. 2010).
-        size: "herdt" (T = 0.1 s, N = 16) or "paper" (T = 0.01 s, N = 150).
+        size: "herdt" (T = 0.1 s, N = 16), "fine" (T = 0.05 s, N = 32) or "paper" (T = 0.01 s, N = 150).
         weights: 6 weights a1..a6.
         v_ref: (2,) walking velocity reference [m/s] (the paper's Fig. 12 uses 0.4 m/s forward).
         ds_form: double-support form.

@@ -1,4 +1,4 @@
-"""Fixed-iteration primal-dual interior point method (Mehrotra predictor-corrector) for
+"""Primal-dual interior point method (Mehrotra predictor-corrector, iteration cap) for
 
     minimise 1/2 z^T H z + g^T z   subject to   G z <= h,
 
