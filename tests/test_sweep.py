@@ -37,6 +37,17 @@ def test_default_sweep_never_beats_the_capturability_limit(default_sweep):
 
 
 @pytest.mark.slow
+def test_fine_sweep_never_beats_the_capturability_limit(tmp_path):
+    """The README's T = 0.05 s sweep (variable timing reaching 97 % of the limit forward): every
+    maximum push, both methods, 19 directions, is at most the capturability limit (~8 min)."""
+    rows = run_sweep(SweepSpec(size="fine"), str(tmp_path), progress=False)
+    assert len(rows) == 2 * 19
+    for r in rows:
+        assert r["reference_ok"] and not r["saturated"], r
+        assert 0.0 < r["max_push_mps"] <= r["capture_limit_mps"] + 1e-9, r
+
+
+@pytest.mark.slow
 def test_default_sweep_outputs(default_sweep):
     rows, out = default_sweep
     for f in ("sweep.csv", "sweep.json", "sweep_polar.png", "sweep_recovery_time.png"):
