@@ -95,9 +95,9 @@ def cmd_sweep(a) -> int:
     else:
         dirs = tuple(float(d) for d in np.arange(a.dir_start, a.dir_stop + 1e-9, a.dir_step))
     spec = SweepSpec(directions_deg=dirs, methods=tuple(a.methods.split(",")), size=a.size,
-                     weights=tuple(float(x) for x in weights), v_ref=(a.v_ref, 0.0), ds_form=a.ds_form,
+                     weights=tuple(float(x) for x in weights), v_ref=(a.v_ref, a.v_ref_y), ds_form=a.ds_form,
                      resolution_mps=a.resolution, v_max_mps=a.v_max, window_s=a.window, tol_mps=a.tol,
-                     chunk_size=a.chunk_size, dtype=a.dtype)
+                     push_step=a.push_step, chunk_size=a.chunk_size, dtype=a.dtype)
     rows = run_sweep(spec, a.out, progress=not a.quiet)
     if rows is None:
         print(f"process {a.process_id}: chunks written to {a.out}/chunks; process 0 writes the table")
@@ -153,6 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--window", type=float, default=6.0, help="s after the push")
     s.add_argument("--tol", type=float, default=0.05, help="m/s, velocity tolerance against the unpushed run")
     s.add_argument("--v-ref", type=float, default=0.4, help="forward velocity reference m/s")
+    s.add_argument("--v-ref-y", type=float, default=0.0, help="lateral velocity reference m/s")
+    s.add_argument("--push-step", type=int, default=4,
+                   help="0-based step at whose start (double support) the push is applied (4: the paper's 5th)")
     s.add_argument("--ds-form", default="rotated", choices=["rotated", "midpoint", "coincide"])
     s.add_argument("--weights", default="tracking", help="'tracking', 'paper', or a JSON file with 6 weights")
     s.add_argument("--chunk-size", type=int, default=64)

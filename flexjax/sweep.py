@@ -278,6 +278,10 @@ class SweepSpec:
             raise ConfigError("no push directions")
         if self.chunk_size < 1:
             raise ConfigError("chunk_size must be >= 1")
+        if not (self.window_s > 0 and self.tol_mps > 0):
+            raise ConfigError(f"window_s and tol_mps must be > 0, got {self.window_s}, {self.tol_mps}")
+        if int(self.push_step) != self.push_step or self.push_step < 0:
+            raise ConfigError(f"push_step must be an integer >= 0 (0-based step index), got {self.push_step!r}")
         if self.dtype not in ("float64", "float32"):
             raise ConfigError(f"dtype must be float64 or float32, got {self.dtype!r}")
 

@@ -33,3 +33,17 @@ def test_walk_writes_the_documented_trajectory(tmp_path):
     assert len(meta["params"]["weights"]) == 6
     for png in ("walk_xy.png", "walk_time.png"):
         assert (out / png).stat().st_size > 10_000
+
+
+def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
+    """Bad sweep options end with exit status 2 and a message, before anything is simulated."""
+    import pytest
+
+    cases = {("--push-step", "-1"): "push_step", ("--window", "0"): "window_s", ("--tol", "-0.1"): "tol_mps",
+             ("--methods", "variable,slow"): "method 'slow' unknown"}
+    for bad, message in cases.items():
+        assert cli.main(["sweep", "--out", str(tmp_path / "x"), "--directions", "90", *bad]) == 2
+        assert message in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # argparse: not a choice
+        cli.main(["sweep", "--out", str(tmp_path / "x"), "--size", "huge"])
+    assert not (tmp_path / "x" / "chunks").exists()
