@@ -43,6 +43,23 @@ class AxisMaps:
     du_b: jax.Array
 
 
+def _feet_maps(f_other, f_stance, N: int, M: int, dtype):
+    """(E (M + 2, n_a), F0 (M + 2,)): F = [f_{-1}, f_0, f_1..f_M] = E z_a + F0, in both coordinates
+    (the footholds are the entries N..N+M-1 of z_a)."""
+    E = jnp.zeros((M + 2, N + M + 1), dtype).at[2:, N : N + M].set(jnp.eye(M, dtype=dtype))
+    F0 = jnp.zeros((M + 2,), dtype).at[0].set(f_other).at[1].set(f_stance)
+    return E, F0
+
+
+def _acc_and_du(com_A, com_b, cop_A, cop_b, p_prev, omega2):
+    """(acc_A, acc_b, du_A, du_b) from the CoM and CoP maps: the acceleration at t_j as the left
+    limit omega^2 (c_j - p_{j-1}) and the CoP change u_j = p_j - p_{j-1}, with p_{-1} = p_prev
+    (in the paper's coordinates du is exactly [I 0])."""
+    prev_A = jnp.concatenate([jnp.zeros_like(cop_A[:1]), cop_A[:-1]], axis=0)
+    prev_b = jnp.concatenate([jnp.reshape(p_prev, (1,)).astype(cop_b.dtype), cop_b[:-1]])
+    return omega2 * (com_A - prev_A), omega2 * (com_b - prev_b), cop_A - prev_A, cop_b - prev_b
+
+
 def axis_maps(x0, p_prev, f_other, f_stance, omega, T: float, N: int, M: int, method: str) -> AxisMaps:
     """Affine maps for one axis (eqs. 4, 15).
 
@@ -57,7 +74,6 @@ def axis_maps(x0, p_prev, f_other, f_stance, omega, T: float, N: int, M: int, me
     """
     dtype = jnp.result_type(x0, p_prev, float)
     pred = lip.prediction(omega, T, N, method)
-    n_a = N + M + 1
     zero_f = jnp.zeros((N, M + 1), dtype)
     # p = p_prev + L u
     cop_A = jnp.concatenate([pred["L"].astype(dtype), zero_f], axis=1)
@@ -66,14 +82,8 @@ def axis_maps(x0, p_prev, f_other, f_stance, omega, T: float, N: int, M: int, me
     com_b = pred["Pc"] @ x0 + pred["Qc"] @ cop_b
     vel_A = pred["Qv"] @ cop_A
     vel_b = pred["Pv"] @ x0 + pred["Qv"] @ cop_b
-    # acceleration at t_j (left limit): omega^2 (c_j - p_{j-1}), with p_{-1} = p_prev
-    prev_A = jnp.concatenate([jnp.zeros((1, n_a), dtype), cop_A[:-1]], axis=0)
-    acc_A = pred["omega2"] * (com_A - prev_A)
-    acc_b = pred["omega2"] * (com_b - cop_b)
-    feet_A = jnp.zeros((M + 2, n_a), dtype).at[2:, N : N + M].set(jnp.eye(M, dtype=dtype))
-    feet_b = jnp.zeros((M + 2,), dtype).at[0].set(f_other).at[1].set(f_stance)
-    du_A = jnp.eye(N, n_a, dtype=dtype)
-    du_b = jnp.zeros((N,), dtype)
+    acc_A, acc_b, du_A, du_b = _acc_and_du(com_A, com_b, cop_A, cop_b, p_prev, pred["omega2"])
+    feet_A, feet_b = _feet_maps(f_other, f_stance, N, M, dtype)
     return AxisMaps(cop_A, cop_b, com_A, com_b, vel_A, vel_b, acc_A, acc_b, feet_A, feet_b, du_A, du_b)
 
 
@@ -120,15 +130,9 @@ def axis_maps_dcm(x0, p_prev, f_other, f_stance, omega, T: float, N: int, M: int
     vel_b = -zeta_b / (beta_u - beta_s)
     com_A = xi_A - beta_u * vel_A
     com_b = -beta_u * vel_b
-    prev_A = jnp.concatenate([jnp.zeros((1, n_a), dtype), cop_A[:-1]], axis=0)
-    prev_b = jnp.concatenate([jnp.reshape(p_prev, (1,)).astype(dtype), cop_b[:-1]])
-    omega2 = omega**2
-    acc_A = omega2 * (com_A - prev_A)
-    acc_b = omega2 * (com_b - prev_b)
-    feet_A = jnp.zeros((M + 2, n_a), dtype).at[2:, N : N + M].set(jnp.eye(M, dtype=dtype))
-    feet_b = jnp.zeros((M + 2,), dtype).at[0].set(f_other).at[1].set(f_stance)
-    return AxisMaps(cop_A, cop_b, com_A, com_b, vel_A, vel_b, acc_A, acc_b, feet_A, feet_b,
-                    cop_A - prev_A, cop_b - prev_b)
+    acc_A, acc_b, du_A, du_b = _acc_and_du(com_A, com_b, cop_A, cop_b, p_prev, omega**2)
+    feet_A, feet_b = _feet_maps(f_other, f_stance, N, M, dtype)
+    return AxisMaps(cop_A, cop_b, com_A, com_b, vel_A, vel_b, acc_A, acc_b, feet_A, feet_b, du_A, du_b)
 
 
 def step_time_row(N: int, M: int, dtype) -> jax.Array:

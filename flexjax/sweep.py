@@ -146,7 +146,7 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
     """
     if not (resolution > 0 and v_max > resolution):
         raise ConfigError(f"need 0 < resolution < v_max, got resolution={resolution}, v_max={v_max}")
-    dirs, B, Bp, st, pb, refs, mesh = _batch_setup(directions_deg, params, config, init, criteria)
+    dirs, B, Bp, st, pb, refs, _ = _batch_setup(directions_deg, params, config, init, criteria)
     dtype = jnp.asarray(init.com).dtype
     # capture limit from the unpushed state at the push
     i0 = jax.vmap(lambda r: recovery.push_index(r, criteria.push_step))(refs)
@@ -433,17 +433,18 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                 bar.advance()
         return first, second, common
 
-    for c in mine:
-        chunk(c)
+    parts = {c: chunk(c) for c in mine}
     if bar:
         bar.close()
         bar = None  # chunks process 0 must compute for a process that never delivered: no bar
     if index != 0:
         return None
+    others = [c for c in range(len(chunks)) if c not in parts]
     deadline = time.time() + wait_s
-    while not all(stored(c) for c in range(len(chunks))) and time.time() < deadline:
+    while others and not all(stored(c) for c in others) and time.time() < deadline:
         time.sleep(poll_s)
-    parts = [chunk(c) for c in range(len(chunks))]  # loads every chunk; computes any still missing
+    parts.update({c: chunk(c) for c in others})  # loads the others' chunks; computes any still missing
+    parts = [parts[c] for c in range(len(chunks))]
     results = {m: {k: np.concatenate([_floats(p[0][m][k]) if k not in _BOOL_KEYS else np.asarray(p[0][m][k])
                                       for p in parts]) for k in _RESULT_KEYS} for m in spec.methods}
     for m in spec.methods:

@@ -69,7 +69,7 @@ def _residuals(H, g, rows: Rows, h, z, s, lam):
     return rd, rp, mu
 
 
-def _scales(H, g, G, h):
+def _scales(g, h):
     return 1.0 + jnp.max(jnp.abs(g)), 1.0 + jnp.max(jnp.abs(h))
 
 
@@ -131,9 +131,10 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
     reg = 1e3 * eps * (1.0 + jnp.max(jnp.abs(jnp.diag(H))))
     Hr = H + reg * jnp.eye(n, dtype=dtype)
     floor = 1e3 * jnp.finfo(dtype).tiny ** 0.5 if dtype == jnp.float64 else 1e-20
-    rows, rows0 = Rows(G, layout), Rows(G0, layout)
-    dscale, pscale = _scales(H, g, G, h)
-    dscale0, pscale0 = _scales(H0, g0, G0, h0)
+    rows = Rows(G, layout)
+    rows0 = Rows(G0, layout) if single else rows
+    dscale, pscale = _scales(g, h)
+    dscale0, pscale0 = _scales(g0, h0)
     tol = jnp.maximum(tol, 100.0 * eps)  # float32 cannot reach float64 tolerances
 
     # Initial point: unconstrained minimiser (or warm start), slack pushed into the interior.
@@ -251,7 +252,7 @@ def kkt_error(H, g, G, h, z, s, lam, *, layout: Layout = Layout()):
     mu = mean(s * lam); inf where anything is non-finite. `layout`: see `flexjax.qp.rows` (G may also be a `Rows`).
     """
     rd, rp, mu = _residuals(H, g, G if isinstance(G, Rows) else Rows(G, layout), h, z, s, lam)
-    dscale, pscale = _scales(H, g, None, h)
+    dscale, pscale = _scales(g, h)
     ok = jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(s)) & jnp.all(jnp.isfinite(lam))
     return jnp.where(ok, _error(rd, rp, mu, dscale, pscale), jnp.inf)
 
@@ -282,12 +283,7 @@ def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=No
         # QPs), large enough for a stable Cholesky (1e-10 broke down now and then under vmap).
         delta = 1e-9 if dtype == jnp.float64 else 1e-5
     floor = eps * (1.0 + jnp.max(jnp.abs(h)))
-    dH = jnp.diag(H)
-    okd = jnp.isfinite(dH) & (dH > 0)
-    d = 1.0 / jnp.sqrt(jnp.where(okd, dH, 1.0))
-    Gd = G * d[None, :]
-    row = jnp.max(jnp.abs(Gd), axis=1)
-    e = 1.0 / jnp.where(row > 0, row, 1.0)
+    d, e = equilibrate(H, G)
     Hs = d[:, None] * H * d[None, :]
     gs = d * g
     rows = Rows(G, layout)
