@@ -418,19 +418,27 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
                      "solver_configs": {k: dataclasses.asdict(v) for k, v in SOLVER_CONFIGS.items() if k in backends}},
         "results": [],
     }
+    os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
     for size in sizes:
         npb = n_problems or (32 if size == "herdt" else 8)
         result["results"].append(_bench_size(
             size, dtypes=dtypes, backends=backends, batches=batches, repeats=repeats,
             reference_solvers=reference_solvers, n_problems=npb, max_seconds=max_seconds,
             memory_budget=budget, seed=seed, log=log))
+        result["wall_time_s"] = time.perf_counter() - t0
+        _write_json(out_path, result)  # after every size, so an interrupted run keeps what it measured
     result["finished"] = _now()
     result["wall_time_s"] = time.perf_counter() - t0
-    out_dir = os.path.dirname(os.path.abspath(out_path))
-    os.makedirs(out_dir, exist_ok=True)
-    with open(out_path, "w") as f:
-        json.dump(result, f, indent=1)
+    _write_json(out_path, result)
     return result
+
+
+def _write_json(path, obj) -> None:
+    """Write `obj` to `path` atomically (a temporary file renamed over it)."""
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1)
+    os.replace(tmp, path)
 
 
 def main_bench(argv=None) -> int:
