@@ -11,8 +11,10 @@ N = 150: n = 308, m = 1216) and measures, in one run, on the current default JAX
     reported separately; block_until_ready around every timed call);
   * accuracy: max |z - z_ref| against quadprog (ProxQP at eps 1e-12 where quadprog fails), and the
     statuses;
-  * for float64 and float32 (float32 solves the float32-rounded QP; its accuracy is still measured
-    against the float64 reference of the float64 QP).
+  * for float64 and float32. As `flexjax.plan` does, float64 solves the QP in the paper's
+    coordinates and float32 the QP in DCM coordinates (`build_qp(..., coordinates="dcm")`, built in
+    float64 and rounded); each is measured against the float64 reference of its own float64 QP,
+    as max |dz| and max |dz| / max |z_ref|.
 
 Batch sizes whose estimated memory exceeds the budget, or whose estimated time (from the previous
 batch size) exceeds `max_seconds`, are recorded as skipped with the reason. Results go to a JSON
@@ -283,12 +285,18 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
     params = Params().astype(jnp.float64)
     rng = np.random.default_rng(seed)
     states = random_states(rng, params, config, n_problems)
-    build = jax.jit(jax.vmap(lambda s: build_qp(s, params, config)[:4]))
-    with jax.default_matmul_precision("highest"):
-        qps64 = [np.asarray(a) for a in build(states)]
+    def build(coordinates):
+        f = jax.jit(jax.vmap(lambda s: build_qp(s, params, config, coordinates=coordinates)[:4]))
+        with jax.default_matmul_precision("highest"):
+            qps = [np.asarray(a) for a in f(states)]
+        return qps, [reference_solve(*(a[i] for a in qps)) for i in range(n_problems)]
+
+    # float64 solves the QP in the paper's coordinates and float32 the one in DCM coordinates,
+    # as `flexjax.plan` does (same optimum; see flexjax.mpc.build_qp).
+    qps64, refs = build("paper")
     n, m = qps64[0].shape[-1], qps64[2].shape[-2]
     log(f"[{size}] n = {n}, m = {m}: reference solutions of {n_problems} QPs")
-    refs = [reference_solve(*(a[i] for a in qps64)) for i in range(n_problems)]
+    qps_dcm, refs_dcm = build("dcm") if "float32" in dtypes else (None, None)
     res = {"size": size, "config": {"N": config.N, "M": config.M, "T": config.T, "ds_form": config.ds_form,
                                     "objective": config.objective, "timing": config.timing},
            "n": int(n), "m": int(m), "n_problems": n_problems,
@@ -297,7 +305,8 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
            "dtypes": {}}
     for dtype_name in dtypes:
         dtype = jnp.float64 if dtype_name == "float64" else jnp.float32
-        qps = [jnp.asarray(a, dtype) for a in qps64]
+        coordinates, qps, dtype_refs = (("paper", qps64, refs) if dtype == jnp.float64 else ("dcm", qps_dcm, refs_dcm))
+        qps = [jnp.asarray(a, dtype) for a in qps]
         itemsize = jnp.dtype(dtype).itemsize
         dres = {}
         for backend in backends:
@@ -311,22 +320,27 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
             med, mn, cnt = _timed(single, *one, repeats=repeats, budget_s=max_seconds / 4)
             entry["single"] = {"median_s": med, "min_s": mn, "repeats": cnt, "compile_s": compile_s - med}
             # accuracy over the distinct problems (unbatched solves)
-            errs, status = [], []
+            errs, rels, status = [], [], []
             t_acc = time.perf_counter()
             for i in range(n_problems):
                 sol = single(*(a[i] for a in qps))
                 status.append(int(sol.status))
-                if refs[i] is not None:
-                    errs.append(float(np.max(np.abs(np.asarray(sol.z, np.float64) - refs[i]))))
+                ref = dtype_refs[i]
+                if ref is not None:
+                    errs.append(float(np.max(np.abs(np.asarray(sol.z, np.float64) - ref))))
+                    rels.append(errs[-1] / max(float(np.max(np.abs(ref))), 1e-300))
                 if time.perf_counter() - t_acc > max_seconds:
                     break
-            errs = np.asarray(errs)
+            errs, rels = np.asarray(errs), np.asarray(rels)
             solved = np.asarray(status)[: len(errs)] == Status.SOLVED if len(errs) else np.zeros(0, bool)
             entry["accuracy"] = {
-                "reference": "quadprog (float64 QP)",
+                "reference": f"quadprog (float64 QP, {coordinates} coordinates)",
+                "coordinates": coordinates,
                 "n_problems": len(status),
                 "max_abs_dz": float(errs.max()) if len(errs) else None,
                 "median_abs_dz": float(np.median(errs)) if len(errs) else None,
+                "max_rel_dz": float(rels.max()) if len(rels) else None,
+                "median_rel_dz": float(np.median(rels)) if len(rels) else None,
                 "max_abs_dz_solved": float(errs[solved].max()) if solved.any() else None,
                 "fraction_within_1e-6": float(np.mean(errs <= 1e-6)) if len(errs) else None,
                 "statuses": _status_counts(status),

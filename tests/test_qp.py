@@ -390,13 +390,15 @@ def test_plan_vmap_float32_1024(float32_run):
     assert set(np.unique(np.asarray(plans.status))) <= {int(s) for s in Status}
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "float32 does not reach 1e-4 on every state: float32 plans solve the QP in DCM coordinates "
-    "(rounding the QP to float32 then moves the optimum by only 1e-6 median / 7e-6 max, against "
-    "6e-5 / 3e-4 in the paper's coordinates) with an equilibrated float32 IPM and an LU polish; "
-    "measured: median rel err 4e-6 (was 0.25), but 8 of 64 states still above 1e-4 (max ~2.5), "
-    "where the float32 IPM stalls before the active set is clear (~30 active rows, multipliers ~1e5)."))
 def test_float32_accuracy_typical_states():
+    """float32 plans agree with float64 plans to 1e-4 relative (max |dz| / max |z|) on 64 typical
+    states, and every one is SOLVED.
+
+    float32 solves in DCM coordinates (rounding the QP to float32 moves its optimum by 3e-6
+    median, 1e-5 max, measured with a float64 solve of the rounded QP). Measured on 2 CPU cores:
+    median 4.8e-6, max 1.8e-5, 64 of 64 SOLVED (before the polish netted two-sided multipliers and
+    refined to rounding level: max 2.5, 11 MAX_ITERATIONS).
+    """
     config = CONFIGS[0]
     rng = np.random.default_rng(8)
     states = random_states(rng, P64, config, 64)
@@ -410,6 +412,7 @@ def test_float32_accuracy_typical_states():
     print(f"\n[float32] rel err of z: median {np.median(rel):.1e}, max {rel.max():.1e}; "
           f"statuses {np.bincount(np.asarray(plans32.status), minlength=4).tolist()}")
     assert rel.max() < 1e-4
+    assert np.all(np.asarray(plans32.status) == Status.SOLVED)
 
 
 # --------------------------------------------------------------------------------------------

@@ -62,15 +62,18 @@ def sanitise(H, g, G, h, valid=True):
     return finite, H, jnp.where(finite, g, 0.0), jnp.where(finite, G, 0.0), jnp.where(finite, h, 1.0)
 
 
-def _residuals(H, g, rows: Rows, h, z, s, lam):
-    rd = _mv(H, z) + g + rows.rmv(lam)
+def _residuals(H, g, rows: Rows, h, z, s, lam, terms: bool = False):
+    """(rd, rp, mu, dscale, pscale): dual and primal residuals, mean complementarity, and the
+    scales the residuals are judged against (see `kkt_error`)."""
+    Hz = _mv(H, z)
+    rd = Hz + g + rows.rmv(lam)
     rp = rows.mv(z) + s - h
     mu = jnp.dot(s, lam) / s.shape[0]
-    return rd, rp, mu
-
-
-def _scales(g, h):
-    return 1.0 + jnp.max(jnp.abs(g)), 1.0 + jnp.max(jnp.abs(h))
+    dscale, pscale = 1.0 + jnp.max(jnp.abs(g)), 1.0 + jnp.max(jnp.abs(h))
+    if terms:
+        dscale = jnp.maximum(dscale, 1.0 + jnp.maximum(jnp.max(jnp.abs(Hz)), jnp.max(rows.abs_rmv(jnp.abs(lam)))))
+        pscale = jnp.maximum(pscale, 1.0 + jnp.max(rows.abs_mv(jnp.abs(z))))
+    return rd, rp, mu, dscale, pscale
 
 
 def _converged(rd, rp, mu, dscale, pscale, tol):
@@ -133,8 +136,6 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
     floor = 1e3 * jnp.finfo(dtype).tiny ** 0.5 if dtype == jnp.float64 else 1e-20
     rows = Rows(G, layout)
     rows0 = Rows(G0, layout) if single else rows
-    dscale, pscale = _scales(g, h)
-    dscale0, pscale0 = _scales(g0, h0)
     tol = jnp.maximum(tol, 100.0 * eps)  # float32 cannot reach float64 tolerances
 
     # Initial point: unconstrained minimiser (or warm start), slack pushed into the interior.
@@ -155,12 +156,12 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
         return dz, ds, dlam
 
     def error_of(z, s, lam):
-        rd, rp, mu = _residuals(H, g, rows, h, z, s, lam)
-        # residuals of the original problem: rd / dvar, rp / drow (mu is invariant)
+        rd, rp, mu, dscale, pscale = _residuals(H, g, rows, h, z, s, lam, terms=single)
         conv = _converged(rd, rp, mu, dscale, pscale, tol)
         err = _error(rd, rp, mu, dscale, pscale)
         if single:
-            rd0, rp0 = rd / dvar, rp / drow
+            # and the original problem: x = z * dvar, lam0 = lam * drow (mu is invariant)
+            rd0, rp0, _, dscale0, pscale0 = _residuals(H0, g0, rows0, h0, dvar * z, s / drow, drow * lam, terms=True)
             conv = conv & _converged(rd0, rp0, mu, dscale0, pscale0, tol)
             err = jnp.maximum(err, _error(rd0, rp0, mu, dscale0, pscale0))
         # Near convergence, in float32 or on badly conditioned problems, Newton steps can make the
@@ -219,8 +220,8 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
     if single:  # back to the original problem: z = D x, lam = E lam_s, s = s_s / E
         z, s, lam = dvar * z, s / drow, drow * lam
         H, g, G, h = H0, g0, G0, h0
-    rd, rp, mu = _residuals(H, g, rows0, h, z, s, lam)
-    converged = _converged(rd, rp, mu, dscale0, pscale0, tol)
+    rd, rp, mu, dscale, pscale = _residuals(H, g, rows0, h, z, s, lam, terms=single)
+    converged = _converged(rd, rp, mu, dscale, pscale, tol)
     infeasible = certificate & ~converged
     status = jnp.where(
         ~finite,
@@ -248,19 +249,27 @@ def equilibrate(H, G):
 def kkt_error(H, g, G, h, z, s, lam, *, layout: Layout = Layout()):
     """Scaled KKT error of (z, s, lam): the solve's convergence test is `kkt_error <= tol`.
 
-    max(|H z + g + G^T lam|_inf / (1 + |g|_inf), |G z + s - h|_inf / (1 + |h|_inf), 1e3 mu) with
-    mu = mean(s * lam); inf where anything is non-finite. `layout`: see `flexjax.qp.rows` (G may also be a `Rows`).
+    max(|H z + g + G^T lam|_inf / dscale, |G z + s - h|_inf / pscale, 1e3 mu) with
+    mu = mean(s * lam); inf where anything is non-finite. float64: dscale = 1 + |g|_inf and
+    pscale = 1 + |h|_inf. float32: each scale is the larger of that and the size of the terms its
+    residual sums, dscale >= 1 + max(|H z|_inf, ||G|^T |lam||_inf) and pscale >= 1 + ||G| |z||_inf,
+    so rounding is judged relative to them (a backward-error test): on nearly dependent active
+    rows the multipliers reach ~1e5 and cancel to |G^T lam| ~ 60, and rows of norm ~1e2 multiply
+    the rounding of z, so float32 cannot resolve either residual below ~1e-7 of its terms although
+    z is accurate to ~1e-5 (measured against float64 solutions in tests/test_qp.py).
+    `layout`: see `flexjax.qp.rows` (G may also be a `Rows`).
     """
-    rd, rp, mu = _residuals(H, g, G if isinstance(G, Rows) else Rows(G, layout), h, z, s, lam)
-    dscale, pscale = _scales(g, h)
+    terms = jnp.result_type(H) == jnp.float32
+    rd, rp, mu, dscale, pscale = _residuals(H, g, G if isinstance(G, Rows) else Rows(G, layout), h, z, s, lam, terms)
     ok = jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(s)) & jnp.all(jnp.isfinite(lam))
     return jnp.where(ok, _error(rd, rp, mu, dscale, pscale), jnp.inf)
 
 
-def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=None, layout: Layout = Layout()):
+def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30, delta=None, layout: Layout = Layout()):
     """Active-set polishing of an approximate solution (z (n,), s (m,), lam (m,)) of the QP.
 
-    Starting from the active set A = {i : lam_i > s_i}, each of the `passes` (static) solves
+    Starting from the active set A = {i : lam_i - lam_i' > s_i} (i' the other side of a two-sided
+    row, lam_i' = 0 without one), each of the `passes` (static) solves
 
         min 1/2 x^T H x + g^T x   s.t.   G_A x = h_A
 
@@ -277,6 +286,11 @@ def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=No
     """
     dtype = H.dtype
     eps = float(jnp.finfo(dtype).eps)
+    if passes is None:
+        # float32 starts from a cruder IPM point (it stalls at mu ~ 1e-5..1e-3 with 1-5 rows of
+        # the active set wrong). Measured on the 64 states of the float32 accuracy test: 3 passes
+        # leave 1 state at 1.6e-4 relative error, 4 or more none above 1.4e-5.
+        passes = 3 if dtype == jnp.float64 else 6
     if delta is None:
         # float64: small enough that refinement contracts (rate ~ delta / (delta + sigma) with
         # sigma the smallest eigenvalue of the scaled G_A H^-1 G_A^T, down to ~1e-8 on the flexjax
@@ -321,15 +335,30 @@ def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=No
     def eqp_lu(active):
         # float32: the regularised Cholesky + refinement of `eqp` contracts at delta / (delta +
         # sigma) with sigma down to ~1e-8, i.e. not at all for delta = 1e-5; an LU of the exact
-        # KKT system (inactive rows pinned to y_i = 0) plus two refinement steps is accurate.
+        # KKT system (inactive rows pinned to y_i = 0) plus iterative refinement is accurate. On
+        # nearly dependent active rows (multipliers ~1e5) the refinement contracts slowly: with 2
+        # steps a float32 plan's step duration was off by 1.3e-4 s, with 5 by < 1e-5 s (measured),
+        # so it runs to rounding level (at most `refine` steps), as `eqp` does.
         a = active.astype(dtype)
         Ga = Gs * a[:, None]
         K = jnp.block([[Hs, Ga.T], [Ga, -jnp.diag(1.0 - a)]])
         rhs = jnp.concatenate([-gs, a * hs])
         lu = jax.scipy.linalg.lu_factor(K)
-        w = jax.scipy.linalg.lu_solve(lu, rhs)
-        for _ in range(2):
-            w = w + jax.scipy.linalg.lu_solve(lu, rhs - _mv(K, w))
+
+        def refinement(carry):
+            i, w, _ = carry
+            dw = jax.scipy.linalg.lu_solve(lu, rhs - _mv(K, w))
+            w_n = w + dw
+            ok = jnp.all(jnp.isfinite(w_n))
+            small = jnp.max(jnp.abs(dw)) <= tiny * (1.0 + jnp.max(jnp.abs(w_n)))
+            return i + 1, jnp.where(ok, w_n, w), small | ~ok
+
+        def more(carry):
+            i, _, stop = carry
+            return (i < refine) & ~stop
+
+        w0 = jax.scipy.linalg.lu_solve(lu, rhs)
+        _, w, _ = jax.lax.while_loop(more, refinement, (jnp.zeros((), jnp.int32), w0, False))
         n_ = Hs.shape[0]
         return w[:n_], w[n_:]
 
@@ -352,5 +381,10 @@ def polish(H, g, G, h, z, s, lam, *, passes: int = 3, refine: int = 30, delta=No
         return (i < passes) & ~stable
 
     best = (z, s, lam, kkt_error(H, g, rows, h, z, s, lam))
-    _, _, best, _ = jax.lax.while_loop(again, step, (jnp.zeros((), jnp.int32), lam > s, best, False))
+    # Initial active set. Two-sided rows (mirrored layout) net their multipliers first: an IPM
+    # stalled at a large mu (float32) can hold both sides of a pair at lam_i > s_i with lam_i
+    # nearly equal, and both sides active make the KKT matrix singular (measured: up to 21
+    # such pairs on a float32 state, whose polish then failed every pass).
+    net = lam - rows.opposite(lam)
+    _, _, best, _ = jax.lax.while_loop(again, step, (jnp.zeros((), jnp.int32), net > s, best, False))
     return best[:3]

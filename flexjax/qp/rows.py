@@ -108,9 +108,29 @@ class Rows:
         """G^T v (n,)."""
         return self._base_rmv(v[: self.k] - v[self.k:] if self.layout.mirrored else v)
 
+    def abs_mv(self, x):
+        """|G| x (m,) (elementwise |G|)."""
+        if self._full:
+            a = _mm(jnp.abs(self.B), x)
+        else:
+            a = jnp.concatenate([_mm(jnp.abs(Bb), x[c]) for _, c, Bb in self.blocks])
+        return jnp.concatenate([a, a]) if self.layout.mirrored else a
+
+    def abs_rmv(self, v):
+        """|G|^T v (n,) (elementwise |G|)."""
+        w = v[: self.k] + v[self.k:] if self.layout.mirrored else v
+        if self._full:
+            return _mm(jnp.abs(self.B).T, w)
+        n = self.G.shape[1]
+        return sum(jnp.pad(_mm(jnp.abs(Bb).T, w[r]), (c.start, n - c.stop)) for r, c, Bb in self.blocks)
+
     def gram(self, w):
         """G^T diag(w) G (n, n)."""
         return self._base_gram(w[: self.k] + w[self.k:] if self.layout.mirrored else w)
+
+    def opposite(self, v):
+        """(m,): v of each row's other side ([v_lo; v_hi] for v = [v_hi; v_lo]) when mirrored, else 0."""
+        return jnp.concatenate([v[self.k:], v[: self.k]]) if self.layout.mirrored else jnp.zeros_like(v)
 
     def scaled(self, e, d):
         """diag(e) G diag(d) with the same layout (e (m,) mirrored where G is, as row norms are)."""
