@@ -265,7 +265,8 @@ def kkt_error(H, g, G, h, z, s, lam, *, layout: Layout = Layout()):
     return jnp.where(ok, _error(rd, rp, mu, dscale, pscale), jnp.inf)
 
 
-def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30, delta=None, layout: Layout = Layout()):
+def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30, delta=None, delta_max=1e-7,
+           layout: Layout = Layout()):
     """Active-set polishing of an approximate solution (z (n,), s (m,), lam (m,)) of the QP.
 
     Starting from the active set A = {i : lam_i - lam_i' > s_i} (i' the other side of a two-sided
@@ -277,8 +278,12 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
     system (H + G_A^T G_A / delta) x = ... (one Cholesky) and up to `refine` + 1 steps of iterative
     refinement on the unregularised KKT residual (stopping once a correction is at rounding level),
     then updates A <- {i : y_i + (G x - h)_i > 0} (a primal-dual active-set step: add violated rows,
-    drop negative multipliers); a pass that leaves A unchanged is the last. Candidates get
-    s_i = 0 on the rows of A with y_i > 0 (exact complementarity) and lam_i = max(y_i, 0).
+    drop negative multipliers); a pass that leaves A unchanged is the last. A pass whose
+    refinement does not reach rounding level (the regularised matrix too badly conditioned for
+    its Cholesky) and whose candidate is no better than the best so far is repeated on the same
+    A with delta ten times larger, up to `delta_max`.
+    Candidates get s_i = 0 on the rows of A with y_i > 0 (exact complementarity) and
+    lam_i = max(y_i, 0). float32 solves the exact KKT system by LU instead (no delta).
 
     Returns whichever of the input and the candidates has the smallest `kkt_error`, so polishing
     never makes a solution worse (a wrong active set, a failed factorisation or an infeasible
@@ -290,12 +295,17 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         # float32 starts from a cruder IPM point (it stalls at mu ~ 1e-5..1e-3 with 1-5 rows of
         # the active set wrong). Measured on the 64 states of the float32 accuracy test: 3 passes
         # leave 1 state at 1.6e-4 relative error, 4 or more none above 1.4e-5.
-        passes = 3 if dtype == jnp.float64 else 6
+        # float64: the loop ends at the first fixed point (2-3 passes on most QPs); a start from
+        # a wrong active set whose refinement fails can spend 2 retries with a larger delta
+        # first (measured: a herdt QP then needed 8 passes to its fixed point).
+        passes = 8 if dtype == jnp.float64 else 6
     if delta is None:
         # float64: small enough that refinement contracts (rate ~ delta / (delta + sigma) with
         # sigma the smallest eigenvalue of the scaled G_A H^-1 G_A^T, down to ~1e-8 on the flexjax
         # QPs), large enough for a stable Cholesky (1e-10 broke down now and then under vmap).
-        delta = 1e-9 if dtype == jnp.float64 else 1e-5
+        # On one paper-size QP (240 active rows, sigma 2.9e-7) 1e-9 leaves the Cholesky too
+        # inexact for refinement to converge and 1e-8 or 1e-7 solve it: the retries above.
+        delta = 1e-9
     floor = eps * (1.0 + jnp.max(jnp.abs(h)))
     d, e = equilibrate(H, G)
     Hs = d[:, None] * H * d[None, :]
@@ -307,12 +317,13 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
 
     tiny = 10.0 * eps
 
-    def eqp(active):
+    def eqp(active, delta):
+        """(x, y, converged): the EQP on `active`; converged: the refinement reached rounding level."""
         a = active.astype(dtype)
         L = jnp.linalg.cholesky(Hs + srows.gram(a) / delta)  # G_A^T G_A = G_s^T diag(a) G_s
 
         def refinement(carry):
-            i, x, y, _ = carry
+            i, x, y, _, _ = carry
             r1 = -gs - _mv(Hs, x) - srows.rmv(a * y)
             r2 = a * (hs - srows.mv(x))
             dx = jax.scipy.linalg.cho_solve((L, True), r1 + srows.rmv(a * r2) / delta)
@@ -322,17 +333,18 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
             small = (jnp.max(jnp.abs(dx)) <= tiny * (1.0 + jnp.max(jnp.abs(x_n)))) & (
                 jnp.max(jnp.abs(dy)) <= tiny * (1.0 + jnp.max(jnp.abs(y_n))))
             ok = jnp.all(jnp.isfinite(x_n)) & jnp.all(jnp.isfinite(y_n))
-            return i + 1, jnp.where(ok, x_n, x), jnp.where(ok, y_n, y), small | ~ok
+            return i + 1, jnp.where(ok, x_n, x), jnp.where(ok, y_n, y), small | ~ok, small & ok
 
         def more(carry):
-            i, _, _, stop = carry
+            i, _, _, stop, _ = carry
             return (i <= refine) & ~stop
 
         zero = jnp.zeros((), jnp.int32)
-        _, x, y, _ = jax.lax.while_loop(more, refinement, (zero, jnp.zeros_like(gs), jnp.zeros_like(hs), False))
-        return x, y
+        init = (zero, jnp.zeros_like(gs), jnp.zeros_like(hs), False, False)
+        _, x, y, _, converged = jax.lax.while_loop(more, refinement, init)
+        return x, y, converged
 
-    def eqp_lu(active):
+    def eqp_lu(active, delta):
         # float32: the regularised Cholesky + refinement of `eqp` contracts at delta / (delta +
         # sigma) with sigma down to ~1e-8, i.e. not at all for delta = 1e-5; an LU of the exact
         # KKT system (inactive rows pinned to y_i = 0) plus iterative refinement is accurate. On
@@ -360,11 +372,11 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         w0 = jax.scipy.linalg.lu_solve(lu, rhs)
         _, w, _ = jax.lax.while_loop(more, refinement, (jnp.zeros((), jnp.int32), w0, False))
         n_ = Hs.shape[0]
-        return w[:n_], w[n_:]
+        return w[:n_], w[n_:], jnp.array(True)  # no delta to retry with
 
     def step(carry):
-        i, active, best, _ = carry
-        xs, ys = (eqp_lu if dtype == jnp.float32 else eqp)(active)
+        i, active, best, _, delta = carry
+        xs, ys, converged = (eqp_lu if dtype == jnp.float32 else eqp)(active, delta)
         zp = d * xs
         lp = jnp.maximum(e * ys, 0.0)
         on = active & (ys > 0)
@@ -372,12 +384,18 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         cand = (zp, sp, lp, kkt_error(H, g, rows, h, zp, sp, lp))
         better = cand[3] < best[3]
         best = tuple(jnp.where(better, a, b) for a, b in zip(cand, best))
-        new_active = (ys + srows.mv(xs) - hs) > 0
+        # unconverged and no better than the best so far: the same active set again with a
+        # larger delta, while one is left; else the usual update from this candidate, and the
+        # next set starts at the base delta again
+        retry = ~converged & ~better & (10.0 * delta <= delta_max * (1 + 1e-6))
+        new_active = jnp.where(retry, active, (ys + srows.mv(xs) - hs) > 0)
+        delta_n = jnp.where(retry, 10.0 * delta, delta0)
         # a fixed point of the active-set update is final
-        return i + 1, new_active, best, jnp.all(new_active == active)
+        final = ~retry & jnp.all(new_active == active)
+        return i + 1, new_active, best, final, delta_n
 
     def again(carry):
-        i, _, _, stable = carry
+        i, _, _, stable, _ = carry
         return (i < passes) & ~stable
 
     best = (z, s, lam, kkt_error(H, g, rows, h, z, s, lam))
@@ -386,5 +404,7 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
     # nearly equal, and both sides active make the KKT matrix singular (measured: up to 21
     # such pairs on a float32 state, whose polish then failed every pass).
     net = lam - rows.opposite(lam)
-    _, _, best, _ = jax.lax.while_loop(again, step, (jnp.zeros((), jnp.int32), net > s, best, False))
+    delta0 = jnp.asarray(delta, dtype)
+    init = (jnp.zeros((), jnp.int32), net > s, best, False, delta0)
+    _, _, best, _, _ = jax.lax.while_loop(again, step, init)
     return best[:3]
