@@ -126,8 +126,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
     # (unchanged results and latency).
     H0, g0, G0, h0 = H, g, G, h
     if single:
-        dvar, drow = equilibrate(H, G)
-        H, g, G, h = dvar[:, None] * H * dvar[None, :], dvar * g, drow[:, None] * G * dvar[None, :], drow * h
+        (H, g, G, h), (dvar, drow) = equilibrated(H, g, G, h)
     else:
         dvar, drow = jnp.ones((n,), dtype), jnp.ones((m,), dtype)
     eps = jnp.finfo(dtype).eps
@@ -246,6 +245,13 @@ def equilibrate(H, G):
     return d, 1.0 / jnp.where(row > 0, row, 1.0)
 
 
+def equilibrated(H, g, G, h):
+    """((D H D, D g, E G D, E h), (d, e)): the QP in the variables x = z / d with rows scaled by e
+    (`equilibrate`); its solution maps back as z = d x, lam = e lam_s, s = s_s / e."""
+    d, e = equilibrate(H, G)
+    return (d[:, None] * H * d[None, :], d * g, e[:, None] * G * d[None, :], e * h), (d, e)
+
+
 def kkt_error(H, g, G, h, z, s, lam, *, layout: Layout = Layout()):
     """Scaled KKT error of (z, s, lam): the solve's convergence test is `kkt_error <= tol`.
 
@@ -307,13 +313,9 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         # inexact for refinement to converge and 1e-8 or 1e-7 solve it: the retries above.
         delta = 1e-9
     floor = eps * (1.0 + jnp.max(jnp.abs(h)))
-    d, e = equilibrate(H, G)
-    Hs = d[:, None] * H * d[None, :]
-    gs = d * g
+    (Hs, gs, Gs, hs), (d, e) = equilibrated(H, g, G, h)
     rows = Rows(G, layout)
-    srows = rows.scaled(e, d)  # G_s = diag(e) G diag(d); G_A = diag(a) G_s for the active set a
-    Gs = srows.G
-    hs = e * h
+    srows = Rows(Gs, layout)  # G_s = diag(e) G diag(d); G_A = diag(a) G_s for the active set a
 
     tiny = 10.0 * eps
 

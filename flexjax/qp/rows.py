@@ -131,7 +131,3 @@ class Rows:
     def opposite(self, v):
         """(m,): v of each row's other side ([v_lo; v_hi] for v = [v_hi; v_lo]) when mirrored, else 0."""
         return jnp.concatenate([v[self.k:], v[: self.k]]) if self.layout.mirrored else jnp.zeros_like(v)
-
-    def scaled(self, e, d):
-        """diag(e) G diag(d) with the same layout (e (m,) mirrored where G is, as row norms are)."""
-        return Rows(e[:, None] * self.G * d[None, :], self.layout)
