@@ -11,6 +11,7 @@ N = 150: n = 308, m = 1216) and measures, in one run, on the current default JAX
     reported separately; block_until_ready around every timed call);
   * accuracy: max |z - z_ref| against quadprog (ProxQP at eps 1e-12 where quadprog fails), and the
     statuses;
+  * the closed loop (walking push, Herdt size) with and without `SolverConfig.warm_start`;
   * for float64 and float32. As `flexjax.plan` does, float64 solves the QP in the paper's
     coordinates and float32 the QP in DCM coordinates (`build_qp(..., coordinates="dcm")`, built in
     float64 and rounded); each is measured against the float64 reference of its own float64 QP,
@@ -379,6 +380,38 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
     return res
 
 
+def bench_closed_loop(size: str = "herdt", repeats: int = 5, log=lambda msg: None) -> dict:
+    """Closed-loop cost with and without `SolverConfig.warm_start`: the walking-push scenario
+    (`flexjax.scenarios`, 8 s) at `size`, one instance, jit(simulate) timed after compilation,
+    median over `repeats`; and whether the two trajectories agree (max |com_warm - com_cold|)."""
+    from flexjax import scenarios
+    from flexjax.simulate import simulate_jit
+
+    sc = scenarios.make("walk_push_variable", size=size)
+    out = {"scenario": sc.name, "size": size, "n_samples": sc.n_samples}
+    coms = {}
+    for warm in (False, True):
+        cfg = sc.config.replace(solver=dataclasses.replace(sc.config.solver, warm_start=warm))
+        run = lambda: jax.block_until_ready(simulate_jit(sc.init, sc.params, cfg, sc.n_samples, sc.push))
+        log(f"[closed loop {size}] warm_start={warm}")
+        t0 = time.perf_counter()
+        tr = run()
+        first = time.perf_counter() - t0
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            run()
+            times.append(time.perf_counter() - t0)
+        med = float(np.median(times))
+        coms[warm] = np.asarray(tr.com)
+        out["warm" if warm else "cold"] = {"median_s": med, "per_sample_ms": 1e3 * med / sc.n_samples,
+                                          "compile_s": max(first - med, 0.0), "repeats": repeats,
+                                          "statuses": _status_counts(tr.status)}
+    out["warm_over_cold"] = out["warm"]["median_s"] / out["cold"]["median_s"]
+    out["max_abs_dcom"] = float(np.max(np.abs(coms[True] - coms[False])))
+    return out
+
+
 def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384), repeats: int = 20, *,
              dtypes=("float64", "float32"), backends=BACKENDS, reference_solvers=REFERENCE_SOLVERS,
              n_problems: int | None = None, max_seconds: float = 120.0, memory_budget: int | None = None,
@@ -441,6 +474,8 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
             memory_budget=budget, seed=seed, log=log))
         result["wall_time_s"] = time.perf_counter() - t0
         _write_json(out_path, result)  # after every size, so an interrupted run keeps what it measured
+    if "herdt" in sizes:
+        result["closed_loop"] = bench_closed_loop("herdt", repeats=min(repeats, 5), log=log)
     result["finished"] = _now()
     result["wall_time_s"] = time.perf_counter() - t0
     _write_json(out_path, result)

@@ -56,11 +56,16 @@ class SolverConfig:
         backend: "ipm" (Mehrotra interior point, default) or "osqp" (jaxopt's OSQP).
         iterations: cap on the interior-point iterations (the loop stops earlier at convergence).
         tol: convergence tolerance on scaled residuals and complementarity.
+        warm_start: in the closed loop (`flexjax.simulate`), start each solve from the previous
+            plan advanced by one sample (`flexjax.mpc.advance_solution`) instead of the
+            unconstrained minimiser. The same solutions (the polish makes them exact); fewer
+            iterations. float64 plans only: float32 plans solve in DCM coordinates and start cold.
     """
 
     backend: str = "ipm"
     iterations: int = 40
     tol: float = 1e-9
+    warm_start: bool = False
 
     def __post_init__(self):
         if self.backend not in SOLVERS:
@@ -69,6 +74,8 @@ class SolverConfig:
             raise ConfigError(f"solver iterations must be a positive integer, got {self.iterations!r}")
         if not (0.0 < self.tol < 1.0):
             raise ConfigError(f"solver tol must lie in (0, 1), got {self.tol!r}")
+        if not isinstance(self.warm_start, bool):
+            raise ConfigError(f"solver warm_start must be True or False, got {self.warm_start!r}")
 
 
 @jax.tree_util.register_static

@@ -243,7 +243,23 @@ def to_paper(z, maps, config: MPCConfig):
     return jnp.concatenate(parts)
 
 
-def _plan(state: GaitState, params: Params, config: MPCConfig) -> Plan:
+def advance_solution(z, landed, config: MPCConfig):
+    """The decision vector z (n,) of a float64 plan (paper coordinates, `Plan.z`) advanced by one
+    sample, as a starting guess for the next solve (`SolverConfig.warm_start`): per axis the CoP
+    changes shift by one (the last repeats 0), the footholds drop f_1 when the swing foot has
+    just landed (`landed`, () bool; the last repeats), the step duration is kept."""
+    N, M, n_a = config.N, config.M, config.n_axis
+
+    def one(za):
+        u = jnp.concatenate([za[1:N], jnp.zeros((1,), za.dtype)])
+        feet = za[N:N + M]
+        feet = jnp.where(landed, jnp.concatenate([feet[1:], feet[-1:]]), feet)
+        return jnp.concatenate([u, feet, za[N + M:]])
+
+    return jnp.concatenate([one(z[:n_a]), one(z[n_a:])])
+
+
+def _plan(state: GaitState, params: Params, config: MPCConfig, init=None) -> Plan:
     with jax.default_matmul_precision("highest"):
         # float32 solves in DCM coordinates: the same optimum as eq. (13), but a QP that float32
         # can represent (see build_qp). float64 keeps the paper's coordinates: on 1 of 64 midpoint
@@ -251,7 +267,8 @@ def _plan(state: GaitState, params: Params, config: MPCConfig) -> Plan:
         single = jnp.result_type(state.com, state.com_vel, params.weights) == jnp.float32
         H, g, G, h, sched, (mx, my) = build_qp(state, params, config,
                                                 coordinates="dcm" if single else "paper")
-        sol = solve_qp(H, g, G, h, config.solver, layout=qp_layout(config))
+        # a warm start is in paper coordinates: float32 (DCM coordinates) starts cold
+        sol = solve_qp(H, g, G, h, config.solver, layout=qp_layout(config), init=None if single else init)
         N, M = config.N, config.M
         n_a = config.n_axis
         zx, zy = sol.z[:n_a], sol.z[n_a:]
@@ -267,13 +284,16 @@ def _plan(state: GaitState, params: Params, config: MPCConfig) -> Plan:
                 step_durations=Ts, step_duration=jnp.min(Ts), status=sol.status, schedule=sched)
 
 
-def plan(state: GaitState, params: Params, config: MPCConfig) -> Plan:
+def plan(state: GaitState, params: Params, config: MPCConfig, init=None) -> Plan:
     """One solve of the flexible MPC (eqs. 4-25) for one instance.
 
     Args:
         state: `GaitState` (see its shapes). Batch with `jax.vmap`.
         params: `Params` (Table 2 by default).
         config: static `MPCConfig`.
+        init: optional (n_var,) starting guess in the layout of `Plan.z`, e.g. the previous plan
+            advanced by one sample (`advance_solution(prev.z, landed, config)`); ignored where not
+            finite and for float32 plans. Changes where the solver starts, not the plan.
 
     Returns:
         `Plan`. Differentiable with respect to the float leaves of `state` and `params`.
@@ -284,7 +304,9 @@ def plan(state: GaitState, params: Params, config: MPCConfig) -> Plan:
     """
     validate_params(params, config)
     validate_state(state, config)
-    return _plan_jit(state, params, config)
+    if init is not None and jnp.shape(init) != (config.n_var,):
+        raise StateError(f"init must have shape ({config.n_var},) (the layout of Plan.z), got {jnp.shape(init)}")
+    return _plan_jit(state, params, config, init)
 
 
 _plan_jit = jax.jit(_plan, static_argnums=2)

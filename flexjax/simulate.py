@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from flexjax import capture, support
 from flexjax.config import MPCConfig, Params
-from flexjax.mpc import GaitState, _plan, nominal_feet_plan, sample_counts
+from flexjax.mpc import GaitState, _plan, advance_solution, nominal_feet_plan, sample_counts
 from flexjax.plants import LIPPlant
 from flexjax.qp import Status
 
@@ -107,13 +107,13 @@ def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
     omega = params.omega
 
     def body(carry, i):
-        gs, ps, step_idx, pushed, fallen = carry
+        gs, ps, step_idx, pushed, fallen, z_prev = carry
         hit = (step_idx == push.step) & (gs.k == push.k) & ~pushed
         ps = jax.tree_util.tree_map(lambda a, b: jnp.where(hit & ~fallen, a, b), plant.push(ps, push.dv), ps)
         pushed = pushed | hit
         com, vel = plant.measure(ps)
         gs = gs.replace(com=com, com_vel=vel)
-        pl = _plan(gs, params, config)
+        pl = _plan(gs, params, config, init=z_prev if config.solver.warm_start else None)
         double = gs.k < n_ds
         cop_cmd = pl.cop[0]
         cop = support.project_cop(cop_cmd, gs.stance, gs.other, double, params, config.ds_form)
@@ -153,10 +153,13 @@ def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
             cop=cop, feet_plan=feet_plan,
         )
         step_next = step_idx + land.astype(step_idx.dtype)
-        return (gs_next, ps_next, step_next, pushed, fallen_now), rec
+        # the next solve's warm start (NaN: start cold) when SolverConfig.warm_start
+        z_next = jnp.where(pl.status == Status.SOLVED, advance_solution(pl.z, land, config), jnp.nan)
+        return (gs_next, ps_next, step_next, pushed, fallen_now, z_next), rec
 
     ps0 = plant.init(init.com, init.com_vel)
-    carry0 = (init, ps0, jnp.asarray(0, jnp.int32), jnp.asarray(False), jnp.asarray(False))
+    z0 = jnp.full((config.n_var,), jnp.nan, init.com.dtype)
+    carry0 = (init, ps0, jnp.asarray(0, jnp.int32), jnp.asarray(False), jnp.asarray(False), z0)
     _, rec = jax.lax.scan(body, carry0, jnp.arange(n_samples))
     return Trajectory(**rec)
 

@@ -117,3 +117,38 @@ def test_variable_timing_shortens_steps_after_forward_push():
     assert np.all(np.asarray(res["fixed"].n_step) == 5)
     assert not np.asarray(res["variable"].fallen).any()
     assert np.asarray(res["fixed"].fallen).any()
+
+
+@pytest.mark.parametrize("name", ["walk_push_variable", "recover_multi"])
+def test_warm_start_gives_the_cold_start_trajectory(name):
+    """SolverConfig(warm_start=True) starts each closed-loop solve from the previous plan advanced
+    by one sample: where it starts changes, the solutions (hence the trajectory) do not."""
+    sc = scenarios.make(name)
+    warm_cfg = sc.config.replace(solver=fj.SolverConfig(warm_start=True))
+    cold = simulate_jit(sc.init, sc.params, sc.config, sc.n_samples, sc.push)
+    warm = simulate_jit(sc.init, sc.params, warm_cfg, sc.n_samples, sc.push)
+    assert np.all(np.asarray(warm.status) == np.asarray(cold.status))
+    for field in ("com", "com_vel", "cop", "footholds", "step_duration"):
+        np.testing.assert_allclose(np.asarray(getattr(warm, field)), np.asarray(getattr(cold, field)), atol=1e-8,
+                                   err_msg=field)
+
+
+def test_solver_config_rejects_non_bool_warm_start():
+    with pytest.raises(fj.FlexjaxError, match="warm_start"):
+        fj.SolverConfig(warm_start=1)
+
+
+def test_plan_init_is_a_start_not_a_constraint():
+    """plan(..., init=z) solves the same QP from a given start; a wrong-shaped init is rejected."""
+    from flexjax.mpc import advance_solution
+
+    cfg = fj.MPCConfig.herdt()
+    p = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))
+    state = fj.initial_state(p, cfg, com_vel=(0.2, 0.0))
+    cold = fj.plan(state, p, cfg)
+    for init in (advance_solution(cold.z, False, cfg), np.zeros(cfg.n_var), np.full(cfg.n_var, np.nan)):
+        warm = fj.plan(state, p, cfg, init=init)
+        assert int(warm.status) == fj.Status.SOLVED
+        np.testing.assert_allclose(np.asarray(warm.z), np.asarray(cold.z), atol=1e-8)
+    with pytest.raises(fj.FlexjaxError, match="init must have shape"):
+        fj.plan(state, p, cfg, init=np.zeros(cfg.n_var + 1))

@@ -105,7 +105,10 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
         iterations: static cap on the number of interior-point iterations.
         tol: tolerance on residuals relative to 1 + |g|_inf (dual) and 1 + |h|_inf (primal); the
             average complementarity must fall below tol * 1e-3.
-        init: optional (z,) warm start of the primal variable.
+        init: optional (n,) warm start of the primal variable (ignored unless finite). The slacks
+            then start at max(h - G z, 1e-2) instead of max(h - G z, 1): measured in the
+            closed loop (walking push, Herdt size), a floor of 1 gave no fewer iterations than a
+            cold start, 1e-2 about 11 % fewer, 1e-4 fewer on walking but more on recovery.
         layout: static `flexjax.qp.rows.Layout` of G (two-sided rows, column blocks) that the
             products with G exploit; an instance whose G does not have it is reported BAD_INPUT.
 
@@ -140,10 +143,12 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
     # Initial point: unconstrained minimiser (or warm start), slack pushed into the interior.
     L0 = jnp.linalg.cholesky(Hr)
     z0 = jax.scipy.linalg.cho_solve((L0, True), -g)
+    warm = jnp.array(False)
     if init is not None:
-        z0 = jnp.where(jnp.all(jnp.isfinite(init)), init.astype(dtype) / dvar, z0)
+        warm = jnp.all(jnp.isfinite(init))
+        z0 = jnp.where(warm, jnp.asarray(init, dtype) / dvar, z0)
     r0 = h - rows.mv(z0)
-    s0 = jnp.maximum(r0, 1.0)
+    s0 = jnp.maximum(r0, jnp.where(warm, 1e-2, 1.0))
     lam0 = jnp.ones((m,), dtype)
 
     def newton(W, L, rd, rp, rc, s, lam):

@@ -44,19 +44,19 @@ def _backend_solve(H, g, G, h, cfg: SolverConfig, layout: Layout, init=None):
     raise ValueError(f"unknown backend {cfg.backend!r}")
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(4, 5))
-def _solve(H, g, G, h, cfg, layout):
-    z, lam, s, status = _backend_solve(H, g, G, h, cfg, layout)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(5, 6))
+def _solve(H, g, G, h, init, cfg, layout):
+    z, lam, s, status = _backend_solve(H, g, G, h, cfg, layout, init)
     return z, lam, s, status
 
 
-def _solve_fwd(H, g, G, h, cfg, layout):
-    z, lam, s, status = _backend_solve(H, g, G, h, cfg, layout)
-    return (z, lam, s, status), (H, G, z, lam, s, status)
+def _solve_fwd(H, g, G, h, init, cfg, layout):
+    z, lam, s, status = _backend_solve(H, g, G, h, cfg, layout, init)
+    return (z, lam, s, status), (H, G, z, lam, s, status, init)
 
 
 def _solve_bwd(cfg, layout, res, cts):
-    H, G, z, lam, s, status = res
+    H, G, z, lam, s, status, init = res
     v_z, v_lam, v_s, _ = cts
     n, m = z.shape[0], lam.shape[0]
     # The slack is s = h - G z at the solution: its cotangent enters through z and directly.
@@ -73,13 +73,13 @@ def _solve_bwd(cfg, layout, res, cts):
     dH = -0.5 * (jnp.outer(wz, z) + jnp.outer(z, wz))
     dh = -lw + v_s
     dG = -jnp.outer(lam, wz) + jnp.outer(lw, z) - jnp.outer(v_s, z)
-    return dH, dg, dG, dh
+    return dH, dg, dG, dh, jnp.zeros_like(init)  # the solution does not depend on the start
 
 
 _solve.defvjp(_solve_fwd, _solve_bwd)
 
 
-def solve_qp(H, g, G, h, cfg: SolverConfig = SolverConfig(), *, layout: Layout = Layout()) -> QPSolution:
+def solve_qp(H, g, G, h, cfg: SolverConfig = SolverConfig(), *, layout: Layout = Layout(), init=None) -> QPSolution:
     """Solve  min 1/2 z^T H z + g^T z  s.t.  G z <= h  for one instance (vmap for batches).
 
     Args:
@@ -89,11 +89,14 @@ def solve_qp(H, g, G, h, cfg: SolverConfig = SolverConfig(), *, layout: Layout =
             `flexjax.mpc.qp_layout(config)` describes build_qp's G: the solver's products with G
             then cost a fraction of the dense ones. A G without that layout makes the instance
             BAD_INPUT.
+        init: optional (n,) starting guess of z (e.g. the previous solution); ignored where not
+            finite. It changes where the solver starts, not the solution, and gets no gradient.
 
     Returns:
         `QPSolution`; outputs are finite even for infeasible or non-finite input (see `status`).
         Differentiable (reverse mode) in H, g, G, h through z, lam and s (= h - G z) by the
         implicit function theorem; gradients of unsolved instances are zero.
     """
-    z, lam, s, status = _solve(H, g, G, h, cfg, layout)
+    init = jnp.full_like(g, jnp.nan) if init is None else jax.lax.stop_gradient(jnp.asarray(init, g.dtype))
+    z, lam, s, status = _solve(H, g, G, h, init, cfg, layout)
     return QPSolution(z=z, lam=lam, s=s, status=jax.lax.stop_gradient(status))
