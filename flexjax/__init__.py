@@ -2,13 +2,13 @@
 
 from flexjax.config import MPCConfig, Params, SolverConfig, validate_params
 from flexjax.exceptions import ConfigError, FlexjaxError, ParamsError, StateError
-from flexjax.mpc import GaitState, Plan, build_qp, initial_state, plan
+from flexjax.mpc import GaitState, Plan, advance_solution, build_qp, initial_state, plan
 from flexjax.qp import Status, solve_qp
 
 __all__ = [
     "MPCConfig", "Params", "SolverConfig", "validate_params",
     "FlexjaxError", "ConfigError", "ParamsError", "StateError",
-    "GaitState", "Plan", "build_qp", "initial_state", "plan",
+    "GaitState", "Plan", "advance_solution", "build_qp", "initial_state", "plan",
     "Status", "solve_qp",
 ]
 __version__ = "0.1.0"
