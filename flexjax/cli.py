@@ -47,11 +47,12 @@ def cmd_walk(a) -> int:
     sc = scenarios.make(a.scenario, size=a.size, weights=a.weights)
     os.makedirs(a.out, exist_ok=True)
     K = int(round((a.duration or sc.duration_s) / sc.config.T))
-    tr = simulate_jit(sc.init, sc.params, sc.config, K, sc.push)
+    config = sc.config.replace(solver=dataclasses.replace(sc.config.solver, warm_start=a.warm_start))
+    tr = simulate_jit(sc.init, sc.params, config, K, sc.push)
     pi = int(recovery.push_index(tr, int(sc.push.step))) if int(sc.push.step) >= 0 else -1
     arrs = trajectory_arrays(tr, sc.config.T, pi if pi < K else -1)
     np.savez(os.path.join(a.out, "trajectory.npz"), **arrs)
-    meta = {"scenario": sc.name, "description": sc.description, "config": dataclasses.asdict(sc.config),
+    meta = {"scenario": sc.name, "description": sc.description, "config": dataclasses.asdict(config),
             "params": sc.params.to_dict(), "push": {"dv_mps": np.asarray(sc.push.dv).tolist(),
                                                     "step": int(sc.push.step), "k": int(sc.push.k)},
             "duration_s": K * sc.config.T, "weights_name": a.weights, "dtype": a.dtype}
@@ -97,7 +98,7 @@ def cmd_sweep(a) -> int:
     spec = SweepSpec(directions_deg=dirs, methods=tuple(a.methods.split(",")), size=a.size,
                      weights=tuple(float(x) for x in weights), v_ref=(a.v_ref, a.v_ref_y), ds_form=a.ds_form,
                      resolution_mps=a.resolution, v_max_mps=a.v_max, window_s=a.window, tol_mps=a.tol,
-                     push_step=a.push_step, chunk_size=a.chunk_size, dtype=a.dtype)
+                     push_step=a.push_step, chunk_size=a.chunk_size, dtype=a.dtype, warm_start=a.warm_start)
     rows = run_sweep(spec, a.out, progress=not a.quiet)
     if rows is None:
         print(f"process {a.process_id}: chunks written to {a.out}/chunks; process 0 writes the table")
@@ -139,6 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--weights", default="tracking", choices=["tracking", "paper"])
     w.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
     w.add_argument("--dtype", default="float64", choices=["float64", "float32"])
+    w.add_argument("--warm-start", action="store_true", help="start each solve from the previous plan")
     w.set_defaults(func=cmd_walk)
     s = sub.add_parser("sweep", help="max recoverable push per direction, variable vs fixed timing (Fig. 12)")
     s.add_argument("--out", default="runs/sweep")
@@ -161,6 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--chunk-size", type=int, default=64)
     s.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     s.add_argument("--quiet", action="store_true")
+    s.add_argument("--warm-start", action="store_true",
+                   help="start each closed-loop solve from the previous plan (same table, ~10%% faster)")
     s.add_argument("--distributed", action="store_true",
                    help="several processes (hosts) share the sweep through a shared --out: calls "
                         "jax.distributed.initialize (arguments below, or auto-detected on SLURM/Cloud TPU)")

@@ -29,7 +29,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from flexjax import capture, recovery, scenarios
-from flexjax.config import WEIGHT_SETS, MPCConfig, Params, validate_params
+from flexjax.config import WEIGHT_SETS, MPCConfig, Params, SolverConfig, validate_params
 from flexjax.exceptions import ConfigError
 from flexjax.mpc import GaitState, initial_state, validate_state
 from flexjax.simulate import Push, simulate
@@ -250,6 +250,8 @@ class SweepSpec:
         window_s, tol_mps, push_step: `RecoveryCriteria`.
         chunk_size: directions per chunk file.
         dtype: "float64" or "float32".
+        warm_start: `SolverConfig.warm_start` in every closed loop (same table, fewer iterations;
+            part of the key all the same, so chunks are never mixed across the two).
     """
 
     directions_deg: tuple = tuple(float(d) for d in range(0, 181, 10))
@@ -265,6 +267,7 @@ class SweepSpec:
     push_step: int = 4
     chunk_size: int = 64
     dtype: str = "float64"
+    warm_start: bool = False
 
     def __post_init__(self):
         for m in self.methods:
@@ -284,13 +287,16 @@ class SweepSpec:
             raise ConfigError(f"push_step must be an integer >= 0 (0-based step index), got {self.push_step!r}")
         if self.dtype not in ("float64", "float32"):
             raise ConfigError(f"dtype must be float64 or float32, got {self.dtype!r}")
+        if not isinstance(self.warm_start, bool):
+            raise ConfigError(f"warm_start must be True or False, got {self.warm_start!r}")
 
     def key(self) -> str:
         blob = json.dumps({"spec": dataclasses.asdict(self), "algorithm": ALGORITHM_VERSION}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     def config(self, method: str) -> MPCConfig:
-        return scenarios.SIZES[self.size](timing=METHODS[method], ds_form=self.ds_form, objective="walk")
+        return scenarios.SIZES[self.size](timing=METHODS[method], ds_form=self.ds_form, objective="walk",
+                                          solver=SolverConfig(warm_start=self.warm_start))
 
     def params(self) -> Params:
         return Params(weights=np.asarray(self.weights, float), v_ref=np.asarray(self.v_ref, float))

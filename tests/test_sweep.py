@@ -152,3 +152,9 @@ def test_sharded_over_four_cpu_devices_matches_single_device(tmp_path):
         assert res.returncode == 0, res.stderr[-2000:]
         outs.append(res.stdout.strip().splitlines()[-1])
     assert outs[0] == outs[1]
+
+
+def test_warm_started_sweep_gives_the_same_table(tmp_path, small_sweep_table):
+    """`--warm-start` changes where each closed-loop solve starts, not the sweep's table."""
+    subprocess.run(_cli(tmp_path, ["--warm-start"]), check=True, cwd=ROOT, capture_output=True)
+    assert (tmp_path / "sweep.csv").read_text() == small_sweep_table
