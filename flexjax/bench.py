@@ -30,7 +30,6 @@ import argparse
 import dataclasses
 import datetime as _dt
 import functools
-import json
 import os
 import platform
 import sys
@@ -45,6 +44,7 @@ from flexjax.config import MPCConfig, Params, SolverConfig
 from flexjax.mpc import GaitState, build_qp, nominal_feet_plan, qp_layout, sample_counts
 from flexjax.qp import solve_qp
 from flexjax.qp.status import Status
+from flexjax.sweep import atomic_json
 
 SIZES = {"herdt": MPCConfig.herdt, "paper": MPCConfig.paper}
 BACKENDS = ("ipm", "osqp")
@@ -473,21 +473,13 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
             reference_solvers=reference_solvers, n_problems=npb, max_seconds=max_seconds,
             memory_budget=budget, seed=seed, log=log))
         result["wall_time_s"] = time.perf_counter() - t0
-        _write_json(out_path, result)  # after every size, so an interrupted run keeps what it measured
+        atomic_json(out_path, result, indent=1)  # after every size: an interrupted run keeps what it measured
     if "herdt" in sizes:
         result["closed_loop"] = bench_closed_loop("herdt", repeats=min(repeats, 5), log=log)
     result["finished"] = _now()
     result["wall_time_s"] = time.perf_counter() - t0
-    _write_json(out_path, result)
+    atomic_json(out_path, result, indent=1)
     return result
-
-
-def _write_json(path, obj) -> None:
-    """Write `obj` to `path` atomically (a temporary file renamed over it)."""
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
-    os.replace(tmp, path)
 
 
 def main_bench(argv=None) -> int:

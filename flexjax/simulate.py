@@ -153,8 +153,10 @@ def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
             cop=cop, feet_plan=feet_plan,
         )
         step_next = step_idx + land.astype(step_idx.dtype)
-        # the next solve's warm start (NaN: start cold) when SolverConfig.warm_start
-        z_next = jnp.where(pl.status == Status.SOLVED, advance_solution(pl.z, land, config), jnp.nan)
+        # the next solve's warm start (NaN: start cold), built only when SolverConfig.warm_start
+        z_next = z_prev
+        if config.solver.warm_start:
+            z_next = jnp.where(pl.status == Status.SOLVED, advance_solution(pl.z, land, config), jnp.nan)
         return (gs_next, ps_next, step_next, pushed, fallen_now, z_next), rec
 
     ps0 = plant.init(init.com, init.com_vel)

@@ -326,10 +326,12 @@ class _Progress:
         self.stream.write("\n")
 
 
-def _atomic_json(path, obj):
+def atomic_json(path, obj, indent=None):
+    """Write `obj` as JSON to `path` atomically (a temporary file, synced, renamed over it), so a
+    reader never sees a partial file and an interrupted write leaves the old one."""
     tmp = f"{path}.tmp.{os.getpid()}"
     with open(tmp, "w") as f:
-        json.dump(obj, f)
+        json.dump(obj, f, indent=indent)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
@@ -349,7 +351,7 @@ def _cached_chunk(path, key, compute):
     got = _load_chunk(path, key)
     if got is None:
         got = {"key": key, **compute()}
-        _atomic_json(path, got)
+        atomic_json(path, got)
     return got
 
 

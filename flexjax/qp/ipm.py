@@ -62,18 +62,32 @@ def sanitise(H, g, G, h, valid=True):
     return finite, H, jnp.where(finite, g, 0.0), jnp.where(finite, G, 0.0), jnp.where(finite, h, 1.0)
 
 
-def _residuals(H, g, rows: Rows, h, z, s, lam, terms: bool = False):
-    """(rd, rp, mu, dscale, pscale): dual and primal residuals, mean complementarity, and the
-    scales the residuals are judged against (see `kkt_error`)."""
+def _parts(H, g, rows: Rows, h, z, s, lam, terms: bool = False):
+    """(rd (n,), rp (m,), mu, tz, tp): dual and primal residuals, mean complementarity and, with
+    `terms`, the sizes of the terms each residual sums, tz = max(|H z|, |G|^T |lam|) (n,) and
+    tp = |G| |z| (m,) (else None)."""
     Hz = _mv(H, z)
     rd = Hz + g + rows.rmv(lam)
     rp = rows.mv(z) + s - h
     mu = jnp.dot(s, lam) / s.shape[0]
+    if not terms:
+        return rd, rp, mu, None, None
+    return rd, rp, mu, jnp.maximum(jnp.abs(Hz), rows.abs_rmv(jnp.abs(lam))), rows.abs_mv(jnp.abs(z))
+
+
+def _scales(g, h, tz=None, tp=None):
+    """(dscale, pscale) the residuals are judged against (see `kkt_error`)."""
     dscale, pscale = 1.0 + jnp.max(jnp.abs(g)), 1.0 + jnp.max(jnp.abs(h))
-    if terms:
-        dscale = jnp.maximum(dscale, 1.0 + jnp.maximum(jnp.max(jnp.abs(Hz)), jnp.max(rows.abs_rmv(jnp.abs(lam)))))
-        pscale = jnp.maximum(pscale, 1.0 + jnp.max(rows.abs_mv(jnp.abs(z))))
-    return rd, rp, mu, dscale, pscale
+    if tz is not None:
+        dscale = jnp.maximum(dscale, 1.0 + jnp.max(tz))
+        pscale = jnp.maximum(pscale, 1.0 + jnp.max(tp))
+    return dscale, pscale
+
+
+def _residuals(H, g, rows: Rows, h, z, s, lam, terms: bool = False):
+    """(rd, rp, mu, dscale, pscale): `_parts` with the scales of `_scales`."""
+    rd, rp, mu, tz, tp = _parts(H, g, rows, h, z, s, lam, terms)
+    return (rd, rp, mu) + _scales(g, h, tz, tp)
 
 
 def _converged(rd, rp, mu, dscale, pscale, tol):
@@ -160,12 +174,16 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
         return dz, ds, dlam
 
     def error_of(z, s, lam):
-        rd, rp, mu, dscale, pscale = _residuals(H, g, rows, h, z, s, lam, terms=single)
+        rd, rp, mu, tz, tp = _parts(H, g, rows, h, z, s, lam, terms=single)
+        dscale, pscale = _scales(g, h, tz, tp)
         conv = _converged(rd, rp, mu, dscale, pscale, tol)
         err = _error(rd, rp, mu, dscale, pscale)
         if single:
-            # and the original problem: x = z * dvar, lam0 = lam * drow (mu is invariant)
-            rd0, rp0, _, dscale0, pscale0 = _residuals(H0, g0, rows0, h0, dvar * z, s / drow, drow * lam, terms=True)
+            # and the original problem (z0 = dvar z, lam0 = drow lam, s0 = s / drow): its dual
+            # residual and term sizes are the scaled ones / dvar, its primal ones / drow, mu is
+            # the same; derived, not recomputed with G0 and H0
+            rd0, rp0 = rd / dvar, rp / drow
+            dscale0, pscale0 = _scales(g0, h0, tz / dvar, tp / drow)
             conv = conv & _converged(rd0, rp0, mu, dscale0, pscale0, tol)
             err = jnp.maximum(err, _error(rd0, rp0, mu, dscale0, pscale0))
         # Near convergence, in float32 or on badly conditioned problems, Newton steps can make the

@@ -81,16 +81,18 @@ class Rows:
                 ok = ok & jnp.all(jnp.where(outside[None, :], self.B[r] == 0, True))
         return ok
 
-    def _base_mv(self, x):
+    def _base_mv(self, x, elem=lambda B: B):
+        """elem(B) x over the blocks (elem: an elementwise map of the matrix, e.g. abs)."""
         if self._full:
-            return _mm(self.B, x)
-        return jnp.concatenate([_mm(Bb, x[c]) for _, c, Bb in self.blocks])
+            return _mm(elem(self.B), x)
+        return jnp.concatenate([_mm(elem(Bb), x[c]) for _, c, Bb in self.blocks])
 
-    def _base_rmv(self, v):
+    def _base_rmv(self, v, elem=lambda B: B):
+        """elem(B)^T v over the blocks."""
         if self._full:
-            return _mm(self.B.T, v)
+            return _mm(elem(self.B).T, v)
         n = self.G.shape[1]
-        return sum(jnp.pad(_mm(Bb.T, v[r]), (c.start, n - c.stop)) for r, c, Bb in self.blocks)
+        return sum(jnp.pad(_mm(elem(Bb).T, v[r]), (c.start, n - c.stop)) for r, c, Bb in self.blocks)
 
     def _base_gram(self, w):
         if self._full:
@@ -110,19 +112,12 @@ class Rows:
 
     def abs_mv(self, x):
         """|G| x (m,) (elementwise |G|)."""
-        if self._full:
-            a = _mm(jnp.abs(self.B), x)
-        else:
-            a = jnp.concatenate([_mm(jnp.abs(Bb), x[c]) for _, c, Bb in self.blocks])
+        a = self._base_mv(x, jnp.abs)
         return jnp.concatenate([a, a]) if self.layout.mirrored else a
 
     def abs_rmv(self, v):
         """|G|^T v (n,) (elementwise |G|)."""
-        w = v[: self.k] + v[self.k:] if self.layout.mirrored else v
-        if self._full:
-            return _mm(jnp.abs(self.B).T, w)
-        n = self.G.shape[1]
-        return sum(jnp.pad(_mm(jnp.abs(Bb).T, w[r]), (c.start, n - c.stop)) for r, c, Bb in self.blocks)
+        return self._base_rmv(v[: self.k] + v[self.k:] if self.layout.mirrored else v, jnp.abs)
 
     def gram(self, w):
         """G^T diag(w) G (n, n)."""
