@@ -122,7 +122,9 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
         init: optional (n,) warm start of the primal variable (ignored unless finite). The slacks
             then start at max(h - G z, 1e-2) instead of max(h - G z, 1): measured in the
             closed loop (walking push, Herdt size), a floor of 1 gave no fewer iterations than a
-            cold start, 1e-2 about 11 % fewer, 1e-4 fewer on walking but more on recovery.
+            cold start, 1e-2 about 11 % fewer, 1e-4 fewer on walking but more on recovery (with
+            multipliers starting at 1; with the dual-scale start below, 1e-2 and 1e-3 were still
+            the fastest floors, by 0-15 % over cold, 1 and 1e-1 no faster than cold).
         layout: static `flexjax.qp.rows.Layout` of G (two-sided rows, column blocks) that the
             products with G exploit; an instance whose G does not have it is reported BAD_INPUT.
 
@@ -163,7 +165,12 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
         z0 = jnp.where(warm, jnp.asarray(init, dtype) / dvar, z0)
     r0 = h - rows.mv(z0)
     s0 = jnp.maximum(r0, jnp.where(warm, 1e-2, 1.0))
-    lam0 = jnp.ones((m,), dtype)
+    # Multipliers start at the problem's dual scale: G^T lam balances g, so |lam| ~ |g| / |G|.
+    # The flexjax QPs have |g| ~ 1e5..1e6 and |G| ~ 1 (paper coordinates), optimal multipliers
+    # ~1e2..1e5. Measured (float64, cold, bench QPs): a start at lam = 1 took 22.7 iterations on
+    # average at the Herdt size and 18.8 at the paper size; this start 14.3 and 15.4 (0.01 instead
+    # of 0.1 gives the same counts, so the factor is not tuned to the problem).
+    lam0 = jnp.full((m,), 0.1 * (1.0 + jnp.max(jnp.abs(g))) / (1.0 + jnp.max(jnp.abs(G))), dtype)
 
     def newton(W, L, rd, rp, rc, s, lam):
         # (H + G^T W G) dz = -rd + G^T ((rc - lam * rp) / s)
