@@ -243,20 +243,20 @@ def to_paper(z, maps, config: MPCConfig):
     return jnp.concatenate(parts)
 
 
-def advance_solution(z, landed, config: MPCConfig):
+def advance_solution(z, state: GaitState, config: MPCConfig):
     """The decision vector z (n,) of a float64 plan (paper coordinates, `Plan.z`) advanced by one
-    sample, as a starting guess for the next solve (`SolverConfig.warm_start`): per axis the CoP
-    changes shift by one (the last repeats 0), the footholds drop f_1 when the swing foot has
-    just landed (`landed`, () bool; the last repeats), the step duration is kept."""
+    sample to the next solve's `state`, as its starting guess (`SolverConfig.warm_start`): per axis
+    the CoP changes shift by one (the last repeats 0), the footholds are `state.feet_plan` (the
+    previous plan's footholds as the next solve sees them: after a landing f_1 dropped and the
+    nominal next foothold appended, see `flexjax.simulate`), the step duration is kept."""
     N, M, n_a = config.N, config.M, config.n_axis
+    feet = jnp.asarray(state.feet_plan, z.dtype)
 
-    def one(za):
+    def one(za, feet_a):
         u = jnp.concatenate([za[1:N], jnp.zeros((1,), za.dtype)])
-        feet = za[N:N + M]
-        feet = jnp.where(landed, jnp.concatenate([feet[1:], feet[-1:]]), feet)
-        return jnp.concatenate([u, feet, za[N + M:]])
+        return jnp.concatenate([u, feet_a, za[N + M:]])
 
-    return jnp.concatenate([one(z[:n_a]), one(z[n_a:])])
+    return jnp.concatenate([one(z[:n_a], feet[:, 0]), one(z[n_a:], feet[:, 1])])
 
 
 def _plan(state: GaitState, params: Params, config: MPCConfig, init=None) -> Plan:
@@ -292,7 +292,7 @@ def plan(state: GaitState, params: Params, config: MPCConfig, init=None) -> Plan
         params: `Params` (Table 2 by default).
         config: static `MPCConfig`.
         init: optional (n_var,) starting guess in the layout of `Plan.z`, e.g. the previous plan
-            advanced by one sample (`advance_solution(prev.z, landed, config)`); ignored where not
+            advanced by one sample (`advance_solution(prev.z, state, config)`); ignored where not
             finite and for float32 plans. Changes where the solver starts, not the plan.
 
     Returns:

@@ -156,7 +156,7 @@ def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
         # the next solve's warm start (NaN: start cold), built only when SolverConfig.warm_start
         z_next = z_prev
         if config.solver.warm_start:
-            z_next = jnp.where(pl.status == Status.SOLVED, advance_solution(pl.z, land, config), jnp.nan)
+            z_next = jnp.where(pl.status == Status.SOLVED, advance_solution(pl.z, gs_next, config), jnp.nan)
         return (gs_next, ps_next, step_next, pushed, fallen_now, z_next), rec
 
     ps0 = plant.init(init.com, init.com_vel)

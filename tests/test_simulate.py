@@ -146,7 +146,7 @@ def test_plan_init_is_a_start_not_a_constraint():
     p = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))
     state = fj.initial_state(p, cfg, com_vel=(0.2, 0.0))
     cold = fj.plan(state, p, cfg)
-    for init in (advance_solution(cold.z, False, cfg), np.zeros(cfg.n_var), np.full(cfg.n_var, np.nan)):
+    for init in (advance_solution(cold.z, state, cfg), np.zeros(cfg.n_var), np.full(cfg.n_var, np.nan)):
         warm = fj.plan(state, p, cfg, init=init)
         assert int(warm.status) == fj.Status.SOLVED
         np.testing.assert_allclose(np.asarray(warm.z), np.asarray(cold.z), atol=1e-8)
