@@ -17,8 +17,9 @@ N = 150: n = 308, m = 1216) and measures, in one run, on the current default JAX
     float64 and rounded); each is measured against the float64 reference of its own float64 QP,
     as max |dz| and max |dz| / max |z_ref|.
 
-Batch sizes whose estimated memory exceeds the budget, or whose estimated time (from the previous
-batch size) exceeds `max_seconds`, are recorded as skipped with the reason. Results go to a JSON
+Batch sizes whose estimated memory exceeds the budget, or whose estimated time (linear in the batch
+from the previous batch size, once that size's call took at least `max_seconds` / 16) exceeds
+`max_seconds`, are recorded as skipped with the reason. Results go to a JSON
 file with device and version information and timestamps.
 
 CLI: `flexjax bench qp --out FILE.json [--quick]` (or `python -m flexjax.bench --out FILE.json`).
@@ -348,7 +349,7 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
             }
             # batched throughput
             bres = []
-            rate = None
+            rate, prev_call_s = None, 0.0
             batched = _batched_solver(backend, qp_layout(config))
             for b in batches:
                 need = b * _bytes_per_instance(n, m, itemsize, backend)
@@ -356,7 +357,10 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
                     bres.append({"batch": b, "skipped": f"memory: needs ~{need / 2**30:.1f} GiB, "
                                                          f"budget {memory_budget / 2**30:.1f} GiB"})
                     continue
-                if rate is not None and 2.0 * b / rate > max_seconds:
+                # Linear extrapolation from the previous batch size overestimates where a call is
+                # latency-bound (a GPU at batch 1: 6 ms per call for 1 or for 1000 instances), so
+                # it only skips once the previous call itself took a sixteenth of the budget.
+                if rate is not None and 2.0 * b / rate > max_seconds and prev_call_s >= max_seconds / 16:
                     bres.append({"batch": b, "skipped": f"time: ~{b / rate:.0f} s per call at the measured "
                                                          f"{rate:.3g} solves/s, limit {max_seconds:.0f} s"})
                     continue
@@ -369,7 +373,7 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
                 except Exception as e:  # e.g. RESOURCE_EXHAUSTED on the device
                     bres.append({"batch": b, "error": f"{type(e).__name__}: {str(e)[:300]}"})
                     continue
-                rate = b / med
+                rate, prev_call_s = b / med, med
                 bres.append({"batch": b, "median_s": med, "min_s": mn, "repeats": cnt,
                              "compile_s": max(first_s - med, 0.0), "solves_per_s": rate,
                              "statuses": _status_counts(st)})

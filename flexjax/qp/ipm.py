@@ -383,10 +383,21 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         # nearly dependent active rows (multipliers ~1e5) the refinement contracts slowly: with 2
         # steps a float32 plan's step duration was off by 1.3e-4 s, with 5 by < 1e-5 s (measured),
         # so it runs to rounding level (at most `refine` steps), as `eqp` does.
-        a = active.astype(dtype)
-        Ga = Gs * a[:, None]
+        # Two-sided rows (mirrored layout, G_s = [A_s; -A_s]): one KKT row per pair, signed by its
+        # active side (the upper one if both are; that happens only for lo = hi, where the two rows
+        # are dependent), so the system has n + m/2 rows instead of n + m: a quarter of the LU's
+        # work (measured at the Herdt size under vmap: the polish was 10.5 of 11.9 ms per instance).
+        if layout.mirrored:
+            k = srows.k
+            up, low = active[:k], active[k:] & ~active[:k]
+            a = (up | low).astype(dtype)
+            Ga = jnp.where(up, 1.0, -1.0)[:, None] * srows.B * a[:, None]
+            ha = jnp.where(up, hs[:k], hs[k:])
+        else:
+            a = active.astype(dtype)
+            Ga, ha = Gs * a[:, None], hs
         K = jnp.block([[Hs, Ga.T], [Ga, -jnp.diag(1.0 - a)]])
-        rhs = jnp.concatenate([-gs, a * hs])
+        rhs = jnp.concatenate([-gs, a * ha])
         lu = jax.scipy.linalg.lu_factor(K)
 
         def refinement(carry):
@@ -404,7 +415,10 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         w0 = jax.scipy.linalg.lu_solve(lu, rhs)
         _, w, _ = jax.lax.while_loop(more, refinement, (jnp.zeros((), jnp.int32), w0, False))
         n_ = Hs.shape[0]
-        return w[:n_], w[n_:], jnp.array(True)  # no delta to retry with
+        y = w[n_:]
+        if layout.mirrored:  # back to one multiplier per row of G
+            y = jnp.concatenate([jnp.where(up, y, 0.0), jnp.where(low, y, 0.0)])
+        return w[:n_], y, jnp.array(True)  # no delta to retry with
 
     def step(carry):
         i, active, best, _, delta = carry
