@@ -185,6 +185,17 @@ def _reference_timing(H, g, G, h, solvers, repeats: int, budget_s: float, z_ref)
     return out
 
 
+def time_skip_reason(batch: int, rate, prev_call_s: float, max_seconds: float):
+    """Why a batch size is skipped for time, or None. The estimate is linear in the batch from the
+    previous batch size's rate (solves/s; None for the first size), and two calls (compilation's run
+    and one timed) must fit `max_seconds`. Linear extrapolation overestimates where a call is
+    latency-bound (a GPU at batch 1 takes ~6 ms for 1 instance or for 1000), so a size is skipped
+    only once the previous call itself (`prev_call_s` [s]) took a sixteenth of the budget."""
+    if rate is None or 2.0 * batch / rate <= max_seconds or prev_call_s < max_seconds / 16:
+        return None
+    return f"time: ~{batch / rate:.0f} s per call at the measured {rate:.3g} solves/s, limit {max_seconds:.0f} s"
+
+
 def _bytes_per_instance(n: int, m: int, itemsize: int, backend: str) -> int:
     """Rough working memory of one solve (data, KKT matrices, iterates, temporaries)."""
     per = 4 * n * n + 3 * m * n + 30 * (n + m)
@@ -357,12 +368,9 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
                     bres.append({"batch": b, "skipped": f"memory: needs ~{need / 2**30:.1f} GiB, "
                                                          f"budget {memory_budget / 2**30:.1f} GiB"})
                     continue
-                # Linear extrapolation from the previous batch size overestimates where a call is
-                # latency-bound (a GPU at batch 1: 6 ms per call for 1 or for 1000 instances), so
-                # it only skips once the previous call itself took a sixteenth of the budget.
-                if rate is not None and 2.0 * b / rate > max_seconds and prev_call_s >= max_seconds / 16:
-                    bres.append({"batch": b, "skipped": f"time: ~{b / rate:.0f} s per call at the measured "
-                                                         f"{rate:.3g} solves/s, limit {max_seconds:.0f} s"})
+                reason = time_skip_reason(b, rate, prev_call_s, max_seconds)
+                if reason:
+                    bres.append({"batch": b, "skipped": reason})
                     continue
                 log(f"[{size} {dtype_name} {backend}] batch {b}")
                 idx = np.arange(b) % n_problems

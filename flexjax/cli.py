@@ -164,7 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     s.add_argument("--quiet", action="store_true")
     s.add_argument("--warm-start", action="store_true",
-                   help="start each closed-loop solve from the previous plan (same table, ~10%% faster)")
+                   help="start each closed-loop solve from the previous plan (same table; 0.7-1.04x "
+                        "the cold time in the closed-loop bench)")
     s.add_argument("--distributed", action="store_true",
                    help="several processes (hosts) share the sweep through a shared --out: calls "
                         "jax.distributed.initialize (arguments below, or auto-detected on SLURM/Cloud TPU)")

@@ -51,3 +51,13 @@ def test_bench_main_bench_cli(tmp_path, monkeypatch):
     monkeypatch.setattr(bench, "bench_qp", fake)
     assert bench.main_bench(["--out", str(tmp_path / "x.json"), "--quick", "--sizes", "herdt", "--batches", "1", "2"]) == 0
     assert seen["quick"] and seen["sizes"] == ("herdt",) and seen["batches"] == (1, 2)
+
+
+def test_time_skip_extrapolates_only_from_a_call_that_did_work():
+    """A GPU's batch-1 call (6 ms, latency-bound) says nothing about batch 1024: not skipped. A CPU's
+    batch-4096 call of 8 s at 500 solves/s predicts 33 s for 16384: two such calls exceed 60 s."""
+    assert bench.time_skip_reason(1, None, 0.0, 5.0) is None
+    assert bench.time_skip_reason(1024, 171.0, 0.0058, 5.0) is None
+    reason = bench.time_skip_reason(16384, 500.0, 8.2, 60.0)
+    assert reason and reason.startswith("time: ~33 s per call")
+    assert bench.time_skip_reason(16384, 500.0, 8.2, 120.0) is None

@@ -396,8 +396,9 @@ def test_float32_accuracy_typical_states():
 
     float32 solves in DCM coordinates (rounding the QP to float32 moves its optimum by 3e-6
     median, 1e-5 max, measured with a float64 solve of the rounded QP). Measured on 2 CPU cores:
-    median 4.8e-6, max 1.8e-5, 64 of 64 SOLVED (before the polish netted two-sided multipliers and
-    refined to rounding level: max 2.5, 11 MAX_ITERATIONS).
+    median 4.3e-6, max 2.2e-5, 64 of 64 SOLVED (median 4.8e-6, max 1.8e-5 before the polish's LU
+    took one row per two-sided pair; max 2.5 and 11 MAX_ITERATIONS before it netted two-sided
+    multipliers and refined to rounding level).
     """
     config = CONFIGS[0]
     rng = np.random.default_rng(8)
@@ -413,6 +414,36 @@ def test_float32_accuracy_typical_states():
           f"statuses {np.bincount(np.asarray(plans32.status), minlength=4).tolist()}")
     assert rel.max() < 1e-4
     assert np.all(np.asarray(plans32.status) == Status.SOLVED)
+
+
+def test_collapsed_step_time_bound_is_an_equality():
+    """Fast enough that eq. (25)'s bound Delta_d / |c_dot| falls below t_min, the step-duration row
+    reads t_min <= T_step <= t_min: both sides of the two-sided row are active (lo = hi, no strict
+    interior). float64 plans agree with the reference, float32 plans (whose polish keeps one LU row
+    per pair) with float64 to 1e-4 relative; every plan is SOLVED with T_step = t_min."""
+    config = CONFIGS[0]
+    rng = np.random.default_rng(21)
+    states = random_states(rng, P64, config, 16)
+    vel = np.asarray(states.com_vel).copy()
+    vel[:, 0] = np.where(rng.random(16) < 0.5, -1.0, 1.0) * rng.uniform(1.5, 3.0, 16)  # 0.3 m / |v| < 0.3 s
+    states = states.replace(com_vel=vel)
+    params = batch_params(P64, 16)
+    plans64, qps = plan_and_qp(config)(states, params)
+    plans32, _ = plan_and_qp(config)(cast_tree(states, jnp.float32), cast_tree(params, jnp.float32))
+    t_min = float(P64.t_step_min)
+    for plans, tol in ((plans64, 1e-8), (plans32, 1e-5)):
+        assert np.all(np.asarray(plans.status) == Status.SOLVED), np.asarray(plans.status)
+        np.testing.assert_allclose(np.asarray(plans.step_durations)[:, 0], t_min, atol=tol)
+    checked = 0
+    for i in range(16):
+        ref, _ = reference_solve(*(np.asarray(a[i]) for a in qps))
+        if ref is not None:
+            checked += 1
+            assert np.max(np.abs(np.asarray(plans64.z[i]) - ref)) < 1e-6 * (1 + np.max(np.abs(ref)))
+    assert checked >= 12
+    a, b = np.asarray(plans32.z, np.float64), np.asarray(plans64.z)
+    rel = np.max(np.abs(a - b), axis=1) / np.max(np.abs(b), axis=1)
+    assert rel.max() < 1e-4, rel
 
 
 # --------------------------------------------------------------------------------------------
