@@ -50,15 +50,11 @@ def mirrored_order(sizes):
     return np.concatenate(upper + lower)
 
 
-def cop_axis(maps: AxisMaps, sched: Schedule, *, ss_lo, ss_hi, ds_half, ds_form: str, M: int):
-    """CoP rows of one axis (2N rows).
+def cop_reference(sched: Schedule, *, ss_lo, ss_hi, ds_half, ds_form: str, M: int, dtype):
+    """What the CoP rows of one axis bound, independent of the trajectory's parametrisation:
+    lo_j <= p_j - ref_j . F <= hi_j where active_j, with F = [f_{-1}, f_0, f_1..f_M].
 
-    Args:
-        ss_lo, ss_hi: single-support CoP box relative to the stance foot, e.g. (-Delta_1, Delta_2) [m].
-        ds_half: midpoint double-support half-width (Delta_x or Delta_y of eq. 22) [m].
-        ds_form: static double-support form.
-    """
-    dtype = maps.cop_A.dtype
+    Returns ref (N, M + 2), lo (N,), hi (N,), active (N,) bool (see `cop_axis`)."""
     idx = jnp.arange(M + 2)
     newest = (idx[None, :] == sched.foot[:, None] + 1).astype(dtype)  # f_i
     previous = (idx[None, :] == sched.foot[:, None]).astype(dtype)  # f_{i-1}
@@ -72,6 +68,19 @@ def cop_axis(maps: AxisMaps, sched: Schedule, *, ss_lo, ss_hi, ds_half, ds_form:
         lo = jnp.full(sched.foot.shape, ss_lo, dtype)
         hi = jnp.full(sched.foot.shape, ss_hi, dtype)
         active = ~sched.double if ds_form == "rotated" else jnp.ones_like(sched.double)
+    return ref, lo.astype(dtype), hi.astype(dtype), active
+
+
+def cop_axis(maps: AxisMaps, sched: Schedule, *, ss_lo, ss_hi, ds_half, ds_form: str, M: int):
+    """CoP rows of one axis (2N rows).
+
+    Args:
+        ss_lo, ss_hi: single-support CoP box relative to the stance foot, e.g. (-Delta_1, Delta_2) [m].
+        ds_half: midpoint double-support half-width (Delta_x or Delta_y of eq. 22) [m].
+        ds_form: static double-support form.
+    """
+    ref, lo, hi, active = cop_reference(sched, ss_lo=ss_lo, ss_hi=ss_hi, ds_half=ds_half, ds_form=ds_form, M=M,
+                                        dtype=maps.cop_A.dtype)
     A = maps.cop_A - ref @ maps.feet_A
     b = maps.cop_b - ref @ maps.feet_b
     return _rows(A, b, lo, hi, active)
@@ -96,6 +105,27 @@ def step_time_axis(maps: AxisMaps, *, lo, hi, active, N: int, M: int):
                  jnp.reshape(active, (1,)))
 
 
+def rotated_geometry(sched: Schedule, feet_fixed, margins, M: int):
+    """The rotated double-support box (eqs. 17-20) at every sample, independent of the
+    trajectory's parametrisation: for each of its two directions (u_hat, half),
+    -half_j <= u_hat_j . (p_j - mid_j . F) <= half_j where `active` (the 2-D CoP p_j, F the
+    extended footholds of each axis).
+
+    Args: as `rotated_ds`. Returns (((n_hat (N, 2), half (N,)), (t_hat (N, 2), half (N,))),
+    mid (N, M + 2), active (N,) bool)."""
+    dtype = feet_fixed.dtype
+    a = feet_fixed[sched.foot]  # f_{i-1} in extended indexing is index i
+    b = feet_fixed[sched.foot + 1]
+    d = b - a
+    length = jnp.sqrt(jnp.sum(d * d, axis=-1) + 1e-12)
+    t_hat = jnp.where((length > 1e-6)[:, None], d / length[:, None], jnp.array([0.0, 1.0], dtype))
+    n_hat = jnp.stack([-t_hat[:, 1], t_hat[:, 0]], axis=-1)
+    idx = jnp.arange(M + 2)
+    mid_w = 0.5 * ((idx[None, :] == sched.foot[:, None]) + (idx[None, :] == sched.foot[:, None] + 1)).astype(dtype)
+    dirs = ((n_hat, jnp.full(length.shape, margins[0], dtype)), (t_hat, 0.5 * length + margins[1]))
+    return dirs, mid_w, sched.double
+
+
 def rotated_ds(maps_x: AxisMaps, maps_y: AxisMaps, sched: Schedule, feet_fixed, margins, M: int):
     """Rotated double-support rows (eqs. 17-20), 4N rows over the stacked [z_x, z_y].
 
@@ -106,26 +136,17 @@ def rotated_ds(maps_x: AxisMaps, maps_y: AxisMaps, sched: Schedule, feet_fixed, 
 
     Rows are active only at double-support samples.
     """
-    dtype = maps_x.cop_A.dtype
-    a = feet_fixed[sched.foot]  # f_{i-1} in extended indexing is index i
-    b = feet_fixed[sched.foot + 1]
-    d = b - a
-    length = jnp.sqrt(jnp.sum(d * d, axis=-1) + 1e-12)
-    t_hat = jnp.where((length > 1e-6)[:, None], d / length[:, None], jnp.array([0.0, 1.0], dtype))
-    n_hat = jnp.stack([-t_hat[:, 1], t_hat[:, 0]], axis=-1)
-    idx = jnp.arange(M + 2)
-    mid_w = 0.5 * ((idx[None, :] == sched.foot[:, None]) + (idx[None, :] == sched.foot[:, None] + 1)).astype(dtype)
+    dirs, mid_w, active = rotated_geometry(sched, feet_fixed, margins, M)
     # CoP minus box centre, per axis: A_a z_a + b_a
     Ax = maps_x.cop_A - mid_w @ maps_x.feet_A
     bx = maps_x.cop_b - mid_w @ maps_x.feet_b
     Ay = maps_y.cop_A - mid_w @ maps_y.feet_A
     by = maps_y.cop_b - mid_w @ maps_y.feet_b
     Gs, hs = [], []
-    for u_hat, half in ((n_hat, jnp.full(length.shape, margins[0], dtype)),
-                        (t_hat, 0.5 * length + margins[1])):
+    for u_hat, half in dirs:
         A = jnp.concatenate([u_hat[:, :1] * Ax, u_hat[:, 1:] * Ay], axis=1)
         bb = u_hat[:, 0] * bx + u_hat[:, 1] * by
-        G, h = _rows(A, bb, -half, half, sched.double)
+        G, h = _rows(A, bb, -half, half, active)
         Gs.append(G)
         hs.append(h)
     return jnp.concatenate(Gs, axis=0), jnp.concatenate(hs)

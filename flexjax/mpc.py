@@ -135,6 +135,33 @@ def validate_state(state: GaitState, config: MPCConfig) -> None:
             raise StateError(f"state.{name} contains NaN or inf")
 
 
+def axis_setup(state: GaitState, params: Params, config: MPCConfig, a: int) -> dict:
+    """The references and limits of axis `a` (0: x, 1: y) that both QP forms (`build_qp`,
+    `flexjax.stagewise.build`) use: foothold offsets (M,) and the recovery offset (eqs. 12, 26),
+    step bounds lo_step, hi_step (M,) (eqs. 23, 24), the single-support CoP box (ss_lo, ss_hi),
+    the midpoint half-width ds_half (eq. 22) and the step-duration bound t_hi (eq. 25, with
+    t_min <= T_step <= t_max). Lengths [m], times [s]."""
+    M = config.M
+    m = params.cop_margins
+    side = jnp.where(state.other[1] >= state.stance[1], 1.0, -1.0)  # sign(y_s0 - y_f0)
+    steps = jnp.arange(1, M + 1)
+    step_side = side * jnp.where(steps % 2 == 1, 1.0, -1.0)  # side of f_i relative to f_{i-1}
+    if a == 0:
+        out = dict(offsets=jnp.full((M,), params.v_ref[0] * params.t_step), rec_off=0.0,
+                   lo_step=jnp.full((M,), -params.step_max[0]), hi_step=jnp.full((M,), params.step_max[0]),
+                   ss_lo=-m[0], ss_hi=m[1], ds_half=params.ds_midpoint[0])
+    else:
+        out = dict(offsets=params.v_ref[1] * params.t_step + params.step_width * step_side,
+                   rec_off=params.step_width * side,
+                   lo_step=jnp.where(step_side > 0, params.lateral_min, -params.step_max[1]),
+                   hi_step=jnp.where(step_side > 0, params.step_max[1], -params.lateral_min),
+                   ss_lo=-m[2], ss_hi=m[3], ds_half=params.ds_midpoint[1])
+    # eq. (25): |c_dot_0| T_step <= Delta_d, with t_min <= T_step <= t_max
+    out["t_hi"] = jnp.clip(params.step_max[a] / jnp.maximum(jnp.abs(state.com_vel[a]), 1e-9),
+                           params.t_step_min, params.t_step_max)
+    return out
+
+
 def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates: str = "paper"):
     """Assemble the QP of eq. (11) for one instance.
 
@@ -157,11 +184,6 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
     omega = params.omega
     n_nom, n_ds, _, _ = sample_counts(params, T)
     sched = schedule(state.k, state.n_step, n_ds, N, M)
-    side = jnp.where(state.other[1] >= state.stance[1], 1.0, -1.0)  # sign(y_s0 - y_f0)
-    steps = jnp.arange(1, M + 1)
-    step_side = side * jnp.where(steps % 2 == 1, 1.0, -1.0)  # side of f_i relative to f_{i-1}
-    m = params.cop_margins
-    v0 = state.com_vel
     fixed = config.timing == "fixed"
     axes, sizes = [], []  # sizes: row counts of the two-sided blocks [A; -A], in order
     for a in range(2):
@@ -169,26 +191,14 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
             jnp.stack([state.com[a], state.com_vel[a]]), state.cop[a], state.other[a],
             state.stance[a], omega, T, N, M, config.discretisation,
         )
-        if a == 0:
-            offsets = jnp.full((M,), params.v_ref[0] * params.t_step)
-            rec_off = 0.0
-            lo_step = jnp.full((M,), -params.step_max[0])
-            hi_step = jnp.full((M,), params.step_max[0])
-            ss_lo, ss_hi, ds_half = -m[0], m[1], params.ds_midpoint[0]
-        else:
-            offsets = params.v_ref[1] * params.t_step + params.step_width * step_side
-            rec_off = params.step_width * side
-            lo_step = jnp.where(step_side > 0, params.lateral_min, -params.step_max[1])
-            hi_step = jnp.where(step_side > 0, params.step_max[1], -params.lateral_min)
-            ss_lo, ss_hi, ds_half = -m[2], m[3], params.ds_midpoint[1]
+        lim = axis_setup(state, params, config, a)
+        offsets, rec_off, lo_step, hi_step = lim["offsets"], lim["rec_off"], lim["lo_step"], lim["hi_step"]
+        ss_lo, ss_hi, ds_half, t_hi = lim["ss_lo"], lim["ss_hi"], lim["ds_half"], lim["t_hi"]
         H, g = objectives.axis_cost(
             maps, weights=params.weights, v_ref=params.v_ref[a], foot_offsets=offsets,
             recovery_offset=rec_off, t_step=params.t_step, T=T, N=N, M=M,
             objective=config.objective, cost_scaling=config.cost_scaling,
         )
-        # eq. (25): |c_dot_0| T_step <= Delta_d, with t_min <= T_step <= t_max
-        t_hi = jnp.clip(params.step_max[a] / jnp.maximum(jnp.abs(v0[a]), 1e-9),
-                        params.t_step_min, params.t_step_max)
         blocks = [
             constraints.cop_axis(maps, sched, ss_lo=ss_lo, ss_hi=ss_hi, ds_half=ds_half,
                                  ds_form=config.ds_form, M=M),

@@ -16,6 +16,9 @@ at the paper's T = 0.01 s).
 
 from __future__ import annotations
 
+import dataclasses
+
+import jax
 import jax.numpy as jnp
 
 from flexjax.condensed import AxisMaps, step_time_row
@@ -27,6 +30,70 @@ def sample_scales(T: float, cost_scaling: str):
     if cost_scaling == "time":
         return T / PAPER_SAMPLE_PERIOD, PAPER_SAMPLE_PERIOD / T
     return 1.0, 1.0
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class AxisTerms:
+    """The residuals of one axis's cost, independent of how the trajectory is parametrised (the
+    condensed `axis_cost` and the stage-wise `flexjax.stagewise` both assemble from them).
+
+    With F = [f_{-1}, f_0, f_1..f_M] (M + 2,) the extended footholds and, at the N samples j:
+      position  w_pos (c_{j+1} - pos_feet . F - pos_target_j)^2
+      velocity  w_vel (c_dot_{j+1} - vel_target_j)^2
+      accel.    w_acc (acc_j)^2     (`condensed` row j of acc)
+      CoP chg.  w_du  (u_j)^2
+    and once: footholds w_feet |feet_rows @ F - feet_target|^2 (M rows), step duration
+    w_T (T_step - t_target)^2. Each weighted term is w r^2 with the 1/2 of the QP's 1/2 z^T H z.
+    """
+
+    pos_feet: jax.Array
+    pos_target: jax.Array
+    vel_target: jax.Array
+    feet_rows: jax.Array
+    feet_target: jax.Array
+    t_target: jax.Array
+    w_pos: jax.Array
+    w_vel: jax.Array
+    w_acc: jax.Array
+    w_du: jax.Array
+    w_feet: jax.Array
+    w_T: jax.Array
+
+
+def axis_terms(*, weights, v_ref, foot_offsets, recovery_offset, t_step, T: float, N: int, M: int,
+               objective: str, cost_scaling: str, dtype) -> AxisTerms:
+    """`AxisTerms` of one axis (arguments as `axis_cost`). Differentiable in every array argument."""
+    ws, wu = sample_scales(T, cost_scaling)
+    a1, a2, a3, a4, a5, a6 = (weights[i] for i in range(6))
+    t = T * jnp.arange(1, N + 1, dtype=dtype)
+    walk = objective == "walk"
+    # CoM position target (a linear combination of the feet, plus a ramp when walking).
+    if walk:  # (x_s0 + x_f0) / 2 + v_ref t
+        w_pos = jnp.zeros((M + 2,), dtype).at[0].set(0.5).at[1].set(0.5)
+        ramp = v_ref * t
+    elif objective == "recover_one":  # over the next foothold x_f1 (Fig. 7a)
+        w_pos = jnp.zeros((M + 2,), dtype).at[2].set(1.0)
+        ramp = jnp.zeros_like(t)
+    else:  # between the stance foot and the next foothold (Fig. 7b)
+        w_pos = jnp.zeros((M + 2,), dtype).at[1].set(0.5).at[2].set(0.5)
+        ramp = jnp.zeros_like(t)
+    # Footholds: walking tracks the stride f_i - f_{i-1} - offset_i; recovery tracks f_0 + offset.
+    i = jnp.arange(M)
+    rows = jnp.zeros((M, M + 2), dtype).at[i, i + 2].set(1.0)
+    if walk:
+        rows = rows.at[i, i + 1].add(-1.0)
+        feet_target = jnp.asarray(foot_offsets, dtype) * jnp.ones((M,), dtype)
+    else:
+        rows = rows.at[:, 1].add(-1.0)
+        feet_target = recovery_offset * jnp.ones((M,), dtype)
+    as_w = lambda v: jnp.asarray(v, dtype)
+    return AxisTerms(
+        pos_feet=w_pos, pos_target=ramp, vel_target=(v_ref if walk else 0.0) * jnp.ones_like(t),
+        feet_rows=rows, feet_target=feet_target, t_target=as_w(t_step),
+        w_pos=as_w(a1 * ws), w_vel=as_w(a2 * ws), w_acc=as_w(a3 * ws if walk else 0.0 * a3),
+        w_du=as_w(a4 * wu), w_feet=as_w(a5), w_T=as_w(a6),
+    )
 
 
 def axis_cost(
@@ -43,7 +110,7 @@ def axis_cost(
     objective: str,
     cost_scaling: str,
 ):
-    """Hessian and gradient of one axis's cost.
+    """Hessian and gradient of one axis's cost (the `axis_terms` residuals in z_a).
 
     Args:
         maps: `AxisMaps` of this axis.
@@ -60,59 +127,20 @@ def axis_cost(
         H_a (n_a, n_a), g_a (n_a,). Differentiable in every array argument.
     """
     dtype = maps.cop_A.dtype
-    ws, wu = sample_scales(T, cost_scaling)
-    a1, a2, a3, a4, a5, a6 = (weights[i] for i in range(6))
-    t = T * jnp.arange(1, N + 1, dtype=dtype)
+    tm = axis_terms(weights=weights, v_ref=v_ref, foot_offsets=foot_offsets, recovery_offset=recovery_offset,
+                    t_step=t_step, T=T, N=N, M=M, objective=objective, cost_scaling=cost_scaling, dtype=dtype)
     E, F0 = maps.feet_A, maps.feet_b
-    walk = objective == "walk"
-
-    # CoM position target (a linear combination of the feet, plus a ramp when walking).
-    if walk:  # (x_s0 + x_f0) / 2 + v_ref t
-        w_pos = jnp.zeros((M + 2,), dtype).at[0].set(0.5).at[1].set(0.5)
-        ramp = v_ref * t
-    elif objective == "recover_one":  # over the next foothold x_f1 (Fig. 7a)
-        w_pos = jnp.zeros((M + 2,), dtype).at[2].set(1.0)
-        ramp = jnp.zeros_like(t)
-    else:  # between the stance foot and the next foothold (Fig. 7b)
-        w_pos = jnp.zeros((M + 2,), dtype).at[1].set(0.5).at[2].set(0.5)
-        ramp = jnp.zeros_like(t)
-    R_pos = maps.com_A - jnp.outer(jnp.ones_like(t), w_pos @ E)
-    t_pos = ramp + w_pos @ F0 - maps.com_b
-
-    R_vel = maps.vel_A
-    t_vel = (v_ref if walk else 0.0) * jnp.ones_like(t) - maps.vel_b
-
-    R_acc = maps.acc_A
-    t_acc = -maps.acc_b
-
-    R_du = maps.du_A
-    t_du = -maps.du_b
-
-    # Footholds: walking tracks the stride f_i - f_{i-1} - offset_i; recovery tracks f_0 + offset.
-    sel_new = E[2:]  # f_1..f_M
-    if walk:
-        R_f = sel_new - E[1:-1]
-        t_f = foot_offsets - (F0[2:] - F0[1:-1])
-    else:
-        R_f = sel_new - E[1][None, :]
-        t_f = recovery_offset * jnp.ones((M,), dtype) - (F0[2:] - F0[1])
-
+    R_pos = maps.com_A - jnp.outer(jnp.ones((N,), dtype), tm.pos_feet @ E)
+    t_pos = tm.pos_target + tm.pos_feet @ F0 - maps.com_b
+    R_f = tm.feet_rows @ E
+    t_f = tm.feet_target - tm.feet_rows @ F0
     R_T = step_time_row(N, M, dtype)[None, :]
-    t_T = jnp.reshape(t_step, (1,)).astype(dtype)
-
-    acc_w = a3 * ws if walk else 0.0 * a3
-    R = jnp.concatenate([R_pos, R_vel, R_acc, R_du, R_f, R_T], axis=0)
-    tt = jnp.concatenate([t_pos, t_vel, t_acc, t_du, t_f, t_T])
-    w = jnp.concatenate(
-        [
-            jnp.full((N,), a1 * ws, dtype),
-            jnp.full((N,), a2 * ws, dtype),
-            jnp.full((N,), acc_w, dtype),
-            jnp.full((N,), a4 * wu, dtype),
-            jnp.full((M,), a5, dtype),
-            jnp.reshape(a6, (1,)).astype(dtype),
-        ]
-    )
+    R = jnp.concatenate([R_pos, maps.vel_A, maps.acc_A, maps.du_A, R_f, R_T], axis=0)
+    tt = jnp.concatenate([t_pos, tm.vel_target - maps.vel_b, -maps.acc_b, -maps.du_b, t_f,
+                          jnp.reshape(tm.t_target, (1,))])
+    w = jnp.concatenate([jnp.full((N,), tm.w_pos, dtype), jnp.full((N,), tm.w_vel, dtype),
+                         jnp.full((N,), tm.w_acc, dtype), jnp.full((N,), tm.w_du, dtype),
+                         jnp.full((M,), tm.w_feet, dtype), jnp.reshape(tm.w_T, (1,))])
     Rw = R * w[:, None]
     H = R.T @ Rw
     g = -(Rw.T @ tt)

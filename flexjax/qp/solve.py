@@ -55,10 +55,11 @@ def _solve_fwd(H, g, G, h, init, cfg, layout):
     return (z, lam, s, status), (H, G, z, lam, s, status, init)
 
 
-def _solve_bwd(cfg, layout, res, cts):
-    H, G, z, lam, s, status, init = res
-    v_z, v_lam, v_s, _ = cts
-    n, m = z.shape[0], lam.shape[0]
+def kkt_cotangents(H, G, z, lam, s, status, v_z, v_lam, v_s):
+    """Cotangents (dH, dg, dG, dh) of the QP data from those of the solution (v_z (n,), v_lam (m,),
+    v_s (m,)) at (z, lam, s): the transposed linearised KKT system of the module docstring, by LU.
+    Zero where the solve did not succeed (status not SOLVED) or the system is singular."""
+    n = z.shape[0]
     # The slack is s = h - G z at the solution: its cotangent enters through z and directly.
     v_z = v_z - jnp.matmul(G.T, v_s, precision=jax.lax.Precision.HIGHEST)
     K = jnp.block([[H, G.T], [-lam[:, None] * G, jnp.diag(s)]])
@@ -73,6 +74,13 @@ def _solve_bwd(cfg, layout, res, cts):
     dH = -0.5 * (jnp.outer(wz, z) + jnp.outer(z, wz))
     dh = -lw + v_s
     dG = -jnp.outer(lam, wz) + jnp.outer(lw, z) - jnp.outer(v_s, z)
+    return dH, dg, dG, dh
+
+
+def _solve_bwd(cfg, layout, res, cts):
+    H, G, z, lam, s, status, init = res
+    v_z, v_lam, v_s, _ = cts
+    dH, dg, dG, dh = kkt_cotangents(H, G, z, lam, s, status, v_z, v_lam, v_s)
     return dH, dg, dG, dh, jnp.zeros_like(init)  # the solution does not depend on the start
 
 

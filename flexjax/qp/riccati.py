@@ -1,0 +1,541 @@
+"""Stage-wise (Riccati) primal-dual interior point method for linear-quadratic optimal control QPs.
+
+The problem (`StageQP`), for stages j = 0..N-1, states x_j (nx,), inputs u_j (nu,) and free
+parameters f (nf,) (the MPC's footholds):
+
+    minimise    sum_j  1/2 [x_j; u_j]^T [[Q, S^T], [S, R]] [x_j; u_j] + q_j^T x_j + r_j^T u_j
+                + 1/2 f^T Hf f + gf^T f
+    subject to  x_0 = x0 + Ef f,   x_{j+1} = A x_j + B u_j,
+                lo_j <= C_j x_j + D_j u_j <= hi_j   (k two-sided rows per stage),
+                lof <= Cf f <= hif                   (kf two-sided rows on the parameters).
+
+Its decision vector is z = [u_0, ..., u_{N-1}, f] (n = N nu + nf); the states are a function of z
+(`rollout`), so this is the same QP as its condensed form (`condense`), but every interior-point
+iteration costs O(N (nx^3 + k nx^2)) instead of O((N nu)^3): the Newton system
+(H + G^T W G) dz = rhs is solved by a backward Riccati recursion over the stages (a `lax.scan`),
+a small dense solve for f, and a forward rollout. At the paper's size (N = 150, nx = 12, nu = 2,
+k = 4) that is ~1 Mflop per factorisation against ~50 Mflop for the dense condensed form.
+
+Numerics: the Riccati recursion works on the stage-wise problem, whose data are O(1) (no
+e^{omega t} growth as in the condensed Hessian), so the iteration converges to tight tolerances
+without the active-set polish the dense solver (`flexjax.qp.ipm`) needs. The stopping test, the
+Mehrotra predictor-corrector, the starting point (unconstrained minimiser, slacks >= 1,
+multipliers at the dual scale), the best-iterate memory and the statuses are those of
+`flexjax.qp.ipm`, applied to the condensed residuals (computed by an adjoint recursion).
+
+Gradients (`solve_stage_qp`): `jax.custom_vjp`; the backward pass condenses the QP (`condense`)
+and applies the implicit-function-theorem cotangents of the dense solver
+(`flexjax.qp.solve.kkt_cotangents`) at the solution, then pulls them back to the stage data with
+`jax.vjp(condense)`. Exact, at the dense cost, only when differentiating.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from flexjax.qp.status import Status
+
+HIGHEST = jax.lax.Precision.HIGHEST
+
+
+def _mm(a, b):
+    return jnp.matmul(a, b, precision=HIGHEST)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class StageQP:
+    """A linear-quadratic optimal control QP (see the module docstring). Shapes:
+
+    A (nx, nx), B (nx, nu), x0 (nx,), Ef (nx, nf); Q (nx, nx), S (nu, nx), R (nu, nu) (the same
+    at every stage); q (N, nx), r (N, nu); Hf (nf, nf), gf (nf,); C (N, k, nx), D (N, k, nu),
+    lo, hi (N, k); Cf (kf, nf), lof, hif (kf,). Rows that constrain nothing have zero
+    coefficients and bounds (-1, 1). Every leaf is differentiable.
+    """
+
+    A: jax.Array
+    B: jax.Array
+    x0: jax.Array
+    Ef: jax.Array
+    Q: jax.Array
+    S: jax.Array
+    R: jax.Array
+    q: jax.Array
+    r: jax.Array
+    Hf: jax.Array
+    gf: jax.Array
+    C: jax.Array
+    D: jax.Array
+    lo: jax.Array
+    hi: jax.Array
+    Cf: jax.Array
+    lof: jax.Array
+    hif: jax.Array
+
+    @property
+    def dims(self):
+        """(N, nx, nu, nf, k, kf)."""
+        N, k, nx = self.C.shape
+        return N, nx, self.B.shape[1], self.Hf.shape[0], k, self.Cf.shape[0]
+
+    @property
+    def n_var(self) -> int:
+        N, _, nu, nf, _, _ = self.dims
+        return N * nu + nf
+
+    @property
+    def n_rows(self) -> int:
+        """Two-sided rows: N k + kf (the condensed G has twice as many)."""
+        N, _, _, _, k, kf = self.dims
+        return N * k + kf
+
+
+def split_z(qp: StageQP, z):
+    """(u (N, nu), f (nf,)) from z (n,)."""
+    N, _, nu, _, _, _ = qp.dims
+    return z[: N * nu].reshape(N, nu), z[N * nu:]
+
+
+def rollout(qp: StageQP, u, f):
+    """States x (N + 1, nx): x_0 = x0 + Ef f, x_{j+1} = A x_j + B u_j. Differentiable."""
+    x0 = qp.x0 + _mm(qp.Ef, f)
+
+    def step(x, uj):
+        xn = _mm(qp.A, x) + _mm(qp.B, uj)
+        return xn, xn
+
+    _, xs = jax.lax.scan(step, x0, u)
+    return jnp.concatenate([x0[None], xs], axis=0)
+
+
+def _rows(qp: StageQP, x, u, f):
+    """Row values (N k + kf,): C_j x_j + D_j u_j for every stage, then Cf f (x: (N + 1, nx))."""
+    a = jnp.einsum("jkx,jx->jk", qp.C, x[:-1], precision=HIGHEST) + jnp.einsum("jku,ju->jk", qp.D, u, precision=HIGHEST)
+    return jnp.concatenate([a.reshape(-1), _mm(qp.Cf, f)])
+
+
+def _split_rows(qp: StageQP, v):
+    N, _, _, _, k, _ = qp.dims
+    return v[: N * k].reshape(N, k), v[N * k:]
+
+
+def _adjoint(qp: StageQP, gx, gu, gf_total):
+    """Condensed gradient (n,) of a function whose stage-wise gradients are gx (N, nx) on x_j,
+    gu (N, nu) on u_j and gf_total (nf,) on f (not through x_0), through the dynamics."""
+
+    def back(psi, g):
+        gxj, guj = g
+        rdu = guj + _mm(qp.B.T, psi)
+        return gxj + _mm(qp.A.T, psi), rdu
+
+    psi0, rdu = jax.lax.scan(back, jnp.zeros_like(gx[0]), (gx, gu), reverse=True)
+    return jnp.concatenate([rdu.reshape(-1), gf_total + _mm(qp.Ef.T, psi0)])
+
+
+def _lagrangian_gradient(qp: StageQP, x, u, f, y, cost: bool = True):
+    """Condensed gradient of cost(z) + y^T rows(z) (n,), y (N k + kf,) the net multipliers
+    (upper minus lower side); without `cost`, G^T y alone."""
+    ys, yf = _split_rows(qp, y)
+    gx = jnp.einsum("jkx,jk->jx", qp.C, ys, precision=HIGHEST)
+    gu = jnp.einsum("jku,jk->ju", qp.D, ys, precision=HIGHEST)
+    gff = _mm(qp.Cf.T, yf)
+    if cost:
+        xs = x[:-1]
+        gx = gx + _mm(xs, qp.Q.T) + _mm(u, qp.S) + qp.q
+        gu = gu + _mm(u, qp.R.T) + _mm(xs, qp.S.T) + qp.r
+        gff = gff + _mm(qp.Hf, f) + qp.gf
+    return _adjoint(qp, gx, gu, gff)
+
+
+def condense(qp: StageQP):
+    """The same QP in z (`split_z`): (H (n, n), g (n,), G (2 r, n), h (2 r,)) with r = N k + kf
+    two-sided rows stacked as G = [A; -A] (stage rows in order, then the parameter rows), so that
+    1/2 z^T H z + g^T z equals the stage cost up to a constant. Differentiable in every leaf; used
+    for tests, the CPU reference solvers and the backward pass of `solve_stage_qp`."""
+    N, nx, nu, nf, k, kf = qp.dims
+    n = qp.n_var
+    dtype = qp.Q.dtype
+
+    def traj(z):
+        u, f = split_z(qp, z)
+        return rollout(qp, u, f), u, f
+
+    z0 = jnp.zeros((n,), dtype)
+    (X0, U0, F0) = traj(z0)
+    Jx, Ju, Jf = jax.jacfwd(traj)(z0)  # (N+1, nx, n), (N, nu, n), (nf, n): the maps are linear
+    Jx = Jx[:-1]
+    H = (jnp.einsum("jan,ab,jbm->nm", Jx, qp.Q, Jx, precision=HIGHEST)
+         + jnp.einsum("jan,ab,jbm->nm", Ju, qp.S, Jx, precision=HIGHEST)
+         + jnp.einsum("jan,ba,jbm->nm", Jx, qp.S, Ju, precision=HIGHEST)
+         + jnp.einsum("jan,ab,jbm->nm", Ju, qp.R, Ju, precision=HIGHEST)
+         + _mm(Jf.T, _mm(qp.Hf, Jf)))
+    X0s = X0[:-1]
+    lin_x = _mm(X0s, qp.Q.T) + qp.q  # U0 = 0, F0 = 0
+    lin_u = _mm(X0s, qp.S.T) + qp.r
+    g = (jnp.einsum("jan,ja->n", Jx, lin_x, precision=HIGHEST)
+         + jnp.einsum("jan,ja->n", Ju, lin_u, precision=HIGHEST) + _mm(Jf.T, qp.gf))
+    Gs = jnp.einsum("jka,jan->jkn", qp.C, Jx, precision=HIGHEST) + jnp.einsum("jka,jan->jkn", qp.D, Ju, precision=HIGHEST)
+    Ga = jnp.concatenate([Gs.reshape(N * k, n), _mm(qp.Cf, Jf)], axis=0)
+    a0 = _rows(qp, X0, U0, F0)
+    hi = jnp.concatenate([qp.hi.reshape(-1), qp.hif])
+    lo = jnp.concatenate([qp.lo.reshape(-1), qp.lof])
+    return 0.5 * (H + H.T), g, jnp.concatenate([Ga, -Ga]), jnp.concatenate([hi - a0, a0 - lo])
+
+
+def _finite(qp: StageQP):
+    return functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(qp)])
+
+
+def _trivial(qp: StageQP) -> StageQP:
+    """A solvable problem of the same shapes (identity input and parameter Hessians, no rows)."""
+    z = jax.tree_util.tree_map(jnp.zeros_like, qp)
+    _, _, nu, nf, _, _ = qp.dims
+    dt = qp.Q.dtype
+    return dataclasses.replace(z, R=jnp.eye(nu, dtype=dt), Hf=jnp.eye(nf, dtype=dt), lo=-jnp.ones_like(qp.lo),
+                               hi=jnp.ones_like(qp.hi), lof=-jnp.ones_like(qp.lof), hif=jnp.ones_like(qp.hif))
+
+
+def _factor(qp: StageQP, w, reg):
+    """Riccati factorisation of the Newton matrix H + G^T diag(w) G, w (N k + kf,) the summed
+    weights of both sides of each row: (K (N, nu, nx), Quu^-1 (N, nu, nu), Cholesky of the
+    parameter block (nf, nf))."""
+    ws, wf = _split_rows(qp, w)
+    A, B = qp.A, qp.B
+    nu = B.shape[1]
+    Qt = qp.Q[None] + jnp.einsum("jka,jk,jkb->jab", qp.C, ws, qp.C, precision=HIGHEST)
+    St = qp.S[None] + jnp.einsum("jku,jk,jkb->jub", qp.D, ws, qp.C, precision=HIGHEST)
+    Rt = qp.R[None] + jnp.einsum("jku,jk,jkv->juv", qp.D, ws, qp.D, precision=HIGHEST) + reg * jnp.eye(nu, dtype=A.dtype)
+
+    def back(P, stage):
+        Qj, Sj, Rj = stage
+        PB, PA = _mm(P, B), _mm(P, A)
+        Quu = Rj + _mm(B.T, PB)
+        Qux = Sj + _mm(B.T, PA)
+        Qxx = Qj + _mm(A.T, PA)
+        Quu = 0.5 * (Quu + Quu.T)
+        Lu = jnp.linalg.cholesky(Quu)
+        Quu_inv = jax.scipy.linalg.cho_solve((Lu, True), jnp.eye(nu, dtype=A.dtype))
+        K = -_mm(Quu_inv, Qux)
+        Pn = Qxx + _mm(Qux.T, K)
+        return 0.5 * (Pn + Pn.T), (K, Quu_inv)
+
+    P0, (K, Quu_inv) = jax.lax.scan(back, jnp.zeros_like(qp.Q), (Qt, St, Rt), reverse=True)
+    nf = qp.Hf.shape[0]
+    Pf = qp.Hf + _mm(qp.Cf.T * wf[None, :], qp.Cf) + _mm(qp.Ef.T, _mm(P0, qp.Ef)) + reg * jnp.eye(nf, dtype=A.dtype)
+    return K, Quu_inv, jnp.linalg.cholesky(0.5 * (Pf + Pf.T))
+
+
+def _newton_solve(qp: StageQP, fac, lin):
+    """The step dz (n,) minimising 1/2 dz^T (H + G^T W G) dz + lin^T dz, lin the condensed-space
+    linear term given stage-wise as (lx (N, nx), lu (N, nu), lf (nf,)) (lf excludes the x_0
+    part): backward recursion for the affine terms, the parameter solve, forward rollout.
+    Returns (du (N, nu), df (nf,), dx (N + 1, nx))."""
+    K, Quu_inv, Lf = fac
+    lx, lu, lf = lin
+    A, B = qp.A, qp.B
+
+    def back(p, stage):
+        lxj, luj, Kj, Qi = stage
+        qu = luj + _mm(B.T, p)
+        kj = -_mm(Qi, qu)
+        return lxj + _mm(A.T, p) + _mm(Kj.T, qu), kj
+
+    p0, kff = jax.lax.scan(back, jnp.zeros_like(lx[0]), (lx, lu, K, Quu_inv), reverse=True)
+    df = -jax.scipy.linalg.cho_solve((Lf, True), lf + _mm(qp.Ef.T, p0))
+    dx0 = _mm(qp.Ef, df)
+
+    def fwd(dx, stage):
+        Kj, kj = stage
+        du = _mm(Kj, dx) + kj
+        dxn = _mm(A, dx) + _mm(B, du)
+        return dxn, (du, dxn)
+
+    _, (du, dxs) = jax.lax.scan(fwd, dx0, (K, kff))
+    return du, df, jnp.concatenate([dx0[None], dxs], axis=0)
+
+
+def _max_step(v, dv):
+    ratio = jnp.where(dv < 0, -v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
+    return jnp.minimum(1.0, jnp.min(ratio))
+
+
+def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
+    """Solve one `StageQP` (vmap for a batch).
+
+    Args:
+        qp: the problem; Q, R and Hf such that the condensed Hessian is positive definite.
+        iterations: static cap on the interior-point iterations.
+        tol: as `flexjax.qp.ipm.solve`: condensed dual residual <= tol (1 + |g|_inf), primal
+            residual <= tol (1 + |h|_inf), mean complementarity <= 1e-3 tol, with (g, h) the
+            condensed problem's (`condense`, not formed).
+        init: optional (n,) starting z (ignored unless finite; slacks then start at >= 1e-2).
+
+    Returns:
+        (z (n,), lam (2 r,), s (2 r,), status ()) in the layout of `condense` (lam, s: upper
+        sides of the r rows, then lower sides). Finite for any input; non-finite data give
+        BAD_INPUT and zeros. Not differentiable by itself (see `solve_stage_qp`).
+    """
+    dtype = qp.Q.dtype
+    finite = _finite(qp)
+    qp = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), qp, _trivial(qp))
+    N, nx, nu, nf, k, kf = qp.dims
+    n, r = qp.n_var, qp.n_rows
+    eps = jnp.finfo(dtype).eps
+    floor = 1e3 * jnp.finfo(dtype).tiny ** 0.5 if dtype == jnp.float64 else 1e-20
+    tol = jnp.maximum(tol, 100.0 * eps)
+    reg = 1e3 * eps * (1.0 + jnp.maximum(jnp.max(jnp.abs(jnp.diag(qp.R))), jnp.max(jnp.abs(jnp.diag(qp.Hf)))))
+    hi = jnp.concatenate([qp.hi.reshape(-1), qp.hif])
+    lo = jnp.concatenate([qp.lo.reshape(-1), qp.lof])
+
+    def state_of(z):
+        u, f = split_z(qp, z)
+        x = rollout(qp, u, f)
+        return x, u, f, _rows(qp, x, u, f)
+
+    zero = jnp.zeros((n,), dtype)
+    x_0, u_0, f_0, a0 = state_of(zero)
+    g = _lagrangian_gradient(qp, x_0, u_0, f_0, jnp.zeros((r,), dtype))  # the condensed g
+    h_all = jnp.concatenate([hi - a0, a0 - lo])
+    dscale, pscale = 1.0 + jnp.max(jnp.abs(g)), 1.0 + jnp.max(jnp.abs(h_all))
+    Gmax = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(qp.C)), jnp.max(jnp.abs(qp.D))), jnp.max(jnp.abs(qp.Cf)))
+
+    def residuals(z, s, lam):
+        x, u, f, a = state_of(z)
+        y = lam[:r] - lam[r:]
+        rd = _lagrangian_gradient(qp, x, u, f, y)
+        rp = jnp.concatenate([a - hi, lo - a]) + s
+        mu = jnp.dot(s, lam) / (2 * r)
+        return rd, rp, mu, (x, u, f, a)
+
+    def judge(rd, rp, mu):
+        conv = (jnp.max(jnp.abs(rd)) <= tol * dscale) & (jnp.max(jnp.abs(rp)) <= tol * pscale) & (mu <= 1e-3 * tol)
+        err = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(rd)) / dscale, jnp.max(jnp.abs(rp)) / pscale), 1e3 * mu)
+        return conv, jnp.where(jnp.isfinite(err), err, jnp.inf)
+
+    def stage_lin(x, u, f, yhat):
+        """Stage-wise linear term of the Newton system: the gradient of cost + yhat^T rows."""
+        ys, yf = _split_rows(qp, yhat)
+        xs = x[:-1]
+        lx = _mm(xs, qp.Q.T) + _mm(u, qp.S) + qp.q + jnp.einsum("jkx,jk->jx", qp.C, ys, precision=HIGHEST)
+        lu = _mm(u, qp.R.T) + _mm(xs, qp.S.T) + qp.r + jnp.einsum("jku,jk->ju", qp.D, ys, precision=HIGHEST)
+        lf = _mm(qp.Hf, f) + qp.gf + _mm(qp.Cf.T, yf)
+        return lx, lu, lf
+
+    def newton(fac, traj, rp, rc, s, lam):
+        x, u, f, _ = traj
+        v = (rc - lam * rp) / s
+        yhat = (lam[:r] - lam[r:]) - (v[:r] - v[r:])
+        du, df, dx = _newton_solve(qp, fac, stage_lin(x, u, f, yhat))
+        da = _rows(qp, dx, du, df)
+        ds = -rp - jnp.concatenate([da, -da])
+        dlam = (-rc - lam * ds) / s
+        return jnp.concatenate([du.reshape(-1), df]), ds, dlam
+
+    # Start: the unconstrained minimiser (one Newton step from z = 0 with no rows), or init.
+    fac0 = _factor(qp, jnp.zeros((r,), dtype), reg)
+    du0, df0, _ = _newton_solve(qp, fac0, stage_lin(x_0, u_0, f_0, jnp.zeros((r,), dtype)))
+    z0 = jnp.concatenate([du0.reshape(-1), df0])
+    warm = jnp.array(False)
+    if init is not None:
+        warm = jnp.all(jnp.isfinite(init))
+        z0 = jnp.where(warm, jnp.asarray(init, dtype), z0)
+    a_start = state_of(z0)[3]
+    s0 = jnp.maximum(jnp.concatenate([hi - a_start, a_start - lo]), jnp.where(warm, 1e-2, 1.0))
+    lam0 = jnp.full((2 * r,), 0.1 * (1.0 + jnp.max(jnp.abs(g))) / (1.0 + Gmax), dtype)
+
+    def body(carry):
+        i, z, s, lam, done, best, (rd, rp, mu, traj) = carry
+        W = lam / s
+        fac = _factor(qp, W[:r] + W[r:], reg)
+        dz_a, ds_a, dl_a = newton(fac, traj, rp, s * lam, s, lam)
+        a_aff = jnp.minimum(_max_step(s, ds_a), _max_step(lam, dl_a))
+        mu_aff = jnp.dot(s + a_aff * ds_a, lam + a_aff * dl_a) / (2 * r)
+        sigma = jnp.clip((mu_aff / jnp.maximum(mu, floor)) ** 3, 0.0, 1.0)
+        rc = s * lam + ds_a * dl_a - sigma * mu
+        dz, ds, dl = newton(fac, traj, rp, rc, s, lam)
+        alpha = 0.99 * jnp.minimum(_max_step(s, ds), _max_step(lam, dl))
+        z_n = z + alpha * dz
+        s_n = jnp.maximum(s + alpha * ds, floor)
+        lam_n = jnp.maximum(lam + alpha * dl, floor)
+        ok = jnp.all(jnp.isfinite(z_n)) & jnp.all(jnp.isfinite(s_n)) & jnp.all(jnp.isfinite(lam_n))
+        z_n, s_n, lam_n = (jnp.where(ok, a, b) for a, b in zip((z_n, s_n, lam_n), (z, s, lam)))
+        rd_n, rp_n, mu_n, traj_n = residuals(z_n, s_n, lam_n)
+        conv, err = judge(rd_n, rp_n, mu_n)
+        better = err < best[3]
+        best = tuple(jnp.where(better, a, b) for a, b in zip((z_n, s_n, lam_n, err), best))
+        return i + 1, z_n, s_n, lam_n, conv | ~ok, best, (rd_n, rp_n, mu_n, traj_n)
+
+    def cond(carry):
+        return (carry[0] < iterations) & ~carry[4]
+
+    rd0, rp0, mu0, traj0 = residuals(z0, s0, lam0)
+    conv0, err0 = judge(rd0, rp0, mu0)
+    carry = (jnp.array(0, jnp.int32), z0, s0, lam0, conv0, (z0, s0, lam0, err0), (rd0, rp0, mu0, traj0))
+    _, _, _, lam_last, _, best, _ = jax.lax.while_loop(cond, body, carry)
+    z, s, lam, err = polish(qp, *best[:3], lambda z, s, lam: judge(*residuals(z, s, lam)[:3])[1])
+    # Farkas certificate of primal infeasibility from the last multipliers (as flexjax.qp.ipm):
+    # lam >= 0, G^T lam ~ 0, h^T lam < 0.
+    lam_n = lam_last / jnp.maximum(jnp.max(lam_last), floor)
+    Gt = _lagrangian_gradient(qp, x_0, u_0, f_0, lam_n[:r] - lam_n[r:], cost=False)
+    certificate = (jnp.dot(h_all, lam_n) < -1e-6) & (jnp.max(jnp.abs(Gt)) / (1.0 + Gmax) < 1e-5)
+    converged = err <= tol
+    status = jnp.where(~finite, Status.BAD_INPUT,
+                       jnp.where(converged, Status.SOLVED,
+                                 jnp.where(certificate, Status.PRIMAL_INFEASIBLE, Status.MAX_ITERATIONS))).astype(jnp.int32)
+    return (jnp.where(finite, z, 0.0), jnp.where(finite, lam, 0.0), jnp.where(finite, s, 0.0), status)
+
+
+def _eqp(qp: StageQP, up, low):
+    """The equality-constrained QP on an active set, exactly, in O(N): every active stage row is
+    met through the stage's input (u_j on the affine set D_A u = b_A - C_A x_j, the rest of u_j
+    free; `up`/`low` (r,) select the upper or lower bound of each two-sided row), the active
+    parameter rows through the small KKT system of f. Returns (z (n,), y (r,)) with y the net
+    multipliers (upper minus lower side) from stationarity.
+
+    A stage whose active rows do not determine u_j's constrained part consistently (more active
+    rows than independent input directions, or rows with D_j = 0) is met in the least-squares
+    sense; the caller keeps the candidate only if its KKT error is smaller."""
+    N, nx, nu, nf, k, kf = qp.dims
+    dtype = qp.Q.dtype
+    A, B = qp.A, qp.B
+    act = (up | low).astype(dtype)
+    hi = jnp.concatenate([qp.hi.reshape(-1), qp.hif])
+    lo = jnp.concatenate([qp.lo.reshape(-1), qp.lof])
+    bound = jnp.where(up, hi, lo) * act
+    a_s, a_f = _split_rows(qp, act)
+    b_s, b_f = _split_rows(qp, bound)
+    eye = jnp.eye(nu, dtype=dtype)
+
+    def stage_proj(Cj, Dj, aj, bj):
+        DA, CA = aj[:, None] * Dj, aj[:, None] * Cj
+        w, V = jnp.linalg.eigh(_mm(DA.T, DA))
+        keep = w > 1e-10 * (1.0 + jnp.max(jnp.abs(w)))
+        Mp = _mm(V * jnp.where(keep, 1.0 / jnp.where(keep, w, 1.0), 0.0)[None, :], V.T)
+        Pn = _mm(V * (~keep).astype(dtype)[None, :], V.T)
+        return DA, CA, Mp, Pn, -_mm(Mp, _mm(DA.T, CA)), _mm(Mp, _mm(DA.T, bj))
+
+    def back(carry, stage):
+        P, p = carry
+        qj, rj, Cj, Dj, aj, bj = stage
+        _, _, _, Pn, Fx, f0 = stage_proj(Cj, Dj, aj, bj)
+        Quu = qp.R + _mm(B.T, _mm(P, B))
+        Qux = qp.S + _mm(B.T, _mm(P, A))
+        Qxx = qp.Q + _mm(A.T, _mm(P, A))
+        qu, qx = rj + _mm(B.T, p), qj + _mm(A.T, p)
+        Hv = _mm(Pn, _mm(Quu, Pn)) + (eye - Pn)
+        Kv = -jnp.linalg.solve(Hv, _mm(Pn, _mm(Quu, Fx) + Qux))
+        kv = -jnp.linalg.solve(Hv, _mm(Pn, _mm(Quu, f0) + qu))
+        K, kk = Fx + _mm(Pn, Kv), f0 + _mm(Pn, kv)
+        QK = _mm(Qux.T, K)
+        Pn_ = Qxx + QK + QK.T + _mm(K.T, _mm(Quu, K))
+        pn = qx + _mm(Qux.T, kk) + _mm(K.T, _mm(Quu, kk)) + _mm(K.T, qu)
+        return (0.5 * (Pn_ + Pn_.T), pn), (K, kk)
+
+    (P0, p0), (K, kk) = jax.lax.scan(back, (jnp.zeros_like(qp.Q), jnp.zeros_like(qp.x0)),
+                                     (qp.q, qp.r, qp.C, qp.D, a_s, b_s), reverse=True)
+    # parameters: min 1/2 f^T (Hf + Ef^T P0 Ef) f + (gf + Ef^T (P0 x0 + p0))^T f on Cf_A f = b_A
+    Pf = qp.Hf + _mm(qp.Ef.T, _mm(P0, qp.Ef))
+    lf = qp.gf + _mm(qp.Ef.T, _mm(P0, qp.x0) + p0)
+    CfA = a_f[:, None] * qp.Cf
+    KKT = jnp.block([[0.5 * (Pf + Pf.T), CfA.T], [CfA, -jnp.diag(1.0 - a_f)]])
+    w = jnp.linalg.solve(KKT, jnp.concatenate([-lf, b_f]))
+    f, yf = w[:nf], w[nf:]
+    x0 = qp.x0 + _mm(qp.Ef, f)
+
+    def fwd(x, stage):
+        Kj, kj = stage
+        u = _mm(Kj, x) + kj
+        xn = _mm(A, x) + _mm(B, u)
+        return xn, (u, xn)
+
+    _, (u, xs) = jax.lax.scan(fwd, x0, (K, kk))
+    x = jnp.concatenate([x0[None], xs], axis=0)
+
+    # net multipliers of the active stage rows from u-stationarity, backward with the costate:
+    # D_A^T y_j = -(R u_j + S x_j + r_j + B^T psi_{j+1}), psi_j = Q x_j + S^T u_j + q_j + C_A^T y_j + A^T psi_{j+1}
+    def costate(psi, stage):
+        xj, uj, qj, rj, Cj, Dj, aj, bj = stage
+        DA, CA, Mp, _, _, _ = stage_proj(Cj, Dj, aj, bj)
+        gu = _mm(qp.R, uj) + _mm(qp.S, xj) + rj + _mm(B.T, psi)
+        y = -_mm(DA, _mm(Mp, gu))
+        return _mm(qp.Q, xj) + _mm(qp.S.T, uj) + qj + _mm(CA.T, y) + _mm(A.T, psi), y
+
+    _, ys = jax.lax.scan(costate, jnp.zeros_like(qp.x0), (x[:-1], u, qp.q, qp.r, qp.C, qp.D, a_s, b_s), reverse=True)
+    return jnp.concatenate([u.reshape(-1), f]), jnp.concatenate([ys.reshape(-1), yf])
+
+
+def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4):
+    """Active-set polishing of an IPM point (z (n,), s, lam (2 r,)), as `flexjax.qp.ipm.polish`
+    but with the stage-wise exact EQP (`_eqp`): from the active set {net multiplier > slack},
+    each pass solves the EQP and updates the set by a primal-dual active-set step (add violated
+    rows, drop negative multipliers); a pass that leaves the set unchanged is the last. Returns
+    whichever of the input and the candidates has the smallest `error_of(z, s, lam)`."""
+    r = qp.n_rows
+    dtype = qp.Q.dtype
+    hi = jnp.concatenate([qp.hi.reshape(-1), qp.hif])
+    lo = jnp.concatenate([qp.lo.reshape(-1), qp.lof])
+    floor = jnp.finfo(dtype).eps * (1.0 + jnp.maximum(jnp.max(jnp.abs(hi)), jnp.max(jnp.abs(lo))))
+
+    def step(carry):
+        i, up, low, best, _ = carry
+        zc, y = _eqp(qp, up, low)
+        uc, fc = split_z(qp, zc)
+        a = _rows(qp, rollout(qp, uc, fc), uc, fc)
+        on_up, on_low = up & (y > 0), low & (y < 0)
+        lam_c = jnp.concatenate([jnp.where(up, jnp.maximum(y, 0.0), 0.0), jnp.where(low, jnp.maximum(-y, 0.0), 0.0)])
+        s_c = jnp.concatenate([jnp.where(on_up, 0.0, jnp.maximum(hi - a, floor)),
+                               jnp.where(on_low, 0.0, jnp.maximum(a - lo, floor))])
+        err = error_of(zc, s_c, lam_c)
+        better = err < best[3]
+        best = tuple(jnp.where(better, c, b) for c, b in zip((zc, s_c, lam_c, err), best))
+        up_n = jnp.where(up, y, 0.0) + (a - hi) > 0
+        low_n = (jnp.where(low, -y, 0.0) + (lo - a) > 0) & ~up_n
+        final = jnp.all(up_n == up) & jnp.all(low_n == low)
+        return i + 1, up_n, low_n, best, final
+
+    def again(carry):
+        return (carry[0] < passes) & ~carry[4]
+
+    net = lam[:r] - lam[r:]
+    best = (z, s, lam, error_of(z, s, lam))
+    init = (jnp.zeros((), jnp.int32), net > s[:r], -net > s[r:], best, jnp.array(False))
+    _, _, _, best, _ = jax.lax.while_loop(again, step, init)
+    return best
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _solve(qp, init, iterations, tol):
+    return solve(qp, iterations=iterations, tol=tol, init=init)
+
+
+def _solve_fwd(qp, init, iterations, tol):
+    out = solve(qp, iterations=iterations, tol=tol, init=init)
+    return out, (qp, out, init)
+
+
+def _solve_bwd(iterations, tol, res, cts):
+    from flexjax.qp.solve import kkt_cotangents
+
+    qp, (z, lam, s, status), init = res
+    v_z, v_lam, v_s, _ = cts
+    dense, pullback = jax.vjp(condense, qp)
+    H, _, G, _ = dense
+    (ct,) = pullback(kkt_cotangents(H, G, z, lam, s, status, v_z, v_lam, v_s))
+    return ct, jnp.zeros_like(init)
+
+
+_solve.defvjp(_solve_fwd, _solve_bwd)
+
+
+def solve_stage_qp(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
+    """`solve` with implicit gradients: reverse-mode differentiable in every leaf of `qp` (through
+    z, lam and s), zero gradients for unsolved instances; `init` gets none. Returns
+    (z, lam, s, status) as `solve`."""
+    init = jnp.full((qp.n_var,), jnp.nan, qp.Q.dtype) if init is None else jax.lax.stop_gradient(
+        jnp.asarray(init, qp.Q.dtype))
+    z, lam, s, status = _solve(qp, init, iterations, tol)
+    return z, lam, s, jax.lax.stop_gradient(status)
