@@ -4,8 +4,9 @@
 (T = 0.1 s, N = 16: n = 40 variables, m = 144 constraints) and the "paper" size (T = 0.01 s,
 N = 150: n = 308, m = 1216) and measures, in one run, on the current default JAX device:
 
-  * single-instance latency after jit of each JAX backend (ipm, osqp), median over repeats, with
-    the layout of G (`flexjax.mpc.qp_layout`) exploited, as `flexjax.plan` solves them;
+  * single-instance latency after jit of each JAX backend (ipm, riccati, osqp), median over
+    repeats, with the layout of G (`flexjax.mpc.qp_layout`) exploited, as `flexjax.plan` solves
+    them (riccati: the stage-wise form of the same QPs, `flexjax.stagewise`, float64 only);
   * the CPU reference solvers (proxqp, osqp, daqp, quadprog through qpsolvers) on the identical QP;
   * batched throughput jit(vmap(solve)) at each batch size in solves/s (compile time excluded and
     reported separately; block_until_ready around every timed call);
@@ -43,15 +44,17 @@ import numpy as np
 
 from flexjax.config import MPCConfig, Params, SolverConfig
 from flexjax.mpc import GaitState, build_qp, nominal_feet_plan, qp_layout, sample_counts
-from flexjax.qp import solve_qp
+from flexjax import stagewise
+from flexjax.qp import riccati, solve_qp
 from flexjax.qp.status import Status
 from flexjax.sweep import atomic_json
 
 SIZES = {"herdt": MPCConfig.herdt, "paper": MPCConfig.paper}
-BACKENDS = ("ipm", "osqp")
+BACKENDS = ("ipm", "riccati", "osqp")
 REFERENCE_SOLVERS = ("proxqp", "osqp", "daqp", "quadprog")
 #: Solver settings of the benchmark (osqp: ADMM to 1e-5 then polishing, see flexjax.qp.osqp).
-SOLVER_CONFIGS = {"ipm": SolverConfig(backend="ipm"), "osqp": SolverConfig(backend="osqp", tol=1e-5)}
+SOLVER_CONFIGS = {"ipm": SolverConfig(backend="ipm"), "riccati": SolverConfig(backend="riccati"),
+                  "osqp": SolverConfig(backend="osqp", tol=1e-5)}
 #: Settings passed to the qpsolvers back-ends.
 REFERENCE_SETTINGS = {
     "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0},
@@ -196,8 +199,11 @@ def time_skip_reason(batch: int, rate, prev_call_s: float, max_seconds: float):
     return f"time: ~{batch / rate:.0f} s per call at the measured {rate:.3g} solves/s, limit {max_seconds:.0f} s"
 
 
-def _bytes_per_instance(n: int, m: int, itemsize: int, backend: str) -> int:
+def _bytes_per_instance(n: int, m: int, itemsize: int, backend: str, config=None) -> int:
     """Rough working memory of one solve (data, KKT matrices, iterates, temporaries)."""
+    if backend == "riccati":  # per stage: data, the factorisation's Q~, S~, R~, K and temporaries
+        nx, k = 2 * (3 + config.M), 4
+        return int((config.N * (8 * nx * nx + 6 * k * nx) + 30 * (n + m)) * itemsize)
     per = 4 * n * n + 3 * m * n + 30 * (n + m)
     if backend == "osqp":
         per += 2 * m * n  # Ruiz-scaled copies
@@ -272,19 +278,30 @@ def _version_flexjax():
 
 @functools.lru_cache(maxsize=None)
 def _single_solver(backend: str, layout):
+    """jit of one solve: dense backends take (H, g, G, h), riccati a `StageQP`; returns (z, status)."""
     cfg = SOLVER_CONFIGS[backend]
-    return jax.jit(lambda H, g, G, h: solve_qp(H, g, G, h, cfg, layout=layout))
+    if backend == "riccati":
+        return jax.jit(lambda qp: riccati.solve_stage_qp(qp, iterations=cfg.iterations, tol=cfg.tol)[::3])
+    return jax.jit(lambda qp: (lambda sol: (sol.z, sol.status))(solve_qp(*qp, cfg, layout=layout)))
 
 
 @functools.lru_cache(maxsize=None)
 def _batched_solver(backend: str, layout):
+    """jit(vmap) of `_single_solver`'s solve."""
     cfg = SOLVER_CONFIGS[backend]
+    if backend == "riccati":
+        return jax.jit(jax.vmap(lambda qp: riccati.solve_stage_qp(qp, iterations=cfg.iterations, tol=cfg.tol)[::3]))
+    return jax.jit(jax.vmap(lambda qp: (lambda sol: (sol.z, sol.status))(solve_qp(*qp, cfg, layout=layout))))
 
-    def statuses_and_z(H, g, G, h):
-        sol = jax.vmap(lambda *a: solve_qp(*a, cfg, layout=layout))(H, g, G, h)
-        return sol.z, sol.status
 
-    return jax.jit(statuses_and_z)
+def _stage_data(states, params, config):
+    """(StageQPs of `states` (batched, float64), index (n_stage,) of each stage-wise variable in
+    build_qp's z): the riccati backend's problems, the same QPs as build_qp's."""
+    with jax.default_matmul_precision("highest"):
+        qps = jax.jit(jax.vmap(lambda s: stagewise.build(s, params, config)[0]))(states)
+    N, M, na = config.N, config.M, config.n_axis
+    idx = [j + a * na for j in range(N) for a in range(2)] + [N + i for i in range(M)] + [na + N + i for i in range(M)]
+    return jax.tree_util.tree_map(np.asarray, qps), np.asarray(idx)
 
 
 def _status_counts(status) -> dict:
@@ -322,25 +339,38 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
         qps = [jnp.asarray(a, dtype) for a in qps]
         itemsize = jnp.dtype(dtype).itemsize
         dres = {}
+        stage = None
         for backend in backends:
+            if backend == "riccati" and dtype != jnp.float64:
+                dres[backend] = {"skipped": "the riccati backend solves in float64 only"}
+                continue
             log(f"[{size} {dtype_name} {backend}] single-instance latency and accuracy")
             entry = {"solver_config": {"backend": SOLVER_CONFIGS[backend].backend,
                                        "iterations": SOLVER_CONFIGS[backend].iterations,
                                        "tol": SOLVER_CONFIGS[backend].tol}}
+            if backend == "riccati":  # the same QPs in stage-wise form; z compared at its variables
+                if stage is None:
+                    stage = _stage_data(states, params, config)
+                data, sel = stage
+                entry["form"] = "stage-wise (flexjax.stagewise), step durations in closed form"
+            else:
+                data, sel = tuple(qps), slice(None)
+            take = lambda i: jax.tree_util.tree_map(lambda a: a[i], data)
             single = _single_solver(backend, qp_layout(config))
-            one = [a[0] for a in qps]
-            compile_s, _ = _first_call(single, *one)
-            med, mn, cnt = _timed(single, *one, repeats=repeats, budget_s=max_seconds / 4)
+            one = take(0)
+            compile_s, _ = _first_call(single, one)
+            med, mn, cnt = _timed(single, one, repeats=repeats, budget_s=max_seconds / 4)
             entry["single"] = {"median_s": med, "min_s": mn, "repeats": cnt, "compile_s": compile_s - med}
             # accuracy over the distinct problems (unbatched solves)
             errs, rels, status = [], [], []
             t_acc = time.perf_counter()
             for i in range(n_problems):
-                sol = single(*(a[i] for a in qps))
-                status.append(int(sol.status))
+                z_i, st_i = single(take(i))
+                status.append(int(st_i))
                 ref = dtype_refs[i]
                 if ref is not None:
-                    errs.append(float(np.max(np.abs(np.asarray(sol.z, np.float64) - ref))))
+                    ref = np.asarray(ref)[sel]
+                    errs.append(float(np.max(np.abs(np.asarray(z_i, np.float64) - ref))))
                     rels.append(errs[-1] / max(float(np.max(np.abs(ref))), 1e-300))
                 if time.perf_counter() - t_acc > max_seconds:
                     break
@@ -363,7 +393,7 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
             rate, prev_call_s = None, 0.0
             batched = _batched_solver(backend, qp_layout(config))
             for b in batches:
-                need = b * _bytes_per_instance(n, m, itemsize, backend)
+                need = b * _bytes_per_instance(n, m, itemsize, backend, config)
                 if need > memory_budget:
                     bres.append({"batch": b, "skipped": f"memory: needs ~{need / 2**30:.1f} GiB, "
                                                          f"budget {memory_budget / 2**30:.1f} GiB"})
@@ -374,10 +404,10 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
                     continue
                 log(f"[{size} {dtype_name} {backend}] batch {b}")
                 idx = np.arange(b) % n_problems
-                data = [a[idx] for a in qps]
+                bdata = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[idx], data)
                 try:
-                    first_s, (_, st) = _first_call(batched, *data)
-                    med, mn, cnt = _timed(batched, *data, repeats=repeats, budget_s=max_seconds)
+                    first_s, (_, st) = _first_call(batched, bdata)
+                    med, mn, cnt = _timed(batched, bdata, repeats=repeats, budget_s=max_seconds)
                 except Exception as e:  # e.g. RESOURCE_EXHAUSTED on the device
                     bres.append({"batch": b, "error": f"{type(e).__name__}: {str(e)[:300]}"})
                     continue
@@ -385,7 +415,7 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
                 bres.append({"batch": b, "median_s": med, "min_s": mn, "repeats": cnt,
                              "compile_s": max(first_s - med, 0.0), "solves_per_s": rate,
                              "statuses": _status_counts(st)})
-                del data
+                del bdata
             entry["batched"] = bres
             dres[backend] = entry
         res["dtypes"][dtype_name] = dres
@@ -437,7 +467,8 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         repeats: timed repetitions per measurement (median reported; fewer when a measurement
             exceeds its time budget).
         dtypes: "float64" and/or "float32".
-        backends: JAX backends, a subset of ("ipm", "osqp").
+        backends: JAX backends, a subset of ("ipm", "riccati", "osqp") (riccati: float64, on the
+            stage-wise form of the same QPs, `flexjax.stagewise`).
         reference_solvers: qpsolvers back-ends timed on the same QP.
         n_problems: distinct random QPs per size (accuracy; batches cycle through them). Default
             32 for herdt and 8 for paper.

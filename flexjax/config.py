@@ -32,7 +32,7 @@ OBJECTIVES = ("walk", "recover_one", "recover_multi")
 TIMINGS = ("variable", "fixed")
 DISCRETISATIONS = ("exact", "taylor")
 COST_SCALINGS = ("time", "sample")
-SOLVERS = ("ipm", "osqp")
+SOLVERS = ("ipm", "osqp", "riccati")
 
 #: Sample period [s] at which the paper's weights (Table 2) are stated; used by cost_scaling="time".
 PAPER_SAMPLE_PERIOD = 0.01
@@ -53,7 +53,9 @@ class SolverConfig:
     """Static solver settings.
 
     Attributes:
-        backend: "ipm" (Mehrotra interior point, default) or "osqp" (jaxopt's OSQP).
+        backend: "ipm" (Mehrotra interior point on the condensed QP, default), "riccati" (the
+            same method on the stage-wise QP, O(N) per iteration: `flexjax.qp.riccati`; for long
+            horizons and large batches) or "osqp" (jaxopt's OSQP).
         iterations: cap on the interior-point iterations (the loop stops earlier at convergence).
         tol: convergence tolerance on scaled residuals and complementarity.
         warm_start: in the closed loop (`flexjax.simulate`), start each solve from the previous

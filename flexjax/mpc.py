@@ -17,7 +17,7 @@ import numpy as np
 from flexjax import constraints, objectives
 from flexjax.condensed import axis_maps, axis_maps_dcm
 from flexjax.config import MPCConfig, Params, validate_params
-from flexjax.exceptions import StateError
+from flexjax.exceptions import ConfigError, StateError
 from flexjax.phases import Schedule, schedule
 from flexjax.qp import Layout, solve_qp
 
@@ -269,7 +269,30 @@ def advance_solution(z, state: GaitState, config: MPCConfig):
     return jnp.concatenate([one(z[:n_a], feet[:, 0]), one(z[n_a:], feet[:, 1])])
 
 
+def _plan_stagewise(state: GaitState, params: Params, config: MPCConfig, init=None) -> Plan:
+    """`_plan` with the Riccati backend: the stage-wise form of the same QP (`flexjax.stagewise`),
+    solved in O(N) per iteration (`flexjax.qp.riccati`)."""
+    from flexjax import stagewise
+    from flexjax.qp import riccati
+
+    if jnp.result_type(state.com, state.com_vel, params.weights) != jnp.float64:
+        # measured on 256 random Herdt-size states: float32 stage-wise solves stall (24 of 256
+        # not converged, relative errors up to 0.5); float32 plans use the condensed DCM form
+        raise ConfigError("the riccati backend solves in float64 only (enable jax_enable_x64 and pass float64 "
+                          "states and params); float32 plans need backend 'ipm'")
+    qp, sched, Ts = stagewise.build(state, params, config)
+    z0 = None if init is None else stagewise.from_paper(jnp.asarray(init, qp.Q.dtype), config)
+    z, _, _, status = riccati.solve_stage_qp(qp, iterations=config.solver.iterations, tol=config.solver.tol, init=z0)
+    tr = stagewise.trajectory(qp, z, params.omega, config)
+    return Plan(z=stagewise.to_paper(tr["u"], tr["footholds"], Ts, config), cop=tr["cop"], com=tr["com"],
+                com_vel=tr["com_vel"], com_acc=tr["com_acc"], footholds=tr["footholds"], step_durations=Ts,
+                step_duration=jnp.min(Ts), status=status, schedule=sched)
+
+
 def _plan(state: GaitState, params: Params, config: MPCConfig, init=None) -> Plan:
+    if config.solver.backend == "riccati":
+        with jax.default_matmul_precision("highest"):
+            return _plan_stagewise(state, params, config, init)
     with jax.default_matmul_precision("highest"):
         # float32 solves in DCM coordinates: the same optimum as eq. (13), but a QP that float32
         # can represent (see build_qp). float64 keeps the paper's coordinates: on 1 of 64 midpoint

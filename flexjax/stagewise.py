@@ -163,11 +163,14 @@ def trajectory(qp: StageQP, z, omega, config: MPCConfig) -> dict:
     u, f = split_z(qp, z)
     x = rollout(qp, u, f)
     pick = lambda xs, i: jnp.stack([xs[:, i], xs[:, na + i]], axis=-1)
-    p_prev = pick(x[:-1], 2)
+    # p_j = p_{-1} + sum_{i<=j} u_i (eq. 13), not read off the rollout: the CoP does not depend on
+    # the CoM, and stays finite when the measured CoM is not
+    cop = jnp.stack([qp.x0[2], qp.x0[na + 2]]) + jnp.cumsum(u, axis=0)
+    p_prev = jnp.concatenate([cop[:1] - u[:1], cop[:-1]], axis=0)
     com = pick(x[1:], 0)
     return {
         "u": u,
-        "cop": p_prev + u,
+        "cop": cop,
         "com": com,
         "com_vel": pick(x[1:], 1),
         "com_acc": omega**2 * (com - p_prev),

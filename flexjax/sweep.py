@@ -252,6 +252,9 @@ class SweepSpec:
         dtype: "float64" or "float32".
         warm_start: `SolverConfig.warm_start` in every closed loop (same table, fewer iterations;
             part of the key all the same, so chunks are never mixed across the two).
+        backend: `SolverConfig.backend`, "ipm" (condensed) or "riccati" (stage-wise, float64; the
+            same QPs, much faster at the paper's size). Part of the key unless "ipm" (so the keys
+            of sweeps made before the option existed still resume).
     """
 
     directions_deg: tuple = tuple(float(d) for d in range(0, 181, 10))
@@ -268,6 +271,7 @@ class SweepSpec:
     chunk_size: int = 64
     dtype: str = "float64"
     warm_start: bool = False
+    backend: str = "ipm"
 
     def __post_init__(self):
         for m in self.methods:
@@ -289,14 +293,21 @@ class SweepSpec:
             raise ConfigError(f"dtype must be float64 or float32, got {self.dtype!r}")
         if not isinstance(self.warm_start, bool):
             raise ConfigError(f"warm_start must be True or False, got {self.warm_start!r}")
+        if self.backend not in ("ipm", "riccati"):
+            raise ConfigError(f"backend must be 'ipm' or 'riccati', got {self.backend!r}")
+        if self.backend == "riccati" and self.dtype != "float64":
+            raise ConfigError("the riccati backend solves in float64 only: use dtype float64 or backend ipm")
 
     def key(self) -> str:
-        blob = json.dumps({"spec": dataclasses.asdict(self), "algorithm": ALGORITHM_VERSION}, sort_keys=True)
+        spec = dataclasses.asdict(self)
+        if spec["backend"] == "ipm":
+            del spec["backend"]
+        blob = json.dumps({"spec": spec, "algorithm": ALGORITHM_VERSION}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     def config(self, method: str) -> MPCConfig:
         return scenarios.SIZES[self.size](timing=METHODS[method], ds_form=self.ds_form, objective="walk",
-                                          solver=SolverConfig(warm_start=self.warm_start))
+                                          solver=SolverConfig(backend=self.backend, warm_start=self.warm_start))
 
     def params(self) -> Params:
         return Params(weights=np.asarray(self.weights, float), v_ref=np.asarray(self.v_ref, float))

@@ -1,0 +1,228 @@
+"""The stage-wise QP (flexjax.stagewise) and its Riccati interior point solver (flexjax.qp.riccati):
+the stage-wise QP is build_qp's QP; riccati plans agree with a CPU reference on random states at
+both sizes; infeasible and NaN instances in a batch; implicit gradients against finite
+differences; the closed loop; float32 rejected.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import flexjax as fj
+from flexjax import stagewise
+from flexjax.mpc import _plan, build_qp
+from flexjax.qp import riccati
+from flexjax.qp.status import Status
+
+from conftest import index, random_states, reference_solve
+from test_qp import CONFIGS, P64, _GROUPS, _NTHETA, _perturbed, batch_params, v_ref_batch
+
+RICCATI = fj.SolverConfig(backend="riccati")
+
+
+def _ric(config):
+    return config.replace(solver=RICCATI)
+
+
+@functools.lru_cache(maxsize=None)
+def ric_plan_and_qp(config):
+    """jit(vmap) of (riccati plan, build_qp's (H, g, G, h)) over states and params."""
+    def one(state, params):
+        return _plan(state, params, _ric(config)), build_qp(state, params, config)[:4]
+
+    return jax.jit(jax.vmap(one))
+
+
+def test_stage_qp_is_build_qp():
+    """Same optimum: quadprog on the condensed stage-wise QP (plus the closed-form step durations)
+    against quadprog on build_qp's QP, every ds_form, objective and timing, and the paper size."""
+    rng = np.random.default_rng(21)
+    worst = 0.0
+    build = jax.jit(stagewise.build, static_argnums=2)
+    for config in CONFIGS + [fj.MPCConfig.paper()]:
+        states = random_states(rng, P64, config, 2)
+        for i in range(2):
+            s = index(states, i)
+            qp, _, Ts = build(s, P64, config)
+            z_st, _ = reference_solve(*riccati.condense(qp))
+            z_ref, _ = reference_solve(*build_qp(s, P64, config)[:4])
+            assert (z_st is None) == (z_ref is None)
+            if z_ref is None:
+                continue
+            u, f = riccati.split_z(qp, jnp.asarray(z_st))
+            z = stagewise.to_paper(u, jnp.stack([f[:config.M], f[config.M:]], -1), Ts, config)
+            worst = max(worst, float(np.max(np.abs(np.asarray(z) - z_ref))))
+    print(f"\n[stage-wise = condensed] max |dz| = {worst:.1e}")
+    assert worst < 1e-8
+
+
+@pytest.fixture(scope="module")
+def agreement():
+    """Riccati plans of random states over CONFIGS (128 each) and their reference solutions."""
+    rng = np.random.default_rng(4321)
+    out = []
+    for config in CONFIGS:
+        n = 128
+        states = random_states(rng, P64, config, n)
+        params = batch_params(P64, n, v_ref=v_ref_batch(rng, n))
+        plans, qp = jax.block_until_ready(ric_plan_and_qp(config)(states, params))
+        H, g, G, h = (np.asarray(a) for a in qp)
+        refs = [reference_solve(H[i], g[i], G[i], h[i])[0] for i in range(n)]
+        out.append((config, plans, G, h, refs))
+    return out
+
+
+def test_riccati_agrees_with_reference(agreement):
+    """Measured (2 CPU cores): 512 states, max |z - z_ref| 2.9e-10 (1024 states: the same), all SOLVED."""
+    total = infeasible = 0
+    worst = 0.0
+    for config, plans, G, h, refs in agreement:
+        z, status = np.asarray(plans.z), np.asarray(plans.status)
+        for i, ref in enumerate(refs):
+            total += 1
+            if status[i] != Status.SOLVED:
+                assert status[i] == Status.PRIMAL_INFEASIBLE and ref is None, (config, i, Status(int(status[i])).name)
+                infeasible += 1
+                continue
+            assert ref is not None, (config, i)
+            err = float(np.max(np.abs(z[i] - ref)))
+            worst = max(worst, err)
+            assert err <= 1e-6, (config, i, err)
+            assert np.max(G[i] @ z[i] - h[i]) <= 1e-7
+    print(f"\n[riccati agreement] {total} states, {infeasible} infeasible, max |z - z_ref| = {worst:.1e}")
+
+
+def test_riccati_paper_size_agrees_with_ipm_and_reference():
+    """At the paper's size (N = 150): riccati plans equal quadprog's and the dense IPM's (where
+    that one converged) on 6 random states."""
+    config = fj.MPCConfig.paper()
+    states = random_states(np.random.default_rng(22), P64, config, 6)
+    ric = jax.jit(jax.vmap(lambda s: _plan(s, P64, _ric(config))))(states)
+    assert np.all(np.asarray(ric.status) == Status.SOLVED)
+    for i in range(6):
+        ref, _ = reference_solve(*build_qp(index(states, i), P64, config)[:4])
+        assert np.max(np.abs(np.asarray(ric.z[i]) - ref)) < 1e-7
+    for leaf in jax.tree_util.tree_leaves(ric):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+
+
+def test_riccati_batch_with_infeasible_and_nan():
+    """1024 herdt states, 5 % contradictory (traced) limits and 5 % NaN in the measured CoM: finite
+    solver outputs, BAD_INPUT for NaN, never SOLVED for infeasible, SOLVED and unchanged for the rest."""
+    config = CONFIGS[0]
+    n = 1024
+    rng = np.random.default_rng(98)
+    states = random_states(rng, P64, config, n)
+    kind = rng.permutation(np.repeat([0, 1, 2], [n - 2 * (n // 20), n // 20, n // 20]))
+    states = states.replace(com=np.where((kind == 2)[:, None], np.nan, states.com))
+    params = batch_params(P64, n, lateral_min=np.where(kind == 1, 0.35, float(P64.lateral_min)))
+    plans, _ = ric_plan_and_qp(config)(states, params)
+    status = np.asarray(plans.status)
+    for name in ("z", "cop", "footholds", "step_durations"):
+        assert np.all(np.isfinite(np.asarray(getattr(plans, name)))), name
+    assert np.all(status[kind == 2] == Status.BAD_INPUT)
+    bad = status[kind == 1]
+    assert np.all(np.isin(bad, [Status.PRIMAL_INFEASIBLE, Status.MAX_ITERATIONS])), np.bincount(bad, minlength=4)
+    assert np.mean(bad == Status.PRIMAL_INFEASIBLE) >= 0.9, np.bincount(bad, minlength=4)
+    assert np.all(status[kind == 0] == Status.SOLVED), np.bincount(status[kind == 0], minlength=4)
+    single = jax.jit(lambda s, p: _plan(s, p, _ric(config)))
+    for i in rng.choice(np.where(kind == 0)[0], 8, replace=False):
+        ref = single(index(states, i), index(params, i))
+        assert np.max(np.abs(np.asarray(ref.z) - np.asarray(plans.z[i]))) <= 1e-8
+    print(f"\n[riccati batch {n}] statuses {np.bincount(status, minlength=4).tolist()}")
+
+
+def test_riccati_nan_in_stage_data():
+    """NaN anywhere in a StageQP: finite zeros, BAD_INPUT; the other instances solve."""
+    config = CONFIGS[0]
+    states = random_states(np.random.default_rng(5), P64, config, 3)
+    qps = jax.vmap(lambda s: stagewise.build(s, P64, config)[0])(states)
+    qps = qps.__class__(**{**qps.__dict__, "q": qps.q.at[1, 3, 0].set(jnp.nan), "hif": qps.hif.at[2, 0].set(jnp.inf)})
+    z, lam, s, status = jax.jit(jax.vmap(riccati.solve))(qps)
+    assert np.asarray(status).tolist() == [Status.SOLVED, Status.BAD_INPUT, Status.BAD_INPUT]
+    for a in (z, lam, s):
+        assert np.all(np.isfinite(np.asarray(a)))
+
+
+def test_riccati_gradients_match_finite_differences():
+    """jax.grad through a riccati plan vs central differences of the riccati plan (step 1e-6) on
+    50+ problems with a stable active set, per parameter group (weights in log space, step_max,
+    cop_margins, com, com_vel) relative 1e-4, as test_qp's dense test."""
+    rng = np.random.default_rng(17)
+    w_cop = jnp.asarray(rng.normal(size=(CONFIGS[0].N, 2)))
+    w_feet = jnp.asarray(rng.normal(size=(CONFIGS[0].M, 2)))
+    grads, fds, stables = [], [], []
+    for config in CONFIGS[:1]:
+        cfg = _ric(config)
+        states = random_states(rng, P64, config, 56)
+
+        def value(theta, state):
+            s, p = _perturbed(theta, state, P64)
+            plan = _plan(s, p, cfg)
+            return jnp.sum(plan.cop * w_cop) + jnp.sum(plan.footholds * w_feet)
+
+        def value_and_pattern(theta, state):
+            s, p = _perturbed(theta, state, P64)
+            with jax.default_matmul_precision("highest"):
+                qp, _, _ = stagewise.build(s, p, cfg)
+                z, lam, sl, status = riccati.solve(qp)
+                tr = stagewise.trajectory(qp, z, p.omega, cfg)
+            val = jnp.sum(tr["cop"] * w_cop) + jnp.sum(tr["footholds"] * w_feet)
+            return val, lam > sl, jnp.any((lam < 1e-9) & (sl < 1e-9)), status
+
+        eps = 1e-6
+        steps = jnp.asarray(np.concatenate([eps * np.eye(_NTHETA), -eps * np.eye(_NTHETA)]))
+        val0, grad = jax.jit(jax.vmap(jax.value_and_grad(value), in_axes=(None, 0)))(jnp.zeros(_NTHETA), states)
+        vals, pattern, degenerate, status = jax.jit(
+            jax.vmap(jax.vmap(value_and_pattern, in_axes=(0, None)), in_axes=(None, 0)))(steps, states)
+        np.testing.assert_allclose(0.5 * (vals[:, 0] + vals[:, _NTHETA]), val0, rtol=1e-8, atol=1e-8)
+        fds.append((np.asarray(vals[:, :_NTHETA]) - np.asarray(vals[:, _NTHETA:])) / (2 * eps))
+        pattern = np.asarray(pattern)
+        stables.append(np.all(pattern == pattern[:, :1], axis=(1, 2)) & ~np.any(np.asarray(degenerate), axis=1)
+                       & np.all(np.asarray(status) == Status.SOLVED, axis=1))
+        grads.append(np.asarray(grad))
+    grad, fd, stable = (np.concatenate(a) for a in (grads, fds, stables))
+    assert stable.sum() >= 50, f"only {stable.sum()} problems with a stable active set"
+    lines = []
+    for name, sl in _GROUPS.items():
+        a, f = grad[stable, sl], fd[stable, sl]
+        scale = np.maximum(np.max(np.abs(f), axis=1), 1e-2 * np.max(np.abs(fd[stable]), axis=1))
+        rel = np.max(np.abs(a - f), axis=1) / scale
+        lines.append(f"{name}: {rel.max():.1e}")
+        assert rel.max() <= 1e-4, (name, rel.max())
+    assert np.sum(np.max(np.abs(fd[stable, 6:8]), axis=1) > 1e-6) >= 5  # active step limits occur
+    print(f"\n[riccati gradients] {stable.sum()} problems; max rel err " + "; ".join(lines))
+
+
+def test_riccati_closed_loop_equals_ipm():
+    """The walking-push scenario (Herdt size, 8 s) with the riccati backend, cold and warm
+    started, gives the dense IPM's trajectory."""
+    from flexjax import scenarios
+    from flexjax.simulate import simulate_jit
+
+    sc = scenarios.make("walk_push_variable")
+    runs = {}
+    for name, solver in [("ipm", sc.config.solver), ("riccati", RICCATI),
+                         ("riccati warm", fj.SolverConfig(backend="riccati", warm_start=True))]:
+        tr = simulate_jit(sc.init, sc.params, sc.config.replace(solver=solver), sc.n_samples, sc.push)
+        assert np.all(np.asarray(tr.status) == Status.SOLVED), name
+        runs[name] = np.asarray(tr.com)
+    assert np.max(np.abs(runs["riccati"] - runs["ipm"])) < 1e-8
+    assert np.max(np.abs(runs["riccati warm"] - runs["ipm"])) < 1e-8
+
+
+def test_riccati_float32_rejected():
+    config = _ric(CONFIGS[0])
+    state = fj.initial_state(P64, config, dtype=jnp.float32)
+    with pytest.raises(fj.ConfigError, match="float64 only"):
+        fj.plan(state, P64.astype(jnp.float32), config)
+
+
+def test_solve_qp_refuses_riccati():
+    with pytest.raises(ValueError, match="stage-wise"):
+        fj.qp.solve_qp(jnp.eye(2), jnp.zeros(2), jnp.zeros((1, 2)), jnp.ones(1), RICCATI)
