@@ -52,12 +52,13 @@ def _feet_maps(f_other, f_stance, N: int, M: int, dtype):
 
 
 def _acc_and_du(com_A, com_b, cop_A, cop_b, p_prev, omega2):
-    """(acc_A, acc_b, du_A, du_b) from the CoM and CoP maps: the acceleration at t_j as the left
-    limit omega^2 (c_j - p_{j-1}) and the CoP change u_j = p_j - p_{j-1}, with p_{-1} = p_prev
-    (in the paper's coordinates du is exactly [I 0])."""
+    """(acc_A, acc_b, du_A, du_b) from the CoM and CoP maps (row j: t_{j+1} = (j + 1) T): the
+    acceleration at t_{j+1} as the left limit omega^2 (c_{j+1} - p_j) (eq. 1 with the CoP p_j held
+    on [jT, (j+1)T)) and the CoP change u_j = p_j - p_{j-1}, with p_{-1} = p_prev (in the paper's
+    coordinates du is exactly [I 0])."""
     prev_A = jnp.concatenate([jnp.zeros_like(cop_A[:1]), cop_A[:-1]], axis=0)
     prev_b = jnp.concatenate([jnp.reshape(p_prev, (1,)).astype(cop_b.dtype), cop_b[:-1]])
-    return omega2 * (com_A - prev_A), omega2 * (com_b - prev_b), cop_A - prev_A, cop_b - prev_b
+    return omega2 * (com_A - cop_A), omega2 * (com_b - cop_b), cop_A - prev_A, cop_b - prev_b
 
 
 def axis_maps(x0, p_prev, f_other, f_stance, omega, T: float, N: int, M: int, method: str) -> AxisMaps:

@@ -41,7 +41,7 @@ class AxisTerms:
     With F = [f_{-1}, f_0, f_1..f_M] (M + 2,) the extended footholds and, at the N samples j:
       position  w_pos (c_{j+1} - pos_feet . F - pos_target_j)^2
       velocity  w_vel (c_dot_{j+1} - vel_target_j)^2
-      accel.    w_acc (acc_j)^2     (`condensed` row j of acc)
+      accel.    w_acc (acc_j)^2     (omega^2 (c_{j+1} - p_j), the left limit at t_{j+1})
       CoP chg.  w_du  (u_j)^2
     and once: footholds w_feet |feet_rows @ F - feet_target|^2 (M rows), step duration
     w_T (T_step - t_target)^2. Each weighted term is w r^2 with the 1/2 of the QP's 1/2 z^T H z.

@@ -99,7 +99,8 @@ def build(state, params: Params, config: MPCConfig):
         terms = [
             (A[o] - feet_x(a, tm.pos_feet), B[o], tm.pos_target + tm.pos_feet[:2] @ known[a], tm.w_pos),
             (A[o + 1], B[o + 1], tm.vel_target, tm.w_vel),
-            (omega**2 * (A[o] - e_x(o + 2)), omega**2 * B[o], jnp.zeros((N,), dtype), tm.w_acc),
+            # acceleration at t_{j+1}: omega^2 (c_{j+1} - p_j), p_j = x_j[p] + u_j
+            (omega**2 * (A[o] - e_x(o + 2)), omega**2 * (B[o] - e_u(a)), jnp.zeros((N,), dtype), tm.w_acc),
             (jnp.zeros((nx,), dtype), e_u(a), jnp.zeros((N,), dtype), tm.w_du),
         ]
         for rx, ru, tgt, w in terms:
@@ -156,7 +157,7 @@ def build(state, params: Params, config: MPCConfig):
 
 def trajectory(qp: StageQP, z, omega, config: MPCConfig) -> dict:
     """Plan quantities from a solution z of `build`'s QP: cop (N, 2) [m], com, com_vel (N, 2) at
-    t = T..NT, com_acc (N, 2) (the condensed form's acceleration rows, `condensed`), footholds
+    t = T..NT, com_acc (N, 2) (the left limit omega^2 (c_{j+1} - p_j) at t_{j+1}), footholds
     (M, 2), and u (N, 2). Differentiable in qp, z and omega."""
     M = config.M
     na = state_size(M)
@@ -166,14 +167,13 @@ def trajectory(qp: StageQP, z, omega, config: MPCConfig) -> dict:
     # p_j = p_{-1} + sum_{i<=j} u_i (eq. 13), not read off the rollout: the CoP does not depend on
     # the CoM, and stays finite when the measured CoM is not
     cop = jnp.stack([qp.x0[2], qp.x0[na + 2]]) + jnp.cumsum(u, axis=0)
-    p_prev = jnp.concatenate([cop[:1] - u[:1], cop[:-1]], axis=0)
     com = pick(x[1:], 0)
     return {
         "u": u,
         "cop": cop,
         "com": com,
         "com_vel": pick(x[1:], 1),
-        "com_acc": omega**2 * (com - p_prev),
+        "com_acc": omega**2 * (com - cop),
         "footholds": jnp.stack([f[:M], f[M:]], axis=-1),
     }
 

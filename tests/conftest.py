@@ -55,3 +55,22 @@ def reference_solve(H, g, G, h):
 @pytest.fixture
 def rng():
     return np.random.default_rng(20240601)
+
+
+def assert_plan_obeys_lip(plans, states, params, config, tol=1e-9):
+    """Batched plans against the LIP equations (eqs. 1, 3): com, com_vel at t = T..NT follow from
+    the measured state by `lip.step` with each sample's CoP, and com_acc is the left limit
+    omega^2 (c_{j+1} - p_j) at t_{j+1}. Returns the max deviation."""
+    from flexjax import lip
+
+    omega = float(np.asarray(params.omega).reshape(-1)[0])
+    cop, com, vel, acc = (np.asarray(a) for a in (plans.cop, plans.com, plans.com_vel, plans.com_acc))
+    x = np.stack([np.asarray(states.com), np.asarray(states.com_vel)], axis=-1)  # (B, 2 axes, 2)
+    A, B = (np.asarray(v) for v in lip.discretise(omega, config.T, config.discretisation))
+    worst = 0.0
+    for j in range(config.N):
+        x = x @ A.T + cop[:, j, :, None] * B[None, None, :]
+        worst = max(worst, float(np.max(np.abs(x[..., 0] - com[:, j]))), float(np.max(np.abs(x[..., 1] - vel[:, j]))))
+    worst = max(worst, float(np.max(np.abs(acc - omega**2 * (com - cop)))))
+    assert worst < tol, worst
+    return worst

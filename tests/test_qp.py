@@ -19,7 +19,7 @@ from flexjax.mpc import _plan, build_qp
 from flexjax.qp import ipm, osqp, solve_qp
 from flexjax.qp.status import Status
 
-from conftest import cast_tree, index, random_states, reference_solve
+from conftest import assert_plan_obeys_lip, cast_tree, index, random_states, reference_solve
 
 P64 = fj.Params().astype(jnp.float64)
 
@@ -97,6 +97,12 @@ def test_plan_agrees_with_reference(agreement):
     print(f"\n[agreement] {total} random states, {infeasible} infeasible, "
           f"max |z - z_ref| = {worst_err:.2e}, max(Gz - h) = {worst_viol:.2e}")
     assert total >= 500
+
+
+def test_plan_obeys_the_lip(agreement):
+    """Plan.com, com_vel and com_acc are the LIP's response to Plan.cop (relative to ~1 m: 1e-9)."""
+    for config, states, plans, *_ in agreement[:2]:
+        assert_plan_obeys_lip(plans, states, P64, config)
 
 
 def test_plan_vmap_float64_1024(agreement):

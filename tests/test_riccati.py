@@ -19,7 +19,7 @@ from flexjax.mpc import _plan, build_qp
 from flexjax.qp import riccati
 from flexjax.qp.status import Status
 
-from conftest import index, random_states, reference_solve
+from conftest import assert_plan_obeys_lip, index, random_states, reference_solve
 from test_qp import CONFIGS, P64, _GROUPS, _NTHETA, _perturbed, batch_params, v_ref_batch
 
 RICCATI = fj.SolverConfig(backend="riccati")
@@ -73,7 +73,7 @@ def agreement():
         plans, qp = jax.block_until_ready(ric_plan_and_qp(config)(states, params))
         H, g, G, h = (np.asarray(a) for a in qp)
         refs = [reference_solve(H[i], g[i], G[i], h[i])[0] for i in range(n)]
-        out.append((config, plans, G, h, refs))
+        out.append((config, plans, G, h, refs, states))
     return out
 
 
@@ -81,7 +81,8 @@ def test_riccati_agrees_with_reference(agreement):
     """Measured (2 CPU cores): 512 states, max |z - z_ref| 2.9e-10 (1024 states: the same), all SOLVED."""
     total = infeasible = 0
     worst = 0.0
-    for config, plans, G, h, refs in agreement:
+    for config, plans, G, h, refs, states in agreement:
+        assert_plan_obeys_lip(plans, states, P64, config)
         z, status = np.asarray(plans.z), np.asarray(plans.status)
         for i, ref in enumerate(refs):
             total += 1
