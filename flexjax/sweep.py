@@ -35,7 +35,8 @@ from flexjax.mpc import GaitState, initial_state, validate_state
 from flexjax.simulate import Push, simulate
 
 METHODS = {"variable": "variable", "fixed": "fixed"}
-ALGORITHM_VERSION = 2  # part of the chunk key: results of an older search are never reused
+ALGORITHM_VERSION = 3  # part of the chunk key: results of an older search or QP are never reused
+# (3: the CoM acceleration term is the left limit omega^2 (c_{j+1} - p_j), see condensed._acc_and_du)
 
 
 # ----------------------------------------------------------------------------------------------
