@@ -37,6 +37,17 @@ def trajectory_arrays(tr, T: float, push_index: int = -1) -> dict:
     }
 
 
+BACKEND_HELP = ("QP solver: ipm (condensed), riccati (stage-wise, float64 only) or auto (default: riccati for "
+                "--size paper in float64, where it is 4x faster per solve on a 2-core CPU, else ipm)")
+
+
+def _backend(a) -> str:
+    """The solver backend the CLI options choose (`BACKEND_HELP`)."""
+    if a.backend != "auto":
+        return a.backend
+    return "riccati" if a.size == "paper" and a.dtype == "float64" else "ipm"
+
+
 def cmd_walk(a) -> int:
     _enable_x64(a.dtype)
     import jax.numpy as jnp
@@ -48,7 +59,7 @@ def cmd_walk(a) -> int:
     os.makedirs(a.out, exist_ok=True)
     K = int(round((a.duration or sc.duration_s) / sc.config.T))
     config = sc.config.replace(solver=dataclasses.replace(sc.config.solver, warm_start=a.warm_start,
-                                                          backend=a.backend))
+                                                          backend=_backend(a)))
     tr = simulate_jit(sc.init, sc.params, config, K, sc.push)
     pi = int(recovery.push_index(tr, int(sc.push.step))) if int(sc.push.step) >= 0 else -1
     arrs = trajectory_arrays(tr, sc.config.T, pi if pi < K else -1)
@@ -100,7 +111,7 @@ def cmd_sweep(a) -> int:
                      weights=tuple(float(x) for x in weights), v_ref=(a.v_ref, a.v_ref_y), ds_form=a.ds_form,
                      resolution_mps=a.resolution, v_max_mps=a.v_max, window_s=a.window, tol_mps=a.tol,
                      push_step=a.push_step, chunk_size=a.chunk_size, dtype=a.dtype, warm_start=a.warm_start,
-                     backend=a.backend)
+                     backend=_backend(a))
     rows = run_sweep(spec, a.out, progress=not a.quiet)
     if rows is None:
         print(f"process {a.process_id}: chunks written to {a.out}/chunks; process 0 writes the table")
@@ -143,8 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
     w.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     w.add_argument("--warm-start", action="store_true", help="start each solve from the previous plan")
-    w.add_argument("--backend", default="ipm", choices=["ipm", "riccati"],
-                   help="QP solver: ipm (condensed) or riccati (stage-wise, float64; fastest at --size paper)")
+    w.add_argument("--backend", default="auto", choices=["auto", "ipm", "riccati"], help=BACKEND_HELP)
     w.set_defaults(func=cmd_walk)
     s = sub.add_parser("sweep", help="max recoverable push per direction, variable vs fixed timing (Fig. 12)")
     s.add_argument("--out", default="runs/sweep")
@@ -166,8 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--weights", default="tracking", help="'tracking', 'paper', or a JSON file with 6 weights")
     s.add_argument("--chunk-size", type=int, default=64)
     s.add_argument("--dtype", default="float64", choices=["float64", "float32"])
-    s.add_argument("--backend", default="ipm", choices=["ipm", "riccati"],
-                   help="QP solver: ipm (condensed) or riccati (stage-wise, float64; fastest at --size paper)")
+    s.add_argument("--backend", default="auto", choices=["auto", "ipm", "riccati"], help=BACKEND_HELP)
     s.add_argument("--quiet", action="store_true")
     s.add_argument("--warm-start", action="store_true",
                    help="start each closed-loop solve from the previous plan (same table; 0.7-1.04x "
