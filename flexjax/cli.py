@@ -83,7 +83,6 @@ def cmd_walk(a) -> int:
 
 
 def cmd_sweep(a) -> int:
-    _enable_x64(a.dtype)
     from flexjax.config import WEIGHT_SETS
     from flexjax.exceptions import ConfigError
     from flexjax.sweep import SweepSpec, run_sweep
@@ -112,6 +111,8 @@ def cmd_sweep(a) -> int:
                      resolution_mps=a.resolution, v_max_mps=a.v_max, window_s=a.window, tol_mps=a.tol,
                      push_step=a.push_step, chunk_size=a.chunk_size, dtype=a.dtype, warm_start=a.warm_start,
                      backend=_backend(a))
+    # only once the options are valid: a rejected command leaves the process's JAX settings alone
+    _enable_x64(a.dtype)
     rows = run_sweep(spec, a.out, progress=not a.quiet)
     if rows is None:
         print(f"process {a.process_id}: chunks written to {a.out}/chunks; process 0 writes the table")

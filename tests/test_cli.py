@@ -48,6 +48,9 @@ def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
     with pytest.raises(SystemExit):  # argparse: not a choice
         cli.main(["sweep", "--out", str(tmp_path / "x"), "--size", "huge"])
     assert not (tmp_path / "x" / "chunks").exists()
+    import jax
+
+    assert jax.config.jax_enable_x64  # a rejected command (here --dtype float32) changed no JAX setting
 
 
 def test_backend_auto_picks_riccati_for_the_paper_size():
