@@ -330,11 +330,14 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
     if passes is None:
         # float32 starts from a cruder IPM point (it stalls at mu ~ 1e-5..1e-3 with 1-5 rows of
         # the active set wrong). Measured on the 64 states of the float32 accuracy test: 3 passes
-        # leave 1 state at 1.6e-4 relative error, 4 or more none above 1.4e-5.
+        # leave 1 state at 1.6e-4 relative error, 4 or more none above 1.4e-5. With the corrected
+        # acceleration term (c_{j+1} - p_j) one of them needs 7-12 passes: 6 leave it
+        # MAX_ITERATIONS at 1.7e-3, 12 give SOLVED at 3.0e-5. The loop ends at the first fixed
+        # point, so the cap costs only where it is needed.
         # float64: the loop ends at the first fixed point (2-3 passes on most QPs); a start from
         # a wrong active set whose refinement fails can spend 2 retries with a larger delta
         # first (measured: a herdt QP then needed 8 passes to its fixed point).
-        passes = 8 if dtype == jnp.float64 else 6
+        passes = 8 if dtype == jnp.float64 else 12
     if delta is None:
         # float64: small enough that refinement contracts (rate ~ delta / (delta + sigma) with
         # sigma the smallest eigenvalue of the scaled G_A H^-1 G_A^T, down to ~1e-8 on the flexjax
