@@ -269,6 +269,27 @@ def _scalar(plan, w_cop, w_feet):
     return jnp.sum(plan.cop * w_cop) + jnp.sum(plan.footholds * w_feet)
 
 
+def check_gradient_groups(grad, fd, stable):
+    """Assert grad matches the central differences fd (problems x _NTHETA) per parameter group on
+    the problems with a stable active set (at least 50), and that some have an active step-length
+    constraint. Returns a summary line per group."""
+    assert stable.sum() >= 50, f"only {stable.sum()} problems with a stable active set"
+    lines = []
+    for name, sl in _GROUPS.items():
+        a, f = grad[stable, sl], fd[stable, sl]
+        # Relative to the group's size, floored at 1 % of the whole gradient's: FD noise is
+        # ~1e-11 / 2e-6 ~ 5e-6 absolute (solver rounding over the step), which would dominate
+        # groups with vanishing derivatives (e.g. a weight whose term is nearly zero).
+        scale = np.maximum(np.max(np.abs(f), axis=1), 1e-2 * np.max(np.abs(fd[stable]), axis=1))
+        rel = np.max(np.abs(a - f), axis=1) / scale
+        nonzero = int(np.sum(np.max(np.abs(f), axis=1) > 1e-6))
+        lines.append(f"{name}: max rel err {rel.max():.1e} (nonzero on {nonzero})")
+        assert rel.max() <= 1e-4, (name, rel.max(), a[np.argmax(rel)], f[np.argmax(rel)])
+    # Some problems must have an active step-length constraint (nonzero d/d step_max).
+    assert np.sum(np.max(np.abs(fd[stable, 6:8]), axis=1) > 1e-6) >= 5
+    return lines
+
+
 def test_gradients_match_finite_differences():
     """jax.grad of a scalar of plan() vs central differences (step 1e-6, float64) on 50 problems.
 
@@ -319,20 +340,7 @@ def test_gradients_match_finite_differences():
     grad = np.concatenate([r[0] for r in results])
     fd = np.concatenate([r[1] for r in results])
     stable = np.concatenate([r[2] for r in results])
-    assert stable.sum() >= 50, f"only {stable.sum()} problems with a stable active set"
-    lines = []
-    for name, sl in _GROUPS.items():
-        a, f = grad[stable, sl], fd[stable, sl]
-        # Relative to the group's size, floored at 1 % of the whole gradient's: FD noise is
-        # ~1e-11 / 2e-6 ~ 5e-6 absolute (solver rounding over the step), which would dominate
-        # groups with vanishing derivatives (e.g. a weight whose term is nearly zero).
-        scale = np.maximum(np.max(np.abs(f), axis=1), 1e-2 * np.max(np.abs(fd[stable]), axis=1))
-        rel = np.max(np.abs(a - f), axis=1) / scale
-        nonzero = int(np.sum(np.max(np.abs(f), axis=1) > 1e-6))
-        lines.append(f"{name}: max rel err {rel.max():.1e} (nonzero on {nonzero})")
-        assert rel.max() <= 1e-4, (name, rel.max(), a[np.argmax(rel)], f[np.argmax(rel)])
-    # Some problems must have an active step-length constraint (nonzero d/d step_max).
-    assert np.sum(np.max(np.abs(fd[stable, 6:8]), axis=1) > 1e-6) >= 5
+    lines = check_gradient_groups(grad, fd, stable)
     print(f"\n[gradients] {stable.sum()} of {len(stable)} problems used; " + "; ".join(lines))
 
 

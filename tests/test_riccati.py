@@ -20,7 +20,7 @@ from flexjax.qp import riccati
 from flexjax.qp.status import Status
 
 from conftest import assert_plan_obeys_lip, index, random_states, reference_solve
-from test_qp import CONFIGS, P64, _GROUPS, _NTHETA, _perturbed, batch_params, v_ref_batch
+from test_qp import CONFIGS, P64, _NTHETA, _perturbed, batch_params, check_gradient_groups, v_ref_batch
 
 RICCATI = fj.SolverConfig(backend="riccati")
 
@@ -184,16 +184,8 @@ def test_riccati_gradients_match_finite_differences():
                        & np.all(np.asarray(status) == Status.SOLVED, axis=1))
         grads.append(np.asarray(grad))
     grad, fd, stable = (np.concatenate(a) for a in (grads, fds, stables))
-    assert stable.sum() >= 50, f"only {stable.sum()} problems with a stable active set"
-    lines = []
-    for name, sl in _GROUPS.items():
-        a, f = grad[stable, sl], fd[stable, sl]
-        scale = np.maximum(np.max(np.abs(f), axis=1), 1e-2 * np.max(np.abs(fd[stable]), axis=1))
-        rel = np.max(np.abs(a - f), axis=1) / scale
-        lines.append(f"{name}: {rel.max():.1e}")
-        assert rel.max() <= 1e-4, (name, rel.max())
-    assert np.sum(np.max(np.abs(fd[stable, 6:8]), axis=1) > 1e-6) >= 5  # active step limits occur
-    print(f"\n[riccati gradients] {stable.sum()} problems; max rel err " + "; ".join(lines))
+    lines = check_gradient_groups(grad, fd, stable)
+    print(f"\n[riccati gradients] {stable.sum()} problems; " + "; ".join(lines))
 
 
 def test_riccati_closed_loop_equals_ipm():

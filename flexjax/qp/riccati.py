@@ -37,13 +37,9 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from flexjax.qp.ipm import _converged, _error, _max_step
+from flexjax.qp.rows import HIGHEST, _mm
 from flexjax.qp.status import Status
-
-HIGHEST = jax.lax.Precision.HIGHEST
-
-
-def _mm(a, b):
-    return jnp.matmul(a, b, precision=HIGHEST)
 
 
 @jax.tree_util.register_dataclass
@@ -229,6 +225,20 @@ def _factor(qp: StageQP, w, reg):
     return K, Quu_inv, jnp.linalg.cholesky(0.5 * (Pf + Pf.T))
 
 
+def _feedback_rollout(A, B, x0, K, k):
+    """Forward pass of a Riccati solve: u_j = K_j x_j + k_j, x_{j+1} = A x_j + B u_j from x0.
+    Returns (u (N, nu), x (N + 1, nx))."""
+
+    def fwd(x, stage):
+        Kj, kj = stage
+        u = _mm(Kj, x) + kj
+        xn = _mm(A, x) + _mm(B, u)
+        return xn, (u, xn)
+
+    _, (u, xs) = jax.lax.scan(fwd, x0, (K, k))
+    return u, jnp.concatenate([x0[None], xs], axis=0)
+
+
 def _newton_solve(qp: StageQP, fac, lin):
     """The step dz (n,) minimising 1/2 dz^T (H + G^T W G) dz + lin^T dz, lin the condensed-space
     linear term given stage-wise as (lx (N, nx), lu (N, nu), lf (nf,)) (lf excludes the x_0
@@ -246,21 +256,8 @@ def _newton_solve(qp: StageQP, fac, lin):
 
     p0, kff = jax.lax.scan(back, jnp.zeros_like(lx[0]), (lx, lu, K, Quu_inv), reverse=True)
     df = -jax.scipy.linalg.cho_solve((Lf, True), lf + _mm(qp.Ef.T, p0))
-    dx0 = _mm(qp.Ef, df)
-
-    def fwd(dx, stage):
-        Kj, kj = stage
-        du = _mm(Kj, dx) + kj
-        dxn = _mm(A, dx) + _mm(B, du)
-        return dxn, (du, dxn)
-
-    _, (du, dxs) = jax.lax.scan(fwd, dx0, (K, kff))
-    return du, df, jnp.concatenate([dx0[None], dxs], axis=0)
-
-
-def _max_step(v, dv):
-    ratio = jnp.where(dv < 0, -v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
-    return jnp.minimum(1.0, jnp.min(ratio))
+    du, dx = _feedback_rollout(A, B, _mm(qp.Ef, df), K, kff)
+    return du, df, dx
 
 
 def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
@@ -312,9 +309,7 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
         return rd, rp, mu, (x, u, f, a)
 
     def judge(rd, rp, mu):
-        conv = (jnp.max(jnp.abs(rd)) <= tol * dscale) & (jnp.max(jnp.abs(rp)) <= tol * pscale) & (mu <= 1e-3 * tol)
-        err = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(rd)) / dscale, jnp.max(jnp.abs(rp)) / pscale), 1e3 * mu)
-        return conv, jnp.where(jnp.isfinite(err), err, jnp.inf)
+        return _converged(rd, rp, mu, dscale, pscale, tol), _error(rd, rp, mu, dscale, pscale)
 
     def stage_lin(x, u, f, yhat):
         """Stage-wise linear term of the Newton system: the gradient of cost + yhat^T rows."""
@@ -444,16 +439,7 @@ def _eqp(qp: StageQP, up, low):
     KKT = jnp.block([[0.5 * (Pf + Pf.T), CfA.T], [CfA, -jnp.diag(1.0 - a_f)]])
     w = jnp.linalg.solve(KKT, jnp.concatenate([-lf, b_f]))
     f, yf = w[:nf], w[nf:]
-    x0 = qp.x0 + _mm(qp.Ef, f)
-
-    def fwd(x, stage):
-        Kj, kj = stage
-        u = _mm(Kj, x) + kj
-        xn = _mm(A, x) + _mm(B, u)
-        return xn, (u, xn)
-
-    _, (u, xs) = jax.lax.scan(fwd, x0, (K, kk))
-    x = jnp.concatenate([x0[None], xs], axis=0)
+    u, x = _feedback_rollout(A, B, qp.x0 + _mm(qp.Ef, f), K, kk)
 
     # net multipliers of the active stage rows from u-stationarity, backward with the costate:
     # D_A^T y_j = -(R u_j + S x_j + r_j + B^T psi_{j+1}), psi_j = Q x_j + S^T u_j + q_j + C_A^T y_j + A^T psi_{j+1}
