@@ -81,16 +81,26 @@ def _cli(out, extra=()):
 
 
 @pytest.fixture(scope="module")
-def small_sweep_table(tmp_path_factory):
+def cli_env(tmp_path_factory):
+    """Environment of the CLI subprocesses: one JAX persistent compilation cache (in a temporary
+    directory of this module) shared by all of them, so each program compiles once, not once per
+    process (measured: 62 s -> 19 s for the second run of `_cli`, the same table)."""
+    cache = tmp_path_factory.mktemp("jax_cache")
+    return dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+                JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+
+
+@pytest.fixture(scope="module")
+def small_sweep_table(tmp_path_factory, cli_env):
     """sweep.csv of the small CLI sweep `_cli`, run once in one process."""
     ref_dir = tmp_path_factory.mktemp("ref")
-    subprocess.run(_cli(ref_dir), check=True, cwd=ROOT, capture_output=True)
+    subprocess.run(_cli(ref_dir), check=True, cwd=ROOT, capture_output=True, env=cli_env)
     return (ref_dir / "sweep.csv").read_text()
 
 
-def test_killed_sweep_resumes_to_the_same_table(tmp_path, small_sweep_table):
+def test_killed_sweep_resumes_to_the_same_table(tmp_path, small_sweep_table, cli_env):
     run_dir = tmp_path / "run"
-    proc = subprocess.Popen(_cli(run_dir), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(_cli(run_dir), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=cli_env)
     first = run_dir / "chunks" / "variable_0000.json"
     t0 = time.time()
     while not first.exists() and time.time() - t0 < 300 and proc.poll() is None:
@@ -101,7 +111,7 @@ def test_killed_sweep_resumes_to_the_same_table(tmp_path, small_sweep_table):
     assert not (run_dir / "sweep.csv").exists()
     done_before = sorted(p.name for p in (run_dir / "chunks").glob("*.json"))
     mtimes = {n: (run_dir / "chunks" / n).stat().st_mtime_ns for n in done_before}
-    subprocess.run(_cli(run_dir), check=True, cwd=ROOT, capture_output=True)
+    subprocess.run(_cli(run_dir), check=True, cwd=ROOT, capture_output=True, env=cli_env)
     for n in done_before:  # finished chunks were kept, not recomputed
         assert (run_dir / "chunks" / n).stat().st_mtime_ns == mtimes[n]
     assert small_sweep_table == (run_dir / "sweep.csv").read_text()
@@ -115,13 +125,13 @@ def _free_port():
         return sock.getsockname()[1]
 
 
-def test_two_processes_share_a_sweep_through_jax_distributed(tmp_path, small_sweep_table):
+def test_two_processes_share_a_sweep_through_jax_distributed(tmp_path, small_sweep_table, cli_env):
     """Two processes (as on two hosts) with jax.distributed split the chunks and give the same table."""
     out = tmp_path / "mp"
     port = _free_port()
     procs = [subprocess.Popen(_cli(out, ["--distributed", "--coordinator", f"localhost:{port}",
                                          "--num-processes", "2", "--process-id", str(i)]),
-                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cli_env)
              for i in (0, 1)]
     for p in procs:
         _, err = p.communicate(timeout=900)
@@ -154,7 +164,7 @@ def test_sharded_over_four_cpu_devices_matches_single_device(tmp_path):
     assert outs[0] == outs[1]
 
 
-def test_warm_started_sweep_gives_the_same_table(tmp_path, small_sweep_table):
+def test_warm_started_sweep_gives_the_same_table(tmp_path, small_sweep_table, cli_env):
     """`--warm-start` changes where each closed-loop solve starts, not the sweep's table."""
-    subprocess.run(_cli(tmp_path, ["--warm-start"]), check=True, cwd=ROOT, capture_output=True)
+    subprocess.run(_cli(tmp_path, ["--warm-start"]), check=True, cwd=ROOT, capture_output=True, env=cli_env)
     assert (tmp_path / "sweep.csv").read_text() == small_sweep_table
