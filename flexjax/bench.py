@@ -6,7 +6,7 @@ N = 150: n = 308, m = 1216) and measures, in one run, on the current default JAX
 
   * single-instance latency after jit of each JAX backend (ipm, riccati, osqp), median over
     repeats, with the layout of G (`flexjax.mpc.qp_layout`) exploited, as `flexjax.plan` solves
-    them (riccati: the stage-wise form of the same QPs, `flexjax.stagewise`, float64 only);
+    them (riccati: the stage-wise form of the same QPs, `flexjax.stagewise`);
   * the CPU reference solvers (proxqp, osqp, daqp, quadprog through qpsolvers) on the identical QP;
   * batched throughput jit(vmap(solve)) at each batch size in solves/s (compile time excluded and
     reported separately; block_until_ready around every timed call);
@@ -15,8 +15,9 @@ N = 150: n = 308, m = 1216) and measures, in one run, on the current default JAX
   * the closed loop (walking push, Herdt size) with and without `SolverConfig.warm_start`;
   * for float64 and float32. As `flexjax.plan` does, float64 solves the QP in the paper's
     coordinates and float32 the QP in DCM coordinates (`build_qp(..., coordinates="dcm")`, built in
-    float64 and rounded); each is measured against the float64 reference of its own float64 QP,
-    as max |dz| and max |dz| / max |z_ref|.
+    float64 and rounded); the riccati backend solves the stage-wise QP (paper coordinates) in both.
+    Each is measured against the float64 reference of its own float64 QP, as max |dz| and
+    max |dz| / max |z_ref|.
 
 Batch sizes whose estimated memory exceeds the budget, or whose estimated time (linear in the batch
 from the previous batch size, once that size's call took at least `max_seconds` / 16) exceeds
@@ -276,32 +277,32 @@ def _version_flexjax():
 # ----------------------------------------------------------------------------------------------
 
 
-@functools.lru_cache(maxsize=None)
-def _single_solver(backend: str, layout):
-    """jit of one solve: dense backends take (H, g, G, h), riccati a `StageQP`; returns (z, status)."""
+def _solve_one(backend: str, layout):
+    """One solve: dense backends take (H, g, G, h), riccati a `StageQP`; returns (z, status)."""
     cfg = SOLVER_CONFIGS[backend]
     if backend == "riccati":
-        return jax.jit(lambda qp: riccati.solve_stage_qp(qp, iterations=cfg.iterations, tol=cfg.tol)[::3])
-    return jax.jit(lambda qp: (lambda sol: (sol.z, sol.status))(solve_qp(*qp, cfg, layout=layout)))
+        return lambda qp: riccati.solve_stage_qp(qp, iterations=cfg.iterations, tol=cfg.tol)[::3]
+    return lambda qp: (lambda sol: (sol.z, sol.status))(solve_qp(*qp, cfg, layout=layout))
+
+
+@functools.lru_cache(maxsize=None)
+def _single_solver(backend: str, layout):
+    """jit of `_solve_one`."""
+    return jax.jit(_solve_one(backend, layout))
 
 
 @functools.lru_cache(maxsize=None)
 def _batched_solver(backend: str, layout):
-    """jit(vmap) of `_single_solver`'s solve."""
-    cfg = SOLVER_CONFIGS[backend]
-    if backend == "riccati":
-        return jax.jit(jax.vmap(lambda qp: riccati.solve_stage_qp(qp, iterations=cfg.iterations, tol=cfg.tol)[::3]))
-    return jax.jit(jax.vmap(lambda qp: (lambda sol: (sol.z, sol.status))(solve_qp(*qp, cfg, layout=layout))))
+    """jit(vmap) of `_solve_one`."""
+    return jax.jit(jax.vmap(_solve_one(backend, layout)))
 
 
 def _stage_data(states, params, config):
-    """(StageQPs of `states` (batched, float64), index (n_stage,) of each stage-wise variable in
-    build_qp's z): the riccati backend's problems, the same QPs as build_qp's."""
+    """StageQPs of `states` (batched, float64, numpy): the riccati backend's problems, the same
+    QPs as build_qp's in the paper's coordinates (`stagewise.from_paper` maps their solutions)."""
     with jax.default_matmul_precision("highest"):
         qps = jax.jit(jax.vmap(lambda s: stagewise.build(s, params, config)[0]))(states)
-    N, M, na = config.N, config.M, config.n_axis
-    idx = [j + a * na for j in range(N) for a in range(2)] + [N + i for i in range(M)] + [na + N + i for i in range(M)]
-    return jax.tree_util.tree_map(np.asarray, qps), np.asarray(idx)
+    return jax.tree_util.tree_map(np.asarray, qps)
 
 
 def _status_counts(status) -> dict:
@@ -339,22 +340,23 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
         qps = [jnp.asarray(a, dtype) for a in qps]
         itemsize = jnp.dtype(dtype).itemsize
         dres = {}
-        stage = None
+        stage64 = None
         for backend in backends:
-            if backend == "riccati" and dtype != jnp.float64:
-                dres[backend] = {"skipped": "the riccati backend solves in float64 only"}
-                continue
             log(f"[{size} {dtype_name} {backend}] single-instance latency and accuracy")
             entry = {"solver_config": {"backend": SOLVER_CONFIGS[backend].backend,
                                        "iterations": SOLVER_CONFIGS[backend].iterations,
                                        "tol": SOLVER_CONFIGS[backend].tol}}
-            if backend == "riccati":  # the same QPs in stage-wise form; z compared at its variables
-                if stage is None:
-                    stage = _stage_data(states, params, config)
-                data, sel = stage
+            if backend == "riccati":
+                # the same QPs in stage-wise form (paper coordinates, built in float64 and rounded
+                # for float32), against the float64 paper-coordinate references at its variables
+                if stage64 is None:
+                    stage64 = _stage_data(states, params, config)
+                data = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype) if a.dtype == np.float64 else a, stage64)
+                to_ref = lambda ref: np.asarray(stagewise.from_paper(jnp.asarray(ref), config))
+                refs_b, coords_b = refs, "paper, stage-wise"
                 entry["form"] = "stage-wise (flexjax.stagewise), step durations in closed form"
             else:
-                data, sel = tuple(qps), slice(None)
+                data, to_ref, refs_b, coords_b = tuple(qps), np.asarray, dtype_refs, coordinates
             take = lambda i: jax.tree_util.tree_map(lambda a: a[i], data)
             single = _single_solver(backend, qp_layout(config))
             one = take(0)
@@ -367,9 +369,9 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
             for i in range(n_problems):
                 z_i, st_i = single(take(i))
                 status.append(int(st_i))
-                ref = dtype_refs[i]
+                ref = refs_b[i]
                 if ref is not None:
-                    ref = np.asarray(ref)[sel]
+                    ref = to_ref(ref)
                     errs.append(float(np.max(np.abs(np.asarray(z_i, np.float64) - ref))))
                     rels.append(errs[-1] / max(float(np.max(np.abs(ref))), 1e-300))
                 if time.perf_counter() - t_acc > max_seconds:
@@ -377,8 +379,8 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
             errs, rels = np.asarray(errs), np.asarray(rels)
             solved = np.asarray(status)[: len(errs)] == Status.SOLVED if len(errs) else np.zeros(0, bool)
             entry["accuracy"] = {
-                "reference": f"quadprog (float64 QP, {coordinates} coordinates)",
-                "coordinates": coordinates,
+                "reference": f"quadprog (float64 QP, {coords_b} coordinates)",
+                "coordinates": coords_b,
                 "n_problems": len(status),
                 "max_abs_dz": float(errs.max()) if len(errs) else None,
                 "median_abs_dz": float(np.median(errs)) if len(errs) else None,

@@ -37,15 +37,15 @@ def trajectory_arrays(tr, T: float, push_index: int = -1) -> dict:
     }
 
 
-BACKEND_HELP = ("QP solver: ipm (condensed), riccati (stage-wise, float64 only) or auto (default: riccati for "
-                "--size paper in float64, where it is 4x faster per solve on a 2-core CPU, else ipm)")
+BACKEND_HELP = ("QP solver: ipm (condensed), riccati (stage-wise) or auto (default: riccati for --size paper, "
+                "where it is 4x faster per solve on a 2-core CPU and float32 is 30x more accurate, else ipm)")
 
 
 def _backend(a) -> str:
     """The solver backend the CLI options choose (`BACKEND_HELP`)."""
     if a.backend != "auto":
         return a.backend
-    return "riccati" if a.size == "paper" and a.dtype == "float64" else "ipm"
+    return "riccati" if a.size == "paper" else "ipm"
 
 
 def cmd_walk(a) -> int:

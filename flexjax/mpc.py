@@ -275,11 +275,6 @@ def _plan_stagewise(state: GaitState, params: Params, config: MPCConfig, init=No
     from flexjax import stagewise
     from flexjax.qp import riccati
 
-    if jnp.result_type(state.com, state.com_vel, params.weights) != jnp.float64:
-        # measured on 256 random Herdt-size states: float32 stage-wise solves stall (24 of 256
-        # not converged, relative errors up to 0.5); float32 plans use the condensed DCM form
-        raise ConfigError("the riccati backend solves in float64 only (enable jax_enable_x64 and pass float64 "
-                          "states and params); float32 plans need backend 'ipm'")
     qp, sched, Ts = stagewise.build(state, params, config)
     z0 = None if init is None else stagewise.from_paper(jnp.asarray(init, qp.Q.dtype), config)
     z, _, _, status = riccati.solve_stage_qp(qp, iterations=config.solver.iterations, tol=config.solver.tol, init=z0)

@@ -296,8 +296,6 @@ class SweepSpec:
             raise ConfigError(f"warm_start must be True or False, got {self.warm_start!r}")
         if self.backend not in ("ipm", "riccati"):
             raise ConfigError(f"backend must be 'ipm' or 'riccati', got {self.backend!r}")
-        if self.backend == "riccati" and self.dtype != "float64":
-            raise ConfigError("the riccati backend solves in float64 only: use dtype float64 or backend ipm")
 
     def key(self) -> str:
         spec = dataclasses.asdict(self)

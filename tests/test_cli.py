@@ -40,8 +40,7 @@ def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
     import pytest
 
     cases = {("--push-step", "-1"): "push_step", ("--window", "0"): "window_s", ("--tol", "-0.1"): "tol_mps",
-             ("--methods", "variable,slow"): "method 'slow' unknown",
-             ("--backend", "riccati", "--dtype", "float32"): "float64 only"}
+             ("--methods", "variable,slow"): "method 'slow' unknown"}
     for bad, message in cases.items():
         assert cli.main(["sweep", "--out", str(tmp_path / "x"), "--directions", "90", *bad]) == 2
         assert message in capsys.readouterr().err
@@ -57,5 +56,5 @@ def test_backend_auto_picks_riccati_for_the_paper_size():
     parse = lambda *a: cli._backend(cli.build_parser().parse_args(["sweep", *a]))
     assert parse() == "ipm" and parse("--size", "fine") == "ipm"
     assert parse("--size", "paper") == "riccati"
-    assert parse("--size", "paper", "--dtype", "float32") == "ipm"
+    assert parse("--size", "paper", "--dtype", "float32") == "riccati"
     assert parse("--size", "paper", "--backend", "ipm") == "ipm" and parse("--backend", "riccati") == "riccati"

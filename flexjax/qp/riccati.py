@@ -17,11 +17,15 @@ a small dense solve for f, and a forward rollout. At the paper's size (N = 150, 
 k = 4) that is ~1 Mflop per factorisation against ~50 Mflop for the dense condensed form.
 
 Numerics: the Riccati recursion works on the stage-wise problem, whose data are O(1) (no
-e^{omega t} growth as in the condensed Hessian), so the iteration converges to tight tolerances
-without the active-set polish the dense solver (`flexjax.qp.ipm`) needs. The stopping test, the
-Mehrotra predictor-corrector, the starting point (unconstrained minimiser, slacks >= 1,
-multipliers at the dual scale), the best-iterate memory and the statuses are those of
-`flexjax.qp.ipm`, applied to the condensed residuals (computed by an adjoint recursion).
+e^{omega t} growth as in the condensed Hessian). The stopping test, the Mehrotra
+predictor-corrector, the starting point (unconstrained minimiser, slacks >= 1, multipliers at the
+dual scale), the best-iterate memory and the statuses are those of `flexjax.qp.ipm`, applied to
+the condensed residuals (computed by an adjoint recursion). An exact O(N) active-set polish
+(`polish`, `_eqp`) finishes every solve. float32 works because the stage-wise data round well:
+rounding a paper-size stage QP to float32 moves its optimum by 2.3e-6 (relative, measured on 16
+states), against 1.6e-4 for the condensed QP; the polish (more passes, one round of refinement
+per EQP, and the preference for its fixed point) then brings float32 solves within 3.3e-5 of the
+float64 optimum (256 Herdt-size and 96 paper-size random states, all SOLVED).
 
 Gradients (`solve_stage_qp`): `jax.custom_vjp`; the backward pass condenses the QP (`condense`)
 and applies the implicit-function-theorem cotangents of the dense solver
@@ -371,7 +375,13 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
     conv0, err0 = judge(rd0, rp0, mu0)
     carry = (jnp.array(0, jnp.int32), z0, s0, lam0, conv0, (z0, s0, lam0, err0), (rd0, rp0, mu0, traj0))
     _, _, _, lam_last, _, best, _ = jax.lax.while_loop(cond, body, carry)
-    z, s, lam, err = polish(qp, *best[:3], lambda z, s, lam: judge(*residuals(z, s, lam)[:3])[1])
+    # float32: the Newton steps turn non-finite once lam / s spans ~1e10 (the IPM then stops at
+    # mu ~ 1e-4..1e-10), so the active set is finished by the polish: more passes, and one round of
+    # refinement per EQP (measured on 256 Herdt-size and 96 paper-size states: without it the EQP
+    # on the exact active set is up to 1.4e-3 off, with it 3.3e-5).
+    single = dtype != jnp.float64
+    z, s, lam, err = polish(qp, *best[:3], lambda z, s, lam: judge(*residuals(z, s, lam)[:3])[1],
+                            passes=16 if single else 4, refine=1 if single else 0, accept=tol)
     # Farkas certificate of primal infeasibility from the last multipliers (as flexjax.qp.ipm):
     # lam >= 0, G^T lam ~ 0, h^T lam < 0.
     lam_n = lam_last / jnp.maximum(jnp.max(lam_last), floor)
@@ -382,6 +392,25 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
                        jnp.where(converged, Status.SOLVED,
                                  jnp.where(certificate, Status.PRIMAL_INFEASIBLE, Status.MAX_ITERATIONS))).astype(jnp.int32)
     return (jnp.where(finite, z, 0.0), jnp.where(finite, lam, 0.0), jnp.where(finite, s, 0.0), status)
+
+
+def _refined_eqp(qp: StageQP, up, low, steps: int):
+    """`_eqp` followed by `steps` (static) rounds of iterative refinement in the working precision.
+    Each round solves the EQP of the correction on the same active set: linear term the condensed
+    stationarity residual, zero initial state, bounds shifted by the current row values; and adds
+    it. Returns (z (n,), y (r,)) as `_eqp`."""
+    z, y = _eqp(qp, up, low)
+    act = up | low
+    for _ in range(steps):
+        u, f = split_z(qp, z)
+        x = rollout(qp, u, f)
+        rd_u, rd_f = split_z(qp, _lagrangian_gradient(qp, x, u, f, jnp.where(act, y, 0.0)))
+        a_s, a_f = _split_rows(qp, _rows(qp, x, u, f))
+        correction = dataclasses.replace(qp, x0=jnp.zeros_like(qp.x0), q=jnp.zeros_like(qp.q), r=rd_u, gf=rd_f,
+                                         hi=qp.hi - a_s, lo=qp.lo - a_s, hif=qp.hif - a_f, lof=qp.lof - a_f)
+        dz, dy = _eqp(correction, up, low)
+        z, y = z + dz, y + dy
+    return z, y
 
 
 def _eqp(qp: StageQP, up, low):
@@ -408,7 +437,8 @@ def _eqp(qp: StageQP, up, low):
     def stage_proj(Cj, Dj, aj, bj):
         DA, CA = aj[:, None] * Dj, aj[:, None] * Cj
         w, V = jnp.linalg.eigh(_mm(DA.T, DA))
-        keep = w > 1e-10 * (1.0 + jnp.max(jnp.abs(w)))
+        # rank cut at 1e-10 in float64, 1e3 eps in float32 (1e-10 kept rounding noise as rank there)
+        keep = w > max(1e-10, 1e3 * float(jnp.finfo(dtype).eps)) * (1.0 + jnp.max(jnp.abs(w)))
         Mp = _mm(V * jnp.where(keep, 1.0 / jnp.where(keep, w, 1.0), 0.0)[None, :], V.T)
         Pn = _mm(V * (~keep).astype(dtype)[None, :], V.T)
         return DA, CA, Mp, Pn, -_mm(Mp, _mm(DA.T, CA)), _mm(Mp, _mm(DA.T, bj))
@@ -454,12 +484,18 @@ def _eqp(qp: StageQP, up, low):
     return jnp.concatenate([u.reshape(-1), f]), jnp.concatenate([ys.reshape(-1), yf])
 
 
-def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4):
+def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0, accept=0.0):
     """Active-set polishing of an IPM point (z (n,), s, lam (2 r,)), as `flexjax.qp.ipm.polish`
-    but with the stage-wise exact EQP (`_eqp`): from the active set {net multiplier > slack},
-    each pass solves the EQP and updates the set by a primal-dual active-set step (add violated
-    rows, drop negative multipliers); a pass that leaves the set unchanged is the last. Returns
-    whichever of the input and the candidates has the smallest `error_of(z, s, lam)`."""
+    but with the stage-wise exact EQP (`_eqp`, with `refine` rounds of refinement): from the
+    active set {net multiplier > slack}, each pass solves the EQP and updates the set by a
+    primal-dual active-set step (add violated rows, drop negative multipliers); a pass that leaves
+    the set unchanged is the last.
+
+    Returns the candidate of smallest `error_of(z, s, lam)` (ties to the later one), except that
+    a fixed point of the active-set step (the exact KKT point of its active set) is taken whenever
+    its error is at most max(the input's, `accept`). In float32 the KKT error stops resolving the
+    solution at ~1e-6: IPM points and wrong active sets with that error were measured 1e-2 to 0.3
+    (relative) off, while the fixed point was within 3e-5."""
     r = qp.n_rows
     dtype = qp.Q.dtype
     hi = jnp.concatenate([qp.hi.reshape(-1), qp.hif])
@@ -468,7 +504,7 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4):
 
     def step(carry):
         i, up, low, best, _ = carry
-        zc, y = _eqp(qp, up, low)
+        zc, y = _refined_eqp(qp, up, low, refine)
         uc, fc = split_z(qp, zc)
         a = _rows(qp, rollout(qp, uc, fc), uc, fc)
         on_up, on_low = up & (y > 0), low & (y < 0)
@@ -476,18 +512,19 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4):
         s_c = jnp.concatenate([jnp.where(on_up, 0.0, jnp.maximum(hi - a, floor)),
                                jnp.where(on_low, 0.0, jnp.maximum(a - lo, floor))])
         err = error_of(zc, s_c, lam_c)
-        better = err < best[3]
-        best = tuple(jnp.where(better, c, b) for c, b in zip((zc, s_c, lam_c, err), best))
         up_n = jnp.where(up, y, 0.0) + (a - hi) > 0
         low_n = (jnp.where(low, -y, 0.0) + (lo - a) > 0) & ~up_n
         final = jnp.all(up_n == up) & jnp.all(low_n == low)
+        better = (err <= best[3]) | (final & (err <= jnp.maximum(err_in, accept)))
+        best = tuple(jnp.where(better, c, b) for c, b in zip((zc, s_c, lam_c, err), best))
         return i + 1, up_n, low_n, best, final
 
     def again(carry):
         return (carry[0] < passes) & ~carry[4]
 
     net = lam[:r] - lam[r:]
-    best = (z, s, lam, error_of(z, s, lam))
+    err_in = error_of(z, s, lam)
+    best = (z, s, lam, err_in)
     init = (jnp.zeros((), jnp.int32), net > s[:r], -net > s[r:], best, jnp.array(False))
     _, _, _, best, _ = jax.lax.while_loop(again, step, init)
     return best
