@@ -18,6 +18,27 @@ import pytest  # noqa: E402
 from flexjax.bench import random_states  # noqa: E402,F401  (random legal gait states)
 
 
+def _memory_mappings() -> int:
+    """Memory mappings of this process (Linux; a large number elsewhere, so caches get cleared)."""
+    try:
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return 1 << 30
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs():
+    """Drop JAX's compiled programs after a test module once the process holds many memory
+    mappings. Every XLA:CPU executable keeps mappings, and one pytest process compiles hundreds of
+    programs: measured, ~41,500 mappings after 39 of 65 tests, and a segmentation fault inside an
+    XLA compile at ~61,000, near the kernel's limit (vm.max_map_count = 65530). Clearing only
+    above 20,000 keeps the recompiles few."""
+    yield
+    if _memory_mappings() > 20_000:
+        jax.clear_caches()
+
+
 def index(tree, i):
     """Instance i of a batched pytree."""
     return jax.tree_util.tree_map(lambda a: a[i], tree)
