@@ -38,14 +38,15 @@ def trajectory_arrays(tr, T: float, push_index: int = -1) -> dict:
 
 
 BACKEND_HELP = ("QP solver: ipm (condensed), riccati (stage-wise) or auto (default: riccati for --size paper, "
-                "where it is 4x faster per solve on a 2-core CPU and float32 is 30x more accurate, else ipm)")
+                "where it is 4x faster per solve on a 2-core CPU, and for --dtype float32, where it solved every "
+                "benchmark QP to < 3e-5 and the condensed IPM did not; else ipm)")
 
 
 def _backend(a) -> str:
     """The solver backend the CLI options choose (`BACKEND_HELP`)."""
     if a.backend != "auto":
         return a.backend
-    return "riccati" if a.size == "paper" else "ipm"
+    return "riccati" if a.size == "paper" or a.dtype == "float32" else "ipm"
 
 
 def cmd_walk(a) -> int:

@@ -57,4 +57,5 @@ def test_backend_auto_picks_riccati_for_the_paper_size():
     assert parse() == "ipm" and parse("--size", "fine") == "ipm"
     assert parse("--size", "paper") == "riccati"
     assert parse("--size", "paper", "--dtype", "float32") == "riccati"
+    assert parse("--dtype", "float32") == "riccati" and parse("--dtype", "float32", "--backend", "ipm") == "ipm"
     assert parse("--size", "paper", "--backend", "ipm") == "ipm" and parse("--backend", "riccati") == "riccati"
