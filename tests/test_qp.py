@@ -229,7 +229,8 @@ def test_structured_rows_solve_the_same_qp(backend):
         assert np.array_equal(np.asarray(G[:, k:]), -np.asarray(G[:, :k]))
         layout = qp_layout(config)
         dense = solve(Layout())(H, g, G, h)
-        for lay in (Layout(mirrored=True), layout):
+        # the mirrored-only layout on the first form (one compile less per form; same code path)
+        for lay in ((Layout(mirrored=True), layout) if config is CONFIGS[0] else (layout,)):
             got = solve(lay)(H, g, G, h)
             assert np.array_equal(np.asarray(dense.status), np.asarray(got.status))
             assert np.max(np.abs(np.asarray(dense.z) - np.asarray(got.z))) < 1e-8
