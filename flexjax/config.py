@@ -61,7 +61,8 @@ class SolverConfig:
         warm_start: in the closed loop (`flexjax.simulate`), start each solve from the previous
             plan advanced by one sample (`flexjax.mpc.advance_solution`) instead of the
             unconstrained minimiser. The same solutions (the polish makes them exact); fewer
-            iterations. float64 plans only: float32 plans solve in DCM coordinates and start cold.
+            iterations. With backend "ipm", float64 plans only (its float32 plans solve in DCM
+            coordinates and start cold); backend "riccati" passes the start in both dtypes.
     """
 
     backend: str = "ipm"
