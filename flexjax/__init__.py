@@ -2,7 +2,8 @@
 
 from flexjax.config import MPCConfig, Params, SolverConfig, validate_params
 from flexjax.exceptions import ConfigError, FlexjaxError, ParamsError, StateError
-from flexjax.mpc import GaitState, Plan, advance_solution, build_qp, initial_state, plan
+from flexjax.gait import GaitState, initial_state
+from flexjax.mpc import Plan, advance_solution, build_qp, plan
 from flexjax.qp import Status, solve_qp
 
 __all__ = [

@@ -44,7 +44,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from flexjax.config import MPCConfig, Params, SolverConfig
-from flexjax.mpc import GaitState, build_qp, nominal_feet_plan, qp_layout, sample_counts
+from flexjax.gait import GaitState, nominal_feet_plan, sample_counts
+from flexjax.mpc import build_qp, qp_layout
 from flexjax import stagewise
 from flexjax.qp import riccati, solve_qp
 from flexjax.qp.status import Status

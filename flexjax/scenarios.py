@@ -8,7 +8,7 @@ import numpy as np
 
 from flexjax.config import MPCConfig, Params
 from flexjax.exceptions import ConfigError
-from flexjax.mpc import GaitState, initial_state
+from flexjax.gait import GaitState, initial_state
 from flexjax.simulate import Push
 
 SIZES = {"herdt": MPCConfig.herdt, "fine": MPCConfig.fine, "paper": MPCConfig.paper}

@@ -21,7 +21,8 @@ import jax.numpy as jnp
 
 from flexjax import capture, support
 from flexjax.config import MPCConfig, Params
-from flexjax.mpc import GaitState, _plan, advance_solution, nominal_feet_plan, sample_counts
+from flexjax.gait import GaitState, nominal_feet_plan, sample_counts
+from flexjax.mpc import _plan, advance_solution
 from flexjax.plants import LIPPlant
 from flexjax.qp import Status
 

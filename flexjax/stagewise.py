@@ -10,7 +10,7 @@ constant over the horizon and free at j = 0), the input u_j = [u_x, u_y] (the Co
 eq. 13, p_j = p_{j-1} + u_j) and the footholds as free parameters. The dynamics are the sampled
 LIP (eq. 3, `lip.discretise`) with the CoP held over each sample. Costs and limits come from the
 same definitions as the condensed form (`objectives.axis_terms`, `constraints.cop_reference`,
-`constraints.rotated_geometry`, `mpc.axis_setup`), so both forms are one QP: its optimum is the
+`constraints.rotated_geometry`, `gait.axis_setup`), so both forms are one QP: its optimum is the
 same (tested against quadprog on `build_qp`'s QP).
 
 The step durations T_xstep, T_ystep enter no other term of the QP (eq. 25 bounds them, a6 pulls
@@ -25,6 +25,7 @@ import jax.numpy as jnp
 
 from flexjax import constraints, lip, objectives
 from flexjax.config import MPCConfig, Params
+from flexjax.gait import axis_setup, sample_counts
 from flexjax.phases import schedule
 from flexjax.qp.riccati import StageQP, rollout, split_z
 
@@ -45,8 +46,6 @@ def build(state, params: Params, config: MPCConfig):
          schedule, step_durations (2,) [s] (closed form, see the module docstring)).
         Differentiable in the float leaves of `state` and `params`.
     """
-    from flexjax.mpc import axis_setup, sample_counts
-
     N, M, T = config.N, config.M, config.T
     dtype = jnp.result_type(state.com, state.com_vel, params.weights, float)
     omega = params.omega

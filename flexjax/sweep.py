@@ -31,7 +31,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from flexjax import capture, recovery, scenarios
 from flexjax.config import WEIGHT_SETS, MPCConfig, Params, SolverConfig, validate_params
 from flexjax.exceptions import ConfigError
-from flexjax.mpc import GaitState, initial_state, validate_state
+from flexjax.gait import GaitState, initial_state, validate_state
 from flexjax.simulate import Push, simulate
 
 METHODS = {"variable": "variable", "fixed": "fixed"}

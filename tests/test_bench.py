@@ -26,7 +26,8 @@ def test_bench_qp_quick_writes_json(tmp_path):
         assert ref["median_s"] > 0 and ref["max_abs_dz"] is not None, (name, ref)
         if name != "osqp":  # OSQP (ADMM, even at eps 1e-9 with polishing) is ~5e-2 off on these QPs
             assert ref["max_abs_dz"] < 1e-4, (name, ref)
-    for backend in ("ipm", "osqp"):
+    assert set(res["dtypes"]["float64"]) == {"ipm", "riccati", "osqp"}
+    for backend in ("ipm", "riccati", "osqp"):
         entry = res["dtypes"]["float64"][backend]
         assert entry["single"]["median_s"] > 0 and entry["single"]["compile_s"] >= 0
         acc = entry["accuracy"]
@@ -36,7 +37,13 @@ def test_bench_qp_quick_writes_json(tmp_path):
         assert set(batches) == {1, 8}
         for b in batches.values():
             assert b["solves_per_s"] > 0 and b["median_s"] > 0, b
-    assert res["dtypes"]["float64"]["ipm"]["accuracy"]["max_abs_dz"] < 1e-6
+    for backend in ("ipm", "riccati"):  # the interior-point backends solve to the reference
+        acc = res["dtypes"]["float64"][backend]["accuracy"]
+        assert acc["max_abs_dz"] < 1e-6 and acc["statuses"]["SOLVED"] == 4, (backend, acc)
+    loop = data["closed_loop"]  # warm and cold closed loops: timed, solved, the same trajectory
+    for key in ("cold", "warm"):
+        assert loop[key]["median_s"] > 0 and loop[key]["statuses"]["SOLVED"] == loop["n_samples"], loop
+    assert loop["warm_over_cold"] > 0 and loop["max_abs_dcom"] < 1e-6, loop
 
 
 def test_bench_main_bench_cli(tmp_path, monkeypatch):
