@@ -304,8 +304,13 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
     dscale, pscale = 1.0 + jnp.max(jnp.abs(g)), 1.0 + jnp.max(jnp.abs(h_all))
     Gmax = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(qp.C)), jnp.max(jnp.abs(qp.D))), jnp.max(jnp.abs(qp.Cf)))
 
-    def residuals(z, s, lam):
-        x, u, f, a = state_of(z)
+    def residuals(z, s, lam, x=None):
+        """(rd, rp, mu, (x, u, f, a)) of (z, s, lam); x (N + 1, nx): z's states if known (else rolled out)."""
+        if x is None:
+            x, u, f, a = state_of(z)
+        else:
+            u, f = split_z(qp, z)
+            a = _rows(qp, x, u, f)
         y = lam[:r] - lam[r:]
         rd = _lagrangian_gradient(qp, x, u, f, y)
         rp = jnp.concatenate([a - hi, lo - a]) + s
@@ -380,7 +385,7 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
     # refinement per EQP (measured on 256 Herdt-size and 96 paper-size states: without it the EQP
     # on the exact active set is up to 1.4e-3 off, with it 3.3e-5).
     single = dtype != jnp.float64
-    z, s, lam, err = polish(qp, *best[:3], lambda z, s, lam: judge(*residuals(z, s, lam)[:3])[1],
+    z, s, lam, err = polish(qp, *best[:3], lambda z, s, lam, x=None: judge(*residuals(z, s, lam, x)[:3])[1],
                             passes=16 if single else 4, refine=1 if single else 0, accept=tol)
     # Farkas certificate of primal infeasibility from the last multipliers (as flexjax.qp.ipm):
     # lam >= 0, G^T lam ~ 0, h^T lam < 0.
@@ -398,27 +403,28 @@ def _refined_eqp(qp: StageQP, up, low, steps: int):
     """`_eqp` followed by `steps` (static) rounds of iterative refinement in the working precision.
     Each round solves the EQP of the correction on the same active set: linear term the condensed
     stationarity residual, zero initial state, bounds shifted by the current row values; and adds
-    it. Returns (z (n,), y (r,)) as `_eqp`."""
-    z, y = _eqp(qp, up, low)
+    it. Returns (z (n,), y (r,), x (N + 1, nx)) as `_eqp`; the correction's states add to x (the
+    dynamics are linear and the correction starts from x0 = 0)."""
+    z, y, x = _eqp(qp, up, low)
     act = up | low
     for _ in range(steps):
         u, f = split_z(qp, z)
-        x = rollout(qp, u, f)
         rd_u, rd_f = split_z(qp, _lagrangian_gradient(qp, x, u, f, jnp.where(act, y, 0.0)))
         a_s, a_f = _split_rows(qp, _rows(qp, x, u, f))
         correction = dataclasses.replace(qp, x0=jnp.zeros_like(qp.x0), q=jnp.zeros_like(qp.q), r=rd_u, gf=rd_f,
                                          hi=qp.hi - a_s, lo=qp.lo - a_s, hif=qp.hif - a_f, lof=qp.lof - a_f)
-        dz, dy = _eqp(correction, up, low)
-        z, y = z + dz, y + dy
-    return z, y
+        dz, dy, dx = _eqp(correction, up, low)
+        z, y, x = z + dz, y + dy, x + dx
+    return z, y, x
 
 
 def _eqp(qp: StageQP, up, low):
     """The equality-constrained QP on an active set, exactly, in O(N): every active stage row is
     met through the stage's input (u_j on the affine set D_A u = b_A - C_A x_j, the rest of u_j
     free; `up`/`low` (r,) select the upper or lower bound of each two-sided row), the active
-    parameter rows through the small KKT system of f. Returns (z (n,), y (r,)) with y the net
-    multipliers (upper minus lower side) from stationarity.
+    parameter rows through the small KKT system of f. Returns (z (n,), y (r,), x (N + 1, nx)) with
+    y the net multipliers (upper minus lower side) from stationarity and x the states of z (from
+    the forward pass, the same operations as `rollout`).
 
     A stage whose active rows do not determine u_j's constrained part consistently (more active
     rows than independent input directions, or rows with D_j = 0) is met in the least-squares
@@ -481,7 +487,7 @@ def _eqp(qp: StageQP, up, low):
         return _mm(qp.Q, xj) + _mm(qp.S.T, uj) + qj + _mm(CA.T, y) + _mm(A.T, psi), y
 
     _, ys = jax.lax.scan(costate, jnp.zeros_like(qp.x0), (x[:-1], u, qp.q, qp.r, qp.C, qp.D, a_s, b_s), reverse=True)
-    return jnp.concatenate([u.reshape(-1), f]), jnp.concatenate([ys.reshape(-1), yf])
+    return jnp.concatenate([u.reshape(-1), f]), jnp.concatenate([ys.reshape(-1), yf]), x
 
 
 def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0, accept=0.0):
@@ -491,7 +497,9 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
     primal-dual active-set step (add violated rows, drop negative multipliers); a pass that leaves
     the set unchanged is the last.
 
-    Returns the candidate of smallest `error_of(z, s, lam)` (ties to the later one), except that
+    `error_of(z, s, lam, x=None)`: the KKT error of a point; x (N + 1, nx) its states where known
+    (each candidate's come from its EQP, so a pass rolls the dynamics out once, in the EQP).
+    Returns the candidate of smallest error (ties to the later one), except that
     a fixed point of the active-set step (the exact KKT point of its active set) is taken whenever
     its error is at most max(the input's, `accept`). In float32 the KKT error stops resolving the
     solution at ~1e-6: IPM points and wrong active sets with that error were measured 1e-2 to 0.3
@@ -504,14 +512,14 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
 
     def step(carry):
         i, up, low, best, _ = carry
-        zc, y = _refined_eqp(qp, up, low, refine)
+        zc, y, xc = _refined_eqp(qp, up, low, refine)
         uc, fc = split_z(qp, zc)
-        a = _rows(qp, rollout(qp, uc, fc), uc, fc)
+        a = _rows(qp, xc, uc, fc)
         on_up, on_low = up & (y > 0), low & (y < 0)
         lam_c = jnp.concatenate([jnp.where(up, jnp.maximum(y, 0.0), 0.0), jnp.where(low, jnp.maximum(-y, 0.0), 0.0)])
         s_c = jnp.concatenate([jnp.where(on_up, 0.0, jnp.maximum(hi - a, floor)),
                                jnp.where(on_low, 0.0, jnp.maximum(a - lo, floor))])
-        err = error_of(zc, s_c, lam_c)
+        err = error_of(zc, s_c, lam_c, xc)
         up_n = jnp.where(up, y, 0.0) + (a - hi) > 0
         low_n = (jnp.where(low, -y, 0.0) + (lo - a) > 0) & ~up_n
         final = jnp.all(up_n == up) & jnp.all(low_n == low)
