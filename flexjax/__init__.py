@@ -5,11 +5,13 @@ from flexjax.exceptions import ConfigError, FlexjaxError, ParamsError, StateErro
 from flexjax.gait import GaitState, initial_state
 from flexjax.mpc import Plan, advance_solution, build_qp, plan
 from flexjax.qp import Status, solve_qp
+from flexjax.capture import capture_limit
+from flexjax.sweep import max_recoverable_push
 
 __all__ = [
     "MPCConfig", "Params", "SolverConfig", "validate_params",
     "FlexjaxError", "ConfigError", "ParamsError", "StateError",
     "GaitState", "Plan", "advance_solution", "build_qp", "initial_state", "plan",
-    "Status", "solve_qp",
+    "Status", "solve_qp", "capture_limit", "max_recoverable_push",
 ]
 __version__ = "0.1.0"

@@ -470,8 +470,8 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         repeats: timed repetitions per measurement (median reported; fewer when a measurement
             exceeds its time budget).
         dtypes: "float64" and/or "float32".
-        backends: JAX backends, a subset of ("ipm", "riccati", "osqp") (riccati: float64, on the
-            stage-wise form of the same QPs, `flexjax.stagewise`).
+        backends: JAX backends, a subset of ("ipm", "riccati", "osqp") (riccati: on the
+            stage-wise form of the same QPs, `flexjax.stagewise`, in both dtypes).
         reference_solvers: qpsolvers back-ends timed on the same QP.
         n_problems: distinct random QPs per size (accuracy; batches cycle through them). Default
             32 for herdt and 8 for paper.
@@ -528,9 +528,8 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
     return result
 
 
-def main_bench(argv=None) -> int:
-    """`python -m flexjax.bench --out FILE.json [--quick] [--sizes herdt paper] [--batches 1 1024]`."""
-    ap = argparse.ArgumentParser(prog="flexjax bench qp", description=__doc__.split("\n")[0])
+def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The benchmark's command-line options (shared by `flexjax bench qp` and `python -m flexjax.bench`)."""
     ap.add_argument("--out", default="runs/bench_qp.json")
     ap.add_argument("--quick", action="store_true", help="smoke-test sizes")
     ap.add_argument("--sizes", nargs="+", default=["herdt", "paper"], choices=sorted(SIZES))
@@ -539,11 +538,21 @@ def main_bench(argv=None) -> int:
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"], choices=["float64", "float32"])
     ap.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=list(BACKENDS))
     ap.add_argument("--max-seconds", type=float, default=120.0)
-    a = ap.parse_args(argv)
+    return ap
+
+
+def run_from_args(a) -> int:
+    """Run `bench_qp` with parsed `add_arguments` options."""
     bench_qp(a.out, sizes=tuple(a.sizes), batches=tuple(a.batches), repeats=a.repeats, dtypes=tuple(a.dtypes),
              backends=tuple(a.backends), max_seconds=a.max_seconds, quick=a.quick)
     print(f"wrote {a.out}")
     return 0
+
+
+def main_bench(argv=None) -> int:
+    """`python -m flexjax.bench --out FILE.json [--quick] [--sizes herdt paper] [--batches 1 1024]`."""
+    ap = argparse.ArgumentParser(prog="flexjax bench qp", description=__doc__.split("\n")[0])
+    return run_from_args(add_arguments(ap).parse_args(argv))
 
 
 if __name__ == "__main__":

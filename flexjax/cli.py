@@ -132,15 +132,10 @@ def cmd_sweep(a) -> int:
 
 
 def cmd_bench(a) -> int:
-    _enable_x64("float64")
-    try:
-        from flexjax import bench
-    except ImportError:
-        print("flexjax: error: the QP benchmark (flexjax/bench.py, issue 3) is not in this version yet", file=sys.stderr)
-        return 2
-    bench.bench_qp(a.out, quick=a.quick)
-    print(f"wrote {a.out}")
-    return 0
+    _enable_x64("float64")  # float64 references and float64 rows; float32 rows cast explicitly
+    from flexjax import bench
+
+    return bench.run_from_args(a)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -192,10 +187,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_sweep)
     b = sub.add_parser("bench", help="benchmarks (writes JSON)")
     bsub = b.add_subparsers(dest="what", required=True)
+    from flexjax.bench import add_arguments
+
     bq = bsub.add_parser("qp", help="QP solver latency, throughput and accuracy")
-    bq.add_argument("--out", default="runs/bench_qp.json")
-    bq.add_argument("--quick", action="store_true", help="small sizes (smoke test)")
-    bq.set_defaults(func=cmd_bench)
+    add_arguments(bq).set_defaults(func=cmd_bench)
     return p
 
 

@@ -256,6 +256,35 @@ def _is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
+def params_batch_shape(params: Params) -> tuple:
+    """The common leading batch shape of `params`' fields (() if none is batched).
+
+    Each field must have its `PARAM_SHAPES` shape, optionally after leading batch dimensions;
+    the batched fields must share one batch shape, unbatched fields broadcast against it
+    (`broadcast_params`). Raises `ParamsError` naming the offending field otherwise."""
+    if not isinstance(params, Params):
+        raise ParamsError(f"params must be a flexjax.Params, got {type(params).__name__}")
+    batch_shape, first = (), None
+    for name, shape in PARAM_SHAPES.items():
+        s = tuple(np.shape(getattr(params, name)))
+        if len(s) < len(shape) or s[len(s) - len(shape):] != shape:
+            raise ParamsError(f"params.{name} must have shape {shape} (plus batch dims), got {s}")
+        b = s[: len(s) - len(shape)]
+        if b == ():
+            continue
+        if first is None:
+            batch_shape, first = b, name
+        elif b != batch_shape:
+            raise ParamsError(f"params.{name} has batch shape {b}, params.{first} has {batch_shape}")
+    return batch_shape
+
+
+def broadcast_params(params: Params, batch_shape: tuple) -> Params:
+    """`params` with every field broadcast to batch_shape + its `PARAM_SHAPES` shape (numpy arrays)."""
+    return Params(**{name: np.broadcast_to(np.asarray(getattr(params, name)), tuple(batch_shape) + shape)
+                     for name, shape in PARAM_SHAPES.items()})
+
+
 def validate_params(params: Params, config: MPCConfig, *, batch_ndim: int | None = None) -> None:
     """Check shapes and values of `params` against `config` before anything is compiled.
 
@@ -266,19 +295,12 @@ def validate_params(params: Params, config: MPCConfig, *, batch_ndim: int | None
         raise ParamsError(f"params must be a flexjax.Params, got {type(params).__name__}")
     if not isinstance(config, MPCConfig):
         raise ConfigError(f"config must be a flexjax.MPCConfig, got {type(config).__name__}")
-    batch_shape = None
-    for name, shape in PARAM_SHAPES.items():
-        a = getattr(params, name)
-        s = tuple(np.shape(a))
-        if len(s) < len(shape) or s[len(s) - len(shape):] != shape:
-            raise ParamsError(f"params.{name} must have shape {shape} (plus batch dims), got {s}")
-        b = s[: len(s) - len(shape)]
-        if batch_ndim is not None and len(b) != batch_ndim:
-            raise ParamsError(f"params.{name} has batch shape {b}, expected {batch_ndim} batch dim(s)")
-        if batch_shape is None:
-            batch_shape = b
-        elif b != batch_shape and b != () and batch_shape != ():
-            raise ParamsError(f"params.{name} has batch shape {b}, others have {batch_shape}")
+    params_batch_shape(params)
+    if batch_ndim is not None:
+        for name, shape in PARAM_SHAPES.items():
+            b = np.shape(getattr(params, name))[: np.ndim(getattr(params, name)) - len(shape)]
+            if len(b) != batch_ndim:
+                raise ParamsError(f"params.{name} has batch shape {b}, expected {batch_ndim} batch dim(s)")
     if not all(_is_concrete(getattr(params, n)) for n in PARAM_SHAPES):
         return
     p = {n: np.asarray(getattr(params, n), dtype=float) for n in PARAM_SHAPES}

@@ -83,19 +83,28 @@ def initial_state(params: Params, config: MPCConfig, *, com=(0.0, 0.0), com_vel=
     )
 
 
-def validate_state(state: GaitState, config: MPCConfig) -> None:
-    """Shape and finiteness checks (concrete values only) before compilation."""
+def validate_state(state: GaitState, config: MPCConfig, *, batched: bool = True) -> None:
+    """Checks before compilation: shapes (with leading batch dimensions unless `batched` is
+    False), integer k and n_step, and (concrete values only) finiteness, k >= 0 and n_step >= 1.
+    Raises `StateError` naming the field."""
     if not isinstance(state, GaitState):
         raise StateError(f"state must be a flexjax.GaitState, got {type(state).__name__}")
     shapes = {"com": (2,), "com_vel": (2,), "cop": (2,), "stance": (2,), "other": (2,), "k": (),
               "n_step": (), "feet_plan": (config.M, 2)}
     for name, shape in shapes.items():
-        s = tuple(np.shape(getattr(state, name)))
-        if s[len(s) - len(shape):] != shape or len(s) < len(shape):
-            raise StateError(f"state.{name} must have shape {shape} (plus batch dims), got {s}")
         a = getattr(state, name)
+        s = tuple(np.shape(a))
+        if s[len(s) - len(shape):] != shape or len(s) < len(shape) or (not batched and s != shape):
+            extra = " (plus batch dims)" if batched else " (one instance: batch with jax.vmap)"
+            raise StateError(f"state.{name} must have shape {shape}{extra}, got {s}")
         if not isinstance(a, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(a, dtype=float))):
             raise StateError(f"state.{name} contains NaN or inf")
+    for name, least in (("k", 0), ("n_step", 1)):
+        a = getattr(state, name)
+        if not np.issubdtype(jnp.result_type(a), np.integer):
+            raise StateError(f"state.{name} must be an integer (samples), got dtype {jnp.result_type(a)}")
+        if not isinstance(a, jax.core.Tracer) and np.any(np.asarray(a) < least):
+            raise StateError(f"state.{name} must be >= {least} samples, got {np.asarray(a)}")
 
 
 def axis_setup(state: GaitState, params: Params, config: MPCConfig, a: int) -> dict:

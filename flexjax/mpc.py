@@ -141,7 +141,7 @@ def to_paper(z, maps, config: MPCConfig):
 
 
 def advance_solution(z, state: GaitState, config: MPCConfig):
-    """The decision vector z (n,) of a float64 plan (paper coordinates, `Plan.z`) advanced by one
+    """The decision vector z (n,) of a plan (paper coordinates, `Plan.z`) advanced by one
     sample to the next solve's `state`, as its starting guess (`SolverConfig.warm_start`): per axis
     the CoP changes shift by one (the last repeats 0), the footholds are `state.feet_plan` (the
     previous plan's footholds as the next solve sees them: after a landing f_1 dropped and the
@@ -214,8 +214,8 @@ def plan(state: GaitState, params: Params, config: MPCConfig, init=None) -> Plan
     when the inputs are concrete; under a trace they are checked for shape only and traced NaN
     comes back as status BAD_INPUT.
     """
-    validate_params(params, config)
-    validate_state(state, config)
+    validate_params(params, config, batch_ndim=0)
+    validate_state(state, config, batched=False)
     if init is not None and jnp.shape(init) != (config.n_var,):
         raise StateError(f"init must have shape ({config.n_var},) (the layout of Plan.z), got {jnp.shape(init)}")
     return _plan_jit(state, params, config, init)

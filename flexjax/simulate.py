@@ -20,8 +20,9 @@ import jax
 import jax.numpy as jnp
 
 from flexjax import capture, support
-from flexjax.config import MPCConfig, Params
-from flexjax.gait import GaitState, nominal_feet_plan, sample_counts
+from flexjax.config import MPCConfig, Params, validate_params
+from flexjax.exceptions import ConfigError
+from flexjax.gait import GaitState, nominal_feet_plan, sample_counts, validate_state
 from flexjax.mpc import _plan, advance_solution
 from flexjax.plants import LIPPlant
 from flexjax.qp import Status
@@ -167,4 +168,16 @@ def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
     return Trajectory(**rec)
 
 
-simulate_jit = jax.jit(simulate, static_argnums=(2, 3, 5))
+_simulate_jit = jax.jit(simulate, static_argnums=(2, 3, 5))
+
+
+def simulate_jit(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
+                 push: Push | None = None, plant=LIPPlant()) -> Trajectory:
+    """`simulate` compiled (config, n_samples and plant static), for one instance. Shapes, NaN and
+    contradictory limits of `init` and `params` (and a non-positive `n_samples`) raise
+    `flexjax.FlexjaxError` here, before compilation; batch with `jax.vmap(simulate, ...)`."""
+    validate_params(params, config, batch_ndim=0)
+    validate_state(init, config, batched=False)
+    if int(n_samples) != n_samples or n_samples < 1:
+        raise ConfigError(f"n_samples must be a positive integer, got {n_samples!r}")
+    return _simulate_jit(init, params, config, n_samples, push, plant)

@@ -20,7 +20,6 @@ fixed timing), computed in closed form here rather than carried through the recu
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from flexjax import constraints, lip, objectives

@@ -29,7 +29,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from flexjax import capture, recovery, scenarios
-from flexjax.config import WEIGHT_SETS, MPCConfig, Params, SolverConfig, validate_params
+from flexjax.config import WEIGHT_SETS, MPCConfig, Params, SolverConfig, broadcast_params, params_batch_shape, validate_params
 from flexjax.exceptions import ConfigError
 from flexjax.gait import GaitState, initial_state, validate_state
 from flexjax.simulate import Push, simulate
@@ -59,10 +59,6 @@ def _trial(init, params, ref, dv, st: _Static):
     push = Push(dv=dv, step=jnp.asarray(st.crit.push_step), k=jnp.asarray(0))
     tr = simulate(init, params, st.config, st.K, push)
     return recovery.assess(tr, ref, params, st.config, st.crit)
-
-
-def _params_axis(params: Params):
-    return 0 if np.ndim(params.weights) == 2 else None
 
 
 def _mesh():
@@ -107,16 +103,16 @@ def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitSt
         raise ConfigError("directions_deg must be finite")
     validate_params(params, config)
     validate_state(init, config)
-    if _params_axis(params) == 0 and np.shape(params.weights)[0] != B:
-        raise ConfigError(f"batched params have {np.shape(params.weights)[0]} rows for {B} directions")
+    batch = params_batch_shape(params)
+    if batch not in ((), (B,)):
+        raise ConfigError(f"params must be unbatched or batched with one leading dimension of {B} (one row per "
+                          f"direction), got batch shape {batch}")
     t_step = float(np.max(np.asarray(params.t_step)))
     st = _Static(config, criteria, recovery.n_samples(t_step, config, criteria))
     ndev = len(jax.local_devices())
     Bp = int(math.ceil(B / ndev) * ndev)
     mesh = _mesh()
-    pb = params if _params_axis(params) == 0 else jax.tree_util.tree_map(
-        lambda a: np.broadcast_to(np.asarray(a), (B,) + np.shape(a)), params)
-    pb = _shard_batch(pb, Bp, mesh)
+    pb = _shard_batch(broadcast_params(params, (B,)), Bp, mesh)  # unbatched fields: the same for every row
     return dirs, B, Bp, st, pb, _ref_batched(init, pb, st), mesh
 
 
@@ -132,7 +128,8 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
 
     Args:
         directions_deg: (B,) push directions [deg] (90 = +x, 0 = -y).
-        params: `Params`, unbatched or batched with leading dimension B (e.g. weight settings).
+        params: `Params`, unbatched, or with some fields batched with leading dimension B (one row per
+            direction, e.g. weight settings) and the others shared by every row.
         config: static `MPCConfig` of the method (its `timing` selects variable or fixed timing).
         init: initial `GaitState` (unbatched).
         criteria: `RecoveryCriteria` (window, tolerance, push step).
@@ -253,8 +250,8 @@ class SweepSpec:
         dtype: "float64" or "float32".
         warm_start: `SolverConfig.warm_start` in every closed loop (same table, fewer iterations;
             part of the key all the same, so chunks are never mixed across the two).
-        backend: `SolverConfig.backend`, "ipm" (condensed) or "riccati" (stage-wise, float64; the
-            same QPs, much faster at the paper's size). Part of the key unless "ipm" (so the keys
+        backend: `SolverConfig.backend`, "ipm" (condensed) or "riccati" (stage-wise, float64
+            or float32; the same QPs, much faster at the paper's size). Part of the key unless "ipm" (so the keys
             of sweeps made before the option existed still resume).
     """
 

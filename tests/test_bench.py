@@ -60,6 +60,19 @@ def test_bench_main_bench_cli(tmp_path, monkeypatch):
     assert seen["quick"] and seen["sizes"] == ("herdt",) and seen["batches"] == (1, 2)
 
 
+def test_flexjax_bench_qp_takes_the_bench_options(tmp_path, monkeypatch):
+    """`flexjax bench qp` (the README's commands) accepts every option of `python -m flexjax.bench`."""
+    from flexjax import cli
+
+    seen = {}
+    monkeypatch.setattr(bench, "bench_qp", lambda out, **kw: seen.update(kw, out=out) or {})
+    argv = ["bench", "qp", "--out", str(tmp_path / "b.json"), "--sizes", "paper", "--dtypes", "float32",
+            "--backends", "ipm", "riccati", "--batches", "1", "1024", "--max-seconds", "5", "--repeats", "3"]
+    assert cli.main(argv) == 0
+    assert seen["sizes"] == ("paper",) and seen["dtypes"] == ("float32",) and seen["backends"] == ("ipm", "riccati")
+    assert seen["batches"] == (1, 1024) and seen["max_seconds"] == 5.0 and seen["repeats"] == 3
+
+
 def test_time_skip_extrapolates_only_from_a_call_that_did_work():
     """A GPU's batch-1 call (6 ms, latency-bound) says nothing about batch 1024: not skipped. A CPU's
     batch-4096 call of 8 s at 500 solves/s predicts 33 s for 16384: two such calls exceed 60 s."""

@@ -49,7 +49,12 @@ def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
     assert not (tmp_path / "x" / "chunks").exists()
     import jax
 
-    assert jax.config.jax_enable_x64  # a rejected command (here --dtype float32) changed no JAX setting
+    # a rejected float32 command changes no JAX setting: x64 stays as it was (on: tests/conftest.py)
+    assert jax.config.jax_enable_x64
+    assert cli.main(["sweep", "--out", str(tmp_path / "x"), "--directions", "90", "--dtype", "float32",
+                     "--window", "0"]) == 2
+    assert "window_s" in capsys.readouterr().err
+    assert jax.config.jax_enable_x64
 
 
 def test_backend_auto_picks_riccati_for_the_paper_size():

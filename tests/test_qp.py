@@ -386,7 +386,7 @@ def test_solve_qp_gradient_through_z_lam_s():
 
 @pytest.fixture(scope="module")
 def float32_run():
-    """jit(vmap(plan)) over 1024 states in float32, and the float64 plans of the same states."""
+    """jit(vmap(plan)) over 1024 random states (CoM velocities up to 0.8 m/s) in float32."""
     config = CONFIGS[0]
     rng = np.random.default_rng(5)
     states = random_states(rng, P64, config, 1024)
@@ -402,7 +402,11 @@ def test_plan_vmap_float32_1024(float32_run):
     assert plans.z.shape == (1024, config.n_var)
     for leaf in jax.tree_util.tree_leaves(plans):
         assert np.all(np.isfinite(np.asarray(leaf)))
-    assert set(np.unique(np.asarray(plans.status))) <= {int(s) for s in Status}
+    # legal states: never BAD_INPUT or PRIMAL_INFEASIBLE. The dense float32 IPM ends MAX_ITERATIONS on
+    # 0.2-1 % of such states (2 of these 1024; its active-set polish cycles, see the README; riccati solves them).
+    status = np.asarray(plans.status)
+    assert set(np.unique(status)) <= {int(Status.SOLVED), int(Status.MAX_ITERATIONS)}
+    assert np.mean(status == Status.SOLVED) >= 0.97, np.bincount(status, minlength=len(Status))
 
 
 def test_float32_accuracy_typical_states():

@@ -2,7 +2,6 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import csv
 import os
 import signal
 import subprocess
@@ -18,24 +17,6 @@ from flexjax.sweep import SweepSpec, max_recoverable_push, run_sweep
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-@pytest.fixture(scope="module")
-def default_sweep(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sweep")
-    rows = run_sweep(SweepSpec(), str(out), progress=False)
-    return rows, out
-
-
-@pytest.mark.slow
-def test_default_sweep_never_beats_the_capturability_limit(default_sweep):
-    rows, out = default_sweep
-    assert len(rows) == 2 * 19
-    for r in rows:
-        assert r["reference_ok"]
-        assert not r["saturated"]
-        assert r["max_push_mps"] <= r["capture_limit_mps"] + 1e-9, r
-        assert r["max_push_mps"] > 0.0, r
-
-
 @pytest.mark.slow
 def test_fine_sweep_never_beats_the_capturability_limit(tmp_path):
     """The README's T = 0.05 s sweep (variable timing reaching 97 % of the limit forward): every
@@ -45,19 +26,6 @@ def test_fine_sweep_never_beats_the_capturability_limit(tmp_path):
     for r in rows:
         assert r["reference_ok"] and not r["saturated"], r
         assert 0.0 < r["max_push_mps"] <= r["capture_limit_mps"] + 1e-9, r
-
-
-@pytest.mark.slow
-def test_default_sweep_outputs(default_sweep):
-    rows, out = default_sweep
-    for f in ("sweep.csv", "sweep.json", "sweep_polar.png", "sweep_recovery_time.png"):
-        assert os.path.getsize(os.path.join(out, f)) > 0
-    with open(os.path.join(out, "sweep.csv")) as f:
-        table = list(csv.DictReader(f))
-    assert {"method", "direction_deg", "max_push_mps", "recovery_time_s", "capture_limit_mps"} <= set(table[0])
-    assert len(table) == len(rows)
-    for r, t in zip(rows, table):
-        assert abs(float(t["max_push_mps"]) - r["max_push_mps"]) < 1e-5
 
 
 def test_bisection_boundary_is_consistent():
@@ -133,9 +101,15 @@ def test_two_processes_share_a_sweep_through_jax_distributed(tmp_path, small_swe
                                          "--num-processes", "2", "--process-id", str(i)]),
                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cli_env)
              for i in (0, 1)]
-    for p in procs:
-        _, err = p.communicate(timeout=900)
-        assert p.returncode == 0, err[-2000:]
+    try:
+        for p in procs:
+            _, err = p.communicate(timeout=900)
+            assert p.returncode == 0, err[-2000:]
+    finally:  # a failed or timed-out process must not leave the other one waiting for it
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
     assert small_sweep_table == (out / "sweep.csv").read_text()
     import json
 

@@ -30,6 +30,20 @@ def test_wrong_shapes(setup):
     _raises_fast(fj.StateError, lambda: fj.plan(s.replace(com=np.zeros(3)), p, cfg), "com")
 
 
+def test_bad_step_counters_and_batched_inputs(setup):
+    """k and n_step are integer sample counts (k >= 0, n_step >= 1); plan() takes one instance, so
+    batched inputs are rejected with a pointer to vmap; batched params fields must agree."""
+    cfg, p, s = setup
+    _raises_fast(fj.StateError, lambda: fj.plan(s.replace(k=np.array(-5, np.int32)), p, cfg), "k must be >= 0")
+    _raises_fast(fj.StateError, lambda: fj.plan(s.replace(n_step=np.array(0, np.int32)), p, cfg), "n_step must be >= 1")
+    _raises_fast(fj.StateError, lambda: fj.plan(s.replace(k=np.array(2.7)), p, cfg), "integer")
+    batched = jax.tree_util.tree_map(lambda a: np.stack([a, a]), s)
+    _raises_fast(fj.StateError, lambda: fj.plan(batched, p, cfg), "vmap")
+    _raises_fast(fj.ParamsError, lambda: fj.plan(s, p.replace(v_ref=np.zeros((3, 2))), cfg), "batch")
+    mixed = p.replace(v_ref=np.zeros((3, 2)), cop_margins=np.full((4, 4), 0.05))
+    _raises_fast(fj.ParamsError, lambda: fj.validate_params(mixed, cfg), r"params\.cop_margins has batch shape \(4,\)")
+
+
 def test_nan_and_negative_weights(setup):
     cfg, p, s = setup
     _raises_fast(fj.ParamsError, lambda: fj.plan(s, p.replace(v_ref=np.array([np.nan, 0.0])), cfg), "NaN")
@@ -53,3 +67,30 @@ def test_unknown_options():
         fj.SolverConfig(backend="cplex")
     with pytest.raises(fj.ParamsError, match="weight set"):
         fj.Params.with_weights("fast")
+
+
+def test_partly_batched_params_broadcast(setup):
+    """Batched and unbatched params fields mix: unbatched ones broadcast to the batch (the sweep's
+    rows); a batch that does not match the sweep's directions is refused before simulating."""
+    from flexjax.config import broadcast_params, params_batch_shape
+    from flexjax.sweep import max_recoverable_push
+
+    cfg, p, s = setup
+    w = np.stack([np.asarray(p.weights), 2 * np.asarray(p.weights)])
+    mixed = p.replace(weights=w)
+    assert params_batch_shape(mixed) == (2,) and params_batch_shape(p) == ()
+    b = broadcast_params(mixed, (2,))
+    assert b.weights.shape == (2, 6) and b.v_ref.shape == (2, 2) and b.omega2.shape == (2,)
+    np.testing.assert_array_equal(b.weights, w)
+    np.testing.assert_array_equal(b.v_ref[1], p.v_ref)
+    _raises_fast(fj.ConfigError, lambda: max_recoverable_push(np.array([0.0, 90.0, 180.0]), mixed, cfg, s),
+                 "one leading dimension of 3")
+
+
+def test_simulate_rejects_bad_input_before_compiling(setup):
+    from flexjax.simulate import simulate_jit
+
+    cfg, p, s = setup
+    _raises_fast(fj.StateError, lambda: simulate_jit(s.replace(com=np.array([np.nan, 0.0])), p, cfg, 10), "NaN")
+    _raises_fast(fj.ParamsError, lambda: simulate_jit(s, p.replace(lateral_min=np.array(0.4)), cfg, 10), "lateral_min")
+    _raises_fast(fj.ConfigError, lambda: simulate_jit(s, p, cfg, 0), "n_samples")

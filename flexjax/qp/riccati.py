@@ -404,7 +404,7 @@ def _refined_eqp(qp: StageQP, up, low, steps: int):
     Each round solves the EQP of the correction on the same active set: linear term the condensed
     stationarity residual, zero initial state, bounds shifted by the current row values; and adds
     it. Returns (z (n,), y (r,), x (N + 1, nx)) as `_eqp`; the correction's states add to x (the
-    dynamics are linear and the correction starts from x0 = 0)."""
+    dynamics are linear, and the correction's x0 is 0, so its states start at Ef df)."""
     z, y, x = _eqp(qp, up, low)
     act = up | low
     for _ in range(steps):
@@ -498,7 +498,7 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
     the set unchanged is the last.
 
     `error_of(z, s, lam, x=None)`: the KKT error of a point; x (N + 1, nx) its states where known
-    (each candidate's come from its EQP, so a pass rolls the dynamics out once, in the EQP).
+    (each candidate's come from its EQP's forward pass: no rollout beyond the EQP solves).
     Returns the candidate of smallest error (ties to the later one), except that
     a fixed point of the active-set step (the exact KKT point of its active set) is taken whenever
     its error is at most max(the input's, `accept`). In float32 the KKT error stops resolving the
