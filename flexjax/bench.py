@@ -306,6 +306,20 @@ def _stage_data(states, params, config):
     return jax.tree_util.tree_map(np.asarray, qps)
 
 
+def _batch_accuracy(z, idx, refs, to_ref) -> dict:
+    """Accuracy of a batched solve (z (b, n); instance i solved problem idx[i]) against the float64
+    references (`to_ref` maps one to the solver's variables): max relative |dz| / |z_ref| and how
+    many instances exceed 1e-4 (problems whose reference failed are left out)."""
+    have = [r is not None for r in refs]
+    if not any(have):
+        return {"max_rel_dz": None, "n_rel_above_1e-4": None, "n_compared": 0}
+    R = np.stack([to_ref(r) if r is not None else np.full(np.shape(z)[1], np.nan) for r in refs])[idx]
+    keep = np.asarray(have)[idx]
+    z = np.asarray(z, np.float64)[keep]
+    rel = np.max(np.abs(z - R[keep]), axis=1) / np.maximum(np.max(np.abs(R[keep]), axis=1), 1e-300)
+    return {"max_rel_dz": float(rel.max()), "n_rel_above_1e-4": int(np.sum(rel > 1e-4)), "n_compared": int(rel.size)}
+
+
 def _status_counts(status) -> dict:
     c = np.bincount(np.asarray(status).ravel(), minlength=len(Status))
     return {Status(i).name: int(c[i]) for i in range(len(Status))}
@@ -409,7 +423,7 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
                 idx = np.arange(b) % n_problems
                 bdata = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[idx], data)
                 try:
-                    first_s, (_, st) = _first_call(batched, bdata)
+                    first_s, (zb, st) = _first_call(batched, bdata)
                     med, mn, cnt = _timed(batched, bdata, repeats=repeats, budget_s=max_seconds)
                 except Exception as e:  # e.g. RESOURCE_EXHAUSTED on the device
                     bres.append({"batch": b, "error": f"{type(e).__name__}: {str(e)[:300]}"})
@@ -417,7 +431,7 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
                 rate, prev_call_s = b / med, med
                 bres.append({"batch": b, "median_s": med, "min_s": mn, "repeats": cnt,
                              "compile_s": max(first_s - med, 0.0), "solves_per_s": rate,
-                             "statuses": _status_counts(st)})
+                             "statuses": _status_counts(st), "accuracy": _batch_accuracy(zb, idx, refs_b, to_ref)})
                 del bdata
             entry["batched"] = bres
             dres[backend] = entry

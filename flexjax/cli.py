@@ -39,7 +39,8 @@ def trajectory_arrays(tr, T: float, push_index: int = -1) -> dict:
 
 BACKEND_HELP = ("QP solver: ipm (condensed), riccati (stage-wise) or auto (default: riccati for --size paper, "
                 "where it is 4x faster per solve on a 2-core CPU, and for --dtype float32, where it solved every "
-                "benchmark QP to < 3e-5 and the condensed IPM did not; else ipm)")
+                "benchmark QP to < 3e-5 on the CPU and the condensed IPM did not; else ipm. On a GPU use "
+                "float64: float32 was slower there, and less accurate at the Herdt size)")
 
 
 def _backend(a) -> str:

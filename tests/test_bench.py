@@ -37,6 +37,9 @@ def test_bench_qp_quick_writes_json(tmp_path):
         assert set(batches) == {1, 8}
         for b in batches.values():
             assert b["solves_per_s"] > 0 and b["median_s"] > 0, b
+            assert b["accuracy"]["n_compared"] == b["batch"] and b["accuracy"]["max_rel_dz"] is not None, b
+            if backend != "osqp":  # the interior-point backends solve every batched instance to the reference
+                assert b["accuracy"]["max_rel_dz"] < 1e-6 and b["accuracy"]["n_rel_above_1e-4"] == 0, b
     for backend in ("ipm", "riccati"):  # the interior-point backends solve to the reference
         acc = res["dtypes"]["float64"][backend]["accuracy"]
         assert acc["max_abs_dz"] < 1e-6 and acc["statuses"]["SOLVED"] == 4, (backend, acc)
