@@ -306,17 +306,21 @@ def _stage_data(states, params, config):
     return jax.tree_util.tree_map(np.asarray, qps)
 
 
-def _batch_accuracy(z, idx, refs, to_ref) -> dict:
+def _dz(z, R):
+    """(max |z - R| (k,), the same / max |R| (k,)) per row of solutions z (k, n) against references
+    R (k, n), in float64: the bench's absolute and relative accuracy."""
+    err = np.max(np.abs(np.asarray(z, np.float64) - R), axis=1)
+    return err, err / np.maximum(np.max(np.abs(R), axis=1), 1e-300)
+
+
+def _batch_accuracy(z, idx, refs) -> dict:
     """Accuracy of a batched solve (z (b, n); instance i solved problem idx[i]) against the float64
-    references (`to_ref` maps one to the solver's variables): max relative |dz| / |z_ref| and how
-    many instances exceed 1e-4 (problems whose reference failed are left out)."""
-    have = [r is not None for r in refs]
-    if not any(have):
+    references `refs` (in the solver's variables; None where the reference failed, left out): max
+    relative |dz| / |z_ref| and how many instances exceed 1e-4."""
+    keep = np.asarray([r is not None for r in refs])[idx]
+    if not keep.any():
         return {"max_rel_dz": None, "n_rel_above_1e-4": None, "n_compared": 0}
-    R = np.stack([to_ref(r) if r is not None else np.full(np.shape(z)[1], np.nan) for r in refs])[idx]
-    keep = np.asarray(have)[idx]
-    z = np.asarray(z, np.float64)[keep]
-    rel = np.max(np.abs(z - R[keep]), axis=1) / np.maximum(np.max(np.abs(R[keep]), axis=1), 1e-300)
+    _, rel = _dz(np.asarray(z)[keep], np.stack([refs[i] for i in np.asarray(idx)[keep]]))
     return {"max_rel_dz": float(rel.max()), "n_rel_above_1e-4": int(np.sum(rel > 1e-4)), "n_compared": int(rel.size)}
 
 
@@ -372,6 +376,7 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
                 entry["form"] = "stage-wise (flexjax.stagewise), step durations in closed form"
             else:
                 data, to_ref, refs_b, coords_b = tuple(qps), np.asarray, dtype_refs, coordinates
+            refs_b = [None if r is None else to_ref(r) for r in refs_b]  # in the solver's variables
             take = lambda i: jax.tree_util.tree_map(lambda a: a[i], data)
             single = _single_solver(backend, qp_layout(config))
             one = take(0)
@@ -379,20 +384,19 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
             med, mn, cnt = _timed(single, one, repeats=repeats, budget_s=max_seconds / 4)
             entry["single"] = {"median_s": med, "min_s": mn, "repeats": cnt, "compile_s": compile_s - med}
             # accuracy over the distinct problems (unbatched solves)
-            errs, rels, status = [], [], []
+            errs, rels, status, solved = [], [], [], []
             t_acc = time.perf_counter()
             for i in range(n_problems):
                 z_i, st_i = single(take(i))
                 status.append(int(st_i))
-                ref = refs_b[i]
-                if ref is not None:
-                    ref = to_ref(ref)
-                    errs.append(float(np.max(np.abs(np.asarray(z_i, np.float64) - ref))))
-                    rels.append(errs[-1] / max(float(np.max(np.abs(ref))), 1e-300))
+                if refs_b[i] is not None:
+                    err, rel = _dz(np.asarray(z_i)[None], refs_b[i][None])
+                    errs.append(float(err[0]))
+                    rels.append(float(rel[0]))
+                    solved.append(int(st_i) == Status.SOLVED)  # aligned with errs
                 if time.perf_counter() - t_acc > max_seconds:
                     break
-            errs, rels = np.asarray(errs), np.asarray(rels)
-            solved = np.asarray(status)[: len(errs)] == Status.SOLVED if len(errs) else np.zeros(0, bool)
+            errs, rels, solved = np.asarray(errs), np.asarray(rels), np.asarray(solved, bool)
             entry["accuracy"] = {
                 "reference": f"quadprog (float64 QP, {coords_b} coordinates)",
                 "coordinates": coords_b,
@@ -431,7 +435,7 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
                 rate, prev_call_s = b / med, med
                 bres.append({"batch": b, "median_s": med, "min_s": mn, "repeats": cnt,
                              "compile_s": max(first_s - med, 0.0), "solves_per_s": rate,
-                             "statuses": _status_counts(st), "accuracy": _batch_accuracy(zb, idx, refs_b, to_ref)})
+                             "statuses": _status_counts(st), "accuracy": _batch_accuracy(zb, idx, refs_b)})
                 del bdata
             entry["batched"] = bres
             dres[backend] = entry

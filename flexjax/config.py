@@ -265,11 +265,7 @@ def params_batch_shape(params: Params) -> tuple:
     if not isinstance(params, Params):
         raise ParamsError(f"params must be a flexjax.Params, got {type(params).__name__}")
     batch_shape, first = (), None
-    for name, shape in PARAM_SHAPES.items():
-        s = tuple(np.shape(getattr(params, name)))
-        if len(s) < len(shape) or s[len(s) - len(shape):] != shape:
-            raise ParamsError(f"params.{name} must have shape {shape} (plus batch dims), got {s}")
-        b = s[: len(s) - len(shape)]
+    for name, b in _field_batch_shapes(params).items():
         if b == ():
             continue
         if first is None:
@@ -277,6 +273,17 @@ def params_batch_shape(params: Params) -> tuple:
         elif b != batch_shape:
             raise ParamsError(f"params.{name} has batch shape {b}, params.{first} has {batch_shape}")
     return batch_shape
+
+
+def _field_batch_shapes(params: Params) -> dict:
+    """{field: its leading batch shape}, each field checked to end in its `PARAM_SHAPES` shape."""
+    out = {}
+    for name, shape in PARAM_SHAPES.items():
+        s = tuple(np.shape(getattr(params, name)))
+        if len(s) < len(shape) or s[len(s) - len(shape):] != shape:
+            raise ParamsError(f"params.{name} must have shape {shape} (plus batch dims), got {s}")
+        out[name] = s[: len(s) - len(shape)]
+    return out
 
 
 def broadcast_params(params: Params, batch_shape: tuple) -> Params:
@@ -297,8 +304,7 @@ def validate_params(params: Params, config: MPCConfig, *, batch_ndim: int | None
         raise ConfigError(f"config must be a flexjax.MPCConfig, got {type(config).__name__}")
     params_batch_shape(params)
     if batch_ndim is not None:
-        for name, shape in PARAM_SHAPES.items():
-            b = np.shape(getattr(params, name))[: np.ndim(getattr(params, name)) - len(shape)]
+        for name, b in _field_batch_shapes(params).items():
             if len(b) != batch_ndim:
                 raise ParamsError(f"params.{name} has batch shape {b}, expected {batch_ndim} batch dim(s)")
     if not all(_is_concrete(getattr(params, n)) for n in PARAM_SHAPES):

@@ -292,9 +292,10 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
     hi = jnp.concatenate([qp.hi.reshape(-1), qp.hif])
     lo = jnp.concatenate([qp.lo.reshape(-1), qp.lof])
 
-    def state_of(z):
+    def state_of(z, x=None):
+        """(x, u, f, rows) of z; x (N + 1, nx): z's states if known (else rolled out)."""
         u, f = split_z(qp, z)
-        x = rollout(qp, u, f)
+        x = rollout(qp, u, f) if x is None else x
         return x, u, f, _rows(qp, x, u, f)
 
     zero = jnp.zeros((n,), dtype)
@@ -305,12 +306,8 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
     Gmax = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(qp.C)), jnp.max(jnp.abs(qp.D))), jnp.max(jnp.abs(qp.Cf)))
 
     def residuals(z, s, lam, x=None):
-        """(rd, rp, mu, (x, u, f, a)) of (z, s, lam); x (N + 1, nx): z's states if known (else rolled out)."""
-        if x is None:
-            x, u, f, a = state_of(z)
-        else:
-            u, f = split_z(qp, z)
-            a = _rows(qp, x, u, f)
+        """(rd, rp, mu, (x, u, f, a)) of (z, s, lam); x as in `state_of`."""
+        x, u, f, a = state_of(z, x)
         y = lam[:r] - lam[r:]
         rd = _lagrangian_gradient(qp, x, u, f, y)
         rp = jnp.concatenate([a - hi, lo - a]) + s
