@@ -278,24 +278,23 @@ def _version_flexjax():
 # ----------------------------------------------------------------------------------------------
 
 
-def _solve_one(backend: str, layout):
+def _solve_one(cfg: SolverConfig, layout):
     """One solve: dense backends take (H, g, G, h), riccati a `StageQP`; returns (z, status)."""
-    cfg = SOLVER_CONFIGS[backend]
-    if backend == "riccati":
-        return lambda qp: riccati.solve_stage_qp(qp, iterations=cfg.iterations, tol=cfg.tol)[::3]
+    if cfg.backend == "riccati":
+        return lambda qp: riccati.solve_stage_qp(qp, iterations=cfg.iterations, tol=cfg.tol, unroll=cfg.unroll)[::3]
     return lambda qp: (lambda sol: (sol.z, sol.status))(solve_qp(*qp, cfg, layout=layout))
 
 
 @functools.lru_cache(maxsize=None)
-def _single_solver(backend: str, layout):
+def _single_solver(cfg: SolverConfig, layout):
     """jit of `_solve_one`."""
-    return jax.jit(_solve_one(backend, layout))
+    return jax.jit(_solve_one(cfg, layout))
 
 
 @functools.lru_cache(maxsize=None)
-def _batched_solver(backend: str, layout):
+def _batched_solver(cfg: SolverConfig, layout):
     """jit(vmap) of `_solve_one`."""
-    return jax.jit(jax.vmap(_solve_one(backend, layout)))
+    return jax.jit(jax.vmap(_solve_one(cfg, layout)))
 
 
 def _stage_data(states, params, config):
@@ -329,7 +328,7 @@ def _status_counts(status) -> dict:
     return {Status(i).name: int(c[i]) for i in range(len(Status))}
 
 
-def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solvers, n_problems,
+def _bench_size(size: str, *, dtypes, configs, batches, repeats, reference_solvers, n_problems,
                 max_seconds, memory_budget, seed, log) -> dict:
     config = SIZES[size]()
     params = Params().astype(jnp.float64)
@@ -360,11 +359,11 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
         itemsize = jnp.dtype(dtype).itemsize
         dres = {}
         stage64 = None
-        for backend in backends:
+        for backend in configs:
             log(f"[{size} {dtype_name} {backend}] single-instance latency and accuracy")
-            entry = {"solver_config": {"backend": SOLVER_CONFIGS[backend].backend,
-                                       "iterations": SOLVER_CONFIGS[backend].iterations,
-                                       "tol": SOLVER_CONFIGS[backend].tol}}
+            cfg = configs[backend]
+            entry = {"solver_config": {"backend": cfg.backend, "iterations": cfg.iterations, "tol": cfg.tol,
+                                       **({"unroll": cfg.unroll} if backend == "riccati" else {})}}
             if backend == "riccati":
                 # the same QPs in stage-wise form (paper coordinates, built in float64 and rounded
                 # for float32), against the float64 paper-coordinate references at its variables
@@ -378,7 +377,7 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
                 data, to_ref, refs_b, coords_b = tuple(qps), np.asarray, dtype_refs, coordinates
             refs_b = [None if r is None else to_ref(r) for r in refs_b]  # in the solver's variables
             take = lambda i: jax.tree_util.tree_map(lambda a: a[i], data)
-            single = _single_solver(backend, qp_layout(config))
+            single = _single_solver(cfg, qp_layout(config))
             one = take(0)
             compile_s, _ = _first_call(single, one)
             med, mn, cnt = _timed(single, one, repeats=repeats, budget_s=max_seconds / 4)
@@ -412,7 +411,7 @@ def _bench_size(size: str, *, dtypes, backends, batches, repeats, reference_solv
             # batched throughput
             bres = []
             rate, prev_call_s = None, 0.0
-            batched = _batched_solver(backend, qp_layout(config))
+            batched = _batched_solver(cfg, qp_layout(config))
             for b in batches:
                 need = b * _bytes_per_instance(n, m, itemsize, backend, config)
                 if need > memory_budget:
@@ -478,7 +477,7 @@ def bench_closed_loop(size: str = "herdt", repeats: int = 5, log=lambda msg: Non
 def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384), repeats: int = 20, *,
              dtypes=("float64", "float32"), backends=BACKENDS, reference_solvers=REFERENCE_SOLVERS,
              n_problems: int | None = None, max_seconds: float = 120.0, memory_budget: int | None = None,
-             seed: int = 0, quick: bool = False, verbose: bool = True) -> dict:
+             seed: int = 0, quick: bool = False, unroll: int = 1, verbose: bool = True) -> dict:
     """Run the QP benchmark and write JSON to `out_path` (parent folders are created).
 
     Args:
@@ -500,6 +499,7 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         seed: random seed of the gait states.
         quick: smoke-test settings (herdt only, batches (1, 8), 3 repeats, 4 problems, float64,
             10 s budget) overriding the above.
+        unroll: the riccati backend's `SolverConfig.unroll` (stages per scan iteration).
         verbose: print progress to stderr.
 
     Returns:
@@ -516,6 +516,9 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
     unknown = set(backends) - set(BACKENDS)
     if unknown:
         raise ValueError(f"unknown backend(s) {sorted(unknown)}; choose from {BACKENDS}")
+    configs = {k: v for k, v in SOLVER_CONFIGS.items() if k in backends}
+    if "riccati" in configs:
+        configs["riccati"] = dataclasses.replace(configs["riccati"], unroll=unroll)  # validated there
     log = (lambda msg: print(msg, file=sys.stderr, flush=True)) if verbose else (lambda msg: None)
     budget = memory_budget or _memory_budget()
     t0 = time.perf_counter()
@@ -526,14 +529,14 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         "settings": {"sizes": list(sizes), "batches": list(batches), "repeats": repeats, "dtypes": list(dtypes),
                      "backends": list(backends), "reference_solvers": list(reference_solvers),
                      "max_seconds": max_seconds, "memory_budget_bytes": budget, "seed": seed, "quick": quick,
-                     "solver_configs": {k: dataclasses.asdict(v) for k, v in SOLVER_CONFIGS.items() if k in backends}},
+                     "solver_configs": {k: dataclasses.asdict(v) for k, v in configs.items()}},
         "results": [],
     }
     os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
     for size in sizes:
         npb = n_problems or (32 if size == "herdt" else 8)
         result["results"].append(_bench_size(
-            size, dtypes=dtypes, backends=backends, batches=batches, repeats=repeats,
+            size, dtypes=dtypes, configs=configs, batches=batches, repeats=repeats,
             reference_solvers=reference_solvers, n_problems=npb, max_seconds=max_seconds,
             memory_budget=budget, seed=seed, log=log))
         result["wall_time_s"] = time.perf_counter() - t0
@@ -556,13 +559,14 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"], choices=["float64", "float32"])
     ap.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=list(BACKENDS))
     ap.add_argument("--max-seconds", type=float, default=120.0)
+    ap.add_argument("--unroll", type=int, default=1, help="riccati backend: stages per scan iteration")
     return ap
 
 
 def run_from_args(a) -> int:
     """Run `bench_qp` with parsed `add_arguments` options."""
     bench_qp(a.out, sizes=tuple(a.sizes), batches=tuple(a.batches), repeats=a.repeats, dtypes=tuple(a.dtypes),
-             backends=tuple(a.backends), max_seconds=a.max_seconds, quick=a.quick)
+             backends=tuple(a.backends), max_seconds=a.max_seconds, quick=a.quick, unroll=a.unroll)
     print(f"wrote {a.out}")
     return 0
 

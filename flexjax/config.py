@@ -63,12 +63,16 @@ class SolverConfig:
             unconstrained minimiser. The same solutions (the polish makes them exact); fewer
             iterations. With backend "ipm", float64 plans only (its float32 plans solve in DCM
             coordinates and start cold); backend "riccati" passes the start in both dtypes.
+        unroll: backend "riccati" only: stages per iteration of its stage recursions (`lax.scan`'s
+            unroll). The same arithmetic and the same solutions; fewer loop iterations, each of
+            which costs a kernel launch and a host sync on a GPU, for a longer compile.
     """
 
     backend: str = "ipm"
     iterations: int = 40
     tol: float = 1e-9
     warm_start: bool = False
+    unroll: int = 1
 
     def __post_init__(self):
         if self.backend not in SOLVERS:
@@ -79,6 +83,8 @@ class SolverConfig:
             raise ConfigError(f"solver tol must lie in (0, 1), got {self.tol!r}")
         if not isinstance(self.warm_start, bool):
             raise ConfigError(f"solver warm_start must be True or False, got {self.warm_start!r}")
+        if isinstance(self.unroll, bool) or int(self.unroll) != self.unroll or self.unroll < 1:
+            raise ConfigError(f"solver unroll must be a positive integer, got {self.unroll!r}")
 
 
 @jax.tree_util.register_static

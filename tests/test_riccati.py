@@ -234,3 +234,17 @@ def test_riccati_float32_plans_match_float64(size, n):
 def test_solve_qp_refuses_riccati():
     with pytest.raises(ValueError, match="stage-wise"):
         fj.qp.solve_qp(jnp.eye(2), jnp.zeros(2), jnp.zeros((1, 2)), jnp.ones(1), RICCATI)
+
+
+def test_unroll_gives_the_same_plans():
+    """`SolverConfig.unroll` (stages per scan iteration, 7: not a divisor of N = 16) changes the
+    loop structure only: the same plans to rounding, at the Herdt size."""
+    config = fj.MPCConfig.herdt()
+    states = random_states(np.random.default_rng(5), P64, config, 8)
+    plan = lambda cfg: jax.jit(jax.vmap(lambda s: _plan(s, P64, cfg)))(states)
+    a = plan(_ric(config))
+    b = plan(config.replace(solver=fj.SolverConfig(backend="riccati", unroll=7)))
+    assert np.all(np.asarray(a.status) == Status.SOLVED) and np.all(np.asarray(b.status) == Status.SOLVED)
+    np.testing.assert_allclose(np.asarray(b.z), np.asarray(a.z), rtol=0, atol=1e-10)
+    with pytest.raises(fj.ConfigError, match="unroll"):
+        fj.SolverConfig(backend="riccati", unroll=0)

@@ -41,6 +41,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from flexjax.qp import small
 from flexjax.qp.ipm import _converged, _error, _max_step
 from flexjax.qp.rows import HIGHEST, _mm
 from flexjax.qp.status import Status
@@ -100,15 +101,16 @@ def split_z(qp: StageQP, z):
     return z[: N * nu].reshape(N, nu), z[N * nu:]
 
 
-def rollout(qp: StageQP, u, f):
-    """States x (N + 1, nx): x_0 = x0 + Ef f, x_{j+1} = A x_j + B u_j. Differentiable."""
+def rollout(qp: StageQP, u, f, unroll: int = 1):
+    """States x (N + 1, nx): x_0 = x0 + Ef f, x_{j+1} = A x_j + B u_j. Differentiable. `unroll`:
+    stages per iteration of the `lax.scan` (as in every scan of this module; see `solve`)."""
     x0 = qp.x0 + _mm(qp.Ef, f)
 
     def step(x, uj):
         xn = _mm(qp.A, x) + _mm(qp.B, uj)
         return xn, xn
 
-    _, xs = jax.lax.scan(step, x0, u)
+    _, xs = jax.lax.scan(step, x0, u, unroll=unroll)
     return jnp.concatenate([x0[None], xs], axis=0)
 
 
@@ -123,7 +125,7 @@ def _split_rows(qp: StageQP, v):
     return v[: N * k].reshape(N, k), v[N * k:]
 
 
-def _adjoint(qp: StageQP, gx, gu, gf_total):
+def _adjoint(qp: StageQP, gx, gu, gf_total, unroll: int = 1):
     """Condensed gradient (n,) of a function whose stage-wise gradients are gx (N, nx) on x_j,
     gu (N, nu) on u_j and gf_total (nf,) on f (not through x_0), through the dynamics."""
 
@@ -132,11 +134,11 @@ def _adjoint(qp: StageQP, gx, gu, gf_total):
         rdu = guj + _mm(qp.B.T, psi)
         return gxj + _mm(qp.A.T, psi), rdu
 
-    psi0, rdu = jax.lax.scan(back, jnp.zeros_like(gx[0]), (gx, gu), reverse=True)
+    psi0, rdu = jax.lax.scan(back, jnp.zeros_like(gx[0]), (gx, gu), reverse=True, unroll=unroll)
     return jnp.concatenate([rdu.reshape(-1), gf_total + _mm(qp.Ef.T, psi0)])
 
 
-def _lagrangian_gradient(qp: StageQP, x, u, f, y, cost: bool = True):
+def _lagrangian_gradient(qp: StageQP, x, u, f, y, cost: bool = True, unroll: int = 1):
     """Condensed gradient of cost(z) + y^T rows(z) (n,), y (N k + kf,) the net multipliers
     (upper minus lower side); without `cost`, G^T y alone."""
     ys, yf = _split_rows(qp, y)
@@ -148,7 +150,7 @@ def _lagrangian_gradient(qp: StageQP, x, u, f, y, cost: bool = True):
         gx = gx + _mm(xs, qp.Q.T) + _mm(u, qp.S) + qp.q
         gu = gu + _mm(u, qp.R.T) + _mm(xs, qp.S.T) + qp.r
         gff = gff + _mm(qp.Hf, f) + qp.gf
-    return _adjoint(qp, gx, gu, gff)
+    return _adjoint(qp, gx, gu, gff, unroll)
 
 
 def condense(qp: StageQP):
@@ -199,7 +201,7 @@ def _trivial(qp: StageQP) -> StageQP:
                                hi=jnp.ones_like(qp.hi), lof=-jnp.ones_like(qp.lof), hif=jnp.ones_like(qp.hif))
 
 
-def _factor(qp: StageQP, w, reg):
+def _factor(qp: StageQP, w, reg, unroll: int = 1):
     """Riccati factorisation of the Newton matrix H + G^T diag(w) G, w (N k + kf,) the summed
     weights of both sides of each row: (K (N, nu, nx), Quu^-1 (N, nu, nu), Cholesky of the
     parameter block (nf, nf))."""
@@ -223,13 +225,13 @@ def _factor(qp: StageQP, w, reg):
         Pn = Qxx + _mm(Qux.T, K)
         return 0.5 * (Pn + Pn.T), (K, Quu_inv)
 
-    P0, (K, Quu_inv) = jax.lax.scan(back, jnp.zeros_like(qp.Q), (Qt, St, Rt), reverse=True)
+    P0, (K, Quu_inv) = jax.lax.scan(back, jnp.zeros_like(qp.Q), (Qt, St, Rt), reverse=True, unroll=unroll)
     nf = qp.Hf.shape[0]
     Pf = qp.Hf + _mm(qp.Cf.T * wf[None, :], qp.Cf) + _mm(qp.Ef.T, _mm(P0, qp.Ef)) + reg * jnp.eye(nf, dtype=A.dtype)
     return K, Quu_inv, jnp.linalg.cholesky(0.5 * (Pf + Pf.T))
 
 
-def _feedback_rollout(A, B, x0, K, k):
+def _feedback_rollout(A, B, x0, K, k, unroll: int = 1):
     """Forward pass of a Riccati solve: u_j = K_j x_j + k_j, x_{j+1} = A x_j + B u_j from x0.
     Returns (u (N, nu), x (N + 1, nx))."""
 
@@ -239,11 +241,11 @@ def _feedback_rollout(A, B, x0, K, k):
         xn = _mm(A, x) + _mm(B, u)
         return xn, (u, xn)
 
-    _, (u, xs) = jax.lax.scan(fwd, x0, (K, k))
+    _, (u, xs) = jax.lax.scan(fwd, x0, (K, k), unroll=unroll)
     return u, jnp.concatenate([x0[None], xs], axis=0)
 
 
-def _newton_solve(qp: StageQP, fac, lin):
+def _newton_solve(qp: StageQP, fac, lin, unroll: int = 1):
     """The step dz (n,) minimising 1/2 dz^T (H + G^T W G) dz + lin^T dz, lin the condensed-space
     linear term given stage-wise as (lx (N, nx), lu (N, nu), lf (nf,)) (lf excludes the x_0
     part): backward recursion for the affine terms, the parameter solve, forward rollout.
@@ -258,13 +260,13 @@ def _newton_solve(qp: StageQP, fac, lin):
         kj = -_mm(Qi, qu)
         return lxj + _mm(A.T, p) + _mm(Kj.T, qu), kj
 
-    p0, kff = jax.lax.scan(back, jnp.zeros_like(lx[0]), (lx, lu, K, Quu_inv), reverse=True)
+    p0, kff = jax.lax.scan(back, jnp.zeros_like(lx[0]), (lx, lu, K, Quu_inv), reverse=True, unroll=unroll)
     df = -jax.scipy.linalg.cho_solve((Lf, True), lf + _mm(qp.Ef.T, p0))
-    du, dx = _feedback_rollout(A, B, _mm(qp.Ef, df), K, kff)
+    du, dx = _feedback_rollout(A, B, _mm(qp.Ef, df), K, kff, unroll)
     return du, df, dx
 
 
-def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
+def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, unroll: int = 1):
     """Solve one `StageQP` (vmap for a batch).
 
     Args:
@@ -274,6 +276,8 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
             residual <= tol (1 + |h|_inf), mean complementarity <= 1e-3 tol, with (g, h) the
             condensed problem's (`condense`, not formed).
         init: optional (n,) starting z (ignored unless finite; slacks then start at >= 1e-2).
+        unroll: static, stages per iteration of every stage recursion (`lax.scan`'s unroll): the
+            same arithmetic, fewer loop iterations (on a GPU each costs a launch and a sync).
 
     Returns:
         (z (n,), lam (2 r,), s (2 r,), status ()) in the layout of `condense` (lam, s: upper
@@ -295,12 +299,12 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
     def state_of(z, x=None):
         """(x, u, f, rows) of z; x (N + 1, nx): z's states if known (else rolled out)."""
         u, f = split_z(qp, z)
-        x = rollout(qp, u, f) if x is None else x
+        x = rollout(qp, u, f, unroll) if x is None else x
         return x, u, f, _rows(qp, x, u, f)
 
     zero = jnp.zeros((n,), dtype)
     x_0, u_0, f_0, a0 = state_of(zero)
-    g = _lagrangian_gradient(qp, x_0, u_0, f_0, jnp.zeros((r,), dtype))  # the condensed g
+    g = _lagrangian_gradient(qp, x_0, u_0, f_0, jnp.zeros((r,), dtype), unroll=unroll)  # the condensed g
     h_all = jnp.concatenate([hi - a0, a0 - lo])
     dscale, pscale = 1.0 + jnp.max(jnp.abs(g)), 1.0 + jnp.max(jnp.abs(h_all))
     Gmax = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(qp.C)), jnp.max(jnp.abs(qp.D))), jnp.max(jnp.abs(qp.Cf)))
@@ -309,7 +313,7 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
         """(rd, rp, mu, (x, u, f, a)) of (z, s, lam); x as in `state_of`."""
         x, u, f, a = state_of(z, x)
         y = lam[:r] - lam[r:]
-        rd = _lagrangian_gradient(qp, x, u, f, y)
+        rd = _lagrangian_gradient(qp, x, u, f, y, unroll=unroll)
         rp = jnp.concatenate([a - hi, lo - a]) + s
         mu = jnp.dot(s, lam) / (2 * r)
         return rd, rp, mu, (x, u, f, a)
@@ -330,15 +334,15 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
         x, u, f, _ = traj
         v = (rc - lam * rp) / s
         yhat = (lam[:r] - lam[r:]) - (v[:r] - v[r:])
-        du, df, dx = _newton_solve(qp, fac, stage_lin(x, u, f, yhat))
+        du, df, dx = _newton_solve(qp, fac, stage_lin(x, u, f, yhat), unroll)
         da = _rows(qp, dx, du, df)
         ds = -rp - jnp.concatenate([da, -da])
         dlam = (-rc - lam * ds) / s
         return jnp.concatenate([du.reshape(-1), df]), ds, dlam
 
     # Start: the unconstrained minimiser (one Newton step from z = 0 with no rows), or init.
-    fac0 = _factor(qp, jnp.zeros((r,), dtype), reg)
-    du0, df0, _ = _newton_solve(qp, fac0, stage_lin(x_0, u_0, f_0, jnp.zeros((r,), dtype)))
+    fac0 = _factor(qp, jnp.zeros((r,), dtype), reg, unroll)
+    du0, df0, _ = _newton_solve(qp, fac0, stage_lin(x_0, u_0, f_0, jnp.zeros((r,), dtype)), unroll)
     z0 = jnp.concatenate([du0.reshape(-1), df0])
     warm = jnp.array(False)
     if init is not None:
@@ -351,7 +355,7 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
     def body(carry):
         i, z, s, lam, done, best, (rd, rp, mu, traj) = carry
         W = lam / s
-        fac = _factor(qp, W[:r] + W[r:], reg)
+        fac = _factor(qp, W[:r] + W[r:], reg, unroll)
         dz_a, ds_a, dl_a = newton(fac, traj, rp, s * lam, s, lam)
         a_aff = jnp.minimum(_max_step(s, ds_a), _max_step(lam, dl_a))
         mu_aff = jnp.dot(s + a_aff * ds_a, lam + a_aff * dl_a) / (2 * r)
@@ -383,11 +387,11 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
     # on the exact active set is up to 1.4e-3 off, with it 3.3e-5).
     single = dtype != jnp.float64
     z, s, lam, err = polish(qp, *best[:3], lambda z, s, lam, x=None: judge(*residuals(z, s, lam, x)[:3])[1],
-                            passes=16 if single else 4, refine=1 if single else 0, accept=tol)
+                            passes=16 if single else 4, refine=1 if single else 0, accept=tol, unroll=unroll)
     # Farkas certificate of primal infeasibility from the last multipliers (as flexjax.qp.ipm):
     # lam >= 0, G^T lam ~ 0, h^T lam < 0.
     lam_n = lam_last / jnp.maximum(jnp.max(lam_last), floor)
-    Gt = _lagrangian_gradient(qp, x_0, u_0, f_0, lam_n[:r] - lam_n[r:], cost=False)
+    Gt = _lagrangian_gradient(qp, x_0, u_0, f_0, lam_n[:r] - lam_n[r:], cost=False, unroll=unroll)
     certificate = (jnp.dot(h_all, lam_n) < -1e-6) & (jnp.max(jnp.abs(Gt)) / (1.0 + Gmax) < 1e-5)
     converged = err <= tol
     status = jnp.where(~finite, Status.BAD_INPUT,
@@ -396,26 +400,26 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
     return (jnp.where(finite, z, 0.0), jnp.where(finite, lam, 0.0), jnp.where(finite, s, 0.0), status)
 
 
-def _refined_eqp(qp: StageQP, up, low, steps: int):
+def _refined_eqp(qp: StageQP, up, low, steps: int, unroll: int = 1):
     """`_eqp` followed by `steps` (static) rounds of iterative refinement in the working precision.
     Each round solves the EQP of the correction on the same active set: linear term the condensed
     stationarity residual, zero initial state, bounds shifted by the current row values; and adds
     it. Returns (z (n,), y (r,), x (N + 1, nx)) as `_eqp`; the correction's states add to x (the
     dynamics are linear, and the correction's x0 is 0, so its states start at Ef df)."""
-    z, y, x = _eqp(qp, up, low)
+    z, y, x = _eqp(qp, up, low, unroll)
     act = up | low
     for _ in range(steps):
         u, f = split_z(qp, z)
-        rd_u, rd_f = split_z(qp, _lagrangian_gradient(qp, x, u, f, jnp.where(act, y, 0.0)))
+        rd_u, rd_f = split_z(qp, _lagrangian_gradient(qp, x, u, f, jnp.where(act, y, 0.0), unroll=unroll))
         a_s, a_f = _split_rows(qp, _rows(qp, x, u, f))
         correction = dataclasses.replace(qp, x0=jnp.zeros_like(qp.x0), q=jnp.zeros_like(qp.q), r=rd_u, gf=rd_f,
                                          hi=qp.hi - a_s, lo=qp.lo - a_s, hif=qp.hif - a_f, lof=qp.lof - a_f)
-        dz, dy, dx = _eqp(correction, up, low)
+        dz, dy, dx = _eqp(correction, up, low, unroll)
         z, y, x = z + dz, y + dy, x + dx
     return z, y, x
 
 
-def _eqp(qp: StageQP, up, low):
+def _eqp(qp: StageQP, up, low, unroll: int = 1):
     """The equality-constrained QP on an active set, exactly, in O(N): every active stage row is
     met through the stage's input (u_j on the affine set D_A u = b_A - C_A x_j, the rest of u_j
     free; `up`/`low` (r,) select the upper or lower bound of each two-sided row), the active
@@ -439,11 +443,8 @@ def _eqp(qp: StageQP, up, low):
 
     def stage_proj(Cj, Dj, aj, bj):
         DA, CA = aj[:, None] * Dj, aj[:, None] * Cj
-        w, V = jnp.linalg.eigh(_mm(DA.T, DA))
         # rank cut at 1e-10 in float64, 1e3 eps in float32 (1e-10 kept rounding noise as rank there)
-        keep = w > max(1e-10, 1e3 * float(jnp.finfo(dtype).eps)) * (1.0 + jnp.max(jnp.abs(w)))
-        Mp = _mm(V * jnp.where(keep, 1.0 / jnp.where(keep, w, 1.0), 0.0)[None, :], V.T)
-        Pn = _mm(V * (~keep).astype(dtype)[None, :], V.T)
+        Mp, Pn = small.pinv_and_null_projector(_mm(DA.T, DA), max(1e-10, 1e3 * float(jnp.finfo(dtype).eps)))
         return DA, CA, Mp, Pn, -_mm(Mp, _mm(DA.T, CA)), _mm(Mp, _mm(DA.T, bj))
 
     def back(carry, stage):
@@ -455,8 +456,9 @@ def _eqp(qp: StageQP, up, low):
         Qxx = qp.Q + _mm(A.T, _mm(P, A))
         qu, qx = rj + _mm(B.T, p), qj + _mm(A.T, p)
         Hv = _mm(Pn, _mm(Quu, Pn)) + (eye - Pn)
-        Kv = -jnp.linalg.solve(Hv, _mm(Pn, _mm(Quu, Fx) + Qux))
-        kv = -jnp.linalg.solve(Hv, _mm(Pn, _mm(Quu, f0) + qu))
+        Hv_inv = small.spd_inverse(Hv)  # Pn Quu Pn on Pn's range, the identity on its complement
+        Kv = -_mm(Hv_inv, _mm(Pn, _mm(Quu, Fx) + Qux))
+        kv = -_mm(Hv_inv, _mm(Pn, _mm(Quu, f0) + qu))
         K, kk = Fx + _mm(Pn, Kv), f0 + _mm(Pn, kv)
         QK = _mm(Qux.T, K)
         Pn_ = Qxx + QK + QK.T + _mm(K.T, _mm(Quu, K))
@@ -464,7 +466,7 @@ def _eqp(qp: StageQP, up, low):
         return (0.5 * (Pn_ + Pn_.T), pn), (K, kk)
 
     (P0, p0), (K, kk) = jax.lax.scan(back, (jnp.zeros_like(qp.Q), jnp.zeros_like(qp.x0)),
-                                     (qp.q, qp.r, qp.C, qp.D, a_s, b_s), reverse=True)
+                                     (qp.q, qp.r, qp.C, qp.D, a_s, b_s), reverse=True, unroll=unroll)
     # parameters: min 1/2 f^T (Hf + Ef^T P0 Ef) f + (gf + Ef^T (P0 x0 + p0))^T f on Cf_A f = b_A
     Pf = qp.Hf + _mm(qp.Ef.T, _mm(P0, qp.Ef))
     lf = qp.gf + _mm(qp.Ef.T, _mm(P0, qp.x0) + p0)
@@ -472,7 +474,7 @@ def _eqp(qp: StageQP, up, low):
     KKT = jnp.block([[0.5 * (Pf + Pf.T), CfA.T], [CfA, -jnp.diag(1.0 - a_f)]])
     w = jnp.linalg.solve(KKT, jnp.concatenate([-lf, b_f]))
     f, yf = w[:nf], w[nf:]
-    u, x = _feedback_rollout(A, B, qp.x0 + _mm(qp.Ef, f), K, kk)
+    u, x = _feedback_rollout(A, B, qp.x0 + _mm(qp.Ef, f), K, kk, unroll)
 
     # net multipliers of the active stage rows from u-stationarity, backward with the costate:
     # D_A^T y_j = -(R u_j + S x_j + r_j + B^T psi_{j+1}), psi_j = Q x_j + S^T u_j + q_j + C_A^T y_j + A^T psi_{j+1}
@@ -483,11 +485,12 @@ def _eqp(qp: StageQP, up, low):
         y = -_mm(DA, _mm(Mp, gu))
         return _mm(qp.Q, xj) + _mm(qp.S.T, uj) + qj + _mm(CA.T, y) + _mm(A.T, psi), y
 
-    _, ys = jax.lax.scan(costate, jnp.zeros_like(qp.x0), (x[:-1], u, qp.q, qp.r, qp.C, qp.D, a_s, b_s), reverse=True)
+    _, ys = jax.lax.scan(costate, jnp.zeros_like(qp.x0), (x[:-1], u, qp.q, qp.r, qp.C, qp.D, a_s, b_s), reverse=True,
+                         unroll=unroll)
     return jnp.concatenate([u.reshape(-1), f]), jnp.concatenate([ys.reshape(-1), yf]), x
 
 
-def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0, accept=0.0):
+def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0, accept=0.0, unroll: int = 1):
     """Active-set polishing of an IPM point (z (n,), s, lam (2 r,)), as `flexjax.qp.ipm.polish`
     but with the stage-wise exact EQP (`_eqp`, with `refine` rounds of refinement): from the
     active set {net multiplier > slack}, each pass solves the EQP and updates the set by a
@@ -509,7 +512,7 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
 
     def step(carry):
         i, up, low, best, _ = carry
-        zc, y, xc = _refined_eqp(qp, up, low, refine)
+        zc, y, xc = _refined_eqp(qp, up, low, refine, unroll)
         uc, fc = split_z(qp, zc)
         a = _rows(qp, xc, uc, fc)
         on_up, on_low = up & (y > 0), low & (y < 0)
@@ -535,17 +538,17 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
     return best
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
-def _solve(qp, init, iterations, tol):
-    return solve(qp, iterations=iterations, tol=tol, init=init)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3, 4))
+def _solve(qp, init, iterations, tol, unroll):
+    return solve(qp, iterations=iterations, tol=tol, init=init, unroll=unroll)
 
 
-def _solve_fwd(qp, init, iterations, tol):
-    out = solve(qp, iterations=iterations, tol=tol, init=init)
+def _solve_fwd(qp, init, iterations, tol, unroll):
+    out = solve(qp, iterations=iterations, tol=tol, init=init, unroll=unroll)
     return out, (qp, out, init)
 
 
-def _solve_bwd(iterations, tol, res, cts):
+def _solve_bwd(iterations, tol, unroll, res, cts):
     from flexjax.qp.solve import kkt_cotangents
 
     qp, (z, lam, s, status), init = res
@@ -559,11 +562,11 @@ def _solve_bwd(iterations, tol, res, cts):
 _solve.defvjp(_solve_fwd, _solve_bwd)
 
 
-def solve_stage_qp(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None):
+def solve_stage_qp(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, unroll: int = 1):
     """`solve` with implicit gradients: reverse-mode differentiable in every leaf of `qp` (through
     z, lam and s), zero gradients for unsolved instances; `init` gets none. Returns
     (z, lam, s, status) as `solve`."""
     init = jnp.full((qp.n_var,), jnp.nan, qp.Q.dtype) if init is None else jax.lax.stop_gradient(
         jnp.asarray(init, qp.Q.dtype))
-    z, lam, s, status = _solve(qp, init, iterations, tol)
+    z, lam, s, status = _solve(qp, init, iterations, tol, int(unroll))
     return z, lam, s, jax.lax.stop_gradient(status)

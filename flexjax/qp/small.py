@@ -1,0 +1,79 @@
+"""Closed-form linear algebra of the per-stage input blocks of the stage-wise solver.
+
+Every stage of the Riccati recursions in `flexjax.qp.riccati` inverts or eigen-decomposes one
+nu x nu block (nu = 2 for the LIP MPC: one input per axis). Under `vmap` inside a `lax.scan`, a
+LAPACK or cuSOLVER call per stage is a separate library call (on a GPU a separate kernel and,
+for `eigh`, a batched iterative Jacobi solver with its own tolerance). For nu <= 2 the closed
+forms below are a few elementwise operations that XLA fuses with the rest of the stage; larger
+blocks fall back to the library routines. All functions take a single (n, n) matrix (vmap for
+batches) and are differentiable wherever the result is smooth, though the solver differentiates
+its solutions by the implicit function theorem instead (`riccati.solve_stage_qp`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def _sym(M):
+    return 0.5 * (M + M.T)
+
+
+def _det2(M):
+    return M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+
+
+def _adj2(M):
+    """Adjugate of a 2 x 2 matrix: trace(M) I - M (Cayley-Hamilton)."""
+    return jnp.trace(M) * jnp.eye(2, dtype=M.dtype) - M
+
+
+def spd_inverse(M):
+    """Inverse of a symmetric positive definite matrix M (n, n) (its symmetric part is used).
+
+    n <= 2: the adjugate over the determinant (for 2 x 2 the determinant a c - b^2 = a (c - b^2 / a)
+    has the cancellation of the Cholesky factor's second pivot, no more); otherwise Cholesky and
+    two triangular solves."""
+    n = M.shape[-1]
+    M = _sym(M)
+    if n == 1:
+        return 1.0 / M
+    if n == 2:
+        return _adj2(M) / _det2(M)
+    L = jnp.linalg.cholesky(M)
+    return jax.scipy.linalg.cho_solve((L, True), jnp.eye(n, dtype=M.dtype))
+
+
+def pinv_and_null_projector(M, cut):
+    """(Mp, Pn) for a symmetric positive semi-definite M (n, n): Mp its pseudo-inverse and Pn the
+    orthogonal projector onto its numerical null space, with eigenvalues at or below
+    cut * (1 + the largest |eigenvalue|) counted as zero (`cut` a static float).
+
+    n = 2, eigenvalues l1 >= l2: l1 = tr / 2 + sqrt(((a - c) / 2)^2 + b^2), l2 = det / l1 (no
+    cancellation beyond det's own); with only l1 kept, the projector onto its eigenvector is
+    (M - l2 I) / (l1 - l2) (l1 - l2 > 0 then), so Mp = that / l1 and Pn = I minus it; with both
+    kept, Mp = M^-1 and Pn = 0; with neither, 0 and I. n = 1 likewise; otherwise `jnp.linalg.eigh`.
+    """
+    n = M.shape[-1]
+    M = _sym(M)
+    eye = jnp.eye(n, dtype=M.dtype)
+    if n == 1:
+        keep = M[0, 0] > cut * (1.0 + jnp.abs(M[0, 0]))
+        return jnp.where(keep, 1.0 / jnp.where(keep, M, 1.0), 0.0), jnp.where(keep, 0.0, eye)
+    if n == 2:
+        det = _det2(M)
+        l1 = 0.5 * jnp.trace(M) + jnp.sqrt((0.5 * (M[0, 0] - M[1, 1])) ** 2 + M[0, 1] ** 2)
+        l2 = det / jnp.where(l1 > 0, l1, 1.0)
+        thr = cut * (1.0 + jnp.maximum(jnp.abs(l1), jnp.abs(l2)))
+        k1, k2 = l1 > thr, l2 > thr  # k2 implies k1
+        P1 = (M - l2 * eye) / jnp.where(k1 & ~k2, l1 - l2, 1.0)
+        Mp = jnp.where(k2, _adj2(M) / jnp.where(k2, det, 1.0), jnp.where(k1, P1 / jnp.where(k1, l1, 1.0), 0.0))
+        Pn = jnp.where(k2, 0.0, jnp.where(k1, eye - P1, eye))
+        return Mp, Pn
+    w, V = jnp.linalg.eigh(M)
+    keep = w > cut * (1.0 + jnp.max(jnp.abs(w)))
+    inv = jnp.where(keep, 1.0 / jnp.where(keep, w, 1.0), 0.0)
+    hp = jax.lax.Precision.HIGHEST
+    return (jnp.matmul(V * inv[None, :], V.T, precision=hp),
+            jnp.matmul(V * (~keep).astype(M.dtype)[None, :], V.T, precision=hp))

@@ -1,0 +1,64 @@
+"""flexjax.qp.small: closed-form inverse, pseudo-inverse and null projector of the stage blocks,
+against numpy's eigendecomposition in float64."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from flexjax.qp import small
+
+CUT = 1e-10
+
+
+def _reference(M, cut):
+    w, V = np.linalg.eigh(0.5 * (M + M.T))
+    keep = w > cut * (1.0 + np.max(np.abs(w)))
+    inv = np.where(keep, 1.0 / np.where(keep, w, 1.0), 0.0)
+    return (V * inv) @ V.T, (V * ~keep) @ V.T
+
+
+def _cases(n, rng):
+    """PSD matrices of every rank, scaled from 1e-6 to 1e6, with exact rank deficiency built from
+    rows as the solver's D_A^T D_A is (rank-1 from one row, zero from none)."""
+    out = [np.zeros((n, n)), np.eye(n), 1e6 * np.eye(n)]
+    for scale in (1e-6, 1.0, 1e6):
+        for rank in range(1, n + 1):
+            for _ in range(4):
+                D = rng.normal(size=(rank, n)) * np.sqrt(scale)
+                out.append(D.T @ D)
+    D = rng.normal(size=(1, n))
+    out.append(np.concatenate([D, 2 * D]).T @ np.concatenate([D, 2 * D]))  # two parallel rows: rank 1
+    return out
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_pinv_and_null_projector_match_eigh(n):
+    rng = np.random.default_rng(n)
+    cases = _cases(n, rng)
+    Mp, Pn = jax.jit(jax.vmap(lambda M: small.pinv_and_null_projector(M, CUT)))(jnp.asarray(np.stack(cases)))
+    for M, mp, pn in zip(cases, np.asarray(Mp), np.asarray(Pn)):
+        mp_ref, pn_ref = _reference(M, CUT)
+        scale = 1.0 + np.max(np.abs(mp_ref))
+        np.testing.assert_allclose(mp, mp_ref, atol=1e-9 * scale, rtol=0)
+        np.testing.assert_allclose(pn, pn_ref, atol=1e-9, rtol=0)
+        # the defining properties: Pn projects onto the null space, Mp M is the range projector
+        np.testing.assert_allclose(pn @ pn, pn, atol=1e-9)
+        np.testing.assert_allclose(mp @ M + pn, np.eye(n), atol=1e-8)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_spd_inverse(n, dtype):
+    rng = np.random.default_rng(10 + n)
+    mats = []
+    for scale in (1e-3, 1.0, 1e3):
+        for _ in range(8):
+            D = rng.normal(size=(n + 2, n))
+            mats.append(scale * (D.T @ D + 0.1 * np.eye(n)))
+    inv = np.asarray(jax.jit(jax.vmap(small.spd_inverse))(jnp.asarray(np.stack(mats), dtype)))
+    assert inv.dtype == np.dtype(dtype)
+    tol = 1e-12 if dtype == "float64" else 2e-5
+    for M, Mi in zip(mats, inv):
+        ref = np.linalg.inv(M)
+        assert np.max(np.abs(Mi - ref)) <= tol * np.linalg.cond(M) * np.max(np.abs(ref))
