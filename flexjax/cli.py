@@ -50,6 +50,24 @@ def _backend(a) -> str:
     return "riccati" if a.size == "paper" or a.dtype == "float32" else "ipm"
 
 
+def _refine_width(a) -> int:
+    """The sweep's `refine_width` from --refine-width (an integer, 'full' or 'auto')."""
+    from flexjax.exceptions import ConfigError
+    from flexjax.sweep import full_width
+
+    if a.refine_width in ("auto", "full"):
+        if a.refine_width == "auto":
+            import jax
+
+            if jax.default_backend() not in ("gpu", "cuda", "rocm", "tpu"):
+                return 1
+        return full_width(a.resolution, a.v_max)
+    try:
+        return int(a.refine_width)
+    except ValueError:
+        raise ConfigError(f"--refine-width must be an integer, 'full' or 'auto', got {a.refine_width!r}") from None
+
+
 def cmd_walk(a) -> int:
     _enable_x64(a.dtype)
     import jax.numpy as jnp
@@ -112,7 +130,7 @@ def cmd_sweep(a) -> int:
                      weights=tuple(float(x) for x in weights), v_ref=(a.v_ref, a.v_ref_y), ds_form=a.ds_form,
                      resolution_mps=a.resolution, v_max_mps=a.v_max, window_s=a.window, tol_mps=a.tol,
                      push_step=a.push_step, chunk_size=a.chunk_size, dtype=a.dtype, warm_start=a.warm_start,
-                     backend=_backend(a))
+                     backend=_backend(a), refine_width=_refine_width(a))
     # only once the options are valid: a rejected command leaves the process's JAX settings alone
     _enable_x64(a.dtype)
     rows = run_sweep(spec, a.out, progress=not a.quiet)
@@ -175,6 +193,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--chunk-size", type=int, default=64)
     s.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     s.add_argument("--backend", default="auto", choices=["auto", "ipm", "riccati"], help=BACKEND_HELP)
+    s.add_argument("--refine-width", default="auto",
+                   help="halvings of the push bracket per round of simulations: 1 = bisection, 'full' = "
+                        "one round, 'auto' (default) = 'full' on a GPU (where a round's time hardly grows "
+                        "with its batch), 1 elsewhere. The same table where recovery is monotone in the push")
     s.add_argument("--quiet", action="store_true")
     s.add_argument("--warm-start", action="store_true",
                    help="start each closed-loop solve from the previous plan (same table; 0.7-1.04x "

@@ -118,13 +118,20 @@ def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitSt
 
 def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init: GaitState, *,
                          criteria: recovery.RecoveryCriteria = recovery.RecoveryCriteria(),
-                         resolution: float = 0.01, v_max: float = 1.5, progress=None) -> dict:
+                         resolution: float = 0.01, v_max: float = 1.5, refine_width: int = 1,
+                         progress=None) -> dict:
     """Largest recoverable push per direction, by a batched grid refined around the boundary.
 
     A coarse grid (spacing `coarse_step`) over (0, v_max] is simulated for every direction at once;
     the recoverable set is taken as the pushes recovered contiguously from zero (a recovery at a
     larger push after a failure is flagged, not counted). The interval after the last coarse success
-    is then bisected down to `resolution`.
+    is then bisected down to `resolution`, `refine_width` halvings per round: each round simulates
+    the 2^refine_width - 1 interior points of the bracket that those halvings could visit, at once,
+    and keeps the bracket between the last point recovered contiguously from its lower end and the
+    next. The same points and the same result as one halving per round wherever recovery is
+    monotone in the push within the bracket; fewer sequential rounds (closed-loop simulations in a
+    row) for more simulations per round: the trade for a GPU, where a round's time hardly grows
+    with its batch, against a CPU, where it grows in proportion.
 
     Args:
         directions_deg: (B,) push directions [deg] (90 = +x, 0 = -y).
@@ -134,7 +141,8 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
         init: initial `GaitState` (unbatched).
         criteria: `RecoveryCriteria` (window, tolerance, push step).
         resolution: resolution of the result [m/s]; v_max: upper end of the search [m/s].
-        progress: optional callable(done_iterations, total_iterations).
+        refine_width: halvings per refinement round (>= 1; 1: bisection).
+        progress: optional callable(done_rounds, total_rounds) (`n_rounds`).
 
     Returns:
         dict of numpy arrays (B,): max_push_mps, recovery_time_s (at max_push; inf if none),
@@ -144,6 +152,8 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
     """
     if not (resolution > 0 and v_max > resolution):
         raise ConfigError(f"need 0 < resolution < v_max, got resolution={resolution}, v_max={v_max}")
+    if isinstance(refine_width, bool) or int(refine_width) != refine_width or refine_width < 1:
+        raise ConfigError(f"refine_width must be an integer >= 1, got {refine_width!r}")
     dirs, B, Bp, st, pb, refs, _ = _batch_setup(directions_deg, params, config, init, criteria)
     dtype = jnp.asarray(init.com).dtype
     # capture limit from the unpushed state at the push
@@ -158,7 +168,8 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
         _pad(dirs, Bp), xi, stance, other, params_np))
     coarse = coarse_step(resolution, v_max)
     grids = [np.arange(1, int(round(v_max / coarse)) + 1) * coarse]
-    total = 1 + int(math.ceil(math.log2(coarse / resolution - 1e-9)))
+    n_halvings = _halvings(resolution, v_max)
+    total = n_rounds(resolution, v_max, refine_width)
     rep = lambda tree, n: jax.tree_util.tree_map(lambda a: jnp.repeat(a, n, axis=0), tree)
 
     def trial(mags):  # mags (Bp, G) -> recovered, recovery time (Bp, G)
@@ -180,21 +191,27 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
     above = np.array([rec_c[b, nc[b] + 1:].any() for b in range(Bp)])
     if progress:
         progress(1, total)
-    # 2) bisection between the last coarse success and the first coarse failure
+    # 2) bisection between the last coarse success and the first coarse failure, `refine_width`
+    # halvings per round: the bracket's 2^w - 1 interior dyadic points at once
     hi = np.where(saturated, lo, lo + coarse)
-    n_bis = int(math.ceil(math.log2(coarse / resolution - 1e-9)))
-    for it in range(n_bis):
+    done = 0
+    while done < n_halvings:
         active = ~saturated & (hi - lo > resolution * (1 + 1e-9))
         if not active.any():
             break
-        mid = np.round(0.5 * (lo + hi), 12)
-        rec, rt = trial(mid[:, None])
-        ok = active & rec[:, 0]
-        lo = np.where(ok, mid, lo)
-        rt_lo = np.where(ok, rt[:, 0], rt_lo)
-        hi = np.where(active & ~rec[:, 0], mid, hi)
+        w = min(int(refine_width), n_halvings - done)
+        frac = np.arange(1, 2 ** w) / 2 ** w
+        pts = np.round(lo[:, None] + (hi - lo)[:, None] * frac[None, :], 12)  # (Bp, 2^w - 1)
+        rec, rt = trial(pts)
+        n_ok = contiguous(rec)  # points recovered contiguously from lo
+        j = np.maximum(n_ok - 1, 0)
+        new_lo = np.where(n_ok > 0, pts[np.arange(Bp), j], lo)
+        new_hi = np.where(n_ok < pts.shape[1], pts[np.arange(Bp), np.minimum(n_ok, pts.shape[1] - 1)], hi)
+        rt_lo = np.where(active & (n_ok > 0), rt[np.arange(Bp), j], rt_lo)
+        lo, hi = np.where(active, new_lo, lo), np.where(active, new_hi, hi)
+        done += w
         if progress:
-            progress(2 + it, total)
+            progress(1 + (done + refine_width - 1) // refine_width, total)
     if progress:
         progress(total, total)
     lo = np.where(ref_ok, lo, 0.0)
@@ -211,6 +228,22 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
 def coarse_step(resolution: float, v_max: float) -> float:
     """Spacing of the coarse grid: v_max / 10, but at least 2 resolutions [m/s]."""
     return max(v_max / 10, 2 * resolution)
+
+
+def _halvings(resolution: float, v_max: float) -> int:
+    """Halvings of the coarse bracket down to `resolution`."""
+    return int(math.ceil(math.log2(coarse_step(resolution, v_max) / resolution - 1e-9)))
+
+
+def n_rounds(resolution: float, v_max: float, refine_width: int = 1) -> int:
+    """Sequential rounds of batched closed-loop simulations in `max_recoverable_push`: the coarse
+    grid, then ceil(halvings / refine_width) refinement rounds."""
+    return 1 + -(-_halvings(resolution, v_max) // int(refine_width))
+
+
+def full_width(resolution: float, v_max: float) -> int:
+    """The `refine_width` that refines in a single round (2^width - 1 simulations per direction)."""
+    return max(1, _halvings(resolution, v_max))
 
 
 def recovery_times(directions_deg, magnitudes, params: Params, config: MPCConfig, init: GaitState, *,
@@ -253,6 +286,9 @@ class SweepSpec:
         backend: `SolverConfig.backend`, "ipm" (condensed) or "riccati" (stage-wise, float64
             or float32; the same QPs, much faster at the paper's size). Part of the key unless "ipm" (so the keys
             of sweeps made before the option existed still resume).
+        refine_width: halvings per refinement round of `max_recoverable_push` (1: bisection, the
+            cheapest on a CPU; `full_width`: one round, the fastest on a GPU). Part of the key
+            unless 1.
     """
 
     directions_deg: tuple = tuple(float(d) for d in range(0, 181, 10))
@@ -270,6 +306,7 @@ class SweepSpec:
     dtype: str = "float64"
     warm_start: bool = False
     backend: str = "ipm"
+    refine_width: int = 1
 
     def __post_init__(self):
         for m in self.methods:
@@ -293,11 +330,15 @@ class SweepSpec:
             raise ConfigError(f"warm_start must be True or False, got {self.warm_start!r}")
         if self.backend not in ("ipm", "riccati"):
             raise ConfigError(f"backend must be 'ipm' or 'riccati', got {self.backend!r}")
+        if isinstance(self.refine_width, bool) or int(self.refine_width) != self.refine_width or self.refine_width < 1:
+            raise ConfigError(f"refine_width must be an integer >= 1, got {self.refine_width!r}")
 
     def key(self) -> str:
         spec = dataclasses.asdict(self)
         if spec["backend"] == "ipm":
             del spec["backend"]
+        if spec["refine_width"] == 1:
+            del spec["refine_width"]
         blob = json.dumps({"spec": spec, "algorithm": ALGORITHM_VERSION}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -407,7 +448,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     key = spec.key()
     dirs = np.asarray(spec.directions_deg, float)
     chunks = [dirs[i : i + spec.chunk_size] for i in range(0, len(dirs), spec.chunk_size)]
-    n_iter = 1 + int(math.ceil(math.log2(coarse_step(spec.resolution_mps, spec.v_max_mps) / spec.resolution_mps - 1e-9)))
+    n_iter = n_rounds(spec.resolution_mps, spec.v_max_mps, spec.refine_width)
     path = lambda name, c: os.path.join(out_dir, "chunks", f"{name}_{c:04d}.json")
     names = [*spec.methods, *(f"common_{m}" for m in spec.methods)]
     stored = lambda c: all(_load_chunk(path(nm, c), key) is not None for nm in names)
@@ -428,7 +469,8 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                 base = bar.done if bar else 0
                 cb = (lambda i, tot, base=base: (setattr(bar, "done", base + i - 1), bar.advance())) if bar else None
                 r = max_recoverable_push(d, params, cfg, init, criteria=spec.criteria(),
-                                         resolution=spec.resolution_mps, v_max=spec.v_max_mps, progress=cb)
+                                         resolution=spec.resolution_mps, v_max=spec.v_max_mps,
+                                         refine_width=spec.refine_width, progress=cb)
                 if bar:
                     bar.done = base + n_iter
                 return {"method": m, "chunk": c, "directions_deg": d.tolist(), "process": index,

@@ -29,8 +29,9 @@ def test_fine_sweep_never_beats_the_capturability_limit(tmp_path):
 
 
 def test_bisection_boundary_is_consistent():
-    """The reported maximum is recovered, and maximum + 2 * resolution is not."""
-    from flexjax.sweep import recovery_times
+    """The reported maximum is recovered, and maximum + 2 * resolution is not; refining in one
+    round (all 2^3 - 1 dyadic points of the bracket at once) gives the same result as bisection."""
+    from flexjax.sweep import full_width, recovery_times
 
     p = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))
     cfg = fj.MPCConfig.herdt(timing="fixed")
@@ -41,6 +42,12 @@ def test_bisection_boundary_is_consistent():
     assert rec.all()
     rec, _ = recovery_times(dirs, r["max_push_mps"] + 0.02, p, cfg, init)
     assert not rec.any()
+    assert full_width(0.02, 1.5) == 3
+    wide = max_recoverable_push(dirs, p, cfg, init, resolution=0.02, refine_width=3)
+    for k in r:
+        np.testing.assert_array_equal(wide[k], r[k], err_msg=k)
+    with pytest.raises(fj.ConfigError, match="refine_width"):
+        max_recoverable_push(dirs, p, cfg, init, refine_width=0)
 
 
 def _cli(out, extra=()):
