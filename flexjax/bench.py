@@ -281,7 +281,8 @@ def _version_flexjax():
 def _solve_one(cfg: SolverConfig, layout):
     """One solve: dense backends take (H, g, G, h), riccati a `StageQP`; returns (z, status)."""
     if cfg.backend == "riccati":
-        return lambda qp: riccati.solve_stage_qp(qp, iterations=cfg.iterations, tol=cfg.tol, unroll=cfg.unroll)[::3]
+        return lambda qp: riccati.solve_stage_qp(
+            qp, iterations=cfg.iterations, tol=cfg.tol, rec=riccati.Recursion(cfg.unroll, cfg.parallel_scan))[::3]
     return lambda qp: (lambda sol: (sol.z, sol.status))(solve_qp(*qp, cfg, layout=layout))
 
 
@@ -363,7 +364,8 @@ def _bench_size(size: str, *, dtypes, configs, batches, repeats, reference_solve
             log(f"[{size} {dtype_name} {backend}] single-instance latency and accuracy")
             cfg = configs[backend]
             entry = {"solver_config": {"backend": cfg.backend, "iterations": cfg.iterations, "tol": cfg.tol,
-                                       **({"unroll": cfg.unroll} if backend == "riccati" else {})}}
+                                       **({"unroll": cfg.unroll, "parallel_scan": cfg.parallel_scan}
+                                          if backend == "riccati" else {})}}
             if backend == "riccati":
                 # the same QPs in stage-wise form (paper coordinates, built in float64 and rounded
                 # for float32), against the float64 paper-coordinate references at its variables
@@ -477,7 +479,8 @@ def bench_closed_loop(size: str = "herdt", repeats: int = 5, log=lambda msg: Non
 def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384), repeats: int = 20, *,
              dtypes=("float64", "float32"), backends=BACKENDS, reference_solvers=REFERENCE_SOLVERS,
              n_problems: int | None = None, max_seconds: float = 120.0, memory_budget: int | None = None,
-             seed: int = 0, quick: bool = False, unroll: int = 1, verbose: bool = True) -> dict:
+             seed: int = 0, quick: bool = False, unroll: int = 1, parallel_scan: bool = False,
+             verbose: bool = True) -> dict:
     """Run the QP benchmark and write JSON to `out_path` (parent folders are created).
 
     Args:
@@ -499,7 +502,8 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         seed: random seed of the gait states.
         quick: smoke-test settings (herdt only, batches (1, 8), 3 repeats, 4 problems, float64,
             10 s budget) overriding the above.
-        unroll: the riccati backend's `SolverConfig.unroll` (stages per scan iteration).
+        unroll, parallel_scan: the riccati backend's `SolverConfig.unroll` (stages per scan
+            iteration) and `SolverConfig.parallel_scan` (parallel linear recursions).
         verbose: print progress to stderr.
 
     Returns:
@@ -518,7 +522,8 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         raise ValueError(f"unknown backend(s) {sorted(unknown)}; choose from {BACKENDS}")
     configs = {k: v for k, v in SOLVER_CONFIGS.items() if k in backends}
     if "riccati" in configs:
-        configs["riccati"] = dataclasses.replace(configs["riccati"], unroll=unroll)  # validated there
+        configs["riccati"] = dataclasses.replace(configs["riccati"], unroll=unroll,  # validated there
+                                                 parallel_scan=parallel_scan)
     log = (lambda msg: print(msg, file=sys.stderr, flush=True)) if verbose else (lambda msg: None)
     budget = memory_budget or _memory_budget()
     t0 = time.perf_counter()
@@ -560,13 +565,15 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=list(BACKENDS))
     ap.add_argument("--max-seconds", type=float, default=120.0)
     ap.add_argument("--unroll", type=int, default=1, help="riccati backend: stages per scan iteration")
+    ap.add_argument("--parallel-scan", action="store_true", help="riccati backend: parallel linear recursions")
     return ap
 
 
 def run_from_args(a) -> int:
     """Run `bench_qp` with parsed `add_arguments` options."""
     bench_qp(a.out, sizes=tuple(a.sizes), batches=tuple(a.batches), repeats=a.repeats, dtypes=tuple(a.dtypes),
-             backends=tuple(a.backends), max_seconds=a.max_seconds, quick=a.quick, unroll=a.unroll)
+             backends=tuple(a.backends), max_seconds=a.max_seconds, quick=a.quick, unroll=a.unroll,
+             parallel_scan=a.parallel_scan)
     print(f"wrote {a.out}")
     return 0
 

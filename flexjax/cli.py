@@ -130,7 +130,8 @@ def cmd_sweep(a) -> int:
                      weights=tuple(float(x) for x in weights), v_ref=(a.v_ref, a.v_ref_y), ds_form=a.ds_form,
                      resolution_mps=a.resolution, v_max_mps=a.v_max, window_s=a.window, tol_mps=a.tol,
                      push_step=a.push_step, chunk_size=a.chunk_size, dtype=a.dtype, warm_start=a.warm_start,
-                     backend=_backend(a), refine_width=_refine_width(a))
+                     backend=_backend(a), refine_width=_refine_width(a), unroll=a.unroll,
+                     parallel_scan=a.parallel_scan)
     # only once the options are valid: a rejected command leaves the process's JAX settings alone
     _enable_x64(a.dtype)
     rows = run_sweep(spec, a.out, progress=not a.quiet)
@@ -197,6 +198,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="halvings of the push bracket per round of simulations: 1 = bisection, 'full' = "
                         "one round, 'auto' (default) = 'full' on a GPU (where a round's time hardly grows "
                         "with its batch), 1 elsewhere. The same table where recovery is monotone in the push")
+    s.add_argument("--unroll", type=int, default=1, help="riccati backend: stages per scan iteration")
+    s.add_argument("--parallel-scan", action="store_true",
+                   help="riccati backend: its linear stage recursions as parallel prefix scans (for a GPU)")
     s.add_argument("--quiet", action="store_true")
     s.add_argument("--warm-start", action="store_true",
                    help="start each closed-loop solve from the previous plan (same table; 0.7-1.04x "

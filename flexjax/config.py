@@ -66,6 +66,9 @@ class SolverConfig:
         unroll: backend "riccati" only: stages per iteration of its stage recursions (`lax.scan`'s
             unroll). The same arithmetic and the same solutions; fewer loop iterations, each of
             which costs a kernel launch and a host sync on a GPU, for a longer compile.
+        parallel_scan: backend "riccati" only: its linear stage recursions as parallel prefix
+            scans (`flexjax.qp.riccati.Recursion`): O(log N) sequential depth for ~nx times the
+            arithmetic. The same solutions up to rounding; for a GPU, slower on a CPU.
     """
 
     backend: str = "ipm"
@@ -73,6 +76,7 @@ class SolverConfig:
     tol: float = 1e-9
     warm_start: bool = False
     unroll: int = 1
+    parallel_scan: bool = False
 
     def __post_init__(self):
         if self.backend not in SOLVERS:
@@ -85,6 +89,8 @@ class SolverConfig:
             raise ConfigError(f"solver warm_start must be True or False, got {self.warm_start!r}")
         if isinstance(self.unroll, bool) or int(self.unroll) != self.unroll or self.unroll < 1:
             raise ConfigError(f"solver unroll must be a positive integer, got {self.unroll!r}")
+        if not isinstance(self.parallel_scan, bool):
+            raise ConfigError(f"solver parallel_scan must be True or False, got {self.parallel_scan!r}")
 
 
 @jax.tree_util.register_static

@@ -289,6 +289,9 @@ class SweepSpec:
         refine_width: halvings per refinement round of `max_recoverable_push` (1: bisection, the
             cheapest on a CPU; `full_width`: one round, the fastest on a GPU). Part of the key
             unless 1.
+        unroll, parallel_scan: the riccati backend's `SolverConfig.unroll` / `parallel_scan` (how
+            its stage recursions run: the same solutions up to rounding). Part of the key unless
+            at their defaults (1, False).
     """
 
     directions_deg: tuple = tuple(float(d) for d in range(0, 181, 10))
@@ -307,6 +310,8 @@ class SweepSpec:
     warm_start: bool = False
     backend: str = "ipm"
     refine_width: int = 1
+    unroll: int = 1
+    parallel_scan: bool = False
 
     def __post_init__(self):
         for m in self.methods:
@@ -332,19 +337,22 @@ class SweepSpec:
             raise ConfigError(f"backend must be 'ipm' or 'riccati', got {self.backend!r}")
         if isinstance(self.refine_width, bool) or int(self.refine_width) != self.refine_width or self.refine_width < 1:
             raise ConfigError(f"refine_width must be an integer >= 1, got {self.refine_width!r}")
+        SolverConfig(backend=self.backend, unroll=self.unroll, parallel_scan=self.parallel_scan)  # validates both
 
     def key(self) -> str:
         spec = dataclasses.asdict(self)
         if spec["backend"] == "ipm":
             del spec["backend"]
-        if spec["refine_width"] == 1:
-            del spec["refine_width"]
+        for name, default in (("refine_width", 1), ("unroll", 1), ("parallel_scan", False)):
+            if spec[name] == default:
+                del spec[name]
         blob = json.dumps({"spec": spec, "algorithm": ALGORITHM_VERSION}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     def config(self, method: str) -> MPCConfig:
         return scenarios.SIZES[self.size](timing=METHODS[method], ds_form=self.ds_form, objective="walk",
-                                          solver=SolverConfig(backend=self.backend, warm_start=self.warm_start))
+                                          solver=SolverConfig(backend=self.backend, warm_start=self.warm_start,
+                                                              unroll=self.unroll, parallel_scan=self.parallel_scan))
 
     def params(self) -> Params:
         return Params(weights=np.asarray(self.weights, float), v_ref=np.asarray(self.v_ref, float))

@@ -236,15 +236,26 @@ def test_solve_qp_refuses_riccati():
         fj.qp.solve_qp(jnp.eye(2), jnp.zeros(2), jnp.zeros((1, 2)), jnp.ones(1), RICCATI)
 
 
-def test_unroll_gives_the_same_plans():
-    """`SolverConfig.unroll` (stages per scan iteration, 7: not a divisor of N = 16) changes the
-    loop structure only: the same plans to rounding, at the Herdt size."""
+@pytest.mark.parametrize("solver", [dict(unroll=7), dict(parallel_scan=True)], ids=["unroll7", "parallel"])
+def test_recursion_modes_give_the_same_plans(solver):
+    """`SolverConfig.unroll` (stages per scan iteration; 7 does not divide N = 16) and
+    `SolverConfig.parallel_scan` (the linear recursions as prefix scans) change how the stage
+    recursions run, not what they compute: the same plans to rounding, at the Herdt size, in
+    float64 and float32 (against the float64 sequential plans, to the float32 accuracy)."""
     config = fj.MPCConfig.herdt()
     states = random_states(np.random.default_rng(5), P64, config, 8)
-    plan = lambda cfg: jax.jit(jax.vmap(lambda s: _plan(s, P64, cfg)))(states)
-    a = plan(_ric(config))
-    b = plan(config.replace(solver=fj.SolverConfig(backend="riccati", unroll=7)))
-    assert np.all(np.asarray(a.status) == Status.SOLVED) and np.all(np.asarray(b.status) == Status.SOLVED)
+    plan = lambda cfg, st, p: jax.jit(jax.vmap(lambda s: _plan(s, p, cfg)))(st)
+    a = plan(_ric(config), states, P64)
+    cfg = config.replace(solver=fj.SolverConfig(backend="riccati", **solver))
+    b = plan(cfg, states, P64)
+    c = plan(cfg, cast_tree(states, jnp.float32), P64.astype(jnp.float32))
+    for p in (a, b, c):
+        assert np.all(np.asarray(p.status) == Status.SOLVED)
     np.testing.assert_allclose(np.asarray(b.z), np.asarray(a.z), rtol=0, atol=1e-10)
+    za = np.asarray(a.z)
+    rel = np.max(np.abs(np.asarray(c.z, float) - za), axis=1) / (1 + np.max(np.abs(za), axis=1))
+    assert rel.max() < 1e-4, rel.max()
     with pytest.raises(fj.ConfigError, match="unroll"):
         fj.SolverConfig(backend="riccati", unroll=0)
+    with pytest.raises(fj.ConfigError, match="parallel_scan"):
+        fj.SolverConfig(backend="riccati", parallel_scan=1)

@@ -95,22 +95,64 @@ class StageQP:
         return N * k + kf
 
 
+@dataclasses.dataclass(frozen=True)
+class Recursion:
+    """How the stage recursions run (static; the same arithmetic up to rounding, the same solutions).
+
+    Attributes:
+        unroll: stages per iteration of each `lax.scan` (`lax.scan`'s unroll): fewer loop
+            iterations, each of which costs a kernel launch and a host sync on a GPU.
+        parallel: the linear recursions (the rollouts, the adjoint and the affine part of the
+            Newton solve, the EQP's costate: 5 of the 7 per interior-point iteration) as parallel
+            prefix scans over the composition of their affine stage maps (`lax.associative_scan`:
+            O(log N) sequential depth for O(N nx^3) work instead of O(N nx^2)). The Riccati
+            factorisations stay sequential.
+    """
+
+    unroll: int = 1
+    parallel: bool = False
+
+    def __post_init__(self):
+        if isinstance(self.unroll, bool) or int(self.unroll) != self.unroll or self.unroll < 1:
+            raise ValueError(f"unroll must be a positive integer, got {self.unroll!r}")
+
+
+SEQUENTIAL = Recursion()
+
+
+def _affine_scan(M, c, reverse: bool = False):
+    """v_{j+1} = M_j v_j + c_j from v_0 = 0 for j = 0..N-1 (forward), or p_j = M_j p_{j+1} + c_j
+    from p_N = 0 (reverse), as a parallel prefix scan of the affine maps (M (N, n, n), c (N, n)).
+    Returns (N, n): v_1..v_N forward, p_0..p_{N-1} reverse."""
+
+    def then(first, second):  # the map `second` applied after `first`
+        (M1, c1), (M2, c2) = first, second
+        return (jnp.matmul(M2, M1, precision=HIGHEST),
+                jnp.einsum("...ij,...j->...i", M2, c1, precision=HIGHEST) + c2)
+
+    return jax.lax.associative_scan(then, (M, c), reverse=reverse)[1]
+
+
 def split_z(qp: StageQP, z):
     """(u (N, nu), f (nf,)) from z (n,)."""
     N, _, nu, _, _, _ = qp.dims
     return z[: N * nu].reshape(N, nu), z[N * nu:]
 
 
-def rollout(qp: StageQP, u, f, unroll: int = 1):
-    """States x (N + 1, nx): x_0 = x0 + Ef f, x_{j+1} = A x_j + B u_j. Differentiable. `unroll`:
-    stages per iteration of the `lax.scan` (as in every scan of this module; see `solve`)."""
+def rollout(qp: StageQP, u, f, rec: Recursion = SEQUENTIAL):
+    """States x (N + 1, nx): x_0 = x0 + Ef f, x_{j+1} = A x_j + B u_j. Differentiable. `rec`: how
+    the recursion runs (`Recursion`, as for every stage recursion of this module)."""
     x0 = qp.x0 + _mm(qp.Ef, f)
+    if rec.parallel:
+        c = (_mm(u, qp.B.T)).at[0].add(_mm(qp.A, x0))
+        xs = _affine_scan(jnp.broadcast_to(qp.A, (u.shape[0],) + qp.A.shape), c)
+        return jnp.concatenate([x0[None], xs], axis=0)
 
     def step(x, uj):
         xn = _mm(qp.A, x) + _mm(qp.B, uj)
         return xn, xn
 
-    _, xs = jax.lax.scan(step, x0, u, unroll=unroll)
+    _, xs = jax.lax.scan(step, x0, u, unroll=rec.unroll)
     return jnp.concatenate([x0[None], xs], axis=0)
 
 
@@ -125,20 +167,25 @@ def _split_rows(qp: StageQP, v):
     return v[: N * k].reshape(N, k), v[N * k:]
 
 
-def _adjoint(qp: StageQP, gx, gu, gf_total, unroll: int = 1):
+def _adjoint(qp: StageQP, gx, gu, gf_total, rec: Recursion = SEQUENTIAL):
     """Condensed gradient (n,) of a function whose stage-wise gradients are gx (N, nx) on x_j,
     gu (N, nu) on u_j and gf_total (nf,) on f (not through x_0), through the dynamics."""
+
+    if rec.parallel:  # psi_j = gx_j + A^T psi_{j+1}, psi_N = 0; rdu_j = gu_j + B^T psi_{j+1}
+        psi = _affine_scan(jnp.broadcast_to(qp.A.T, (gx.shape[0],) + qp.A.shape), gx, reverse=True)
+        nxt = jnp.concatenate([psi[1:], jnp.zeros_like(psi[:1])])
+        return jnp.concatenate([(gu + _mm(nxt, qp.B)).reshape(-1), gf_total + _mm(qp.Ef.T, psi[0])])
 
     def back(psi, g):
         gxj, guj = g
         rdu = guj + _mm(qp.B.T, psi)
         return gxj + _mm(qp.A.T, psi), rdu
 
-    psi0, rdu = jax.lax.scan(back, jnp.zeros_like(gx[0]), (gx, gu), reverse=True, unroll=unroll)
+    psi0, rdu = jax.lax.scan(back, jnp.zeros_like(gx[0]), (gx, gu), reverse=True, unroll=rec.unroll)
     return jnp.concatenate([rdu.reshape(-1), gf_total + _mm(qp.Ef.T, psi0)])
 
 
-def _lagrangian_gradient(qp: StageQP, x, u, f, y, cost: bool = True, unroll: int = 1):
+def _lagrangian_gradient(qp: StageQP, x, u, f, y, cost: bool = True, rec: Recursion = SEQUENTIAL):
     """Condensed gradient of cost(z) + y^T rows(z) (n,), y (N k + kf,) the net multipliers
     (upper minus lower side); without `cost`, G^T y alone."""
     ys, yf = _split_rows(qp, y)
@@ -150,7 +197,7 @@ def _lagrangian_gradient(qp: StageQP, x, u, f, y, cost: bool = True, unroll: int
         gx = gx + _mm(xs, qp.Q.T) + _mm(u, qp.S) + qp.q
         gu = gu + _mm(u, qp.R.T) + _mm(xs, qp.S.T) + qp.r
         gff = gff + _mm(qp.Hf, f) + qp.gf
-    return _adjoint(qp, gx, gu, gff, unroll)
+    return _adjoint(qp, gx, gu, gff, rec)
 
 
 def condense(qp: StageQP):
@@ -201,7 +248,7 @@ def _trivial(qp: StageQP) -> StageQP:
                                hi=jnp.ones_like(qp.hi), lof=-jnp.ones_like(qp.lof), hif=jnp.ones_like(qp.hif))
 
 
-def _factor(qp: StageQP, w, reg, unroll: int = 1):
+def _factor(qp: StageQP, w, reg, rec: Recursion = SEQUENTIAL):
     """Riccati factorisation of the Newton matrix H + G^T diag(w) G, w (N k + kf,) the summed
     weights of both sides of each row: (K (N, nu, nx), Quu^-1 (N, nu, nu), Cholesky of the
     parameter block (nf, nf))."""
@@ -225,15 +272,20 @@ def _factor(qp: StageQP, w, reg, unroll: int = 1):
         Pn = Qxx + _mm(Qux.T, K)
         return 0.5 * (Pn + Pn.T), (K, Quu_inv)
 
-    P0, (K, Quu_inv) = jax.lax.scan(back, jnp.zeros_like(qp.Q), (Qt, St, Rt), reverse=True, unroll=unroll)
+    P0, (K, Quu_inv) = jax.lax.scan(back, jnp.zeros_like(qp.Q), (Qt, St, Rt), reverse=True, unroll=rec.unroll)
     nf = qp.Hf.shape[0]
     Pf = qp.Hf + _mm(qp.Cf.T * wf[None, :], qp.Cf) + _mm(qp.Ef.T, _mm(P0, qp.Ef)) + reg * jnp.eye(nf, dtype=A.dtype)
     return K, Quu_inv, jnp.linalg.cholesky(0.5 * (Pf + Pf.T))
 
 
-def _feedback_rollout(A, B, x0, K, k, unroll: int = 1):
+def _feedback_rollout(A, B, x0, K, k, rec: Recursion = SEQUENTIAL):
     """Forward pass of a Riccati solve: u_j = K_j x_j + k_j, x_{j+1} = A x_j + B u_j from x0.
     Returns (u (N, nu), x (N + 1, nx))."""
+    if rec.parallel:  # x_{j+1} = (A + B K_j) x_j + B k_j
+        Acl = A[None] + jnp.einsum("ab,jbx->jax", B, K, precision=HIGHEST)
+        c = _mm(k, B.T).at[0].add(_mm(Acl[0], x0))
+        x = jnp.concatenate([x0[None], _affine_scan(Acl, c)], axis=0)
+        return jnp.einsum("jux,jx->ju", K, x[:-1], precision=HIGHEST) + k, x
 
     def fwd(x, stage):
         Kj, kj = stage
@@ -241,11 +293,11 @@ def _feedback_rollout(A, B, x0, K, k, unroll: int = 1):
         xn = _mm(A, x) + _mm(B, u)
         return xn, (u, xn)
 
-    _, (u, xs) = jax.lax.scan(fwd, x0, (K, k), unroll=unroll)
+    _, (u, xs) = jax.lax.scan(fwd, x0, (K, k), unroll=rec.unroll)
     return u, jnp.concatenate([x0[None], xs], axis=0)
 
 
-def _newton_solve(qp: StageQP, fac, lin, unroll: int = 1):
+def _newton_solve(qp: StageQP, fac, lin, rec: Recursion = SEQUENTIAL):
     """The step dz (n,) minimising 1/2 dz^T (H + G^T W G) dz + lin^T dz, lin the condensed-space
     linear term given stage-wise as (lx (N, nx), lu (N, nu), lf (nf,)) (lf excludes the x_0
     part): backward recursion for the affine terms, the parameter solve, forward rollout.
@@ -254,19 +306,25 @@ def _newton_solve(qp: StageQP, fac, lin, unroll: int = 1):
     lx, lu, lf = lin
     A, B = qp.A, qp.B
 
-    def back(p, stage):
-        lxj, luj, Kj, Qi = stage
-        qu = luj + _mm(B.T, p)
-        kj = -_mm(Qi, qu)
-        return lxj + _mm(A.T, p) + _mm(Kj.T, qu), kj
+    if rec.parallel:  # p_j = (A + B K_j)^T p_{j+1} + lx_j + K_j^T lu_j, p_N = 0
+        AclT = A.T[None] + jnp.einsum("jux,au->jxa", K, B, precision=HIGHEST)
+        p = _affine_scan(AclT, lx + jnp.einsum("jux,ju->jx", K, lu, precision=HIGHEST), reverse=True)
+        nxt = jnp.concatenate([p[1:], jnp.zeros_like(p[:1])])
+        p0, kff = p[0], -jnp.einsum("juv,jv->ju", Quu_inv, lu + _mm(nxt, B), precision=HIGHEST)
+    else:
+        def back(p, stage):
+            lxj, luj, Kj, Qi = stage
+            qu = luj + _mm(B.T, p)
+            kj = -_mm(Qi, qu)
+            return lxj + _mm(A.T, p) + _mm(Kj.T, qu), kj
 
-    p0, kff = jax.lax.scan(back, jnp.zeros_like(lx[0]), (lx, lu, K, Quu_inv), reverse=True, unroll=unroll)
+        p0, kff = jax.lax.scan(back, jnp.zeros_like(lx[0]), (lx, lu, K, Quu_inv), reverse=True, unroll=rec.unroll)
     df = -jax.scipy.linalg.cho_solve((Lf, True), lf + _mm(qp.Ef.T, p0))
-    du, dx = _feedback_rollout(A, B, _mm(qp.Ef, df), K, kff, unroll)
+    du, dx = _feedback_rollout(A, B, _mm(qp.Ef, df), K, kff, rec)
     return du, df, dx
 
 
-def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, unroll: int = 1):
+def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, rec: Recursion = SEQUENTIAL):
     """Solve one `StageQP` (vmap for a batch).
 
     Args:
@@ -276,8 +334,8 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, un
             residual <= tol (1 + |h|_inf), mean complementarity <= 1e-3 tol, with (g, h) the
             condensed problem's (`condense`, not formed).
         init: optional (n,) starting z (ignored unless finite; slacks then start at >= 1e-2).
-        unroll: static, stages per iteration of every stage recursion (`lax.scan`'s unroll): the
-            same arithmetic, fewer loop iterations (on a GPU each costs a launch and a sync).
+        rec: static `Recursion`: how the stage recursions run (unrolled scans, parallel linear
+            recursions); the same solutions up to rounding.
 
     Returns:
         (z (n,), lam (2 r,), s (2 r,), status ()) in the layout of `condense` (lam, s: upper
@@ -299,12 +357,12 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, un
     def state_of(z, x=None):
         """(x, u, f, rows) of z; x (N + 1, nx): z's states if known (else rolled out)."""
         u, f = split_z(qp, z)
-        x = rollout(qp, u, f, unroll) if x is None else x
+        x = rollout(qp, u, f, rec) if x is None else x
         return x, u, f, _rows(qp, x, u, f)
 
     zero = jnp.zeros((n,), dtype)
     x_0, u_0, f_0, a0 = state_of(zero)
-    g = _lagrangian_gradient(qp, x_0, u_0, f_0, jnp.zeros((r,), dtype), unroll=unroll)  # the condensed g
+    g = _lagrangian_gradient(qp, x_0, u_0, f_0, jnp.zeros((r,), dtype), rec=rec)  # the condensed g
     h_all = jnp.concatenate([hi - a0, a0 - lo])
     dscale, pscale = 1.0 + jnp.max(jnp.abs(g)), 1.0 + jnp.max(jnp.abs(h_all))
     Gmax = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(qp.C)), jnp.max(jnp.abs(qp.D))), jnp.max(jnp.abs(qp.Cf)))
@@ -313,7 +371,7 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, un
         """(rd, rp, mu, (x, u, f, a)) of (z, s, lam); x as in `state_of`."""
         x, u, f, a = state_of(z, x)
         y = lam[:r] - lam[r:]
-        rd = _lagrangian_gradient(qp, x, u, f, y, unroll=unroll)
+        rd = _lagrangian_gradient(qp, x, u, f, y, rec=rec)
         rp = jnp.concatenate([a - hi, lo - a]) + s
         mu = jnp.dot(s, lam) / (2 * r)
         return rd, rp, mu, (x, u, f, a)
@@ -334,15 +392,15 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, un
         x, u, f, _ = traj
         v = (rc - lam * rp) / s
         yhat = (lam[:r] - lam[r:]) - (v[:r] - v[r:])
-        du, df, dx = _newton_solve(qp, fac, stage_lin(x, u, f, yhat), unroll)
+        du, df, dx = _newton_solve(qp, fac, stage_lin(x, u, f, yhat), rec)
         da = _rows(qp, dx, du, df)
         ds = -rp - jnp.concatenate([da, -da])
         dlam = (-rc - lam * ds) / s
         return jnp.concatenate([du.reshape(-1), df]), ds, dlam
 
     # Start: the unconstrained minimiser (one Newton step from z = 0 with no rows), or init.
-    fac0 = _factor(qp, jnp.zeros((r,), dtype), reg, unroll)
-    du0, df0, _ = _newton_solve(qp, fac0, stage_lin(x_0, u_0, f_0, jnp.zeros((r,), dtype)), unroll)
+    fac0 = _factor(qp, jnp.zeros((r,), dtype), reg, rec)
+    du0, df0, _ = _newton_solve(qp, fac0, stage_lin(x_0, u_0, f_0, jnp.zeros((r,), dtype)), rec)
     z0 = jnp.concatenate([du0.reshape(-1), df0])
     warm = jnp.array(False)
     if init is not None:
@@ -355,7 +413,7 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, un
     def body(carry):
         i, z, s, lam, done, best, (rd, rp, mu, traj) = carry
         W = lam / s
-        fac = _factor(qp, W[:r] + W[r:], reg, unroll)
+        fac = _factor(qp, W[:r] + W[r:], reg, rec)
         dz_a, ds_a, dl_a = newton(fac, traj, rp, s * lam, s, lam)
         a_aff = jnp.minimum(_max_step(s, ds_a), _max_step(lam, dl_a))
         mu_aff = jnp.dot(s + a_aff * ds_a, lam + a_aff * dl_a) / (2 * r)
@@ -387,11 +445,11 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, un
     # on the exact active set is up to 1.4e-3 off, with it 3.3e-5).
     single = dtype != jnp.float64
     z, s, lam, err = polish(qp, *best[:3], lambda z, s, lam, x=None: judge(*residuals(z, s, lam, x)[:3])[1],
-                            passes=16 if single else 4, refine=1 if single else 0, accept=tol, unroll=unroll)
+                            passes=16 if single else 4, refine=1 if single else 0, accept=tol, rec=rec)
     # Farkas certificate of primal infeasibility from the last multipliers (as flexjax.qp.ipm):
     # lam >= 0, G^T lam ~ 0, h^T lam < 0.
     lam_n = lam_last / jnp.maximum(jnp.max(lam_last), floor)
-    Gt = _lagrangian_gradient(qp, x_0, u_0, f_0, lam_n[:r] - lam_n[r:], cost=False, unroll=unroll)
+    Gt = _lagrangian_gradient(qp, x_0, u_0, f_0, lam_n[:r] - lam_n[r:], cost=False, rec=rec)
     certificate = (jnp.dot(h_all, lam_n) < -1e-6) & (jnp.max(jnp.abs(Gt)) / (1.0 + Gmax) < 1e-5)
     converged = err <= tol
     status = jnp.where(~finite, Status.BAD_INPUT,
@@ -400,26 +458,26 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, un
     return (jnp.where(finite, z, 0.0), jnp.where(finite, lam, 0.0), jnp.where(finite, s, 0.0), status)
 
 
-def _refined_eqp(qp: StageQP, up, low, steps: int, unroll: int = 1):
+def _refined_eqp(qp: StageQP, up, low, steps: int, rec: Recursion = SEQUENTIAL):
     """`_eqp` followed by `steps` (static) rounds of iterative refinement in the working precision.
     Each round solves the EQP of the correction on the same active set: linear term the condensed
     stationarity residual, zero initial state, bounds shifted by the current row values; and adds
     it. Returns (z (n,), y (r,), x (N + 1, nx)) as `_eqp`; the correction's states add to x (the
     dynamics are linear, and the correction's x0 is 0, so its states start at Ef df)."""
-    z, y, x = _eqp(qp, up, low, unroll)
+    z, y, x = _eqp(qp, up, low, rec)
     act = up | low
     for _ in range(steps):
         u, f = split_z(qp, z)
-        rd_u, rd_f = split_z(qp, _lagrangian_gradient(qp, x, u, f, jnp.where(act, y, 0.0), unroll=unroll))
+        rd_u, rd_f = split_z(qp, _lagrangian_gradient(qp, x, u, f, jnp.where(act, y, 0.0), rec=rec))
         a_s, a_f = _split_rows(qp, _rows(qp, x, u, f))
         correction = dataclasses.replace(qp, x0=jnp.zeros_like(qp.x0), q=jnp.zeros_like(qp.q), r=rd_u, gf=rd_f,
                                          hi=qp.hi - a_s, lo=qp.lo - a_s, hif=qp.hif - a_f, lof=qp.lof - a_f)
-        dz, dy, dx = _eqp(correction, up, low, unroll)
+        dz, dy, dx = _eqp(correction, up, low, rec)
         z, y, x = z + dz, y + dy, x + dx
     return z, y, x
 
 
-def _eqp(qp: StageQP, up, low, unroll: int = 1):
+def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
     """The equality-constrained QP on an active set, exactly, in O(N): every active stage row is
     met through the stage's input (u_j on the affine set D_A u = b_A - C_A x_j, the rest of u_j
     free; `up`/`low` (r,) select the upper or lower bound of each two-sided row), the active
@@ -466,7 +524,7 @@ def _eqp(qp: StageQP, up, low, unroll: int = 1):
         return (0.5 * (Pn_ + Pn_.T), pn), (K, kk)
 
     (P0, p0), (K, kk) = jax.lax.scan(back, (jnp.zeros_like(qp.Q), jnp.zeros_like(qp.x0)),
-                                     (qp.q, qp.r, qp.C, qp.D, a_s, b_s), reverse=True, unroll=unroll)
+                                     (qp.q, qp.r, qp.C, qp.D, a_s, b_s), reverse=True, unroll=rec.unroll)
     # parameters: min 1/2 f^T (Hf + Ef^T P0 Ef) f + (gf + Ef^T (P0 x0 + p0))^T f on Cf_A f = b_A
     Pf = qp.Hf + _mm(qp.Ef.T, _mm(P0, qp.Ef))
     lf = qp.gf + _mm(qp.Ef.T, _mm(P0, qp.x0) + p0)
@@ -474,7 +532,7 @@ def _eqp(qp: StageQP, up, low, unroll: int = 1):
     KKT = jnp.block([[0.5 * (Pf + Pf.T), CfA.T], [CfA, -jnp.diag(1.0 - a_f)]])
     w = jnp.linalg.solve(KKT, jnp.concatenate([-lf, b_f]))
     f, yf = w[:nf], w[nf:]
-    u, x = _feedback_rollout(A, B, qp.x0 + _mm(qp.Ef, f), K, kk, unroll)
+    u, x = _feedback_rollout(A, B, qp.x0 + _mm(qp.Ef, f), K, kk, rec)
 
     # net multipliers of the active stage rows from u-stationarity, backward with the costate:
     # D_A^T y_j = -(R u_j + S x_j + r_j + B^T psi_{j+1}), psi_j = Q x_j + S^T u_j + q_j + C_A^T y_j + A^T psi_{j+1}
@@ -485,12 +543,23 @@ def _eqp(qp: StageQP, up, low, unroll: int = 1):
         y = -_mm(DA, _mm(Mp, gu))
         return _mm(qp.Q, xj) + _mm(qp.S.T, uj) + qj + _mm(CA.T, y) + _mm(A.T, psi), y
 
-    _, ys = jax.lax.scan(costate, jnp.zeros_like(qp.x0), (x[:-1], u, qp.q, qp.r, qp.C, qp.D, a_s, b_s), reverse=True,
-                         unroll=unroll)
+    stages = (x[:-1], u, qp.q, qp.r, qp.C, qp.D, a_s, b_s)
+    if rec.parallel:  # psi_j = (A^T - C_A^T W_j B^T) psi_{j+1} + (g_x - C_A^T W_j g_u)_j, W_j = D_A M_p
+        DA, CA, Mp, _, _, _ = jax.vmap(stage_proj)(qp.C, qp.D, a_s, b_s)
+        W = jnp.matmul(DA, Mp, precision=HIGHEST)  # (N, k, nu)
+        g_u = _mm(u, qp.R.T) + _mm(x[:-1], qp.S.T) + qp.r
+        g_x = _mm(x[:-1], qp.Q.T) + _mm(u, qp.S) + qp.q
+        CW = jnp.einsum("jkx,jku->jxu", CA, W, precision=HIGHEST)
+        psi = _affine_scan(A.T[None] - jnp.einsum("jxu,au->jxa", CW, B, precision=HIGHEST),
+                           g_x - jnp.einsum("jxu,ju->jx", CW, g_u, precision=HIGHEST), reverse=True)
+        nxt = jnp.concatenate([psi[1:], jnp.zeros_like(psi[:1])])
+        ys = -jnp.einsum("jku,ju->jk", W, g_u + _mm(nxt, B), precision=HIGHEST)
+    else:
+        _, ys = jax.lax.scan(costate, jnp.zeros_like(qp.x0), stages, reverse=True, unroll=rec.unroll)
     return jnp.concatenate([u.reshape(-1), f]), jnp.concatenate([ys.reshape(-1), yf]), x
 
 
-def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0, accept=0.0, unroll: int = 1):
+def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0, accept=0.0, rec: Recursion = SEQUENTIAL):
     """Active-set polishing of an IPM point (z (n,), s, lam (2 r,)), as `flexjax.qp.ipm.polish`
     but with the stage-wise exact EQP (`_eqp`, with `refine` rounds of refinement): from the
     active set {net multiplier > slack}, each pass solves the EQP and updates the set by a
@@ -512,7 +581,7 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
 
     def step(carry):
         i, up, low, best, _ = carry
-        zc, y, xc = _refined_eqp(qp, up, low, refine, unroll)
+        zc, y, xc = _refined_eqp(qp, up, low, refine, rec)
         uc, fc = split_z(qp, zc)
         a = _rows(qp, xc, uc, fc)
         on_up, on_low = up & (y > 0), low & (y < 0)
@@ -539,16 +608,16 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3, 4))
-def _solve(qp, init, iterations, tol, unroll):
-    return solve(qp, iterations=iterations, tol=tol, init=init, unroll=unroll)
+def _solve(qp, init, iterations, tol, rec):
+    return solve(qp, iterations=iterations, tol=tol, init=init, rec=rec)
 
 
-def _solve_fwd(qp, init, iterations, tol, unroll):
-    out = solve(qp, iterations=iterations, tol=tol, init=init, unroll=unroll)
+def _solve_fwd(qp, init, iterations, tol, rec):
+    out = solve(qp, iterations=iterations, tol=tol, init=init, rec=rec)
     return out, (qp, out, init)
 
 
-def _solve_bwd(iterations, tol, unroll, res, cts):
+def _solve_bwd(iterations, tol, rec, res, cts):
     from flexjax.qp.solve import kkt_cotangents
 
     qp, (z, lam, s, status), init = res
@@ -562,11 +631,11 @@ def _solve_bwd(iterations, tol, unroll, res, cts):
 _solve.defvjp(_solve_fwd, _solve_bwd)
 
 
-def solve_stage_qp(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, unroll: int = 1):
+def solve_stage_qp(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, rec: Recursion = SEQUENTIAL):
     """`solve` with implicit gradients: reverse-mode differentiable in every leaf of `qp` (through
     z, lam and s), zero gradients for unsolved instances; `init` gets none. Returns
     (z, lam, s, status) as `solve`."""
     init = jnp.full((qp.n_var,), jnp.nan, qp.Q.dtype) if init is None else jax.lax.stop_gradient(
         jnp.asarray(init, qp.Q.dtype))
-    z, lam, s, status = _solve(qp, init, iterations, tol, int(unroll))
+    z, lam, s, status = _solve(qp, init, iterations, tol, rec)
     return z, lam, s, jax.lax.stop_gradient(status)
