@@ -520,7 +520,7 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
     unknown = set(backends) - set(BACKENDS)
     if unknown:
         raise ValueError(f"unknown backend(s) {sorted(unknown)}; choose from {BACKENDS}")
-    configs = {k: v for k, v in SOLVER_CONFIGS.items() if k in backends}
+    configs = {k: SOLVER_CONFIGS[k] for k in backends}  # in the order asked
     if "riccati" in configs:
         configs["riccati"] = dataclasses.replace(configs["riccati"], unroll=unroll,  # validated there
                                                  parallel_scan=parallel_scan)

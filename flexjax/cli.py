@@ -56,6 +56,8 @@ def _refine_width(a) -> int:
     from flexjax.sweep import full_width
 
     if a.refine_width in ("auto", "full"):
+        if not (a.resolution > 0 and a.v_max > a.resolution):
+            raise ConfigError(f"need 0 < --resolution < --v-max, got {a.resolution}, {a.v_max}")
         if a.refine_width == "auto":
             import jax
 
@@ -194,10 +196,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--chunk-size", type=int, default=64)
     s.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     s.add_argument("--backend", default="auto", choices=["auto", "ipm", "riccati"], help=BACKEND_HELP)
-    s.add_argument("--refine-width", default="auto",
-                   help="halvings of the push bracket per round of simulations: 1 = bisection, 'full' = "
-                        "one round, 'auto' (default) = 'full' on a GPU (where a round's time hardly grows "
-                        "with its batch), 1 elsewhere. The same table where recovery is monotone in the push")
+    s.add_argument("--refine-width", default="1",
+                   help="halvings of the push bracket per round of simulations: 1 (default) = bisection, the "
+                        "cheapest on a CPU; 'full' = one round of 2^h - 1 pushes, for a GPU (a round's time "
+                        "hardly grows with its batch there); 'auto' = 'full' on a GPU, else 1. The same table "
+                        "where recovery is monotone in the push; part of the chunk key unless 1")
     s.add_argument("--unroll", type=int, default=1, help="riccati backend: stages per scan iteration")
     s.add_argument("--parallel-scan", action="store_true",
                    help="riccati backend: its linear stage recursions as parallel prefix scans (for a GPU)")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from typing import Literal
 
 import jax
@@ -87,7 +88,7 @@ class SolverConfig:
             raise ConfigError(f"solver tol must lie in (0, 1), got {self.tol!r}")
         if not isinstance(self.warm_start, bool):
             raise ConfigError(f"solver warm_start must be True or False, got {self.warm_start!r}")
-        if isinstance(self.unroll, bool) or int(self.unroll) != self.unroll or self.unroll < 1:
+        if not isinstance(self.unroll, numbers.Integral) or isinstance(self.unroll, bool) or self.unroll < 1:
             raise ConfigError(f"solver unroll must be a positive integer, got {self.unroll!r}")
         if not isinstance(self.parallel_scan, bool):
             raise ConfigError(f"solver parallel_scan must be True or False, got {self.parallel_scan!r}")

@@ -128,8 +128,9 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
     is then bisected down to `resolution`, `refine_width` halvings per round: each round simulates
     the 2^refine_width - 1 interior points of the bracket that those halvings could visit, at once,
     and keeps the bracket between the last point recovered contiguously from its lower end and the
-    next. The same points and the same result as one halving per round wherever recovery is
-    monotone in the push within the bracket; fewer sequential rounds (closed-loop simulations in a
+    next. It simulates a superset of bisection's points, and ends with the same bracket and result
+    wherever recovery is monotone in the push within the bracket (elsewhere it never reports more
+    than bisection); fewer sequential rounds (closed-loop simulations in a
     row) for more simulations per round: the trade for a GPU, where a round's time hardly grows
     with its batch, against a CPU, where it grows in proportion.
 
@@ -232,6 +233,8 @@ def coarse_step(resolution: float, v_max: float) -> float:
 
 def _halvings(resolution: float, v_max: float) -> int:
     """Halvings of the coarse bracket down to `resolution`."""
+    if not (resolution > 0 and v_max > resolution):
+        raise ConfigError(f"need 0 < resolution < v_max, got resolution={resolution}, v_max={v_max}")
     return int(math.ceil(math.log2(coarse_step(resolution, v_max) / resolution - 1e-9)))
 
 
@@ -287,8 +290,8 @@ class SweepSpec:
             or float32; the same QPs, much faster at the paper's size). Part of the key unless "ipm" (so the keys
             of sweeps made before the option existed still resume).
         refine_width: halvings per refinement round of `max_recoverable_push` (1: bisection, the
-            cheapest on a CPU; `full_width`: one round, the fastest on a GPU). Part of the key
-            unless 1.
+            cheapest on a CPU; `full_width`: one round, for a GPU). Widths beyond `full_width` are
+            stored as it (the same search). Part of the key unless 1.
         unroll, parallel_scan: the riccati backend's `SolverConfig.unroll` / `parallel_scan` (how
             its stage recursions run: the same solutions up to rounding). Part of the key unless
             at their defaults (1, False).
@@ -338,6 +341,10 @@ class SweepSpec:
         if isinstance(self.refine_width, bool) or int(self.refine_width) != self.refine_width or self.refine_width < 1:
             raise ConfigError(f"refine_width must be an integer >= 1, got {self.refine_width!r}")
         SolverConfig(backend=self.backend, unroll=self.unroll, parallel_scan=self.parallel_scan)  # validates both
+        if self.backend != "riccati" and (self.unroll != 1 or self.parallel_scan):
+            raise ConfigError("unroll and parallel_scan apply to the riccati backend only")
+        _halvings(self.resolution_mps, self.v_max_mps)  # validates them
+        object.__setattr__(self, "refine_width", min(int(self.refine_width), full_width(self.resolution_mps, self.v_max_mps)))
 
     def key(self) -> str:
         spec = dataclasses.asdict(self)

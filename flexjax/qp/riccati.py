@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import numbers
 
 import jax
 import jax.numpy as jnp
@@ -102,18 +103,18 @@ class Recursion:
     Attributes:
         unroll: stages per iteration of each `lax.scan` (`lax.scan`'s unroll): fewer loop
             iterations, each of which costs a kernel launch and a host sync on a GPU.
-        parallel: the linear recursions (the rollouts, the adjoint and the affine part of the
-            Newton solve, the EQP's costate: 5 of the 7 per interior-point iteration) as parallel
-            prefix scans over the composition of their affine stage maps (`lax.associative_scan`:
-            O(log N) sequential depth for O(N nx^3) work instead of O(N nx^2)). The Riccati
-            factorisations stay sequential.
+        parallel: the linear recursions as parallel prefix scans over the composition of their
+            affine stage maps (`lax.associative_scan`: O(log N) sequential depth for O(N nx^3)
+            work instead of O(N nx^2)): in every interior-point iteration all but its Riccati
+            factorisation (rollouts, adjoint, the Newton solve's affine pass), in the polish the
+            EQP's rollout, costate and adjoint. The two Riccati factorisations stay sequential.
     """
 
     unroll: int = 1
     parallel: bool = False
 
     def __post_init__(self):
-        if isinstance(self.unroll, bool) or int(self.unroll) != self.unroll or self.unroll < 1:
+        if not isinstance(self.unroll, numbers.Integral) or isinstance(self.unroll, bool) or self.unroll < 1:
             raise ValueError(f"unroll must be a positive integer, got {self.unroll!r}")
 
 
@@ -513,8 +514,11 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
         Qux = qp.S + _mm(B.T, _mm(P, A))
         Qxx = qp.Q + _mm(A.T, _mm(P, A))
         qu, qx = rj + _mm(B.T, p), qj + _mm(A.T, p)
-        Hv = _mm(Pn, _mm(Quu, Pn)) + (eye - Pn)
-        Hv_inv = small.spd_inverse(Hv)  # Pn Quu Pn on Pn's range, the identity on its complement
+        # Pn Quu Pn on Pn's range, a multiple of the identity on its complement: Hv^-1 maps Pn's
+        # range as (Pn Quu Pn)^+ whatever the multiple; tr(Quu) / nu keeps Hv as well conditioned
+        # as Quu (the identity made cond(Hv) ~ |Quu|, which costs accuracy in float32)
+        Hv = _mm(Pn, _mm(Quu, Pn)) + (jnp.trace(Quu) / nu) * (eye - Pn)
+        Hv_inv = small.spd_inverse(Hv)
         Kv = -_mm(Hv_inv, _mm(Pn, _mm(Quu, Fx) + Qux))
         kv = -_mm(Hv_inv, _mm(Pn, _mm(Quu, f0) + qu))
         K, kk = Fx + _mm(Pn, Kv), f0 + _mm(Pn, kv)

@@ -6,8 +6,9 @@ LAPACK or cuSOLVER call per stage is a separate library call (on a GPU a separat
 for `eigh`, a batched iterative Jacobi solver with its own tolerance). For nu <= 2 the closed
 forms below are a few elementwise operations that XLA fuses with the rest of the stage; larger
 blocks fall back to the library routines. All functions take a single (n, n) matrix (vmap for
-batches) and are differentiable wherever the result is smooth, though the solver differentiates
-its solutions by the implicit function theorem instead (`riccati.solve_stage_qp`).
+batches). They are not meant to be differentiated (the pseudo-inverse's square root has no
+derivative at repeated eigenvalues, e.g. M = 0 or M = I): the solver differentiates its solutions
+by the implicit function theorem instead (`riccati.solve_stage_qp`).
 """
 
 from __future__ import annotations
@@ -50,10 +51,12 @@ def pinv_and_null_projector(M, cut):
     orthogonal projector onto its numerical null space, with eigenvalues at or below
     cut * (1 + the largest |eigenvalue|) counted as zero (`cut` a static float).
 
-    n = 2, eigenvalues l1 >= l2: l1 = tr / 2 + sqrt(((a - c) / 2)^2 + b^2), l2 = det / l1 (no
-    cancellation beyond det's own); with only l1 kept, the projector onto its eigenvector is
-    (M - l2 I) / (l1 - l2) (l1 - l2 > 0 then), so Mp = that / l1 and Pn = I minus it; with both
-    kept, Mp = M^-1 and Pn = 0; with neither, 0 and I. n = 1 likewise; otherwise `jnp.linalg.eigh`.
+    n = 2, eigenvalues l1 >= l2 with half-gap s = sqrt(((a - c) / 2)^2 + b^2): l1 = tr / 2 + s and,
+    for the rank test, l2 = det / l1 (no cancellation beyond det's own). With only l1 kept, the
+    projector onto its eigenvector is (M - l2 I) / (l1 - l2) = (I + (M - tr / 2 I) / s) / 2 (the
+    second form exact to rounding even when the eigenvalues nearly coincide), Mp = that / l1 and
+    Pn = I minus it; with both kept, Mp = M^-1 and Pn = 0; with neither, 0 and I. n = 1 likewise;
+    otherwise `jnp.linalg.eigh`.
     """
     n = M.shape[-1]
     M = _sym(M)
@@ -63,11 +66,14 @@ def pinv_and_null_projector(M, cut):
         return jnp.where(keep, 1.0 / jnp.where(keep, M, 1.0), 0.0), jnp.where(keep, 0.0, eye)
     if n == 2:
         det = _det2(M)
-        l1 = 0.5 * jnp.trace(M) + jnp.sqrt((0.5 * (M[0, 0] - M[1, 1])) ** 2 + M[0, 1] ** 2)
+        half = 0.5 * jnp.trace(M)
+        s = jnp.sqrt((0.5 * (M[0, 0] - M[1, 1])) ** 2 + M[0, 1] ** 2)
+        l1 = half + s
         l2 = det / jnp.where(l1 > 0, l1, 1.0)
         thr = cut * (1.0 + jnp.maximum(jnp.abs(l1), jnp.abs(l2)))
-        k1, k2 = l1 > thr, l2 > thr  # k2 implies k1
-        P1 = (M - l2 * eye) / jnp.where(k1 & ~k2, l1 - l2, 1.0)
+        k1, k2 = l1 > thr, l2 > thr  # k2 takes precedence below (k2 without k1 only by rounding)
+        one = k1 & ~k2
+        P1 = 0.5 * (eye + (M - half * eye) / jnp.where(one & (s > 0), s, 1.0))
         Mp = jnp.where(k2, _adj2(M) / jnp.where(k2, det, 1.0), jnp.where(k1, P1 / jnp.where(k1, l1, 1.0), 0.0))
         Pn = jnp.where(k2, 0.0, jnp.where(k1, eye - P1, eye))
         return Mp, Pn
