@@ -25,7 +25,8 @@ the condensed residuals (computed by an adjoint recursion). An exact O(N) active
 rounding a paper-size stage QP to float32 moves its optimum by 2.3e-6 (relative, measured on 16
 states), against 1.6e-4 for the condensed QP; the polish (more passes, one round of refinement
 per EQP, and the preference for its fixed point) then brings float32 solves within 3.3e-5 of the
-float64 optimum (256 Herdt-size and 96 paper-size random states, all SOLVED).
+float64 optimum (256 Herdt-size and 96 paper-size random states, all SOLVED), and a well-scaled
+reduced Hessian in the EQP (`_eqp`) within 8.2e-6 / 3.2e-6 (other 256 / 96 states).
 
 Gradients (`solve_stage_qp`): `jax.custom_vjp`; the backward pass condenses the QP (`condense`)
 and applies the implicit-function-theorem cotangents of the dense solver
