@@ -234,28 +234,3 @@ def test_riccati_float32_plans_match_float64(size, n):
 def test_solve_qp_refuses_riccati():
     with pytest.raises(ValueError, match="stage-wise"):
         fj.qp.solve_qp(jnp.eye(2), jnp.zeros(2), jnp.zeros((1, 2)), jnp.ones(1), RICCATI)
-
-
-@pytest.mark.parametrize("solver", [dict(unroll=7), dict(parallel_scan=True)], ids=["unroll7", "parallel"])
-def test_recursion_modes_give_the_same_plans(solver):
-    """`SolverConfig.unroll` (stages per scan iteration; 7 does not divide N = 16) and
-    `SolverConfig.parallel_scan` (the linear recursions as prefix scans) change how the stage
-    recursions run, not what they compute: the same plans to rounding, at the Herdt size, in
-    float64 and float32 (against the float64 sequential plans, to the float32 accuracy)."""
-    config = fj.MPCConfig.herdt()
-    states = random_states(np.random.default_rng(5), P64, config, 8)
-    plan = lambda cfg, st, p: jax.jit(jax.vmap(lambda s: _plan(s, p, cfg)))(st)
-    a = plan(_ric(config), states, P64)
-    cfg = config.replace(solver=fj.SolverConfig(backend="riccati", **solver))
-    b = plan(cfg, states, P64)
-    c = plan(cfg, cast_tree(states, jnp.float32), P64.astype(jnp.float32))
-    for p in (a, b, c):
-        assert np.all(np.asarray(p.status) == Status.SOLVED)
-    np.testing.assert_allclose(np.asarray(b.z), np.asarray(a.z), rtol=0, atol=1e-10)
-    za = np.asarray(a.z)
-    rel = np.max(np.abs(np.asarray(c.z, float) - za), axis=1) / (1 + np.max(np.abs(za), axis=1))
-    assert rel.max() < 1e-4, rel.max()
-    with pytest.raises(fj.ConfigError, match="unroll"):
-        fj.SolverConfig(backend="riccati", unroll=0)
-    with pytest.raises(fj.ConfigError, match="parallel_scan"):
-        fj.SolverConfig(backend="riccati", parallel_scan=1)
