@@ -282,7 +282,7 @@ def _solve_one(cfg: SolverConfig, layout):
     """One solve: dense backends take (H, g, G, h), riccati a `StageQP`; returns (z, status)."""
     if cfg.backend == "riccati":
         return lambda qp: riccati.solve_stage_qp(
-            qp, iterations=cfg.iterations, tol=cfg.tol, rec=riccati.Recursion(cfg.unroll, cfg.parallel_scan))[::3]
+            qp, iterations=cfg.iterations, tol=cfg.tol, rec=riccati.Recursion.of(cfg))[::3]
     return lambda qp: (lambda sol: (sol.z, sol.status))(solve_qp(*qp, cfg, layout=layout))
 
 

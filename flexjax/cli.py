@@ -56,8 +56,6 @@ def _refine_width(a) -> int:
     from flexjax.sweep import full_width
 
     if a.refine_width in ("auto", "full"):
-        if not (a.resolution > 0 and a.v_max > a.resolution):
-            raise ConfigError(f"need 0 < --resolution < --v-max, got {a.resolution}, {a.v_max}")
         if a.refine_width == "auto":
             import jax
 

@@ -162,7 +162,7 @@ def _plan_stagewise(state: GaitState, params: Params, config: MPCConfig, init=No
     qp, sched, Ts = stagewise.build(state, params, config)
     z0 = None if init is None else stagewise.from_paper(jnp.asarray(init, qp.Q.dtype), config)
     z, _, _, status = riccati.solve_stage_qp(qp, iterations=config.solver.iterations, tol=config.solver.tol, init=z0,
-                                              rec=riccati.Recursion(config.solver.unroll, config.solver.parallel_scan))
+                                              rec=riccati.Recursion.of(config.solver))
     tr = stagewise.trajectory(qp, z, params.omega, config)
     return Plan(z=stagewise.to_paper(tr["u"], tr["footholds"], Ts, config), cop=tr["cop"], com=tr["com"],
                 com_vel=tr["com_vel"], com_acc=tr["com_acc"], footholds=tr["footholds"], step_durations=Ts,

@@ -151,10 +151,8 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
         reference_ok (the unpushed run itself stayed up), recovers_above_max (some
         larger coarse-grid push was recovered again: the recoverable set is not an interval).
     """
-    if not (resolution > 0 and v_max > resolution):
-        raise ConfigError(f"need 0 < resolution < v_max, got resolution={resolution}, v_max={v_max}")
-    if isinstance(refine_width, bool) or int(refine_width) != refine_width or refine_width < 1:
-        raise ConfigError(f"refine_width must be an integer >= 1, got {refine_width!r}")
+    n_halvings = _halvings(resolution, v_max)  # validates them
+    refine_width = _checked_refine_width(refine_width)
     dirs, B, Bp, st, pb, refs, _ = _batch_setup(directions_deg, params, config, init, criteria)
     dtype = jnp.asarray(init.com).dtype
     # capture limit from the unpushed state at the push
@@ -169,7 +167,6 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
         _pad(dirs, Bp), xi, stance, other, params_np))
     coarse = coarse_step(resolution, v_max)
     grids = [np.arange(1, int(round(v_max / coarse)) + 1) * coarse]
-    n_halvings = _halvings(resolution, v_max)
     total = n_rounds(resolution, v_max, refine_width)
     rep = lambda tree, n: jax.tree_util.tree_map(lambda a: jnp.repeat(a, n, axis=0), tree)
 
@@ -200,7 +197,7 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
         active = ~saturated & (hi - lo > resolution * (1 + 1e-9))
         if not active.any():
             break
-        w = min(int(refine_width), n_halvings - done)
+        w = min(refine_width, n_halvings - done)
         frac = np.arange(1, 2 ** w) / 2 ** w
         pts = np.round(lo[:, None] + (hi - lo)[:, None] * frac[None, :], 12)  # (Bp, 2^w - 1)
         rec, rt = trial(pts)
@@ -236,6 +233,12 @@ def _halvings(resolution: float, v_max: float) -> int:
     if not (resolution > 0 and v_max > resolution):
         raise ConfigError(f"need 0 < resolution < v_max, got resolution={resolution}, v_max={v_max}")
     return int(math.ceil(math.log2(coarse_step(resolution, v_max) / resolution - 1e-9)))
+
+
+def _checked_refine_width(refine_width) -> int:
+    if isinstance(refine_width, bool) or int(refine_width) != refine_width or refine_width < 1:
+        raise ConfigError(f"refine_width must be an integer >= 1, got {refine_width!r}")
+    return int(refine_width)
 
 
 def n_rounds(resolution: float, v_max: float, refine_width: int = 1) -> int:
@@ -338,13 +341,11 @@ class SweepSpec:
             raise ConfigError(f"warm_start must be True or False, got {self.warm_start!r}")
         if self.backend not in ("ipm", "riccati"):
             raise ConfigError(f"backend must be 'ipm' or 'riccati', got {self.backend!r}")
-        if isinstance(self.refine_width, bool) or int(self.refine_width) != self.refine_width or self.refine_width < 1:
-            raise ConfigError(f"refine_width must be an integer >= 1, got {self.refine_width!r}")
         SolverConfig(backend=self.backend, unroll=self.unroll, parallel_scan=self.parallel_scan)  # validates both
         if self.backend != "riccati" and (self.unroll != 1 or self.parallel_scan):
             raise ConfigError("unroll and parallel_scan apply to the riccati backend only")
-        _halvings(self.resolution_mps, self.v_max_mps)  # validates them
-        object.__setattr__(self, "refine_width", min(int(self.refine_width), full_width(self.resolution_mps, self.v_max_mps)))
+        object.__setattr__(self, "refine_width", min(_checked_refine_width(self.refine_width),
+                                                     full_width(self.resolution_mps, self.v_max_mps)))  # validates both
 
     def key(self) -> str:
         spec = dataclasses.asdict(self)

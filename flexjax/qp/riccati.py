@@ -118,21 +118,30 @@ class Recursion:
         if not isinstance(self.unroll, numbers.Integral) or isinstance(self.unroll, bool) or self.unroll < 1:
             raise ValueError(f"unroll must be a positive integer, got {self.unroll!r}")
 
+    @classmethod
+    def of(cls, solver) -> "Recursion":
+        """The recursion a `flexjax.SolverConfig` asks for (its `unroll` and `parallel_scan`)."""
+        return cls(solver.unroll, solver.parallel_scan)
+
 
 SEQUENTIAL = Recursion()
 
 
-def _affine_scan(M, c, reverse: bool = False):
-    """v_{j+1} = M_j v_j + c_j from v_0 = 0 for j = 0..N-1 (forward), or p_j = M_j p_{j+1} + c_j
-    from p_N = 0 (reverse), as a parallel prefix scan of the affine maps (M (N, n, n), c (N, n)).
-    Returns (N, n): v_1..v_N forward, p_0..p_{N-1} reverse."""
+def _affine_scan(M, c, boundary, reverse: bool = False):
+    """All N + 1 values of v_{j+1} = M_j v_j + c_j from v_0 = boundary (forward), or of
+    p_j = M_j p_{j+1} + c_j from p_N = boundary (reverse), j = 0..N-1, as a parallel prefix scan of
+    the affine maps (M (N, n, n), c (N, n), boundary (n,)). Returns (N + 1, n): v_0..v_N, or
+    p_0..p_N."""
 
     def then(first, second):  # the map `second` applied after `first`
         (M1, c1), (M2, c2) = first, second
         return (jnp.matmul(M2, M1, precision=HIGHEST),
                 jnp.einsum("...ij,...j->...i", M2, c1, precision=HIGHEST) + c2)
 
-    return jax.lax.associative_scan(then, (M, c), reverse=reverse)[1]
+    end = -1 if reverse else 0  # the stage that acts on the boundary value
+    c = c.at[end].add(_mm(M[end], boundary))
+    v = jax.lax.associative_scan(then, (M, c), reverse=reverse)[1]
+    return jnp.concatenate([v, boundary[None]] if reverse else [boundary[None], v], axis=0)
 
 
 def split_z(qp: StageQP, z):
@@ -146,9 +155,7 @@ def rollout(qp: StageQP, u, f, rec: Recursion = SEQUENTIAL):
     the recursion runs (`Recursion`, as for every stage recursion of this module)."""
     x0 = qp.x0 + _mm(qp.Ef, f)
     if rec.parallel:
-        c = (_mm(u, qp.B.T)).at[0].add(_mm(qp.A, x0))
-        xs = _affine_scan(jnp.broadcast_to(qp.A, (u.shape[0],) + qp.A.shape), c)
-        return jnp.concatenate([x0[None], xs], axis=0)
+        return _affine_scan(jnp.broadcast_to(qp.A, (u.shape[0],) + qp.A.shape), _mm(u, qp.B.T), x0)
 
     def step(x, uj):
         xn = _mm(qp.A, x) + _mm(qp.B, uj)
@@ -174,9 +181,9 @@ def _adjoint(qp: StageQP, gx, gu, gf_total, rec: Recursion = SEQUENTIAL):
     gu (N, nu) on u_j and gf_total (nf,) on f (not through x_0), through the dynamics."""
 
     if rec.parallel:  # psi_j = gx_j + A^T psi_{j+1}, psi_N = 0; rdu_j = gu_j + B^T psi_{j+1}
-        psi = _affine_scan(jnp.broadcast_to(qp.A.T, (gx.shape[0],) + qp.A.shape), gx, reverse=True)
-        nxt = jnp.concatenate([psi[1:], jnp.zeros_like(psi[:1])])
-        return jnp.concatenate([(gu + _mm(nxt, qp.B)).reshape(-1), gf_total + _mm(qp.Ef.T, psi[0])])
+        psi = _affine_scan(jnp.broadcast_to(qp.A.T, (gx.shape[0],) + qp.A.shape), gx, jnp.zeros_like(gx[0]),
+                           reverse=True)
+        return jnp.concatenate([(gu + _mm(psi[1:], qp.B)).reshape(-1), gf_total + _mm(qp.Ef.T, psi[0])])
 
     def back(psi, g):
         gxj, guj = g
@@ -187,19 +194,30 @@ def _adjoint(qp: StageQP, gx, gu, gf_total, rec: Recursion = SEQUENTIAL):
     return jnp.concatenate([rdu.reshape(-1), gf_total + _mm(qp.Ef.T, psi0)])
 
 
+def _cost_gradient(qp: StageQP, x, u):
+    """Stage-wise gradient of the stage cost: (on x_j (N, nx), on u_j (N, nu)), x (N + 1, nx)."""
+    xs = x[:-1]
+    return _mm(xs, qp.Q.T) + _mm(u, qp.S) + qp.q, _mm(u, qp.R.T) + _mm(xs, qp.S.T) + qp.r
+
+
+def _stage_gradient(qp: StageQP, x, u, f, y, cost: bool = True):
+    """Stage-wise gradient of cost + y^T rows, y (N k + kf,) the net multipliers (upper minus lower
+    side): (on x_j (N, nx), on u_j (N, nu), on f (nf,) not through x_0); without `cost`, of
+    y^T rows alone."""
+    ys, yf = _split_rows(qp, y)
+    rx = jnp.einsum("jkx,jk->jx", qp.C, ys, precision=HIGHEST)
+    ru = jnp.einsum("jku,jk->ju", qp.D, ys, precision=HIGHEST)
+    rf = _mm(qp.Cf.T, yf)
+    if not cost:
+        return rx, ru, rf
+    cx, cu = _cost_gradient(qp, x, u)
+    return cx + rx, cu + ru, _mm(qp.Hf, f) + qp.gf + rf
+
+
 def _lagrangian_gradient(qp: StageQP, x, u, f, y, cost: bool = True, rec: Recursion = SEQUENTIAL):
     """Condensed gradient of cost(z) + y^T rows(z) (n,), y (N k + kf,) the net multipliers
     (upper minus lower side); without `cost`, G^T y alone."""
-    ys, yf = _split_rows(qp, y)
-    gx = jnp.einsum("jkx,jk->jx", qp.C, ys, precision=HIGHEST)
-    gu = jnp.einsum("jku,jk->ju", qp.D, ys, precision=HIGHEST)
-    gff = _mm(qp.Cf.T, yf)
-    if cost:
-        xs = x[:-1]
-        gx = gx + _mm(xs, qp.Q.T) + _mm(u, qp.S) + qp.q
-        gu = gu + _mm(u, qp.R.T) + _mm(xs, qp.S.T) + qp.r
-        gff = gff + _mm(qp.Hf, f) + qp.gf
-    return _adjoint(qp, gx, gu, gff, rec)
+    return _adjoint(qp, *_stage_gradient(qp, x, u, f, y, cost), rec)
 
 
 def condense(qp: StageQP):
@@ -284,9 +302,7 @@ def _feedback_rollout(A, B, x0, K, k, rec: Recursion = SEQUENTIAL):
     """Forward pass of a Riccati solve: u_j = K_j x_j + k_j, x_{j+1} = A x_j + B u_j from x0.
     Returns (u (N, nu), x (N + 1, nx))."""
     if rec.parallel:  # x_{j+1} = (A + B K_j) x_j + B k_j
-        Acl = A[None] + jnp.einsum("ab,jbx->jax", B, K, precision=HIGHEST)
-        c = _mm(k, B.T).at[0].add(_mm(Acl[0], x0))
-        x = jnp.concatenate([x0[None], _affine_scan(Acl, c)], axis=0)
+        x = _affine_scan(A[None] + jnp.einsum("ab,jbx->jax", B, K, precision=HIGHEST), _mm(k, B.T), x0)
         return jnp.einsum("jux,jx->ju", K, x[:-1], precision=HIGHEST) + k, x
 
     def fwd(x, stage):
@@ -310,9 +326,9 @@ def _newton_solve(qp: StageQP, fac, lin, rec: Recursion = SEQUENTIAL):
 
     if rec.parallel:  # p_j = (A + B K_j)^T p_{j+1} + lx_j + K_j^T lu_j, p_N = 0
         AclT = A.T[None] + jnp.einsum("jux,au->jxa", K, B, precision=HIGHEST)
-        p = _affine_scan(AclT, lx + jnp.einsum("jux,ju->jx", K, lu, precision=HIGHEST), reverse=True)
-        nxt = jnp.concatenate([p[1:], jnp.zeros_like(p[:1])])
-        p0, kff = p[0], -jnp.einsum("juv,jv->ju", Quu_inv, lu + _mm(nxt, B), precision=HIGHEST)
+        p = _affine_scan(AclT, lx + jnp.einsum("jux,ju->jx", K, lu, precision=HIGHEST), jnp.zeros_like(lx[0]),
+                         reverse=True)
+        p0, kff = p[0], -jnp.einsum("juv,jv->ju", Quu_inv, lu + _mm(p[1:], B), precision=HIGHEST)
     else:
         def back(p, stage):
             lxj, luj, Kj, Qi = stage
@@ -383,12 +399,7 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
 
     def stage_lin(x, u, f, yhat):
         """Stage-wise linear term of the Newton system: the gradient of cost + yhat^T rows."""
-        ys, yf = _split_rows(qp, yhat)
-        xs = x[:-1]
-        lx = _mm(xs, qp.Q.T) + _mm(u, qp.S) + qp.q + jnp.einsum("jkx,jk->jx", qp.C, ys, precision=HIGHEST)
-        lu = _mm(u, qp.R.T) + _mm(xs, qp.S.T) + qp.r + jnp.einsum("jku,jk->ju", qp.D, ys, precision=HIGHEST)
-        lf = _mm(qp.Hf, f) + qp.gf + _mm(qp.Cf.T, yf)
-        return lx, lu, lf
+        return _stage_gradient(qp, x, u, f, yhat)
 
     def newton(fac, traj, rp, rc, s, lam):
         x, u, f, _ = traj
@@ -548,19 +559,18 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
         y = -_mm(DA, _mm(Mp, gu))
         return _mm(qp.Q, xj) + _mm(qp.S.T, uj) + qj + _mm(CA.T, y) + _mm(A.T, psi), y
 
-    stages = (x[:-1], u, qp.q, qp.r, qp.C, qp.D, a_s, b_s)
     if rec.parallel:  # psi_j = (A^T - C_A^T W_j B^T) psi_{j+1} + (g_x - C_A^T W_j g_u)_j, W_j = D_A M_p
         DA, CA, Mp, _, _, _ = jax.vmap(stage_proj)(qp.C, qp.D, a_s, b_s)
         W = jnp.matmul(DA, Mp, precision=HIGHEST)  # (N, k, nu)
-        g_u = _mm(u, qp.R.T) + _mm(x[:-1], qp.S.T) + qp.r
-        g_x = _mm(x[:-1], qp.Q.T) + _mm(u, qp.S) + qp.q
+        g_x, g_u = _cost_gradient(qp, x, u)
         CW = jnp.einsum("jkx,jku->jxu", CA, W, precision=HIGHEST)
         psi = _affine_scan(A.T[None] - jnp.einsum("jxu,au->jxa", CW, B, precision=HIGHEST),
-                           g_x - jnp.einsum("jxu,ju->jx", CW, g_u, precision=HIGHEST), reverse=True)
-        nxt = jnp.concatenate([psi[1:], jnp.zeros_like(psi[:1])])
-        ys = -jnp.einsum("jku,ju->jk", W, g_u + _mm(nxt, B), precision=HIGHEST)
+                           g_x - jnp.einsum("jxu,ju->jx", CW, g_u, precision=HIGHEST), jnp.zeros_like(qp.x0),
+                           reverse=True)
+        ys = -jnp.einsum("jku,ju->jk", W, g_u + _mm(psi[1:], B), precision=HIGHEST)
     else:
-        _, ys = jax.lax.scan(costate, jnp.zeros_like(qp.x0), stages, reverse=True, unroll=rec.unroll)
+        _, ys = jax.lax.scan(costate, jnp.zeros_like(qp.x0), (x[:-1], u, qp.q, qp.r, qp.C, qp.D, a_s, b_s),
+                             reverse=True, unroll=rec.unroll)
     return jnp.concatenate([u.reshape(-1), f]), jnp.concatenate([ys.reshape(-1), yf]), x
 
 
