@@ -59,6 +59,35 @@ def test_recursion_modes_give_the_same_plans(solver, dtypes):
             assert rel.max() < 1e-4, rel.max()
 
 
+@pytest.mark.parametrize("size", ["herdt", "paper"])
+def test_parallel_riccati_factorisations_match_the_sequential_ones(size):
+    """The value-function prefix scans (`_value_matrices`) against the sequential Riccati scans,
+    float64: the Newton factorisation at row weights spread over 1e-6..1e6 (as late IPM
+    iterations have), and the polish EQP on random active sets, including stages with two active
+    rows (no free input left) and parameter rows."""
+    from flexjax.bench import _stage_data
+    from flexjax.qp import riccati
+
+    cfg = fj.MPCConfig.herdt() if size == "herdt" else fj.MPCConfig.paper()
+    qps = jax.tree_util.tree_map(jnp.asarray, _stage_data(random_states(np.random.default_rng(11), P64, cfg, 3), P64, cfg))
+    r = qps.C.shape[1] * qps.C.shape[2] + qps.Cf.shape[1]
+    rng = np.random.default_rng(12)
+    w = jnp.asarray(rng.exponential(size=(3, r)) * 10.0 ** rng.uniform(-6, 6, size=(3, r)))
+    up = rng.uniform(size=(3, r)) < 0.1
+    low = (rng.uniform(size=(3, r)) < 0.1) & ~up
+    par = riccati.Recursion(parallel=True)
+    for rec_ in (riccati.SEQUENTIAL, par):
+        out = jax.jit(jax.vmap(lambda q, w, u, l: (riccati._factor(q, w, 1e-12, rec_), riccati._eqp(q, u, l, rec_))))(
+            qps, w, jnp.asarray(up), jnp.asarray(low))
+        if rec_ is riccati.SEQUENTIAL:
+            ref = out
+    for name, a, b in zip(["K", "Quu_inv", "Lf", "z", "y", "x"], jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(out)):
+        a, b = np.asarray(a), np.asarray(b)
+        assert np.all(np.isfinite(b)), name
+        scale = np.max(np.abs(a), axis=tuple(range(1, a.ndim)), keepdims=True)
+        assert np.max(np.abs(a - b) / (1e-300 + scale)) < 1e-8, (name, np.max(np.abs(a - b) / (1e-300 + scale)))
+
+
 def test_recursion_settings_are_validated():
     with pytest.raises(fj.ConfigError, match="unroll"):
         fj.SolverConfig(backend="riccati", unroll=0)

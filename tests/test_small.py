@@ -62,3 +62,31 @@ def test_spd_inverse(n, dtype):
     for M, Mi in zip(mats, inv):
         ref = np.linalg.inv(M)
         assert np.max(np.abs(Mi - ref)) <= tol * np.linalg.cond(M) * np.max(np.abs(ref))
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_solve_matches_numpy_and_pivots(dtype):
+    """Gauss-Jordan `solve` against numpy's LU on random and badly scaled matrices, the parallel
+    Riccati recursion's I + C J (C, J positive semi-definite, up to 1e6) and KKT matrices with zero
+    diagonal blocks (which need the row exchanges)."""
+    rng = np.random.default_rng(3)
+    mats = []
+    for n in (1, 2, 5, 12):
+        for _ in range(6):
+            mats.append((n, rng.normal(size=(n, n))))
+            U, V = rng.normal(size=(2, n, n))
+            s = 10.0 ** rng.uniform(-6, 6)
+            mats.append((n, np.eye(n) + s * (U @ U.T) @ (V @ V.T)))
+        if n > 1:
+            H, G = rng.normal(size=(n, n)), rng.normal(size=(1, n))
+            mats.append((n + 1, np.block([[H @ H.T + np.eye(n), G.T], [G, np.zeros((1, 1))]])))
+            mats.append((n, np.roll(np.eye(n), 1, axis=0)))  # a permutation: every pivot starts at 0
+    tol = 1e-12 if dtype == "float64" else 1e-5
+    for n, M in mats:
+        B = rng.normal(size=(n, 3))
+        X = np.asarray(jax.jit(small.solve)(jnp.asarray(M, dtype), jnp.asarray(B, dtype)), np.float64)
+        # backward error, normwise: |M X - B| <= tol (|M| |X| + |B|)
+        res = np.max(np.abs(M @ X - B))
+        assert res <= tol * (np.max(np.abs(M)) * np.max(np.abs(X)) + np.max(np.abs(B))) * n, (n, res)
+        ref = np.linalg.solve(M, B)
+        assert np.max(np.abs(X - ref)) <= 10 * tol * np.linalg.cond(M) * np.max(np.abs(ref)), n

@@ -12,8 +12,9 @@ parameters f (nf,) (the MPC's footholds):
 Its decision vector is z = [u_0, ..., u_{N-1}, f] (n = N nu + nf); the states are a function of z
 (`rollout`), so this is the same QP as its condensed form (`condense`), but every interior-point
 iteration costs O(N (nx^3 + k nx^2)) instead of O((N nu)^3): the Newton system
-(H + G^T W G) dz = rhs is solved by a backward Riccati recursion over the stages (a `lax.scan`),
-a small dense solve for f, and a forward rollout. At the paper's size (N = 150, nx = 12, nu = 2,
+(H + G^T W G) dz = rhs is solved by a backward Riccati recursion over the stages (a `lax.scan`,
+or a parallel prefix scan with `Recursion(parallel=True)`), a small dense solve for f, and a
+forward rollout. At the paper's size (N = 150, nx = 12, nu = 2,
 k = 4) that is ~1 Mflop per factorisation against ~50 Mflop for the dense condensed form.
 
 Numerics: the Riccati recursion works on the stage-wise problem, whose data are O(1) (no
@@ -104,11 +105,13 @@ class Recursion:
     Attributes:
         unroll: stages per iteration of each `lax.scan` (`lax.scan`'s unroll): fewer loop
             iterations, each of which costs a kernel launch and a host sync on a GPU.
-        parallel: the linear recursions as parallel prefix scans over the composition of their
-            affine stage maps (`lax.associative_scan`: O(log N) sequential depth for O(N nx^3)
-            work instead of O(N nx^2)): in every interior-point iteration all but its Riccati
-            factorisation (rollouts, adjoint, the Newton solve's affine pass), in the polish the
-            EQP's rollout, costate and adjoint. The two Riccati factorisations stay sequential.
+        parallel: every stage recursion as a parallel prefix scan (`lax.associative_scan`:
+            O(log N) sequential depth for O(N nx^3) work instead of O(N nx^2)): the linear ones
+            (rollouts, adjoint, the Newton solve's affine pass, the EQP's costate) over the
+            composition of their affine stage maps (`_affine_scan`), and both Riccati
+            factorisations (the interior-point Newton matrix's and the polish EQP's) over the
+            composition of the stages' conditional value functions (`_value_matrices`); each
+            stage's gains then follow from its P_{j+1} independently of the others.
     """
 
     unroll: int = 1
@@ -142,6 +145,54 @@ def _affine_scan(M, c, boundary, reverse: bool = False):
     c = c.at[end].add(_mm(M[end], boundary))
     v = jax.lax.associative_scan(then, (M, c), reverse=reverse)[1]
     return jnp.concatenate([v, boundary[None]] if reverse else [boundary[None], v], axis=0)
+
+
+def _value_matrices(elements):
+    """All N + 1 matrices P_0..P_N (N + 1, nx, nx), P_N = 0, of a Riccati recursion, as a parallel
+    prefix scan (`lax.associative_scan`, O(log N) depth) of the stages' conditional value
+    functions (Saerkkae and Garcia-Fernandez 2023, "Temporal parallelization of dynamic
+    programming and linear quadratic control", IEEE TAC 68(2)).
+
+    `elements` = (F, C, J) (N, nx, nx) each: stage j's value function of its end states,
+    V_j(x_j, x_{j+1}) = 1/2 x_j^T J_j x_j + 1/2 min {v^T R_j v : x_{j+1} = F_j x_j + B_j v} with
+    C_j = B_j R_j^-1 B_j^T, i.e. the stage cost after its input's cross term is eliminated
+    (`_lq_elements`). The value function of stages i..k-1 has the same form (F_ik, C_ik, J_ik); two
+    adjacent ones compose associatively (`_compose_values`), and J of stages j..N-1 is P_j."""
+    # reverse: fn(a, b) gets the later stages' composite as a, the earlier stage as b
+    J = jax.lax.associative_scan(lambda later, earlier: _compose_values(earlier, later), elements, reverse=True)[2]
+    return jnp.concatenate([J, jnp.zeros_like(J[:1])], axis=0)
+
+
+@jax.vmap
+def _compose_values(first, second):
+    """(F, C, J) of stages i..j-1 followed by stages j..k-1 (vmapped over the scan's pairs):
+    minimising over x_j gives F = F2 X F1, C = F2 X C1 F2^T + C2, J = F1^T X^T J2 F1 + J1 with
+    X = (I + C1 J2)^-1 (so (I + J2 C1)^-1 = X^T; C and J are symmetric)."""
+    (F1, C1, J1), (F2, C2, J2) = first, second
+    eye = jnp.eye(F1.shape[-1], dtype=F1.dtype)
+    X = small.solve(eye + _mm(C1, J2), eye)
+    F2X = _mm(F2, X)
+    C = _mm(F2X, _mm(C1, F2.T)) + C2
+    J = _mm(F1.T, _mm(X.T, _mm(J2, F1))) + J1
+    return _mm(F2X, F1), 0.5 * (C + C.T), 0.5 * (J + J.T)
+
+
+def _lq_elements(F, B, Q, S, R):
+    """`_value_matrices` elements of the stage costs 1/2 [x; u]^T [[Q_j, S_j^T], [S_j, R_j]] [x; u]
+    under x_{j+1} = F_j x_j + B_j u_j (F (N, nx, nx), B (N, nx, nu), Q (N, nx, nx), S (N, nu, nx),
+    R (N, nu, nu) positive definite): u = v - R^-1 S x gives (F - B R^-1 S, B R^-1 B^T,
+    Q - S^T R^-1 S). (The Schur complement cancels where S^T R^-1 S is large; `_factor` forms its
+    elements without that.)"""
+    Rinv = jax.vmap(small.spd_inverse)(R)
+    RS, RB = _mm(Rinv, S), _mm(Rinv, jnp.swapaxes(B, -1, -2))
+    return F - _mm(B, RS), _mm(B, RB), Q - _mm(jnp.swapaxes(S, -1, -2), RS)
+
+
+def _affine_maps(fn, v):
+    """(M, c) of an affine function fn(v) = M v + c of a vector v (n,) (its value and Jacobian at
+    v = 0; vmap for a batch of functions)."""
+    zero = jnp.zeros_like(v)
+    return jax.jacfwd(fn)(zero), fn(zero)
 
 
 def split_z(qp: StageQP, z):
@@ -285,17 +336,58 @@ def _factor(qp: StageQP, w, reg, rec: Recursion = SEQUENTIAL):
         Quu = Rj + _mm(B.T, PB)
         Qux = Sj + _mm(B.T, PA)
         Qxx = Qj + _mm(A.T, PA)
-        Quu = 0.5 * (Quu + Quu.T)
-        Lu = jnp.linalg.cholesky(Quu)
-        Quu_inv = jax.scipy.linalg.cho_solve((Lu, True), jnp.eye(nu, dtype=A.dtype))
+        if rec.parallel:  # every stage at once: no LAPACK call (see `small.solve`)
+            Quu_inv = small.spd_inverse(Quu)
+        else:  # (the closed form measured 2x slower here in the sequential scan on the CPU)
+            Quu = 0.5 * (Quu + Quu.T)
+            Quu_inv = jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(Quu), True), jnp.eye(nu, dtype=A.dtype))
         K = -_mm(Quu_inv, Qux)
         Pn = Qxx + _mm(Qux.T, K)
         return 0.5 * (Pn + Pn.T), (K, Quu_inv)
 
-    P0, (K, Quu_inv) = jax.lax.scan(back, jnp.zeros_like(qp.Q), (Qt, St, Rt), reverse=True, unroll=rec.unroll)
+    if rec.parallel:  # P_j for all j at once, then every stage's K_j, Quu_j^-1 from its P_{j+1}
+        P = _value_matrices(_newton_elements(qp, ws, reg))
+        P0, (K, Quu_inv) = P[0], jax.vmap(back)(P[1:], (Qt, St, Rt))[1]
+    else:
+        P0, (K, Quu_inv) = jax.lax.scan(back, jnp.zeros_like(qp.Q), (Qt, St, Rt), reverse=True, unroll=rec.unroll)
     nf = qp.Hf.shape[0]
     Pf = qp.Hf + _mm(qp.Cf.T * wf[None, :], qp.Cf) + _mm(qp.Ef.T, _mm(P0, qp.Ef)) + reg * jnp.eye(nf, dtype=A.dtype)
     return K, Quu_inv, jnp.linalg.cholesky(0.5 * (Pf + Pf.T))
+
+
+def _newton_elements(qp: StageQP, ws, reg):
+    """`_value_matrices` elements of the Newton matrix's stages: costs [[Q, S^T], [S, Rb]] +
+    [C_j D_j]^T W_j [C_j D_j] (Rb = R + reg I, W_j = diag(ws_j) (N, k)) under x+ = A x + B u.
+
+    `_lq_elements` of the summed costs would subtract S_t^T R_t^-1 S_t from Q_t, both of the size
+    of the largest weight (~1e6 late in the interior-point iterations) and R_t^-1 has a relative
+    error ~ eps cond(R_t): measured 4e-7 relative error in K at the paper size (weights spread
+    over 1e-6..1e6), against 1.5e-10 for the sequential recursion. Here the base cost's cross term
+    is eliminated first (u = v - Rb^-1 S x turns the rows into Ch x + D v, Ch = C - D Rb^-1 S),
+    and the rows' part by the push-through identities with the well-conditioned
+    M_j = I + W^1/2 D Rb^-1 D^T W^1/2 (k x k, >= I):
+    J = Q - S^T Rb^-1 S + Ch^T W^1/2 M^-1 W^1/2 Ch, R_t^-1 S_t = Rb^-1 S + Rb^-1 D^T W^1/2 M^-1
+    W^1/2 Ch, R_t^-1 = Rb^-1 - Rb^-1 D^T W^1/2 M^-1 W^1/2 D Rb^-1: no difference of large
+    terms but the last one, whose error is eps |Rb^-1| (measured on the same problems: P within
+    1e-12 of a long-double sequential recursion, against 1e-8..1e-10 for the sequential one)."""
+    A, B = qp.A, qp.B
+    N, k, _ = qp.C.shape
+    nu = B.shape[1]
+    Rbi = small.spd_inverse(qp.R + reg * jnp.eye(nu, dtype=A.dtype))
+    RbS = _mm(Rbi, qp.S)
+    sw = jnp.sqrt(ws)[..., None]
+    Ch = sw * (qp.C - _mm(qp.D, RbS))  # W^1/2 Ch (N, k, nx)
+    V = sw * qp.D  # W^1/2 D (N, k, nu)
+    RV = _mm(Rbi, jnp.swapaxes(V, -1, -2))  # (N, nu, k)
+    M = jnp.eye(k, dtype=A.dtype) + _mm(V, RV)
+    Minv = jax.vmap(lambda m: small.solve(m, jnp.eye(k, dtype=A.dtype)))(M)
+    T = _mm(Minv, Ch)
+    J = qp.Q - _mm(qp.S.T, RbS) + _mm(jnp.swapaxes(Ch, -1, -2), T)
+    F = A - _mm(B, RbS + _mm(RV, T))
+    Rti = Rbi - _mm(RV, _mm(Minv, jnp.swapaxes(RV, -1, -2)))
+    C = _mm(B, _mm(Rti, B.T))
+    sym = lambda X: 0.5 * (X + jnp.swapaxes(X, -1, -2))
+    return F, sym(C), sym(J)
 
 
 def _feedback_rollout(A, B, x0, K, k, rec: Recursion = SEQUENTIAL):
@@ -539,14 +631,29 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
         pn = qx + _mm(Qux.T, kk) + _mm(K.T, _mm(Quu, kk)) + _mm(K.T, qu)
         return (0.5 * (Pn_ + Pn_.T), pn), (K, kk)
 
-    (P0, p0), (K, kk) = jax.lax.scan(back, (jnp.zeros_like(qp.Q), jnp.zeros_like(qp.x0)),
-                                     (qp.q, qp.r, qp.C, qp.D, a_s, b_s), reverse=True, unroll=rec.unroll)
+    stages = (qp.q, qp.r, qp.C, qp.D, a_s, b_s)
+    if rec.parallel:
+        # u_j = Fx_j x_j + f0_j + Pn_j v_j: an unconstrained LQ problem in (x, v) whose P_j are
+        # those of `back` (its input weight on Pn's complement only keeps R_v invertible; v has no
+        # effect there); then p_j, affine in p_{j+1} given P_{j+1}, and every stage's (K_j, kk_j)
+        _, _, _, Pn, Fx, _ = jax.vmap(stage_proj)(qp.C, qp.D, a_s, b_s)
+        FxT = jnp.swapaxes(Fx, -1, -2)
+        SF = _mm(FxT, qp.S)
+        Qv = qp.Q + SF + jnp.swapaxes(SF, -1, -2) + _mm(FxT, _mm(qp.R, Fx))
+        Rv = _mm(Pn, _mm(qp.R, Pn)) + (jnp.trace(qp.R) / nu) * (eye - Pn)
+        P = _value_matrices(_lq_elements(A + _mm(B, Fx), _mm(B, Pn), Qv, _mm(Pn, qp.S + _mm(qp.R, Fx)), Rv))
+        M, c = jax.vmap(lambda Pj, stage: _affine_maps(lambda p: back((Pj, p), stage)[0][1], qp.x0))(P[1:], stages)
+        p = _affine_scan(M, c, jnp.zeros_like(qp.x0), reverse=True)
+        (P0, p0), (K, kk) = (P[0], p[0]), jax.vmap(back)((P[1:], p[1:]), stages)[1]
+    else:
+        (P0, p0), (K, kk) = jax.lax.scan(back, (jnp.zeros_like(qp.Q), jnp.zeros_like(qp.x0)), stages,
+                                         reverse=True, unroll=rec.unroll)
     # parameters: min 1/2 f^T (Hf + Ef^T P0 Ef) f + (gf + Ef^T (P0 x0 + p0))^T f on Cf_A f = b_A
     Pf = qp.Hf + _mm(qp.Ef.T, _mm(P0, qp.Ef))
     lf = qp.gf + _mm(qp.Ef.T, _mm(P0, qp.x0) + p0)
     CfA = a_f[:, None] * qp.Cf
     KKT = jnp.block([[0.5 * (Pf + Pf.T), CfA.T], [CfA, -jnp.diag(1.0 - a_f)]])
-    w = jnp.linalg.solve(KKT, jnp.concatenate([-lf, b_f]))
+    w = small.solve(KKT, jnp.concatenate([-lf, b_f])[:, None])[:, 0]
     f, yf = w[:nf], w[nf:]
     u, x = _feedback_rollout(A, B, qp.x0 + _mm(qp.Ef, f), K, kk, rec)
 

@@ -83,3 +83,28 @@ def pinv_and_null_projector(M, cut):
     hp = jax.lax.Precision.HIGHEST
     return (jnp.matmul(V * inv[None, :], V.T, precision=hp),
             jnp.matmul(V * (~keep).astype(M.dtype)[None, :], V.T, precision=hp))
+
+
+def solve(M, B):
+    """M^-1 B for a nonsingular M (n, n) and B (n, m), by Gauss-Jordan elimination with partial
+    pivoting in n unrolled steps of elementwise operations (no LAPACK / cuSOLVER call).
+
+    For the parallel Riccati recursion's (I + C J)^-1 (n = nx = 12 at the paper's size, thousands
+    of matrices per level of its prefix scan) and the EQP's parameter KKT system: on the CPU,
+    jaxlib's batched LU custom call splits its batch over the same thread pool that runs the
+    program's independent operations concurrently, and two such calls at once deadlocked the
+    2-core machine (measured: batches of 64 and 256 float32 Herdt-size solves with the parallel
+    recursions hung at 0 % CPU, every pool thread waiting inside `LuDecomposition::Kernel`); on a
+    GPU the elimination fuses with the surrounding stage arithmetic instead of being a library
+    call. Meant for small n: the cost is n^2 (n + m) per matrix, as LU's, in n sequential steps."""
+    n = M.shape[-1]
+    rows = jnp.arange(n)
+    W = jnp.concatenate([M, B], axis=-1)
+    for k in range(n):
+        p = k + jnp.argmax(jnp.abs(W[k:, k]))
+        swap = jnp.where(rows == k, p, jnp.where(rows == p, k, rows))
+        W = W[swap]
+        pivot_row = W[k] / W[k, k]
+        W = W - W[:, k:k + 1] * pivot_row[None, :]
+        W = W.at[k].set(pivot_row)
+    return W[:, n:]
