@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from flexjax.config import MPCConfig, Params, SolverConfig
+from flexjax.config import MPCConfig, Params, SolverConfig, parallel_scan_option
 from flexjax.gait import GaitState, nominal_feet_plan, sample_counts
 from flexjax.mpc import build_qp, qp_layout
 from flexjax import stagewise
@@ -479,7 +479,7 @@ def bench_closed_loop(size: str = "herdt", repeats: int = 5, log=lambda msg: Non
 def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384), repeats: int = 20, *,
              dtypes=("float64", "float32"), backends=BACKENDS, reference_solvers=REFERENCE_SOLVERS,
              n_problems: int | None = None, max_seconds: float = 120.0, memory_budget: int | None = None,
-             seed: int = 0, quick: bool = False, unroll: int = 1, parallel_scan: bool = False,
+             seed: int = 0, quick: bool = False, unroll: int = 1, parallel_scan: bool | str = False,
              verbose: bool = True) -> dict:
     """Run the QP benchmark and write JSON to `out_path` (parent folders are created).
 
@@ -503,7 +503,8 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         quick: smoke-test settings (herdt only, batches (1, 8), 3 repeats, 4 problems, float64,
             10 s budget) overriding the above.
         unroll, parallel_scan: the riccati backend's `SolverConfig.unroll` (stages per scan
-            iteration) and `SolverConfig.parallel_scan` (parallel linear recursions).
+            iteration) and `SolverConfig.parallel_scan` (True: every recursion as a parallel prefix
+            scan; "linear": the linear ones only).
         verbose: print progress to stderr.
 
     Returns:
@@ -565,7 +566,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=list(BACKENDS))
     ap.add_argument("--max-seconds", type=float, default=120.0)
     ap.add_argument("--unroll", type=int, default=1, help="riccati backend: stages per scan iteration")
-    ap.add_argument("--parallel-scan", action="store_true", help="riccati backend: parallel linear recursions")
+    ap.add_argument("--parallel-scan", nargs="?", const=True, default=False, type=parallel_scan_option,
+                    help="riccati backend: every stage recursion as a parallel prefix scan (bare flag or 'all'), "
+                         "the linear ones only ('linear'), or none ('none', the default)")
     return ap
 
 

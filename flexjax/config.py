@@ -11,6 +11,7 @@ differentiated with `grad`.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import numbers
@@ -67,9 +68,11 @@ class SolverConfig:
         unroll: backend "riccati" only: stages per iteration of its stage recursions (`lax.scan`'s
             unroll). The same arithmetic and the same solutions; fewer loop iterations, each of
             which costs a kernel launch and a host sync on a GPU, for a longer compile.
-        parallel_scan: backend "riccati" only: its linear stage recursions as parallel prefix
-            scans (`flexjax.qp.riccati.Recursion`): O(log N) sequential depth for ~nx times the
-            arithmetic. The same solutions up to rounding; for a GPU, slower on a CPU.
+        parallel_scan: backend "riccati" only: True runs every stage recursion as a parallel
+            prefix scan, the Riccati factorisations included; "linear" only the linear ones
+            (rollouts, adjoint, the Newton solve's affine pass, the EQP's costate), as before
+            session 9 (`flexjax.qp.riccati.Recursion`). O(log N) sequential depth for ~nx times
+            the arithmetic; the same solutions up to rounding; for a GPU, slower on a CPU.
     """
 
     backend: str = "ipm"
@@ -77,7 +80,7 @@ class SolverConfig:
     tol: float = 1e-9
     warm_start: bool = False
     unroll: int = 1
-    parallel_scan: bool = False
+    parallel_scan: bool | str = False
 
     def __post_init__(self):
         if self.backend not in SOLVERS:
@@ -90,8 +93,20 @@ class SolverConfig:
             raise ConfigError(f"solver warm_start must be True or False, got {self.warm_start!r}")
         if not isinstance(self.unroll, numbers.Integral) or isinstance(self.unroll, bool) or self.unroll < 1:
             raise ConfigError(f"solver unroll must be a positive integer, got {self.unroll!r}")
-        if not isinstance(self.parallel_scan, bool):
-            raise ConfigError(f"solver parallel_scan must be True or False, got {self.parallel_scan!r}")
+        if not (isinstance(self.parallel_scan, bool) or self.parallel_scan == "linear"):
+            raise ConfigError(f"solver parallel_scan must be True, False or 'linear', got {self.parallel_scan!r}")
+
+
+PARALLEL_SCAN_CHOICES = {"none": False, "linear": "linear", "all": True}
+
+
+def parallel_scan_option(text: str) -> bool | str:
+    """`SolverConfig.parallel_scan` from a command line's `--parallel-scan` value: "all" (the
+    bare flag) -> True, "linear" -> "linear", "none" -> False."""
+    try:
+        return PARALLEL_SCAN_CHOICES[text]
+    except KeyError:
+        raise argparse.ArgumentTypeError(f"--parallel-scan takes one of {sorted(PARALLEL_SCAN_CHOICES)}, got {text!r}") from None
 
 
 @jax.tree_util.register_static

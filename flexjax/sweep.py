@@ -296,8 +296,9 @@ class SweepSpec:
             cheapest on a CPU; `full_width`: one round, for a GPU). Widths beyond `full_width` are
             stored as it (the same search). Part of the key unless 1.
         unroll, parallel_scan: the riccati backend's `SolverConfig.unroll` / `parallel_scan` (how
-            its stage recursions run: the same solutions up to rounding). Part of the key unless
-            at their defaults (1, False).
+            its stage recursions run: the same solutions up to rounding; parallel_scan True for
+            every recursion in parallel, "linear" for the linear ones). Part of the key unless at
+            their defaults (1, False).
     """
 
     directions_deg: tuple = tuple(float(d) for d in range(0, 181, 10))
@@ -317,7 +318,7 @@ class SweepSpec:
     backend: str = "ipm"
     refine_width: int = 1
     unroll: int = 1
-    parallel_scan: bool = False
+    parallel_scan: bool | str = False
 
     def __post_init__(self):
         for m in self.methods:

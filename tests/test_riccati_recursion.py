@@ -40,11 +40,13 @@ def _sequential(n):
 
 
 @pytest.mark.parametrize("solver,dtypes", [pytest.param(dict(unroll=7), ("float64",), marks=pytest.mark.slow),
-                                           (dict(parallel_scan=True), ("float64", "float32"))],
-                         ids=["unroll7", "parallel"])
+                                           (dict(parallel_scan=True), ("float64", "float32")),
+                                           pytest.param(dict(parallel_scan="linear"), ("float64", "float32"),
+                                                        marks=pytest.mark.slow)],
+                         ids=["unroll7", "parallel", "parallel_linear"])
 def test_recursion_modes_give_the_same_plans(solver, dtypes):
     """unroll 7 (does not divide N = 16; slow: lax.scan's own unrolling, ~22 s of compiling) and the
-    parallel prefix scans give the sequential plans to
+    parallel prefix scans (of every recursion; of the linear ones only: slow) give the sequential plans to
     rounding at the Herdt size (8 states), float64; parallel float32 plans are within the float32
     accuracy (1e-4 relative) of the float64 sequential ones."""
     za = _sequential(8)
@@ -75,7 +77,7 @@ def test_parallel_riccati_factorisations_match_the_sequential_ones(size):
     w = jnp.asarray(rng.exponential(size=(3, r)) * 10.0 ** rng.uniform(-6, 6, size=(3, r)))
     up = rng.uniform(size=(3, r)) < 0.1
     low = (rng.uniform(size=(3, r)) < 0.1) & ~up
-    par = riccati.Recursion(parallel=True)
+    par = riccati.Recursion(parallel=True, parallel_riccati=True)
     for rec_ in (riccati.SEQUENTIAL, par):
         out = jax.jit(jax.vmap(lambda q, w, u, l: (riccati._factor(q, w, 1e-12, rec_), riccati._eqp(q, u, l, rec_))))(
             qps, w, jnp.asarray(up), jnp.asarray(low))
@@ -93,5 +95,15 @@ def test_recursion_settings_are_validated():
         fj.SolverConfig(backend="riccati", unroll=0)
     with pytest.raises(fj.ConfigError, match="unroll"):
         fj.SolverConfig(backend="riccati", unroll=2.0)
-    with pytest.raises(fj.ConfigError, match="parallel_scan"):
-        fj.SolverConfig(backend="riccati", parallel_scan=1)
+    for bad in (1, "all", None):
+        with pytest.raises(fj.ConfigError, match="parallel_scan"):
+            fj.SolverConfig(backend="riccati", parallel_scan=bad)
+    assert riccati_recursion("linear") == (True, False) and riccati_recursion(True) == (True, True)
+    assert riccati_recursion(False) == (False, False)
+
+
+def riccati_recursion(parallel_scan):
+    from flexjax.qp.riccati import Recursion
+
+    r = Recursion.of(fj.SolverConfig(backend="riccati", parallel_scan=parallel_scan))
+    return r.parallel, r.parallel_riccati

@@ -105,17 +105,19 @@ class Recursion:
     Attributes:
         unroll: stages per iteration of each `lax.scan` (`lax.scan`'s unroll): fewer loop
             iterations, each of which costs a kernel launch and a host sync on a GPU.
-        parallel: every stage recursion as a parallel prefix scan (`lax.associative_scan`:
-            O(log N) sequential depth for O(N nx^3) work instead of O(N nx^2)): the linear ones
-            (rollouts, adjoint, the Newton solve's affine pass, the EQP's costate) over the
-            composition of their affine stage maps (`_affine_scan`), and both Riccati
-            factorisations (the interior-point Newton matrix's and the polish EQP's) over the
-            composition of the stages' conditional value functions (`_value_matrices`); each
-            stage's gains then follow from its P_{j+1} independently of the others.
+        parallel: the linear stage recursions as parallel prefix scans (`lax.associative_scan`:
+            O(log N) sequential depth for ~nx times the arithmetic): rollouts, adjoint, the
+            Newton solve's affine pass and the EQP's costate, over the composition of their
+            affine stage maps (`_affine_scan`).
+        parallel_riccati: both Riccati factorisations (the interior-point Newton matrix's and
+            the polish EQP's) as parallel prefix scans too, over the composition of the stages'
+            conditional value functions (`_value_matrices`, ~7x the arithmetic); each stage's
+            gains then follow from its P_{j+1} independently of the others.
     """
 
     unroll: int = 1
     parallel: bool = False
+    parallel_riccati: bool = False
 
     def __post_init__(self):
         if not isinstance(self.unroll, numbers.Integral) or isinstance(self.unroll, bool) or self.unroll < 1:
@@ -123,8 +125,9 @@ class Recursion:
 
     @classmethod
     def of(cls, solver) -> "Recursion":
-        """The recursion a `flexjax.SolverConfig` asks for (its `unroll` and `parallel_scan`)."""
-        return cls(solver.unroll, solver.parallel_scan)
+        """The recursion a `flexjax.SolverConfig` asks for (its `unroll` and `parallel_scan`: True
+        for every recursion in parallel, "linear" for the linear ones only)."""
+        return cls(solver.unroll, bool(solver.parallel_scan), solver.parallel_scan is True)
 
 
 SEQUENTIAL = Recursion()
@@ -336,7 +339,7 @@ def _factor(qp: StageQP, w, reg, rec: Recursion = SEQUENTIAL):
         Quu = Rj + _mm(B.T, PB)
         Qux = Sj + _mm(B.T, PA)
         Qxx = Qj + _mm(A.T, PA)
-        if rec.parallel:  # every stage at once: no LAPACK call (see `small.solve`)
+        if rec.parallel_riccati:  # every stage at once: no LAPACK call (see `small.solve`)
             Quu_inv = small.spd_inverse(Quu)
         else:  # (the closed form measured 2x slower here in the sequential scan on the CPU)
             Quu = 0.5 * (Quu + Quu.T)
@@ -345,7 +348,7 @@ def _factor(qp: StageQP, w, reg, rec: Recursion = SEQUENTIAL):
         Pn = Qxx + _mm(Qux.T, K)
         return 0.5 * (Pn + Pn.T), (K, Quu_inv)
 
-    if rec.parallel:  # P_j for all j at once, then every stage's K_j, Quu_j^-1 from its P_{j+1}
+    if rec.parallel_riccati:  # P_j for all j at once, then every stage's K_j, Quu_j^-1 from its P_{j+1}
         P = _value_matrices(_newton_elements(qp, ws, reg))
         P0, (K, Quu_inv) = P[0], jax.vmap(back)(P[1:], (Qt, St, Rt))[1]
     else:
@@ -632,7 +635,7 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
         return (0.5 * (Pn_ + Pn_.T), pn), (K, kk)
 
     stages = (qp.q, qp.r, qp.C, qp.D, a_s, b_s)
-    if rec.parallel:
+    if rec.parallel_riccati:
         # u_j = Fx_j x_j + f0_j + Pn_j v_j: an unconstrained LQ problem in (x, v) whose P_j are
         # those of `back` (its input weight on Pn's complement only keeps R_v invertible; v has no
         # effect there); then p_j, affine in p_{j+1} given P_{j+1}, and every stage's (K_j, kk_j)
