@@ -145,7 +145,9 @@ def test_sharded_over_four_cpu_devices_matches_single_device(tmp_path):
     assert outs[0] == outs[1]
 
 
+@pytest.mark.slow
 def test_warm_started_sweep_gives_the_same_table(tmp_path, small_sweep_table, cli_env):
-    """`--warm-start` changes where each closed-loop solve starts, not the sweep's table."""
+    """`--warm-start` changes where each closed-loop solve starts, not the sweep's table. (Slow,
+    ~90 s on the 2-core CI machine: test_simulate checks the warm-started closed loop itself.)"""
     subprocess.run(_cli(tmp_path, ["--warm-start"]), check=True, cwd=ROOT, capture_output=True, env=cli_env)
     assert (tmp_path / "sweep.csv").read_text() == small_sweep_table
