@@ -13,7 +13,7 @@ Its decision vector is z = [u_0, ..., u_{N-1}, f] (n = N nu + nf); the states ar
 (`rollout`), so this is the same QP as its condensed form (`condense`), but every interior-point
 iteration costs O(N (nx^3 + k nx^2)) instead of O((N nu)^3): the Newton system
 (H + G^T W G) dz = rhs is solved by a backward Riccati recursion over the stages (a `lax.scan`,
-or a parallel prefix scan with `Recursion(parallel=True)`), a small dense solve for f, and a
+or a parallel prefix scan with `Recursion(parallel_riccati=True)`), a small dense solve for f, and a
 forward rollout. At the paper's size (N = 150, nx = 12, nu = 2,
 k = 4) that is ~1 Mflop per factorisation against ~50 Mflop for the dense condensed form.
 
