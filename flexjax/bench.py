@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from flexjax.config import MPCConfig, Params, SolverConfig, parallel_scan_option
+from flexjax.config import MPCConfig, Params, SolverConfig, add_recursion_arguments
 from flexjax.gait import GaitState, nominal_feet_plan, sample_counts
 from flexjax.mpc import build_qp, qp_layout
 from flexjax import stagewise
@@ -565,11 +565,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"], choices=["float64", "float32"])
     ap.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=list(BACKENDS))
     ap.add_argument("--max-seconds", type=float, default=120.0)
-    ap.add_argument("--unroll", type=int, default=1, help="riccati backend: stages per scan iteration")
-    ap.add_argument("--parallel-scan", nargs="?", const=True, default=False, type=parallel_scan_option,
-                    help="riccati backend: every stage recursion as a parallel prefix scan (bare flag or 'all'), "
-                         "the linear ones only ('linear'), or none ('none', the default)")
-    return ap
+    return add_recursion_arguments(ap)
 
 
 def run_from_args(a) -> int:

@@ -159,7 +159,7 @@ def cmd_bench(a) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from flexjax.config import parallel_scan_option
+    from flexjax.config import add_recursion_arguments
     from flexjax.scenarios import NAMES, SIZES
 
     p = argparse.ArgumentParser(prog="flexjax", description="Flexible MPC gait generation (Dong et al. 2020) in JAX")
@@ -200,10 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "cheapest on a CPU; 'full' = one round of 2^h - 1 pushes, for a GPU (a round's time "
                         "hardly grows with its batch there); 'auto' = 'full' on a GPU, else 1. The same table "
                         "where recovery is monotone in the push; part of the chunk key unless 1")
-    s.add_argument("--unroll", type=int, default=1, help="riccati backend: stages per scan iteration")
-    s.add_argument("--parallel-scan", nargs="?", const=True, default=False, type=parallel_scan_option,
-                   help="riccati backend: every stage recursion as a parallel prefix scan (bare flag or 'all'), "
-                        "the linear ones only ('linear'), or none ('none', the default); for a GPU")
+    add_recursion_arguments(s)
     s.add_argument("--quiet", action="store_true")
     s.add_argument("--warm-start", action="store_true",
                    help="start each closed-loop solve from the previous plan (same table; 0.7-1.04x "

@@ -109,6 +109,16 @@ def parallel_scan_option(text: str) -> bool | str:
         raise argparse.ArgumentTypeError(f"--parallel-scan takes one of {sorted(PARALLEL_SCAN_CHOICES)}, got {text!r}") from None
 
 
+def add_recursion_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """`--unroll` and `--parallel-scan` (the riccati backend's `SolverConfig.unroll` and
+    `parallel_scan`), shared by the sweep and bench command lines."""
+    ap.add_argument("--unroll", type=int, default=1, help="riccati backend: stages per scan iteration")
+    ap.add_argument("--parallel-scan", nargs="?", const=True, default=False, type=parallel_scan_option,
+                    help="riccati backend: every stage recursion as a parallel prefix scan (bare flag or 'all'), "
+                         "the linear ones only ('linear'), or none ('none', the default); for a GPU")
+    return ap
+
+
 @jax.tree_util.register_static
 @dataclasses.dataclass(frozen=True)
 class MPCConfig:
