@@ -131,7 +131,7 @@ def cmd_sweep(a) -> int:
                      resolution_mps=a.resolution, v_max_mps=a.v_max, window_s=a.window, tol_mps=a.tol,
                      push_step=a.push_step, chunk_size=a.chunk_size, dtype=a.dtype, warm_start=a.warm_start,
                      backend=_backend(a), refine_width=_refine_width(a), unroll=a.unroll,
-                     parallel_scan=a.parallel_scan)
+                     parallel_scan=a.parallel_scan, slots=a.slots)
     # only once the options are valid: a rejected command leaves the process's JAX settings alone
     _enable_x64(a.dtype)
     rows = run_sweep(spec, a.out, progress=not a.quiet)
@@ -201,6 +201,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "hardly grows with its batch there); 'auto' = 'full' on a GPU, else 1. The same table "
                         "where recovery is monotone in the push; part of the chunk key unless 1")
     add_recursion_arguments(s)
+    s.add_argument("--slots", type=int, default=None,
+                   help="closed loops in flight at once per round (default: a third of the round's trials); "
+                        "a trial stops when it fails and its slot takes the next one. The same table; on a GPU, "
+                        "where a batch's time hardly grows with its size, more slots (e.g. all of a round's trials)")
     s.add_argument("--quiet", action="store_true")
     s.add_argument("--warm-start", action="store_true",
                    help="start each closed-loop solve from the previous plan (same table; 0.7-1.04x "

@@ -69,28 +69,55 @@ def push_index(ref: Trajectory, push_step: int):
     return jnp.where(jnp.any(hit), jnp.argmax(hit), ref.t.shape[0])
 
 
+def window_end(i0, K: int, params: Params, config: MPCConfig, crit: RecoveryCriteria):
+    """Last sample of the window after the push at sample i0, and the averaging length n_avg (ints)."""
+    n_avg = jnp.maximum(1, jnp.round(2 * params.t_step / config.T)).astype(jnp.int32)
+    return jnp.minimum(i0 + int(round(crit.window_s / config.T)), K - 1 - n_avg // 2), n_avg
+
+
+def sample_failed(status, cop_violation, fallen):
+    """bool: this sample rules recovery out (a solve failed, the CoP was saturated, or the robot fell)."""
+    return (status != Status.SOLVED) | (cop_violation > COP_TOL) | fallen
+
+
+def verdict(com_vel, failed, ref_com_vel, i0, params: Params, config: MPCConfig, crit: RecoveryCriteria):
+    """Recovered flag and recovery time from a pushed run's velocities against its reference's.
+
+    Args:
+        com_vel, ref_com_vel: (K, 2) CoM velocity of the pushed and the unpushed run [m/s] (the
+            pushed run's entries before i0 are the unpushed run's).
+        failed: () bool, `sample_failed` at some sample of the window [i0, window_end].
+        i0: () int, sample of the push (K: never pushed).
+
+    Returns:
+        (recovered () bool, recovery_time_s () float, inf when not recovered).
+    """
+    T = config.T
+    K = com_vel.shape[0]
+    i_end, n_avg = window_end(i0, K, params, config, crit)
+    idx = jnp.arange(K)
+    after = (idx >= i0) & (idx <= i_end)
+    dev = jnp.linalg.norm(_centred_average(com_vel, n_avg) - _centred_average(ref_com_vel, n_avg), axis=-1)
+    ok_dev = (dev <= crit.tol_mps) | ~after
+    end_ok = dev[i_end] <= crit.tol_mps
+    recovered = ~failed & end_ok & (i0 < K)
+    # first sample after which every later sample (to i_end) is within tolerance
+    bad_after = jnp.flip(jnp.cumsum(jnp.flip(~ok_dev))) > 0  # some violation at or after idx
+    first_ok = jnp.argmax(~bad_after & after)
+    rt = jnp.where(recovered, (first_ok - i0) * T, jnp.inf)
+    return recovered, rt
+
+
 def assess(tr: Trajectory, ref: Trajectory, params: Params, config: MPCConfig, crit: RecoveryCriteria):
     """Recovered flag and recovery time of one pushed run against its unpushed reference.
 
     Returns:
         (recovered () bool, recovery_time_s () float, inf when never within tolerance).
     """
-    T = config.T
     K = tr.t.shape[0]
-    n_avg = jnp.maximum(1, jnp.round(2 * params.t_step / T)).astype(jnp.int32)
     i0 = push_index(ref, crit.push_step)
-    i_end = jnp.minimum(i0 + int(round(crit.window_s / T)), K - 1 - n_avg // 2)
+    i_end, _ = window_end(i0, K, params, config, crit)
     idx = jnp.arange(K)
     after = (idx >= i0) & (idx <= i_end)
-    dev = jnp.linalg.norm(_centred_average(tr.com_vel, n_avg) - _centred_average(ref.com_vel, n_avg), axis=-1)
-    ok_dev = (dev <= crit.tol_mps) | ~after
-    solved = jnp.all((tr.status == Status.SOLVED) | ~after)
-    in_support = jnp.all((tr.cop_violation <= COP_TOL) | ~after)
-    upright = ~jnp.any(tr.fallen & after)
-    end_ok = dev[i_end] <= crit.tol_mps
-    recovered = solved & in_support & upright & end_ok & (i0 < K)
-    # first sample after which every later sample (to i_end) is within tolerance
-    bad_after = jnp.flip(jnp.cumsum(jnp.flip(~ok_dev))) > 0  # some violation at or after idx
-    first_ok = jnp.argmax(~bad_after & after)
-    rt = jnp.where(recovered, (first_ok - i0) * T, jnp.inf)
-    return recovered, rt
+    failed = jnp.any(sample_failed(tr.status, tr.cop_violation, tr.fallen) & after)
+    return verdict(tr.com_vel, failed, ref.com_vel, i0, params, config, crit)

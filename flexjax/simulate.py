@@ -89,6 +89,109 @@ def _shift_plan(feet, stance, params: Params):
     return jnp.concatenate([feet[1:], nominal_feet_plan(seq[-1], seq[-2], params, 1)], axis=0)
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LoopState:
+    """What the closed loop carries from one sample to the next (one instance).
+
+    Attributes:
+        gait: the `GaitState` the next solve measures (its com / com_vel are refreshed from the plant).
+        plant: the plant's state (the exact LIP: (com (2,), com_vel (2,))).
+        step: () int32, steps taken so far. pushed: () bool, the push has been applied.
+        fallen: () bool, the capture point has left the viable region (sticky).
+        z_prev: (n_var,) the last plan's decision vector for a warm start (NaN: start cold).
+    """
+
+    gait: GaitState
+    plant: object
+    step: jax.Array
+    pushed: jax.Array
+    fallen: jax.Array
+    z_prev: jax.Array
+
+    def replace(self, **kw) -> "LoopState":
+        return dataclasses.replace(self, **kw)
+
+
+def loop_init(init: GaitState, config: MPCConfig, plant=LIPPlant()) -> LoopState:
+    """The closed loop's state before its first sample, from the initial `GaitState`."""
+    return LoopState(gait=init, plant=plant.init(init.com, init.com_vel), step=jnp.asarray(0, jnp.int32),
+                     pushed=jnp.asarray(False), fallen=jnp.asarray(False),
+                     z_prev=jnp.full((config.n_var,), jnp.nan, init.com.dtype))
+
+
+def push_due(s: LoopState, push: Push):
+    """() bool: the push is applied at the sample that starts from `s`."""
+    return (s.step == push.step) & (s.gait.k == push.k) & ~s.pushed
+
+
+def loop_step(s: LoopState, i, params: Params, config: MPCConfig, push: Push, plant=LIPPlant()):
+    """One control period of the closed loop: push (if due), measure, plan, apply the CoP, step.
+
+    Args:
+        s: `LoopState` at the start of sample `i` (an int, used only for the record's time).
+        params, config, push, plant: as in `simulate`.
+
+    Returns:
+        (`LoopState` at the start of sample i + 1, dict of this sample's `Trajectory` fields).
+    """
+    T = config.T
+    n_nom, n_ds, n_min, n_max = sample_counts(params, T)
+    omega = params.omega
+    gs, ps, step_idx, pushed, fallen, z_prev = s.gait, s.plant, s.step, s.pushed, s.fallen, s.z_prev
+    hit = push_due(s, push)
+    ps = jax.tree_util.tree_map(lambda a, b: jnp.where(hit & ~fallen, a, b), plant.push(ps, push.dv), ps)
+    pushed = pushed | hit
+    com, vel = plant.measure(ps)
+    gs = gs.replace(com=com, com_vel=vel)
+    pl = _plan(gs, params, config, init=z_prev if config.solver.warm_start else None)
+    double = gs.k < n_ds
+    cop_cmd = pl.cop[0]
+    cop = support.project_cop(cop_cmd, gs.stance, gs.other, double, params, config.ds_form)
+    violation = jnp.sqrt(jnp.sum((cop - cop_cmd) ** 2))
+    xi = com + vel / omega
+    side = jnp.where(gs.other[1] >= gs.stance[1], 1.0, -1.0)
+    lo, hi = capture.viable_box(gs.other - gs.stance, side, params, gs.k * T)
+    rel = xi - gs.stance
+    fallen_now = fallen | jnp.any(rel < lo) | jnp.any(rel > hi) | ~jnp.all(jnp.isfinite(rel))
+    left = gs.stance[1] > gs.other[1]
+    rec = dict(
+        t=i * T, com=com, com_vel=vel, cop=cop, cop_cmd=cop_cmd, stance=gs.stance, other=gs.other,
+        support=jnp.where(double, 0, jnp.where(left, 1, 2)).astype(jnp.int32),
+        status=pl.status, step_index=step_idx, k=gs.k, n_step=gs.n_step,
+        step_duration=pl.step_duration, capture_point=xi, fallen=fallen_now,
+        cop_violation=violation, footholds=pl.footholds,
+    )
+    # plant
+    ps_next = plant.step(ps, cop, params, T)
+    ps_next = jax.tree_util.tree_map(lambda a, b: jnp.where(fallen_now, b, a), ps_next, ps)
+    # timing (the paper: T = min(T_xstep, T_ystep) for the next QP)
+    k_next = gs.k + 1
+    if config.timing == "variable":
+        n_plan = jnp.clip(jnp.round(pl.step_duration / T).astype(jnp.int32), n_min, n_max)
+        n_next = jnp.where(pl.status == Status.SOLVED, n_plan, gs.n_step)
+    else:
+        n_next = n_nom
+    land = k_next >= jnp.maximum(n_next, 1)
+    land = land & ~fallen_now
+    new_stance = jnp.where(land, pl.footholds[0], gs.stance)
+    new_other = jnp.where(land, gs.stance, gs.other)
+    feet_plan = jnp.where(land, _shift_plan(pl.footholds, gs.stance, params), pl.footholds)
+    gs_next = gs.replace(
+        stance=new_stance, other=new_other,
+        k=jnp.where(land, 0, k_next).astype(jnp.int32),
+        n_step=jnp.asarray(n_next, jnp.int32),
+        cop=cop, feet_plan=feet_plan,
+    )
+    step_next = step_idx + land.astype(step_idx.dtype)
+    # the next solve's warm start (NaN: start cold), built only when SolverConfig.warm_start
+    z_next = z_prev
+    if config.solver.warm_start:
+        z_next = jnp.where(pl.status == Status.SOLVED, advance_solution(pl.z, gs_next, config), jnp.nan)
+    return LoopState(gait=gs_next, plant=ps_next, step=step_next, pushed=pushed, fallen=fallen_now,
+                     z_prev=z_next), rec
+
+
 def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
              push: Push | None = None, plant=LIPPlant()) -> Trajectory:
     """Run the closed loop for `n_samples` control periods (one instance; vmap for batches).
@@ -104,67 +207,8 @@ def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
         through the implicit gradients of each solve (the support switching is piecewise constant).
     """
     push = Push.none(init.com.dtype) if push is None else push
-    T = config.T
-    n_nom, n_ds, n_min, n_max = sample_counts(params, T)
-    omega = params.omega
-
-    def body(carry, i):
-        gs, ps, step_idx, pushed, fallen, z_prev = carry
-        hit = (step_idx == push.step) & (gs.k == push.k) & ~pushed
-        ps = jax.tree_util.tree_map(lambda a, b: jnp.where(hit & ~fallen, a, b), plant.push(ps, push.dv), ps)
-        pushed = pushed | hit
-        com, vel = plant.measure(ps)
-        gs = gs.replace(com=com, com_vel=vel)
-        pl = _plan(gs, params, config, init=z_prev if config.solver.warm_start else None)
-        double = gs.k < n_ds
-        cop_cmd = pl.cop[0]
-        cop = support.project_cop(cop_cmd, gs.stance, gs.other, double, params, config.ds_form)
-        violation = jnp.sqrt(jnp.sum((cop - cop_cmd) ** 2))
-        xi = com + vel / omega
-        side = jnp.where(gs.other[1] >= gs.stance[1], 1.0, -1.0)
-        lo, hi = capture.viable_box(gs.other - gs.stance, side, params, gs.k * T)
-        rel = xi - gs.stance
-        fallen_now = fallen | jnp.any(rel < lo) | jnp.any(rel > hi) | ~jnp.all(jnp.isfinite(rel))
-        left = gs.stance[1] > gs.other[1]
-        rec = dict(
-            t=i * T, com=com, com_vel=vel, cop=cop, cop_cmd=cop_cmd, stance=gs.stance, other=gs.other,
-            support=jnp.where(double, 0, jnp.where(left, 1, 2)).astype(jnp.int32),
-            status=pl.status, step_index=step_idx, k=gs.k, n_step=gs.n_step,
-            step_duration=pl.step_duration, capture_point=xi, fallen=fallen_now,
-            cop_violation=violation, footholds=pl.footholds,
-        )
-        # plant
-        ps_next = plant.step(ps, cop, params, T)
-        ps_next = jax.tree_util.tree_map(lambda a, b: jnp.where(fallen_now, b, a), ps_next, ps)
-        # timing (the paper: T = min(T_xstep, T_ystep) for the next QP)
-        k_next = gs.k + 1
-        if config.timing == "variable":
-            n_plan = jnp.clip(jnp.round(pl.step_duration / T).astype(jnp.int32), n_min, n_max)
-            n_next = jnp.where(pl.status == Status.SOLVED, n_plan, gs.n_step)
-        else:
-            n_next = n_nom
-        land = k_next >= jnp.maximum(n_next, 1)
-        land = land & ~fallen_now
-        new_stance = jnp.where(land, pl.footholds[0], gs.stance)
-        new_other = jnp.where(land, gs.stance, gs.other)
-        feet_plan = jnp.where(land, _shift_plan(pl.footholds, gs.stance, params), pl.footholds)
-        gs_next = gs.replace(
-            stance=new_stance, other=new_other,
-            k=jnp.where(land, 0, k_next).astype(jnp.int32),
-            n_step=jnp.asarray(n_next, jnp.int32),
-            cop=cop, feet_plan=feet_plan,
-        )
-        step_next = step_idx + land.astype(step_idx.dtype)
-        # the next solve's warm start (NaN: start cold), built only when SolverConfig.warm_start
-        z_next = z_prev
-        if config.solver.warm_start:
-            z_next = jnp.where(pl.status == Status.SOLVED, advance_solution(pl.z, gs_next, config), jnp.nan)
-        return (gs_next, ps_next, step_next, pushed, fallen_now, z_next), rec
-
-    ps0 = plant.init(init.com, init.com_vel)
-    z0 = jnp.full((config.n_var,), jnp.nan, init.com.dtype)
-    carry0 = (init, ps0, jnp.asarray(0, jnp.int32), jnp.asarray(False), jnp.asarray(False), z0)
-    _, rec = jax.lax.scan(body, carry0, jnp.arange(n_samples))
+    _, rec = jax.lax.scan(lambda s, i: loop_step(s, i, params, config, push, plant),
+                          loop_init(init, config, plant), jnp.arange(n_samples))
     return Trajectory(**rec)
 
 

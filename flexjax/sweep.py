@@ -28,11 +28,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from flexjax import capture, recovery, scenarios
+from flexjax import capture, recovery, scenarios, trials
 from flexjax.config import WEIGHT_SETS, MPCConfig, Params, SolverConfig, broadcast_params, params_batch_shape, validate_params
 from flexjax.exceptions import ConfigError
 from flexjax.gait import GaitState, initial_state, validate_state
-from flexjax.simulate import Push, simulate
 
 METHODS = {"variable": "variable", "fixed": "fixed"}
 ALGORITHM_VERSION = 3  # part of the chunk key: results of an older search or QP are never reused
@@ -43,22 +42,7 @@ ALGORITHM_VERSION = 3  # part of the chunk key: results of an older search or QP
 # batched coarse-to-fine grid search
 
 
-@jax.tree_util.register_static
-@dataclasses.dataclass(frozen=True)
-class _Static:
-    config: MPCConfig
-    crit: recovery.RecoveryCriteria
-    K: int
-
-
-def _reference(init, params, st: _Static):
-    return simulate(init, params, st.config, st.K, None)
-
-
-def _trial(init, params, ref, dv, st: _Static):
-    push = Push(dv=dv, step=jnp.asarray(st.crit.push_step), k=jnp.asarray(0))
-    tr = simulate(init, params, st.config, st.K, push)
-    return recovery.assess(tr, ref, params, st.config, st.crit)
+SEGMENT_S = 0.2  # [s] closed-loop time between two refills of the trial slots (`flexjax.trials`)
 
 
 def _mesh():
@@ -76,24 +60,13 @@ def _shard_batch(tree, B_padded, mesh):
     return jax.tree_util.tree_map(lambda a: jax.device_put(_pad(np.asarray(a), B_padded), sh), tree)
 
 
-@jax.jit
-def _ref_batched(init, params, st):
-    return jax.vmap(_reference, in_axes=(None, 0, None))(init, params, st)
-
-
-def _trial_batched_impl(init, params, refs, dvs, st):
-    return jax.vmap(_trial, in_axes=(None, 0, 0, 0, None))(init, params, refs, dvs, st)
-
-
-_trial_batched = jax.jit(_trial_batched_impl)
-
-
 def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,
                  criteria: recovery.RecoveryCriteria):
     """Validated, sharded batch of one instance per direction, and its unpushed reference runs.
 
-    Returns (dirs (B,), B, Bp, static, params batched and sharded (Bp, ...), reference
-    `Trajectory` (Bp, K, ...), mesh) with Bp = B padded to a multiple of the local device count.
+    Returns (dirs (B,), B, Bp, `trials.TrialSpec`, params batched and sharded (Bp, ...), reference
+    `Trajectory` (Bp, K, ...), `trials.Pool` (Bp rows), mesh) with Bp = B padded to a multiple of
+    the local device count.
     """
     dirs = np.asarray(directions_deg, dtype=float).reshape(-1)
     B = dirs.shape[0]
@@ -108,18 +81,20 @@ def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitSt
         raise ConfigError(f"params must be unbatched or batched with one leading dimension of {B} (one row per "
                           f"direction), got batch shape {batch}")
     t_step = float(np.max(np.asarray(params.t_step)))
-    st = _Static(config, criteria, recovery.n_samples(t_step, config, criteria))
+    spec = trials.TrialSpec(config, criteria, recovery.n_samples(t_step, config, criteria),
+                            segment=max(1, int(round(SEGMENT_S / config.T))))
     ndev = len(jax.local_devices())
     Bp = int(math.ceil(B / ndev) * ndev)
     mesh = _mesh()
     pb = _shard_batch(broadcast_params(params, (B,)), Bp, mesh)  # unbatched fields: the same for every row
-    return dirs, B, Bp, st, pb, _ref_batched(init, pb, st), mesh
+    refs, pool = trials.references(init, pb, spec)
+    return dirs, B, Bp, spec, pb, refs, pool, mesh
 
 
 def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init: GaitState, *,
                          criteria: recovery.RecoveryCriteria = recovery.RecoveryCriteria(),
                          resolution: float = 0.01, v_max: float = 1.5, refine_width: int = 1,
-                         progress=None) -> dict:
+                         slots: int | None = None, progress=None) -> dict:
     """Largest recoverable push per direction, by a batched grid refined around the boundary.
 
     A coarse grid (spacing `coarse_step`) over (0, v_max] is simulated for every direction at once;
@@ -143,6 +118,10 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
         criteria: `RecoveryCriteria` (window, tolerance, push step).
         resolution: resolution of the result [m/s]; v_max: upper end of the search [m/s].
         refine_width: halvings per refinement round (>= 1; 1: bisection).
+        slots: closed loops in flight at once in a round (`trials.slot_count`; default a third of
+            the round's trials). Each trial runs from its direction's push sample until it fails or
+            its window ends, and its slot then takes the next trial (`flexjax.trials`); the result
+            does not depend on it beyond rounding.
         progress: optional callable(done_rounds, total_rounds) (`n_rounds`).
 
     Returns:
@@ -153,13 +132,13 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
     """
     n_halvings = _halvings(resolution, v_max)  # validates them
     refine_width = _checked_refine_width(refine_width)
-    dirs, B, Bp, st, pb, refs, _ = _batch_setup(directions_deg, params, config, init, criteria)
+    dirs, B, Bp, spec, pb, refs, pool, mesh = _batch_setup(directions_deg, params, config, init, criteria)
     dtype = jnp.asarray(init.com).dtype
     # capture limit from the unpushed state at the push
-    i0 = jax.vmap(lambda r: recovery.push_index(r, criteria.push_step))(refs)
-    take = lambda a: np.asarray(a)[np.arange(Bp), np.minimum(np.asarray(i0), st.K - 1)]
+    i0 = np.asarray(pool.i0)
+    take = lambda a: np.asarray(a)[np.arange(Bp), np.minimum(i0, spec.K - 1)]
     xi, stance, other = take(refs.capture_point), take(refs.stance), take(refs.other)
-    ref_ok = ~np.asarray(refs.fallen).any(axis=1) & (np.asarray(i0) < st.K)
+    ref_ok = ~np.asarray(refs.fallen).any(axis=1) & (i0 < spec.K)
     e = np.asarray(capture.push_direction(_pad(dirs, Bp)))
     params_np = jax.tree_util.tree_map(np.asarray, pb)
     limit = np.asarray(jax.vmap(lambda d, x, s, o, p: capture.capture_limit(
@@ -168,13 +147,9 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
     coarse = coarse_step(resolution, v_max)
     grids = [np.arange(1, int(round(v_max / coarse)) + 1) * coarse]
     total = n_rounds(resolution, v_max, refine_width)
-    rep = lambda tree, n: jax.tree_util.tree_map(lambda a: jnp.repeat(a, n, axis=0), tree)
 
     def trial(mags):  # mags (Bp, G) -> recovered, recovery time (Bp, G)
-        G = mags.shape[1]
-        dv = (e[:, None, :] * mags[..., None]).reshape(Bp * G, 2).astype(dtype)
-        rec, rt = _trial_batched(init, rep(pb, G), rep(refs, G), jnp.asarray(dv), st)
-        return np.asarray(rec).reshape(Bp, G), np.asarray(rt).reshape(Bp, G)
+        return _run_trials(pool, e, mags, spec, mesh, dtype, slots)
 
     def contiguous(rec):  # number of leading recovered grid points per row
         return np.argmin(np.concatenate([rec, np.zeros((rec.shape[0], 1), bool)], axis=1), axis=1)
@@ -223,6 +198,19 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
     }
 
 
+def _run_trials(pool, e, mags, spec, mesh, dtype, slots):
+    """Recovered flags and recovery times (Bp, G) of pushes mags (Bp, G) [m/s] along e (Bp, 2)."""
+    Bp, G = mags.shape
+    rows = np.repeat(np.arange(Bp), G)
+    dv = (e[:, None, :] * mags[..., None]).reshape(Bp * G, 2).astype(dtype)
+    order = np.argsort(mags.reshape(-1), kind="stable")  # the smallest pushes, which run longest, first
+    rec, rt = trials.run(pool, rows[order], dv[order], spec, slots=slots,
+                         sharding=NamedSharding(mesh, PartitionSpec("batch")))
+    out_rec, out_rt = np.empty_like(rec), np.empty_like(rt)
+    out_rec[order], out_rt[order] = rec, rt
+    return out_rec.reshape(Bp, G), out_rt.reshape(Bp, G)
+
+
 def coarse_step(resolution: float, v_max: float) -> float:
     """Spacing of the coarse grid: v_max / 10, but at least 2 resolutions [m/s]."""
     return max(v_max / 10, 2 * resolution)
@@ -253,19 +241,19 @@ def full_width(resolution: float, v_max: float) -> int:
 
 
 def recovery_times(directions_deg, magnitudes, params: Params, config: MPCConfig, init: GaitState, *,
-                   criteria: recovery.RecoveryCriteria = recovery.RecoveryCriteria()):
-    """(recovered (B,), recovery_time_s (B,)) for pushes of given magnitudes [m/s] per direction."""
+                   criteria: recovery.RecoveryCriteria = recovery.RecoveryCriteria(), slots: int | None = None):
+    """(recovered (B,), recovery_time_s (B,)) for pushes of given magnitudes [m/s] per direction
+    (`slots`: as in `max_recoverable_push`)."""
     mags = np.asarray(magnitudes, dtype=float).reshape(-1)
     if mags.shape != np.shape(np.asarray(directions_deg, dtype=float).reshape(-1)):
         raise ConfigError(f"need one magnitude per direction, got {mags.shape[0]} magnitudes for "
                           f"{np.size(directions_deg)} directions")
     if not np.all(np.isfinite(mags)) or np.any(mags < 0):
         raise ConfigError("push magnitudes must be finite and >= 0")
-    dirs, B, Bp, st, pb, refs, mesh = _batch_setup(directions_deg, params, config, init, criteria)
+    dirs, B, Bp, spec, pb, refs, pool, mesh = _batch_setup(directions_deg, params, config, init, criteria)
     e = np.asarray(capture.push_direction(_pad(dirs, Bp)))
-    dv = _shard_batch((e * _pad(mags, Bp)[:, None]).astype(np.asarray(init.com).dtype), Bp, mesh)
-    rec, rt = _trial_batched(init, pb, refs, dv, st)
-    return np.asarray(rec)[:B], np.asarray(rt)[:B]
+    rec, rt = _run_trials(pool, e, _pad(mags, Bp)[:, None], spec, mesh, np.asarray(init.com).dtype, slots)
+    return rec[:B, 0], rt[:B, 0]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -299,6 +287,8 @@ class SweepSpec:
             its stage recursions run: the same solutions up to rounding; parallel_scan True for
             every recursion in parallel, "linear" for the linear ones). Part of the key unless at
             their defaults (1, False).
+        slots: closed loops in flight at once per round (`max_recoverable_push`; None: a third of
+            the round's trials). The same table up to rounding; part of the key unless None.
     """
 
     directions_deg: tuple = tuple(float(d) for d in range(0, 181, 10))
@@ -319,6 +309,7 @@ class SweepSpec:
     refine_width: int = 1
     unroll: int = 1
     parallel_scan: bool | str = False
+    slots: int | None = None
 
     def __post_init__(self):
         for m in self.methods:
@@ -343,6 +334,7 @@ class SweepSpec:
         if self.backend not in ("ipm", "riccati"):
             raise ConfigError(f"backend must be 'ipm' or 'riccati', got {self.backend!r}")
         SolverConfig(backend=self.backend, unroll=self.unroll, parallel_scan=self.parallel_scan)  # validates both
+        trials.slot_count(1, self.slots)  # validates it
         if self.backend != "riccati" and (self.unroll != 1 or self.parallel_scan):
             raise ConfigError("unroll and parallel_scan apply to the riccati backend only")
         object.__setattr__(self, "refine_width", min(_checked_refine_width(self.refine_width),
@@ -352,7 +344,7 @@ class SweepSpec:
         spec = dataclasses.asdict(self)
         if spec["backend"] == "ipm":
             del spec["backend"]
-        for name, default in (("refine_width", 1), ("unroll", 1), ("parallel_scan", False)):
+        for name, default in (("refine_width", 1), ("unroll", 1), ("parallel_scan", False), ("slots", None)):
             if spec[name] == default:
                 del spec[name]
         blob = json.dumps({"spec": spec, "algorithm": ALGORITHM_VERSION}, sort_keys=True)
@@ -487,7 +479,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                 cb = (lambda i, tot, base=base: (setattr(bar, "done", base + i - 1), bar.advance())) if bar else None
                 r = max_recoverable_push(d, params, cfg, init, criteria=spec.criteria(),
                                          resolution=spec.resolution_mps, v_max=spec.v_max_mps,
-                                         refine_width=spec.refine_width, progress=cb)
+                                         refine_width=spec.refine_width, slots=spec.slots, progress=cb)
                 if bar:
                     bar.done = base + n_iter
                 return {"method": m, "chunk": c, "directions_deg": d.tolist(), "process": index,
@@ -499,7 +491,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
         second = {}
         for m, (cfg, init) in methods.items():
             def compute(cfg=cfg, init=init):
-                rec, rt = recovery_times(d, common, params, cfg, init, criteria=spec.criteria())
+                rec, rt = recovery_times(d, common, params, cfg, init, criteria=spec.criteria(), slots=spec.slots)
                 return {"recovered": _jsonable(rec), "recovery_time_s": _jsonable(rt)}
 
             second[m] = _cached_chunk(path(f"common_{m}", c), key, compute)
