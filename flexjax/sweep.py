@@ -60,14 +60,28 @@ def _shard_batch(tree, B_padded, mesh):
     return jax.tree_util.tree_map(lambda a: jax.device_put(_pad(np.asarray(a), B_padded), sh), tree)
 
 
-def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,
-                 criteria: recovery.RecoveryCriteria):
-    """Validated, sharded batch of one instance per direction, and its unpushed reference runs.
+@dataclasses.dataclass(frozen=True)
+class _Batch:
+    """One method's directions, validated and set up once: B directions padded to Bp rows (a
+    multiple of the local device count), their `trials.TrialSpec`, params (Bp, ...), unpushed
+    reference runs `refs` (Bp, K, ...) and the `trials.Pool` their push trials start from, the
+    device mesh, push directions e (Bp, 2) and the float dtype."""
 
-    Returns (dirs (B,), B, Bp, `trials.TrialSpec`, params batched and sharded (Bp, ...), reference
-    `Trajectory` (Bp, K, ...), `trials.Pool` (Bp rows), mesh) with Bp = B padded to a multiple of
-    the local device count.
-    """
+    dirs: np.ndarray
+    B: int
+    Bp: int
+    spec: trials.TrialSpec
+    params: Params
+    refs: object
+    pool: trials.Pool
+    mesh: Mesh
+    e: np.ndarray
+    dtype: object
+
+
+def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,
+                 criteria: recovery.RecoveryCriteria) -> _Batch:
+    """Validated, sharded batch of one instance per direction, and its unpushed reference runs."""
     dirs = np.asarray(directions_deg, dtype=float).reshape(-1)
     B = dirs.shape[0]
     if B == 0:
@@ -88,7 +102,8 @@ def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitSt
     mesh = _mesh()
     pb = _shard_batch(broadcast_params(params, (B,)), Bp, mesh)  # unbatched fields: the same for every row
     refs, pool = trials.references(init, pb, spec)
-    return dirs, B, Bp, spec, pb, refs, pool, mesh
+    return _Batch(dirs, B, Bp, spec, pb, refs, pool, mesh, np.asarray(capture.push_direction(_pad(dirs, Bp))),
+                  jnp.asarray(init.com).dtype)
 
 
 def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init: GaitState, *,
@@ -130,26 +145,32 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
         reference_ok (the unpushed run itself stayed up), recovers_above_max (some
         larger coarse-grid push was recovered again: the recoverable set is not an interval).
     """
-    n_halvings = _halvings(resolution, v_max)  # validates them
+    _halvings(resolution, v_max)  # validates them before any compilation
     refine_width = _checked_refine_width(refine_width)
-    dirs, B, Bp, spec, pb, refs, pool, mesh = _batch_setup(directions_deg, params, config, init, criteria)
-    dtype = jnp.asarray(init.com).dtype
+    trials.slot_count(1, slots)
+    bt = _batch_setup(directions_deg, params, config, init, criteria)
+    return _max_push(bt, resolution, v_max, refine_width, slots, progress)
+
+
+def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress) -> dict:
+    """`max_recoverable_push` on a set-up batch."""
+    n_halvings = _halvings(resolution, v_max)
+    B, Bp, spec, refs, pool = bt.B, bt.Bp, bt.spec, bt.refs, bt.pool
     # capture limit from the unpushed state at the push
     i0 = np.asarray(pool.i0)
     take = lambda a: np.asarray(a)[np.arange(Bp), np.minimum(i0, spec.K - 1)]
     xi, stance, other = take(refs.capture_point), take(refs.stance), take(refs.other)
     ref_ok = ~np.asarray(refs.fallen).any(axis=1) & (i0 < spec.K)
-    e = np.asarray(capture.push_direction(_pad(dirs, Bp)))
-    params_np = jax.tree_util.tree_map(np.asarray, pb)
+    params_np = jax.tree_util.tree_map(np.asarray, bt.params)
     limit = np.asarray(jax.vmap(lambda d, x, s, o, p: capture.capture_limit(
         d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), p)[0])(
-        _pad(dirs, Bp), xi, stance, other, params_np))
+        _pad(bt.dirs, Bp), xi, stance, other, params_np))
     coarse = coarse_step(resolution, v_max)
     grids = [np.arange(1, int(round(v_max / coarse)) + 1) * coarse]
     total = n_rounds(resolution, v_max, refine_width)
 
-    def trial(mags):  # mags (Bp, G) -> recovered, recovery time (Bp, G)
-        return _run_trials(pool, e, mags, spec, mesh, dtype, slots)
+    def trial(mags, want=None):  # mags (Bp, G) -> recovered, recovery time (Bp, G)
+        return _run_trials(bt, mags, want, slots)
 
     def contiguous(rec):  # number of leading recovered grid points per row
         return np.argmin(np.concatenate([rec, np.zeros((rec.shape[0], 1), bool)], axis=1), axis=1)
@@ -175,7 +196,7 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
         w = min(refine_width, n_halvings - done)
         frac = np.arange(1, 2 ** w) / 2 ** w
         pts = np.round(lo[:, None] + (hi - lo)[:, None] * frac[None, :], 12)  # (Bp, 2^w - 1)
-        rec, rt = trial(pts)
+        rec, rt = trial(pts, active)
         n_ok = contiguous(rec)  # points recovered contiguously from lo
         j = np.maximum(n_ok - 1, 0)
         new_lo = np.where(n_ok > 0, pts[np.arange(Bp), j], lo)
@@ -198,17 +219,26 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
     }
 
 
-def _run_trials(pool, e, mags, spec, mesh, dtype, slots):
-    """Recovered flags and recovery times (Bp, G) of pushes mags (Bp, G) [m/s] along e (Bp, 2)."""
+def _run_trials(bt: _Batch, mags, want, slots):
+    """Recovered flags and recovery times (Bp, G) of pushes mags (Bp, G) [m/s] along each row's
+    direction, simulated for the rows where `want` (Bp,) is true (all if None; the others: not
+    recovered). The slot count depends on the round's shape only, not on `want` (one compilation)."""
     Bp, G = mags.shape
-    rows = np.repeat(np.arange(Bp), G)
-    dv = (e[:, None, :] * mags[..., None]).reshape(Bp * G, 2).astype(dtype)
-    order = np.argsort(mags.reshape(-1), kind="stable")  # the smallest pushes, which run longest, first
-    rec, rt = trials.run(pool, rows[order], dv[order], spec, slots=slots,
-                         sharding=NamedSharding(mesh, PartitionSpec("batch")))
-    out_rec, out_rt = np.empty_like(rec), np.empty_like(rt)
-    out_rec[order], out_rt[order] = rec, rt
-    return out_rec.reshape(Bp, G), out_rt.reshape(Bp, G)
+    want = np.ones(Bp, bool) if want is None else np.asarray(want, bool)
+    rec, rt = np.zeros((Bp, G), bool), np.full((Bp, G), np.inf)
+    if not want.any():
+        return rec, rt
+    sel = np.repeat(want, G)
+    rows = np.repeat(np.arange(Bp), G)[sel]
+    dv = (bt.e[:, None, :] * mags[..., None]).reshape(Bp * G, 2)[sel].astype(bt.dtype)
+    order = np.argsort(mags.reshape(-1)[sel], kind="stable")  # the smallest pushes, which run longest, first
+    n_slots = trials.slot_count(Bp * G, slots, len(bt.mesh.devices.flat))
+    r, t = trials.run(bt.pool, rows[order], dv[order], bt.spec, slots=n_slots,
+                      sharding=NamedSharding(bt.mesh, PartitionSpec("batch")))
+    flat_rec, flat_rt = rec.reshape(-1), rt.reshape(-1)
+    idx = np.flatnonzero(sel)[order]
+    flat_rec[idx], flat_rt[idx] = r, t
+    return rec, rt
 
 
 def coarse_step(resolution: float, v_max: float) -> float:
@@ -250,10 +280,18 @@ def recovery_times(directions_deg, magnitudes, params: Params, config: MPCConfig
                           f"{np.size(directions_deg)} directions")
     if not np.all(np.isfinite(mags)) or np.any(mags < 0):
         raise ConfigError("push magnitudes must be finite and >= 0")
-    dirs, B, Bp, spec, pb, refs, pool, mesh = _batch_setup(directions_deg, params, config, init, criteria)
-    e = np.asarray(capture.push_direction(_pad(dirs, Bp)))
-    rec, rt = _run_trials(pool, e, _pad(mags, Bp)[:, None], spec, mesh, np.asarray(init.com).dtype, slots)
-    return rec[:B, 0], rt[:B, 0]
+    trials.slot_count(1, slots)
+    bt = _batch_setup(directions_deg, params, config, init, criteria)
+    return _times_at(bt, mags, None, slots)
+
+
+def _times_at(bt: _Batch, mags, want, slots):
+    """`recovery_times` on a set-up batch, simulated where `want` (B,) (all if None)."""
+    want = None if want is None else _pad(np.asarray(want, bool), bt.Bp)
+    if want is not None:
+        want[bt.B:] = False
+    rec, rt = _run_trials(bt, _pad(np.asarray(mags, float), bt.Bp)[:, None], want, slots)
+    return rec[:bt.B, 0], rt[:bt.B, 0]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -472,14 +510,20 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     def chunk(c):
         """(max-push parts per method, common-push parts per method) of chunk c, computed or loaded."""
         d = chunks[c]
+        batches = {}  # each method's directions set up once (reference runs), only if something is computed
+
+        def batch(m):
+            if m not in batches:
+                cfg, init = methods[m]
+                batches[m] = _batch_setup(d, params, cfg, init, spec.criteria())
+            return batches[m]
+
         first = {}
-        for m, (cfg, init) in methods.items():
-            def compute(m=m, cfg=cfg, init=init):
+        for m in methods:
+            def compute(m=m):
                 base = bar.done if bar else 0
                 cb = (lambda i, tot, base=base: (setattr(bar, "done", base + i - 1), bar.advance())) if bar else None
-                r = max_recoverable_push(d, params, cfg, init, criteria=spec.criteria(),
-                                         resolution=spec.resolution_mps, v_max=spec.v_max_mps,
-                                         refine_width=spec.refine_width, slots=spec.slots, progress=cb)
+                r = _max_push(batch(m), spec.resolution_mps, spec.v_max_mps, spec.refine_width, spec.slots, cb)
                 if bar:
                     bar.done = base + n_iter
                 return {"method": m, "chunk": c, "directions_deg": d.tolist(), "process": index,
@@ -489,9 +533,16 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
         # recovery time of every method at the common recoverable push (Fig. 12c)
         common = np.min(np.stack([_floats(first[m]["max_push_mps"]) for m in spec.methods]), axis=0)
         second = {}
-        for m, (cfg, init) in methods.items():
-            def compute(cfg=cfg, init=init):
-                rec, rt = recovery_times(d, common, params, cfg, init, criteria=spec.criteria(), slots=spec.slots)
+        for m in methods:
+            def compute(m=m):
+                # where this method's maximum is the common push, its recovery time there is known
+                # from the search (the same trial); only the other directions are simulated
+                own = ((_floats(first[m]["max_push_mps"]) == common) & (common > 0)
+                       & np.asarray(first[m]["reference_ok"], bool))
+                rec, rt = np.ones(len(d), bool), _floats(first[m]["recovery_time_s"])
+                if not own.all():
+                    r, t = _times_at(batch(m), common, ~own, spec.slots)
+                    rec[~own], rt[~own] = r[~own], t[~own]
                 return {"recovered": _jsonable(rec), "recovery_time_s": _jsonable(rt)}
 
             second[m] = _cached_chunk(path(f"common_{m}", c), key, compute)

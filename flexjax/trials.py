@@ -188,7 +188,9 @@ def run(pool: Pool, rows, dv, spec: TrialSpec, *, slots: int | None = None, shar
         pool: `Pool` of R reference rows (`references`).
         rows: (n,) int reference row of each trial. dv: (n, 2) push velocity change [m/s].
         spec: static `TrialSpec`.
-        slots: trials in flight at once (`slot_count`). Trials are started in the order given.
+        slots: trials in flight at once (default `slot_count(n)`); more slots than trials leave
+            the rest idle (a caller keeps the count, and so the compiled program, fixed across
+            batches of different sizes). Trials are started in the order given.
         sharding: optional `jax.sharding.Sharding` of the slot batch axis (several devices).
         progress: optional callable(finished, n) after every segment.
 
@@ -204,7 +206,11 @@ def run(pool: Pool, rows, dv, spec: TrialSpec, *, slots: int | None = None, shar
     if n == 0:
         return recovered, rt
     ndev = 1 if sharding is None else len(sharding.device_set)
-    B = slot_count(n, slots, ndev)
+    if slots is None:
+        B = slot_count(n, None, ndev)
+    else:
+        slot_count(1, slots)  # validates it
+        B = int(math.ceil(slots / ndev) * ndev)
     put = (lambda a: jax.device_put(a, sharding)) if sharding is not None else jnp.asarray
     trial = np.full(B, -1)  # trial in each slot (-1: idle)
     first = min(B, n)
