@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from flexjax import bench
 
 
+@pytest.mark.slow  # ~100-170 s on the 2-core CPU; the CLI tests below run in the default suite
 def test_bench_qp_quick_writes_json(tmp_path):
     out = tmp_path / "sub" / "bench.json"
     result = bench.bench_qp(str(out), quick=True, repeats=2, verbose=False)

@@ -212,7 +212,7 @@ def test_solver_contract_nan_input(backend):
     assert np.max(np.abs(np.asarray(z[0]) - ref)) < 1e-6
 
 
-@pytest.mark.parametrize("backend", ["ipm", "osqp"])
+@pytest.mark.parametrize("backend", ["ipm", pytest.param("osqp", marks=pytest.mark.slow)])
 def test_structured_rows_solve_the_same_qp(backend):
     """build_qp's G has the layout qp_layout(config) (rows [A; -A], x / y / coupled row blocks);
     solving with it gives the dense solve's answer, and a G without it is reported BAD_INPUT."""

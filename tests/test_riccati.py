@@ -205,7 +205,7 @@ def test_riccati_closed_loop_equals_ipm():
     assert np.max(np.abs(runs["riccati warm"] - runs["ipm"])) < 1e-8
 
 
-@pytest.mark.parametrize("size,n", [("herdt", 64), ("paper", 8)])
+@pytest.mark.parametrize("size,n", [("herdt", 64), pytest.param("paper", 8, marks=pytest.mark.slow)])
 def test_riccati_float32_plans_match_float64(size, n):
     """float32 riccati plans (states and params in float32, the stage QP built and solved in
     float32) agree with float64 riccati plans to 1e-4 relative (max |dz| / max |z|), all SOLVED.
