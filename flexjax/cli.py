@@ -1,4 +1,4 @@
-"""Command line: `flexjax walk`, `flexjax sweep`, `flexjax bench qp`."""
+"""Command line: `flexjax walk`, `flexjax sweep`, `flexjax bench qp`, `flexjax bench trials`."""
 
 from __future__ import annotations
 
@@ -158,6 +158,13 @@ def cmd_bench(a) -> int:
     return bench.run_from_args(a)
 
 
+def cmd_bench_trials(a) -> int:
+    _enable_x64(a.dtype)
+    from flexjax import bench_trials
+
+    return bench_trials.run_from_args(a)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from flexjax.config import add_recursion_arguments
     from flexjax.scenarios import NAMES, SIZES
@@ -222,6 +229,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     bq = bsub.add_parser("qp", help="QP solver latency, throughput and accuracy")
     add_arguments(bq).set_defaults(func=cmd_bench)
+    from flexjax import bench_trials
+
+    bt = bsub.add_parser("trials", help="time of one closed-loop sample of a batch of sweep trials, per "
+                                        "recursion setting and slot count")
+    bench_trials.add_arguments(bt).set_defaults(func=cmd_bench_trials)
     return p
 
 

@@ -137,7 +137,8 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
             the round's trials). Each trial runs from its direction's push sample until it fails or
             its window ends, and its slot then takes the next trial (`flexjax.trials`); the result
             does not depend on it beyond rounding.
-        progress: optional callable(done_rounds, total_rounds) (`n_rounds`).
+        progress: optional callable(done_rounds, total_rounds) (`n_rounds`), also within a round
+            (done_rounds fractional: the share of the round's trials finished).
 
     Returns:
         dict of numpy arrays (B,): max_push_mps, recovery_time_s (at max_push; inf if none),
@@ -169,8 +170,9 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress) -> d
     grids = [np.arange(1, int(round(v_max / coarse)) + 1) * coarse]
     total = n_rounds(resolution, v_max, refine_width)
 
-    def trial(mags, want=None):  # mags (Bp, G) -> recovered, recovery time (Bp, G)
-        return _run_trials(bt, mags, want, slots)
+    def trial(mags, want=None, rounds_done=0):  # mags (Bp, G) -> recovered, recovery time (Bp, G)
+        cb = (lambda f, n: progress(rounds_done + f / n, total)) if progress else None
+        return _run_trials(bt, mags, want, slots, cb)
 
     def contiguous(rec):  # number of leading recovered grid points per row
         return np.argmin(np.concatenate([rec, np.zeros((rec.shape[0], 1), bool)], axis=1), axis=1)
@@ -196,7 +198,7 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress) -> d
         w = min(refine_width, n_halvings - done)
         frac = np.arange(1, 2 ** w) / 2 ** w
         pts = np.round(lo[:, None] + (hi - lo)[:, None] * frac[None, :], 12)  # (Bp, 2^w - 1)
-        rec, rt = trial(pts, active)
+        rec, rt = trial(pts, active, 1 + done // refine_width)
         n_ok = contiguous(rec)  # points recovered contiguously from lo
         j = np.maximum(n_ok - 1, 0)
         new_lo = np.where(n_ok > 0, pts[np.arange(Bp), j], lo)
@@ -219,7 +221,7 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress) -> d
     }
 
 
-def _run_trials(bt: _Batch, mags, want, slots):
+def _run_trials(bt: _Batch, mags, want, slots, progress=None):
     """Recovered flags and recovery times (Bp, G) of pushes mags (Bp, G) [m/s] along each row's
     direction, simulated for the rows where `want` (Bp,) is true (all if None; the others: not
     recovered). The slot count depends on the round's shape only, not on `want` (one compilation)."""
@@ -234,7 +236,7 @@ def _run_trials(bt: _Batch, mags, want, slots):
     order = np.argsort(mags.reshape(-1)[sel], kind="stable")  # the smallest pushes, which run longest, first
     n_slots = trials.slot_count(Bp * G, slots, len(bt.mesh.devices.flat))
     r, t = trials.run(bt.pool, rows[order], dv[order], bt.spec, slots=n_slots,
-                      sharding=NamedSharding(bt.mesh, PartitionSpec("batch")))
+                      sharding=NamedSharding(bt.mesh, PartitionSpec("batch")), progress=progress)
     flat_rec, flat_rt = rec.reshape(-1), rt.reshape(-1)
     idx = np.flatnonzero(sel)[order]
     flat_rec[idx], flat_rt[idx] = r, t
@@ -414,7 +416,8 @@ class _Progress:
         eta = el / self.done * (self.total - self.done) if self.done else float("nan")
         w = 30
         f = int(w * self.done / self.total)
-        self.stream.write(f"\r[{'#' * f}{'.' * (w - f)}] {self.done}/{self.total}  elapsed {el:6.1f}s  ETA {eta:6.1f}s")
+        done = f"{self.done:.1f}" if self.done % 1 else f"{int(self.done)}"
+        self.stream.write(f"\r[{'#' * f}{'.' * (w - f)}] {done}/{self.total}  elapsed {el:6.1f}s  ETA {eta:6.1f}s")
         self.stream.flush()
 
     def close(self):

@@ -87,3 +87,21 @@ def test_time_skip_extrapolates_only_from_a_call_that_did_work():
     reason = bench.time_skip_reason(16384, 500.0, 8.2, 60.0)
     assert reason and reason.startswith("time: ~33 s per call")
     assert bench.time_skip_reason(16384, 500.0, 8.2, 120.0) is None
+
+
+def test_bench_trials_writes_json(tmp_path):
+    """`flexjax bench trials` (the command line) times closed-loop samples of a slot batch and writes
+    one row per recursion and slot count; the unpushed walks never fail."""
+    from flexjax import cli
+
+    out = tmp_path / "t.json"
+    argv = ["bench", "trials", "--out", str(out), "--size", "herdt", "--recursions", "sequential",
+            "--slots", "1", "3", "--segment", "2", "--repeats", "1"]
+    assert cli.main(argv) == 0
+    data = json.loads(out.read_text())
+    assert data["benchmark"] == "trials" and data["device"]["devices"] and "finished" in data
+    rows = data["results"]
+    assert [(r["recursion"], r["slots"]) for r in rows] == [("sequential", 1), ("sequential", 3)]
+    for r in rows:
+        assert r["step_ms"] > 0 and r["first_call_s"] >= r["segment_s"] > 0 and r["n_failed"] == 0, r
+    assert cli.main(["bench", "trials", "--out", str(out), "--size", "herdt", "--slots", "0"]) == 2
