@@ -289,9 +289,8 @@ def recovery_times(directions_deg, magnitudes, params: Params, config: MPCConfig
 
 def _times_at(bt: _Batch, mags, want, slots):
     """`recovery_times` on a set-up batch, simulated where `want` (B,) (all if None)."""
-    want = None if want is None else _pad(np.asarray(want, bool), bt.Bp)
-    if want is not None:
-        want[bt.B:] = False
+    if want is not None:  # the padding rows (copies of the last direction) are never simulated
+        want = _pad(np.asarray(want, bool), bt.Bp) & (np.arange(bt.Bp) < bt.B)
     rec, rt = _run_trials(bt, _pad(np.asarray(mags, float), bt.Bp)[:, None], want, slots)
     return rec[:bt.B, 0], rt[:bt.B, 0]
 
