@@ -5,8 +5,10 @@ directions (and optionally a batch of `Params`, e.g. weight settings, of the sam
 method (a static `MPCConfig`). `run_sweep` is the `flexjax sweep` main job: the paper's Fig. 12
 comparison of variable (the paper) and fixed (Herdt et al. 2010) step timing, written as
 sweep.csv / sweep.json / PNG plots. Work is split into chunks of directions; each finished chunk
-is written atomically to `DIR/chunks/`, so an interrupted sweep started again with the same
-arguments resumes without recomputing or losing anything, and yields the same table.
+is written atomically to `DIR/chunks/`, and each finished round of a chunk's search to
+`DIR/chunks/rounds/`, so an interrupted sweep started again with the same arguments resumes without
+recomputing or losing anything beyond the round in flight (and the chunk's unpushed reference
+runs), and yields the same table.
 
 Batches are sharded over all local devices (`jax.sharding`, 1-D mesh over the batch axis).
 """
@@ -153,8 +155,10 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
     return _max_push(bt, resolution, v_max, refine_width, slots, progress)
 
 
-def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress) -> dict:
-    """`max_recoverable_push` on a set-up batch."""
+def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress, rounds=None) -> dict:
+    """`max_recoverable_push` on a set-up batch. `rounds`: optional memo of the search's rounds,
+    rounds(i, mags, want, compute) -> (recovered, recovery time) of round i (0: the coarse grid),
+    `compute()` where it has none (`_round_store`)."""
     n_halvings = _halvings(resolution, v_max)
     B, Bp, spec, refs, pool = bt.B, bt.Bp, bt.spec, bt.refs, bt.pool
     # capture limit from the unpushed state at the push
@@ -172,7 +176,8 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress) -> d
 
     def trial(mags, want=None, rounds_done=0):  # mags (Bp, G) -> recovered, recovery time (Bp, G)
         cb = (lambda f, n: progress(rounds_done + f / n, total)) if progress else None
-        return _run_trials(bt, mags, want, slots, cb)
+        compute = lambda: _run_trials(bt, mags, want, slots, cb)
+        return compute() if rounds is None else rounds(rounds_done, mags, want, compute)
 
     def contiguous(rec):  # number of leading recovered grid points per row
         return np.argmin(np.concatenate([rec, np.zeros((rec.shape[0], 1), bool)], axis=1), axis=1)
@@ -452,6 +457,29 @@ def _cached_chunk(path, key, compute):
     return got
 
 
+def _round_store(out_dir, key, name, c):
+    """The `_max_push` rounds memo of chunk c of method `name`: each round's (recovered, recovery
+    time) in out_dir/chunks/rounds/{name}_{c:04d}_round{i}.json, written atomically as soon as the
+    round is done, under the sweep's key and a hash of the round's pushes, and reused when both
+    match. So a chunk interrupted between rounds resumes at its next round: on a GPU a paper-size
+    chunk takes several rounds of ~600 closed-loop samples each (~0.16 s a sample on an H100), longer
+    than one job may run. The reference runs are recomputed on resumption (one run per chunk)."""
+    def cached(i, mags, want, compute):
+        path = os.path.join(out_dir, "chunks", "rounds", f"{name}_{c:04d}_round{i}.json")
+        w = np.ones(mags.shape[0], bool) if want is None else np.asarray(want, bool)
+        tag = hashlib.sha256(np.ascontiguousarray(mags, np.float64).tobytes() + w.tobytes()).hexdigest()
+        got = _load_chunk(path, key)
+        if got is not None and got.get("pushes") == tag:
+            return (np.asarray(got["recovered"], bool).reshape(mags.shape),
+                    _floats(got["recovery_time_s"]).reshape(mags.shape))
+        rec, rt = compute()
+        atomic_json(path, {"key": key, "pushes": tag, "recovered": _jsonable(rec.reshape(-1)),
+                           "recovery_time_s": _jsonable(rt.reshape(-1))})
+        return rec, rt
+
+    return cached
+
+
 def _jsonable(a):
     a = np.asarray(a)
     if a.dtype == bool:
@@ -474,7 +502,8 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     The directions are split into chunks of `spec.chunk_size`; each chunk is computed for every
     method (maximum push), then at the chunk's common push (the smallest maximum over the methods,
     for Fig. 12c's recovery times), and stored as JSON files in `out_dir/chunks/` as soon as it is
-    done. Several processes (e.g. one per host after `jax.distributed.initialize`, all writing to
+    done; each round of a chunk's search is stored in `out_dir/chunks/rounds/` as soon as it is
+    done (`_round_store`), so a resumed chunk starts at its first unfinished round. Several processes (e.g. one per host after `jax.distributed.initialize`, all writing to
     one shared `out_dir`) split the chunks: process i computes the chunks c with c % count == i,
     each on its own local devices. Process 0 then waits for the others' chunk files (polling every
     `poll_s` seconds, for at most `wait_s` seconds, after which it computes whatever is still
@@ -493,7 +522,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     count = jax.process_count() if process_count is None else int(process_count)
     if not (count >= 1 and 0 <= index < count):
         raise ConfigError(f"need 0 <= process_index < process_count, got {index} of {count}")
-    os.makedirs(os.path.join(out_dir, "chunks"), exist_ok=True)
+    os.makedirs(os.path.join(out_dir, "chunks", "rounds"), exist_ok=True)
     key = spec.key()
     dirs = np.asarray(spec.directions_deg, float)
     chunks = [dirs[i : i + spec.chunk_size] for i in range(0, len(dirs), spec.chunk_size)]
@@ -525,7 +554,8 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
             def compute(m=m):
                 base = bar.done if bar else 0
                 cb = (lambda i, tot, base=base: (setattr(bar, "done", base + i - 1), bar.advance())) if bar else None
-                r = _max_push(batch(m), spec.resolution_mps, spec.v_max_mps, spec.refine_width, spec.slots, cb)
+                r = _max_push(batch(m), spec.resolution_mps, spec.v_max_mps, spec.refine_width, spec.slots, cb,
+                              rounds=_round_store(out_dir, key, m, c))
                 if bar:
                     bar.done = base + n_iter
                 return {"method": m, "chunk": c, "directions_deg": d.tolist(), "process": index,

@@ -74,21 +74,27 @@ def small_sweep_table(tmp_path_factory, cli_env):
 
 
 def test_killed_sweep_resumes_to_the_same_table(tmp_path, small_sweep_table, cli_env):
+    """SIGKILL in the middle of a chunk's search (its first round stored, the chunk not), then the
+    same command: the finished chunks and rounds are reused, not recomputed, and the table is that
+    of an uninterrupted run."""
     run_dir = tmp_path / "run"
     proc = subprocess.Popen(_cli(run_dir), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=cli_env)
-    first = run_dir / "chunks" / "variable_0000.json"
+    chunks = run_dir / "chunks"
+    mid = chunks / "rounds" / "variable_0001_round0.json"  # chunk 0 done, chunk 1's coarse round done
     t0 = time.time()
-    while not first.exists() and time.time() - t0 < 300 and proc.poll() is None:
+    while not mid.exists() and time.time() - t0 < 300 and proc.poll() is None:
         time.sleep(0.05)
-    assert first.exists() and proc.poll() is None, "the sweep finished before it could be killed"
+    assert mid.exists() and proc.poll() is None, "the sweep finished before it could be killed"
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not (run_dir / "sweep.csv").exists()
-    done_before = sorted(p.name for p in (run_dir / "chunks").glob("*.json"))
-    mtimes = {n: (run_dir / "chunks" / n).stat().st_mtime_ns for n in done_before}
+    assert (chunks / "variable_0000.json").exists() and not (chunks / "variable_0001.json").exists()
+    done_before = sorted(str(p.relative_to(chunks)) for p in chunks.rglob("*.json"))
+    assert "rounds/variable_0001_round0.json" in done_before
+    mtimes = {n: (chunks / n).stat().st_mtime_ns for n in done_before}
     subprocess.run(_cli(run_dir), check=True, cwd=ROOT, capture_output=True, env=cli_env)
-    for n in done_before:  # finished chunks were kept, not recomputed
-        assert (run_dir / "chunks" / n).stat().st_mtime_ns == mtimes[n]
+    for n in done_before:  # finished chunks and rounds were kept and reused, not recomputed
+        assert (chunks / n).stat().st_mtime_ns == mtimes[n], n
     assert small_sweep_table == (run_dir / "sweep.csv").read_text()
 
 
