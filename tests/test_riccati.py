@@ -205,10 +205,13 @@ def test_riccati_closed_loop_equals_ipm():
     assert np.max(np.abs(runs["riccati warm"] - runs["ipm"])) < 1e-8
 
 
-@pytest.mark.parametrize("size,n", [("herdt", 64), pytest.param("paper", 8, marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("size,n", [("herdt", 64), ("paper", 8)])
 def test_riccati_float32_plans_match_float64(size, n):
     """float32 riccati plans (states and params in float32, the stage QP built and solved in
     float32) agree with float64 riccati plans to 1e-4 relative (max |dz| / max |z|), all SOLVED.
+    (Slow, ~100 s at the Herdt size on the 2-core machine; the default run checks float32 riccati
+    solves against quadprog: test_riccati_float32_unbatched_solved_means_accurate.)
 
     Measured on 2 CPU cores: herdt median 3.1e-7, max 2.5e-6; paper median 9.0e-7, max 1.5e-6.
     Solver level (float64-built QPs rounded, 256 herdt / 96 paper states at the full random
