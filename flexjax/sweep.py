@@ -503,8 +503,9 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     method (maximum push), then at the chunk's common push (the smallest maximum over the methods,
     for Fig. 12c's recovery times), and stored as JSON files in `out_dir/chunks/` as soon as it is
     done; each round of a chunk's search is stored in `out_dir/chunks/rounds/` as soon as it is
-    done (`_round_store`), so a resumed chunk starts at its first unfinished round. Several processes (e.g. one per host after `jax.distributed.initialize`, all writing to
-    one shared `out_dir`) split the chunks: process i computes the chunks c with c % count == i,
+    done (`_round_store`), so a resumed chunk starts at its first unfinished round. Several
+    processes (e.g. one per host after `jax.distributed.initialize`, all writing to one shared
+    `out_dir`) split the chunks: process i computes the chunks c with c % count == i,
     each on its own local devices. Process 0 then waits for the others' chunk files (polling every
     `poll_s` seconds, for at most `wait_s` seconds, after which it computes whatever is still
     missing itself) and writes the table; the result equals a single-process run.
