@@ -240,9 +240,9 @@ def test_riccati_float32_unbatched_solved_means_accurate():
     the float64 QP: every instance reported SOLVED is within 1e-4 (relative, max |dz| / max |z|),
     and at most one of the 32 is not SOLVED.
 
-    Measured (2 CPU cores, jax 0.10.2): 31 SOLVED within 2.4e-5, and state 1 MAX_ITERATIONS, 8.5e-2
+    Measured (2 CPU cores, jax 0.10.2): 31 SOLVED within 2.2e-5, and state 1 MAX_ITERATIONS, 8.5e-2
     off. It is the float32 rounding of this program, not a GPU effect (the H100 of sessions 7 and 9
-    gave the same state the same result): the IPM's weights lam / s span ~1e17 when a Cholesky
+    gave the same figures on these states: 1 MAX_ITERATIONS, 8.5e-2): the IPM's weights lam / s span ~1e17 when a Cholesky
     factor breaks down and stops it at mu ~ 1e-4, one row of the active set wrong, and the polish's
     active-set steps then cycle. The batched program rounds differently and solves that state
     (2.6e-5). Over 352 such states (seeds 0, 1, 3, 7), each solved batched and unbatched, this was
