@@ -112,8 +112,10 @@ def cmd_sweep(a) -> int:
 
         jax.distributed.initialize(coordinator_address=a.coordinator, num_processes=a.num_processes,
                                    process_id=a.process_id)
-    elif a.coordinator or a.num_processes or a.process_id is not None:
-        raise ConfigError("--coordinator, --num-processes and --process-id need --distributed")
+    elif a.coordinator:
+        raise ConfigError("--coordinator needs --distributed")
+    elif (a.num_processes is None) != (a.process_id is None):
+        raise ConfigError("without --distributed, give both --num-processes and --process-id (or neither)")
     if a.weights in WEIGHT_SETS:
         weights = WEIGHT_SETS[a.weights]
     else:
@@ -134,7 +136,9 @@ def cmd_sweep(a) -> int:
                      parallel_scan=a.parallel_scan, slots=a.slots)
     # only once the options are valid: a rejected command leaves the process's JAX settings alone
     _enable_x64(a.dtype)
-    rows = run_sweep(spec, a.out, progress=not a.quiet)
+    # with --distributed, run_sweep takes the process's place from jax; without it, from the options
+    shard = {} if a.distributed else {"process_index": a.process_id, "process_count": a.num_processes}
+    rows = run_sweep(spec, a.out, progress=not a.quiet, concurrent=a.concurrent_methods, **shard)
     if rows is None:
         print(f"process {a.process_id}: chunks written to {a.out}/chunks; process 0 writes the table")
         return 0
@@ -213,6 +217,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "a trial stops when it fails and its slot takes the next one. The same table; on a GPU, "
                         "where a batch's time hardly grows with its size, more slots (e.g. all of a round's trials)")
     s.add_argument("--quiet", action="store_true")
+    s.add_argument("--concurrent-methods", action="store_true",
+                   help="run the methods of a chunk at once, one thread each, on the same devices (the same "
+                        "table; for a GPU, which a paper-size closed loop leaves mostly idle; refused on the CPU, where "
+                        "two executions at once can wedge XLA's thread pool)")
     s.add_argument("--warm-start", action="store_true",
                    help="start each closed-loop solve from the previous plan (same table; 0.7-1.04x "
                         "the cold time in the closed-loop bench)")
@@ -220,8 +228,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="several processes (hosts) share the sweep through a shared --out: calls "
                         "jax.distributed.initialize (arguments below, or auto-detected on SLURM/Cloud TPU)")
     s.add_argument("--coordinator", default=None, help="host:port of process 0 (with --distributed)")
-    s.add_argument("--num-processes", type=int, default=None)
-    s.add_argument("--process-id", type=int, default=None)
+    s.add_argument("--num-processes", type=int, default=None,
+                   help="processes sharing the sweep (with --distributed: passed to jax.distributed; without "
+                        "it, e.g. several processes on one GPU or machines sharing a file system: each uses its "
+                        "own local devices and process 0 writes the table)")
+    s.add_argument("--process-id", type=int, default=None, help="this process's index, 0 .. num-processes - 1")
     s.set_defaults(func=cmd_sweep)
     b = sub.add_parser("bench", help="benchmarks (writes JSON)")
     bsub = b.add_subparsers(dest="what", required=True)

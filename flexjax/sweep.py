@@ -23,7 +23,9 @@ import math
 import os
 import platform
 import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
@@ -411,18 +413,27 @@ class SweepSpec:
 
 
 class _Progress:
-    def __init__(self, total: int, stream=sys.stderr):
-        self.total, self.done, self.t0, self.stream = max(total, 1), 0, time.time(), stream
+    """Progress bar with an ETA on stderr: the sum of named parts' progress (`set`), thread-safe."""
 
-    def advance(self, n=1):
-        self.done += n
-        el = time.time() - self.t0
-        eta = el / self.done * (self.total - self.done) if self.done else float("nan")
-        w = 30
-        f = int(w * self.done / self.total)
-        done = f"{self.done:.1f}" if self.done % 1 else f"{int(self.done)}"
-        self.stream.write(f"\r[{'#' * f}{'.' * (w - f)}] {done}/{self.total}  elapsed {el:6.1f}s  ETA {eta:6.1f}s")
-        self.stream.flush()
+    def __init__(self, total: int, stream=sys.stderr):
+        self.total, self.t0, self.stream = max(total, 1), time.time(), stream
+        self.parts, self.lock = {}, threading.Lock()
+
+    @property
+    def done(self) -> float:
+        return sum(self.parts.values())
+
+    def set(self, part, value):
+        with self.lock:
+            self.parts[part] = value
+            done = self.done
+            el = time.time() - self.t0
+            eta = el / done * (self.total - done) if done else float("nan")
+            w = 30
+            f = int(w * min(done / self.total, 1.0))
+            shown = f"{done:.1f}" if done % 1 else f"{int(done)}"
+            self.stream.write(f"\r[{'#' * f}{'.' * (w - f)}] {shown}/{self.total}  elapsed {el:6.1f}s  ETA {eta:6.1f}s")
+            self.stream.flush()
 
     def close(self):
         self.stream.write("\n")
@@ -496,7 +507,8 @@ _RESULT_KEYS = ("max_push_mps", "recovery_time_s", "capture_limit_mps") + _BOOL_
 
 
 def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_index: int | None = None,
-              process_count: int | None = None, wait_s: float = 24 * 3600.0, poll_s: float = 2.0):
+              process_count: int | None = None, wait_s: float = 24 * 3600.0, poll_s: float = 2.0,
+              concurrent: bool = False):
     """Run (or resume) the sweep and write sweep.csv, sweep.json and the plots into out_dir.
 
     The directions are split into chunks of `spec.chunk_size`; each chunk is computed for every
@@ -514,6 +526,12 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
         process_index, process_count: this process's place among the processes sharing the sweep
             (default `jax.process_index()`, `jax.process_count()`: 0 and 1 unless JAX's distributed
             runtime is initialised).
+        concurrent: run the methods of a chunk at once, one thread each, on the same devices. The
+            same table (each method's computation is unchanged); for a GPU, where a paper-size closed
+            loop is bound by the latency of its sequential stage recursions and leaves the device
+            mostly idle, so two methods' kernels can share it. Not part of the key. Refused on the
+            CPU: there two executions at once wedged XLA's CPU thread pool (twice of three tries,
+            both threads waiting on their results forever), and they would share its cores anyway.
 
     Returns:
         The table rows (list of dicts), one per method and direction, on process 0; None elsewhere.
@@ -523,6 +541,9 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     count = jax.process_count() if process_count is None else int(process_count)
     if not (count >= 1 and 0 <= index < count):
         raise ConfigError(f"need 0 <= process_index < process_count, got {index} of {count}")
+    if concurrent and jax.default_backend() == "cpu":
+        raise ConfigError("concurrent methods need a GPU (or TPU): on the CPU two executions at once can "
+                          "wedge XLA's thread pool")
     os.makedirs(os.path.join(out_dir, "chunks", "rounds"), exist_ok=True)
     key = spec.key()
     dirs = np.asarray(spec.directions_deg, float)
@@ -538,6 +559,8 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     if spec.dtype == "float32":
         params = params.astype(jnp.float32)
     methods = {m: (spec.config(m), spec.init(spec.config(m))) for m in spec.methods}
+    threads = ThreadPoolExecutor(len(methods), thread_name_prefix="sweep") if concurrent and len(methods) > 1 else None
+    each = (lambda f, ms: list(threads.map(f, ms))) if threads else (lambda f, ms: [f(m) for m in ms])
 
     def chunk(c):
         """(max-push parts per method, common-push parts per method) of chunk c, computed or loaded."""
@@ -550,24 +573,24 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                 batches[m] = _batch_setup(d, params, cfg, init, spec.criteria())
             return batches[m]
 
-        first = {}
-        for m in methods:
-            def compute(m=m):
-                base = bar.done if bar else 0
-                cb = (lambda i, tot, base=base: (setattr(bar, "done", base + i - 1), bar.advance())) if bar else None
+        def first_of(m):  # the method's maximum pushes (Fig. 12b)
+            def compute():
+                cb = (lambda i, tot: bar.set((c, m), i)) if bar else None
                 r = _max_push(batch(m), spec.resolution_mps, spec.v_max_mps, spec.refine_width, spec.slots, cb,
                               rounds=_round_store(out_dir, key, m, c))
                 if bar:
-                    bar.done = base + n_iter
+                    bar.set((c, m), n_iter)
                 return {"method": m, "chunk": c, "directions_deg": d.tolist(), "process": index,
                         **{k: _jsonable(v) for k, v in r.items()}}
 
-            first[m] = _cached_chunk(path(m, c), key, compute)
+            return _cached_chunk(path(m, c), key, compute)
+
+        first = dict(zip(methods, each(first_of, methods)))
         # recovery time of every method at the common recoverable push (Fig. 12c)
         common = np.min(np.stack([_floats(first[m]["max_push_mps"]) for m in spec.methods]), axis=0)
-        second = {}
-        for m in methods:
-            def compute(m=m):
+
+        def second_of(m):
+            def compute():
                 # where this method's maximum is the common push, its recovery time there is known
                 # from the search (the same trial); only the other directions are simulated
                 own = ((_floats(first[m]["max_push_mps"]) == common) & (common > 0)
@@ -578,22 +601,29 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                     rec[~own], rt[~own] = r[~own], t[~own]
                 return {"recovered": _jsonable(rec), "recovery_time_s": _jsonable(rt)}
 
-            second[m] = _cached_chunk(path(f"common_{m}", c), key, compute)
+            got = _cached_chunk(path(f"common_{m}", c), key, compute)
             if bar and c in mine:
-                bar.advance()
+                bar.set((c, "common", m), 1)
+            return got
+
+        second = dict(zip(methods, each(second_of, methods)))
         return first, second, common
 
-    parts = {c: chunk(c) for c in mine}
-    if bar:
-        bar.close()
-        bar = None  # chunks process 0 must compute for a process that never delivered: no bar
-    if index != 0:
-        return None
-    others = [c for c in range(len(chunks)) if c not in parts]
-    deadline = time.time() + wait_s
-    while others and not all(stored(c) for c in others) and time.time() < deadline:
-        time.sleep(poll_s)
-    parts.update({c: chunk(c) for c in others})  # loads the others' chunks; computes any still missing
+    try:
+        parts = {c: chunk(c) for c in mine}
+        if bar:
+            bar.close()
+            bar = None  # chunks process 0 must compute for a process that never delivered: no bar
+        if index != 0:
+            return None
+        others = [c for c in range(len(chunks)) if c not in parts]
+        deadline = time.time() + wait_s
+        while others and not all(stored(c) for c in others) and time.time() < deadline:
+            time.sleep(poll_s)
+        parts.update({c: chunk(c) for c in others})  # loads the others' chunks; computes any still missing
+    finally:
+        if threads:
+            threads.shutdown(wait=True, cancel_futures=True)
     parts = [parts[c] for c in range(len(chunks))]
     results = {m: {k: np.concatenate([_floats(p[0][m][k]) if k not in _BOOL_KEYS else np.asarray(p[0][m][k])
                                       for p in parts]) for k in _RESULT_KEYS} for m in spec.methods}

@@ -40,15 +40,19 @@ def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
     import pytest
 
     cases = {("--push-step", "-1"): "push_step", ("--window", "0"): "window_s", ("--tol", "-0.1"): "tol_mps",
-             ("--methods", "variable,slow"): "method 'slow' unknown"}
+             ("--methods", "variable,slow"): "method 'slow' unknown",
+             ("--process-id", "1"): "give both --num-processes and --process-id",
+             ("--coordinator", "localhost:1234"): "--coordinator needs --distributed"}
+    import jax
+
+    if jax.default_backend() == "cpu":  # concurrent methods are refused on the CPU (its thread pool wedged)
+        cases[("--concurrent-methods",)] = "concurrent methods need a GPU"
     for bad, message in cases.items():
         assert cli.main(["sweep", "--out", str(tmp_path / "x"), "--directions", "90", *bad]) == 2
         assert message in capsys.readouterr().err
     with pytest.raises(SystemExit):  # argparse: not a choice
         cli.main(["sweep", "--out", str(tmp_path / "x"), "--size", "huge"])
     assert not (tmp_path / "x" / "chunks").exists()
-    import jax
-
     # a rejected float32 command changes no JAX setting: x64 stays as it was (on: tests/conftest.py)
     assert jax.config.jax_enable_x64
     assert cli.main(["sweep", "--out", str(tmp_path / "x"), "--directions", "90", "--dtype", "float32",

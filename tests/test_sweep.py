@@ -106,12 +106,15 @@ def _free_port():
         return sock.getsockname()[1]
 
 
-def test_two_processes_share_a_sweep_through_jax_distributed(tmp_path, small_sweep_table, cli_env):
-    """Two processes (as on two hosts) with jax.distributed split the chunks and give the same table."""
+@pytest.mark.parametrize("distributed", [False, pytest.param(True, marks=pytest.mark.slow)],
+                         ids=["shared-dir", "jax-distributed"])
+def test_two_processes_share_a_sweep(tmp_path, small_sweep_table, cli_env, distributed):
+    """Two processes split the chunks through one --out and give the same table: given their
+    places (--num-processes, --process-id: e.g. two processes on one GPU, or machines sharing a
+    file system), or through jax.distributed (as on two hosts)."""
     out = tmp_path / "mp"
-    port = _free_port()
-    procs = [subprocess.Popen(_cli(out, ["--distributed", "--coordinator", f"localhost:{port}",
-                                         "--num-processes", "2", "--process-id", str(i)]),
+    coord = ["--distributed", "--coordinator", f"localhost:{_free_port()}"] if distributed else []
+    procs = [subprocess.Popen(_cli(out, [*coord, "--num-processes", "2", "--process-id", str(i)]),
                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cli_env)
              for i in (0, 1)]
     try:
