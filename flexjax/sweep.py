@@ -5,10 +5,10 @@ directions (and optionally a batch of `Params`, e.g. weight settings, of the sam
 method (a static `MPCConfig`). `run_sweep` is the `flexjax sweep` main job: the paper's Fig. 12
 comparison of variable (the paper) and fixed (Herdt et al. 2010) step timing, written as
 sweep.csv / sweep.json / PNG plots. Work is split into chunks of directions; each finished chunk
-is written atomically to `DIR/chunks/`, and each finished round of a chunk's search to
-`DIR/chunks/rounds/`, so an interrupted sweep started again with the same arguments resumes without
-recomputing or losing anything beyond the round in flight (and the chunk's unpushed reference
-runs), and yields the same table.
+is written atomically to `DIR/chunks/`, and each finished round of a chunk's search, and its
+unpushed reference runs, to `DIR/chunks/rounds/`, so an interrupted sweep started again with the
+same arguments resumes without recomputing or losing anything beyond the round in flight, and
+yields the same table.
 
 Batches are sharded over all local devices (`jax.sharding`, 1-D mesh over the batch axis).
 """
@@ -25,6 +25,7 @@ import platform
 import sys
 import threading
 import time
+import zipfile
 from concurrent.futures import ThreadPoolExecutor
 
 import jax
@@ -67,25 +68,42 @@ def _shard_batch(tree, B_padded, mesh):
 @dataclasses.dataclass(frozen=True)
 class _Batch:
     """One method's directions, validated and set up once: B directions padded to Bp rows (a
-    multiple of the local device count), their `trials.TrialSpec`, params (Bp, ...), unpushed
-    reference runs `refs` (Bp, K, ...) and the `trials.Pool` their push trials start from, the
-    device mesh, push directions e (Bp, 2) and the float dtype."""
+    multiple of the local device count), their `trials.TrialSpec`, params (Bp, ...), what the
+    search needs of the unpushed reference runs (`_at_push`) and the `trials.Pool` their push
+    trials start from, the device mesh, push directions e (Bp, 2) and the float dtype."""
 
     dirs: np.ndarray
     B: int
     Bp: int
     spec: trials.TrialSpec
     params: Params
-    refs: object
+    at_push: dict
     pool: trials.Pool
     mesh: Mesh
     e: np.ndarray
     dtype: object
 
 
+def _references(init: GaitState, pb: Params, spec: trials.TrialSpec):
+    """The unpushed reference runs of params rows pb (R, ...): (`trials.Pool`, `_at_push` dict)."""
+    refs, pool = trials.references(init, pb, spec)
+    return pool, _at_push(refs, np.asarray(pool.i0), spec.K)
+
+
+def _at_push(refs, i0, K: int) -> dict:
+    """What the search needs of the reference runs `refs` (R, K, ...) (numpy, R rows): the capture
+    point, stance and other foot at the push sample i0 (R,) [m] ((R, 2) each), and `ok`: the run
+    stayed up and reached the push step (R,)."""
+    rows = np.arange(i0.shape[0])
+    take = lambda a: np.asarray(a)[rows, np.minimum(i0, K - 1)]
+    return {"capture_point": take(refs.capture_point), "stance": take(refs.stance), "other": take(refs.other),
+            "ok": ~np.asarray(refs.fallen).any(axis=1) & (i0 < K)}
+
+
 def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,
-                 criteria: recovery.RecoveryCriteria) -> _Batch:
-    """Validated, sharded batch of one instance per direction, and its unpushed reference runs."""
+                 criteria: recovery.RecoveryCriteria, references=None) -> _Batch:
+    """Validated, sharded batch of one instance per direction, and its unpushed reference runs
+    (`references(compute, like)`: optional memo of `_references`, `_reference_store`)."""
     dirs = np.asarray(directions_deg, dtype=float).reshape(-1)
     B = dirs.shape[0]
     if B == 0:
@@ -105,9 +123,15 @@ def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitSt
     Bp = int(math.ceil(B / ndev) * ndev)
     mesh = _mesh()
     pb = _shard_batch(broadcast_params(params, (B,)), Bp, mesh)  # unbatched fields: the same for every row
-    refs, pool = trials.references(init, pb, spec)
-    return _Batch(dirs, B, Bp, spec, pb, refs, pool, mesh, np.asarray(capture.push_direction(_pad(dirs, Bp))),
+    compute = lambda: _references(init, pb, spec)
+    pool, at_push = compute() if references is None else references(
+        compute, lambda: jax.eval_shape(_references_shapes, init, pb, spec), NamedSharding(mesh, PartitionSpec("batch")))
+    return _Batch(dirs, B, Bp, spec, pb, at_push, pool, mesh, np.asarray(capture.push_direction(_pad(dirs, Bp))),
                   jnp.asarray(init.com).dtype)
+
+
+def _references_shapes(init, pb, spec):
+    return trials.references(init, pb, spec)[1]
 
 
 def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init: GaitState, *,
@@ -162,12 +186,9 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress, roun
     rounds(i, mags, want, compute) -> (recovered, recovery time) of round i (0: the coarse grid),
     `compute()` where it has none (`_round_store`)."""
     n_halvings = _halvings(resolution, v_max)
-    B, Bp, spec, refs, pool = bt.B, bt.Bp, bt.spec, bt.refs, bt.pool
+    B, Bp = bt.B, bt.Bp
     # capture limit from the unpushed state at the push
-    i0 = np.asarray(pool.i0)
-    take = lambda a: np.asarray(a)[np.arange(Bp), np.minimum(i0, spec.K - 1)]
-    xi, stance, other = take(refs.capture_point), take(refs.stance), take(refs.other)
-    ref_ok = ~np.asarray(refs.fallen).any(axis=1) & (i0 < spec.K)
+    xi, stance, other, ref_ok = (bt.at_push[k] for k in ("capture_point", "stance", "other", "ok"))
     params_np = jax.tree_util.tree_map(np.asarray, bt.params)
     limit = np.asarray(jax.vmap(lambda d, x, s, o, p: capture.capture_limit(
         d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), p)[0])(
@@ -474,7 +495,7 @@ def _round_store(out_dir, key, name, c):
     round is done, under the sweep's key and a hash of the round's pushes, and reused when both
     match. So a chunk interrupted between rounds resumes at its next round: on a GPU a paper-size
     chunk takes several rounds of ~600 closed-loop samples each (~0.16 s a sample on an H100), longer
-    than one job may run. The reference runs are recomputed on resumption (one run per chunk)."""
+    than one job may run. Its reference runs are stored too (`_reference_store`)."""
     def cached(i, mags, want, compute):
         path = os.path.join(out_dir, "chunks", "rounds", f"{name}_{c:04d}_round{i}.json")
         w = np.ones(mags.shape[0], bool) if want is None else np.asarray(want, bool)
@@ -487,6 +508,41 @@ def _round_store(out_dir, key, name, c):
         atomic_json(path, {"key": key, "pushes": tag, "recovered": _jsonable(rec.reshape(-1)),
                            "recovery_time_s": _jsonable(rt.reshape(-1))})
         return rec, rt
+
+    return cached
+
+
+_AT_PUSH_KEYS = ("capture_point", "stance", "other", "ok")
+
+
+def _reference_store(out_dir, key, name, c):
+    """The `_batch_setup` references memo of chunk c of method `name`: the `trials.Pool` and
+    `_at_push` of its unpushed reference runs in out_dir/chunks/rounds/{name}_{c:04d}_reference.npz,
+    written atomically once computed, under the sweep's key, and reused when the key and every
+    array's shape and dtype match. So a resumed chunk does not simulate them again (on an H100 the
+    paper-size reference run, 851 samples in a row, takes ~140 s of each resumed job)."""
+    path = os.path.join(out_dir, "chunks", "rounds", f"{name}_{c:04d}_reference.npz")
+
+    def cached(compute, shapes, sharding):
+        try:
+            with np.load(path) as f:
+                if str(f["key"]) == key:
+                    like, treedef = jax.tree_util.tree_flatten(shapes())
+                    got = [f[f"pool_{i}"] for i in range(len(like))]
+                    if all(g.shape == l.shape and g.dtype == l.dtype for g, l in zip(got, like)):
+                        return (treedef.unflatten([jax.device_put(g, sharding) for g in got]),
+                                {k: f[f"at_{k}"] for k in _AT_PUSH_KEYS})
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+            pass  # missing, partial or stale: computed again
+        pool, at_push = compute()
+        arrays = {f"pool_{i}": np.asarray(a) for i, a in enumerate(jax.tree_util.tree_leaves(pool))}
+        tmp = f"{path}.tmp.{os.getpid()}"
+        with open(tmp, "wb") as fh:
+            np.savez(fh, key=np.array(key), **arrays, **{f"at_{k}": at_push[k] for k in _AT_PUSH_KEYS})
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+        return pool, at_push
 
     return cached
 
@@ -515,7 +571,8 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     method (maximum push), then at the chunk's common push (the smallest maximum over the methods,
     for Fig. 12c's recovery times), and stored as JSON files in `out_dir/chunks/` as soon as it is
     done; each round of a chunk's search is stored in `out_dir/chunks/rounds/` as soon as it is
-    done (`_round_store`), so a resumed chunk starts at its first unfinished round. Several
+    done (`_round_store`), and so are its reference runs (`_reference_store`), so a resumed chunk
+    starts at its first unfinished round without simulating its references again. Several
     processes (e.g. one per host after `jax.distributed.initialize`, all writing to one shared
     `out_dir`) split the chunks: process i computes the chunks c with c % count == i,
     each on its own local devices. Process 0 then waits for the others' chunk files (polling every
@@ -570,7 +627,8 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
         def batch(m):
             if m not in batches:
                 cfg, init = methods[m]
-                batches[m] = _batch_setup(d, params, cfg, init, spec.criteria())
+                batches[m] = _batch_setup(d, params, cfg, init, spec.criteria(),
+                                          references=_reference_store(out_dir, key, m, c))
             return batches[m]
 
         def first_of(m):  # the method's maximum pushes (Fig. 12b)

@@ -89,11 +89,11 @@ def test_killed_sweep_resumes_to_the_same_table(tmp_path, small_sweep_table, cli
     proc.wait()
     assert not (run_dir / "sweep.csv").exists()
     assert (chunks / "variable_0000.json").exists() and not (chunks / "variable_0001.json").exists()
-    done_before = sorted(str(p.relative_to(chunks)) for p in chunks.rglob("*.json"))
-    assert "rounds/variable_0001_round0.json" in done_before
+    done_before = sorted(str(p.relative_to(chunks)) for p in [*chunks.rglob("*.json"), *chunks.rglob("*.npz")])
+    assert {"rounds/variable_0001_round0.json", "rounds/variable_0001_reference.npz"} <= set(done_before)
     mtimes = {n: (chunks / n).stat().st_mtime_ns for n in done_before}
     subprocess.run(_cli(run_dir), check=True, cwd=ROOT, capture_output=True, env=cli_env)
-    for n in done_before:  # finished chunks and rounds were kept and reused, not recomputed
+    for n in done_before:  # finished chunks, rounds and reference runs were kept and reused, not recomputed
         assert (chunks / n).stat().st_mtime_ns == mtimes[n], n
     assert small_sweep_table == (run_dir / "sweep.csv").read_text()
 
