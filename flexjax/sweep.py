@@ -103,7 +103,8 @@ def _at_push(refs, i0, K: int) -> dict:
 def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,
                  criteria: recovery.RecoveryCriteria, references=None) -> _Batch:
     """Validated, sharded batch of one instance per direction, and its unpushed reference runs
-    (`references(compute, like)`: optional memo of `_references`, `_reference_store`)."""
+    (`references(compute, shapes, sharding)`: optional memo of `_references`, `_reference_store`;
+    `shapes()` gives the `Pool`'s shapes without simulating, `sharding` the batch axis's)."""
     dirs = np.asarray(directions_deg, dtype=float).reshape(-1)
     B = dirs.shape[0]
     if B == 0:
