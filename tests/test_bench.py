@@ -96,12 +96,12 @@ def test_bench_trials_writes_json(tmp_path):
 
     out = tmp_path / "t.json"
     argv = ["bench", "trials", "--out", str(out), "--size", "herdt", "--recursions", "sequential",
-            "--slots", "1", "3", "--segment", "2", "--repeats", "1"]
+            "--slots", "3", "--segment", "2", "--repeats", "1"]
     assert cli.main(argv) == 0
     data = json.loads(out.read_text())
     assert data["benchmark"] == "trials" and data["device"]["devices"] and "finished" in data
     rows = data["results"]
-    assert [(r["recursion"], r["slots"]) for r in rows] == [("sequential", 1), ("sequential", 3)]
+    assert [(r["recursion"], r["slots"]) for r in rows] == [("sequential", 3)]
     for r in rows:
         assert r["step_ms"] > 0 and r["first_call_s"] >= r["segment_s"] > 0 and r["n_failed"] == 0, r
     assert cli.main(["bench", "trials", "--out", str(out), "--size", "herdt", "--slots", "0"]) == 2

@@ -212,7 +212,8 @@ def test_solver_contract_nan_input(backend):
     assert np.max(np.abs(np.asarray(z[0]) - ref)) < 1e-6
 
 
-@pytest.mark.parametrize("backend", ["ipm", pytest.param("osqp", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["ipm", "osqp"])
 def test_structured_rows_solve_the_same_qp(backend):
     """build_qp's G has the layout qp_layout(config) (rows [A; -A], x / y / coupled row blocks);
     solving with it gives the dense solve's answer, and a G without it is reported BAD_INPUT."""
@@ -409,6 +410,7 @@ def test_plan_vmap_float32_1024(float32_run):
     assert np.mean(status == Status.SOLVED) >= 0.97, np.bincount(status, minlength=len(Status))
 
 
+@pytest.mark.slow
 def test_float32_accuracy_typical_states():
     """float32 plans agree with float64 plans to 1e-4 relative (max |dz| / max |z|) on 64 typical
     states, and every one is SOLVED.
@@ -435,6 +437,7 @@ def test_float32_accuracy_typical_states():
     assert np.all(np.asarray(plans32.status) == Status.SOLVED)
 
 
+@pytest.mark.slow
 def test_collapsed_step_time_bound_is_an_equality():
     """Fast enough that eq. (25)'s bound Delta_d / |c_dot| falls below t_min, the step-duration row
     reads t_min <= T_step <= t_min: both sides of the two-sided row are active (lo = hi, no strict

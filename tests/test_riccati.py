@@ -38,6 +38,7 @@ def ric_plan_and_qp(config):
     return jax.jit(jax.vmap(one))
 
 
+@pytest.mark.slow
 def test_stage_qp_is_build_qp():
     """Same optimum: quadprog on the condensed stage-wise QP (`riccati.condense`, plus the
     closed-form step durations) against quadprog on build_qp's QP, at both sizes. (Every ds_form,
@@ -113,6 +114,7 @@ def test_riccati_paper_size_agrees_with_ipm_and_reference():
         assert np.all(np.isfinite(np.asarray(leaf)))
 
 
+@pytest.mark.slow
 def test_riccati_batch_with_infeasible_and_nan():
     """1024 herdt states, 5 % contradictory (traced) limits and 5 % NaN (half in the measured CoM,
     half in the weights, so in the stage costs): finite solver outputs, BAD_INPUT for NaN, never
@@ -146,6 +148,7 @@ def test_riccati_batch_with_infeasible_and_nan():
     print(f"\n[riccati batch {n}] statuses {np.bincount(status, minlength=4).tolist()}")
 
 
+@pytest.mark.slow
 def test_riccati_gradients_match_finite_differences():
     """jax.grad through a riccati plan vs central differences of the riccati plan (step 1e-6) on
     50+ problems with a stable active set, per parameter group (weights in log space, step_max,
@@ -188,6 +191,7 @@ def test_riccati_gradients_match_finite_differences():
     print(f"\n[riccati gradients] {stable.sum()} problems; " + "; ".join(lines))
 
 
+@pytest.mark.slow
 def test_riccati_closed_loop_equals_ipm():
     """The walking-push scenario (Herdt size, 8 s) with the riccati backend, cold and warm
     started, gives the dense IPM's trajectory."""

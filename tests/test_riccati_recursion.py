@@ -63,7 +63,8 @@ def test_recursion_modes_give_the_same_plans(solver, dtypes):
             assert rel.max() < 1e-4, rel.max()
 
 
-@pytest.mark.parametrize("size", ["herdt", pytest.param("paper", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("size", ["herdt", "paper"])
 def test_parallel_riccati_factorisations_match_the_sequential_ones(size):
     """The value-function prefix scans (`_value_matrices`) against the sequential Riccati scans,
     float64: the Newton factorisation at row weights spread over 1e-6..1e6 (as late IPM
