@@ -26,7 +26,6 @@ import sys
 import threading
 import time
 import zipfile
-from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
@@ -617,8 +616,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     if spec.dtype == "float32":
         params = params.astype(jnp.float32)
     methods = {m: (spec.config(m), spec.init(spec.config(m))) for m in spec.methods}
-    threads = ThreadPoolExecutor(len(methods), thread_name_prefix="sweep") if concurrent and len(methods) > 1 else None
-    each = (lambda f, ms: list(threads.map(f, ms))) if threads else (lambda f, ms: [f(m) for m in ms])
+    each = _in_threads if concurrent else (lambda f, ms: [f(m) for m in ms])
 
     def chunk(c):
         """(max-push parts per method, common-push parts per method) of chunk c, computed or loaded."""
@@ -668,21 +666,17 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
         second = dict(zip(methods, each(second_of, methods)))
         return first, second, common
 
-    try:
-        parts = {c: chunk(c) for c in mine}
-        if bar:
-            bar.close()
-            bar = None  # chunks process 0 must compute for a process that never delivered: no bar
-        if index != 0:
-            return None
-        others = [c for c in range(len(chunks)) if c not in parts]
-        deadline = time.time() + wait_s
-        while others and not all(stored(c) for c in others) and time.time() < deadline:
-            time.sleep(poll_s)
-        parts.update({c: chunk(c) for c in others})  # loads the others' chunks; computes any still missing
-    finally:
-        if threads:
-            threads.shutdown(wait=True, cancel_futures=True)
+    parts = {c: chunk(c) for c in mine}
+    if bar:
+        bar.close()
+        bar = None  # chunks process 0 must compute for a process that never delivered: no bar
+    if index != 0:
+        return None
+    others = [c for c in range(len(chunks)) if c not in parts]
+    deadline = time.time() + wait_s
+    while others and not all(stored(c) for c in others) and time.time() < deadline:
+        time.sleep(poll_s)
+    parts.update({c: chunk(c) for c in others})  # loads the others' chunks; computes any still missing
     parts = [parts[c] for c in range(len(chunks))]
     results = {m: {k: np.concatenate([_floats(p[0][m][k]) if k not in _BOOL_KEYS else np.asarray(p[0][m][k])
                                       for p in parts]) for k in _RESULT_KEYS} for m in spec.methods}
@@ -725,6 +719,30 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     with open(os.path.join(out_dir, "sweep.json"), "w") as f:
         json.dump(meta, f, indent=2, default=str)
     return rows
+
+
+def _in_threads(f, items) -> list:
+    """[f(x) for x in items], each call in a thread of its own; the first exception is raised
+    once all have ended. Daemon threads, joined in short waits: Ctrl-C stops the process at once
+    (every file is written atomically, so nothing finished is lost)."""
+    out, errors = [None] * len(items), [None] * len(items)
+
+    def run(i, x):
+        try:
+            out[i] = f(x)
+        except BaseException as e:  # noqa: BLE001  (re-raised in the calling thread)
+            errors[i] = e
+
+    threads = [threading.Thread(target=run, args=(i, x), daemon=True, name=f"sweep-{x}") for i, x in enumerate(items)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        while t.is_alive():
+            t.join(0.5)
+    for e in errors:
+        if e is not None:
+            raise e
+    return out
 
 
 def _polar_area(rows) -> float:
