@@ -119,7 +119,7 @@ def test_variable_timing_shortens_steps_after_forward_push():
     assert np.asarray(res["fixed"].fallen).any()
 
 
-@pytest.mark.parametrize("name", ["walk_push_variable", "recover_multi"])
+@pytest.mark.parametrize("name", ["walk_push_variable", pytest.param("recover_multi", marks=pytest.mark.slow)])
 def test_warm_start_gives_the_cold_start_trajectory(name):
     """SolverConfig(warm_start=True) starts each closed-loop solve from the previous plan advanced
     by one sample: where it starts changes, the solutions (hence the trajectory) do not."""

@@ -29,7 +29,7 @@ def test_fine_sweep_never_beats_the_capturability_limit(tmp_path):
 
 
 def test_bisection_boundary_is_consistent():
-    """The reported maximum is recovered, and maximum + 2 * resolution is not; refining in one
+    """The reported maximum is recovered, and maximum + resolution is not; refining in one
     round (all 2^3 - 1 dyadic points of the bracket at once) gives the same result as bisection."""
     from flexjax.sweep import full_width, recovery_times
 
@@ -38,10 +38,10 @@ def test_bisection_boundary_is_consistent():
     init = fj.initial_state(p, cfg)
     dirs = np.array([60.0, 120.0])
     r = max_recoverable_push(dirs, p, cfg, init, resolution=0.02)
-    rec, _ = recovery_times(dirs, r["max_push_mps"], p, cfg, init)
-    assert rec.all()
-    rec, _ = recovery_times(dirs, r["max_push_mps"] + 0.02, p, cfg, init)
-    assert not rec.any()
+    # one batch: each direction at its maximum and at maximum + resolution
+    rec, _ = recovery_times(np.tile(dirs, 2), np.concatenate([r["max_push_mps"], r["max_push_mps"] + 0.02]),
+                            p, cfg, init)
+    assert rec[:2].all() and not rec[2:].any(), rec
     assert full_width(0.02, 1.5) == 3
     wide = max_recoverable_push(dirs, p, cfg, init, resolution=0.02, refine_width=3)
     for k in r:
