@@ -37,13 +37,14 @@ def test_bisection_boundary_is_consistent():
     cfg = fj.MPCConfig.herdt(timing="fixed")
     init = fj.initial_state(p, cfg)
     dirs = np.array([60.0, 120.0])
-    r = max_recoverable_push(dirs, p, cfg, init, resolution=0.02)
-    # one batch: each direction at its maximum and at maximum + resolution
-    rec, _ = recovery_times(np.tile(dirs, 2), np.concatenate([r["max_push_mps"], r["max_push_mps"] + 0.02]),
-                            p, cfg, init)
-    assert rec[:2].all() and not rec[2:].any(), rec
+    slots = 4  # one slot count in every call: one compiled trial program for all of them (2 rows each)
+    r = max_recoverable_push(dirs, p, cfg, init, resolution=0.02, slots=slots)
+    rec, _ = recovery_times(dirs, r["max_push_mps"], p, cfg, init, slots=slots)
+    assert rec.all()
+    rec, _ = recovery_times(dirs, r["max_push_mps"] + 0.02, p, cfg, init, slots=slots)
+    assert not rec.any()
     assert full_width(0.02, 1.5) == 3
-    wide = max_recoverable_push(dirs, p, cfg, init, resolution=0.02, refine_width=3)
+    wide = max_recoverable_push(dirs, p, cfg, init, resolution=0.02, refine_width=3, slots=slots)
     for k in r:
         np.testing.assert_array_equal(wide[k], r[k], err_msg=k)
     with pytest.raises(fj.ConfigError, match="refine_width"):
@@ -52,7 +53,8 @@ def test_bisection_boundary_is_consistent():
 
 def _cli(out, extra=()):
     return [sys.executable, "-m", "flexjax.cli", "sweep", "--out", str(out), "--directions", "0,90,180",
-            "--chunk-size", "1", "--resolution", "0.1", "--v-max", "1.0", "--window", "3", "--quiet", *extra]
+            "--chunk-size", "1", "--resolution", "0.1", "--v-max", "1.0", "--window", "3", "--slots", "4", "--quiet",
+            *extra]  # one slot count for every round: one compiled trial program per method
 
 
 @pytest.fixture(scope="module")
