@@ -105,7 +105,7 @@ def cmd_walk(a) -> int:
 def cmd_sweep(a) -> int:
     from flexjax.config import WEIGHT_SETS
     from flexjax.exceptions import ConfigError
-    from flexjax.sweep import SweepSpec, run_sweep
+    from flexjax.sweep import SweepSpec, check_run, run_sweep
 
     if a.distributed:
         import jax
@@ -134,10 +134,11 @@ def cmd_sweep(a) -> int:
                      push_step=a.push_step, chunk_size=a.chunk_size, dtype=a.dtype, warm_start=a.warm_start,
                      backend=_backend(a), refine_width=_refine_width(a), unroll=a.unroll,
                      parallel_scan=a.parallel_scan, slots=a.slots)
-    # only once the options are valid: a rejected command leaves the process's JAX settings alone
-    _enable_x64(a.dtype)
     # with --distributed, run_sweep takes the process's place from jax; without it, from the options
     shard = {} if a.distributed else {"process_index": a.process_id, "process_count": a.num_processes}
+    check_run(shard.get("process_index"), shard.get("process_count"), a.concurrent_methods)
+    # only once the options are valid: a rejected command leaves the process's JAX settings alone
+    _enable_x64(a.dtype)
     rows = run_sweep(spec, a.out, progress=not a.quiet, concurrent=a.concurrent_methods, **shard)
     if rows is None:
         print(f"process {a.process_id}: chunks written to {a.out}/chunks; process 0 writes the table")

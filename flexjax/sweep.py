@@ -562,6 +562,18 @@ _BOOL_KEYS = ("saturated", "reference_ok", "recovers_above_max")
 _RESULT_KEYS = ("max_push_mps", "recovery_time_s", "capture_limit_mps") + _BOOL_KEYS
 
 
+def check_run(process_index: int | None, process_count: int | None, concurrent: bool) -> tuple[int, int]:
+    """`run_sweep`'s process place (index, count) and concurrency, validated (`ConfigError`)."""
+    index = jax.process_index() if process_index is None else int(process_index)
+    count = jax.process_count() if process_count is None else int(process_count)
+    if not (count >= 1 and 0 <= index < count):
+        raise ConfigError(f"need 0 <= process_index < process_count, got {index} of {count}")
+    if concurrent and jax.default_backend() == "cpu":
+        raise ConfigError("concurrent methods need a GPU (or TPU): on the CPU two executions at once can "
+                          "wedge XLA's thread pool")
+    return index, count
+
+
 def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_index: int | None = None,
               process_count: int | None = None, wait_s: float = 24 * 3600.0, poll_s: float = 2.0,
               concurrent: bool = False):
@@ -594,13 +606,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
         The table rows (list of dicts), one per method and direction, on process 0; None elsewhere.
     """
     t0 = time.time()
-    index = jax.process_index() if process_index is None else int(process_index)
-    count = jax.process_count() if process_count is None else int(process_count)
-    if not (count >= 1 and 0 <= index < count):
-        raise ConfigError(f"need 0 <= process_index < process_count, got {index} of {count}")
-    if concurrent and jax.default_backend() == "cpu":
-        raise ConfigError("concurrent methods need a GPU (or TPU): on the CPU two executions at once can "
-                          "wedge XLA's thread pool")
+    index, count = check_run(process_index, process_count, concurrent)
     os.makedirs(os.path.join(out_dir, "chunks", "rounds"), exist_ok=True)
     key = spec.key()
     dirs = np.asarray(spec.directions_deg, float)

@@ -42,7 +42,8 @@ def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
     cases = {("--push-step", "-1"): "push_step", ("--window", "0"): "window_s", ("--tol", "-0.1"): "tol_mps",
              ("--methods", "variable,slow"): "method 'slow' unknown",
              ("--process-id", "1"): "give both --num-processes and --process-id",
-             ("--coordinator", "localhost:1234"): "--coordinator needs --distributed"}
+             ("--coordinator", "localhost:1234"): "--coordinator needs --distributed",
+             ("--num-processes", "2", "--process-id", "2"): "need 0 <= process_index < process_count"}
     import jax
 
     if jax.default_backend() == "cpu":  # concurrent methods are refused on the CPU (its thread pool wedged)
@@ -58,6 +59,10 @@ def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
     assert cli.main(["sweep", "--out", str(tmp_path / "x"), "--directions", "90", "--dtype", "float32",
                      "--window", "0"]) == 2
     assert "window_s" in capsys.readouterr().err
+    assert jax.config.jax_enable_x64
+    assert cli.main(["sweep", "--out", str(tmp_path / "x"), "--directions", "90", "--dtype", "float32",
+                     "--num-processes", "2", "--process-id", "-1"]) == 2  # refused by the sweep's own check
+    assert "process_index" in capsys.readouterr().err
     assert jax.config.jax_enable_x64
 
 
