@@ -89,6 +89,9 @@ def _references(init: GaitState, pb: Params, spec: trials.TrialSpec):
     return pool, _at_push(refs, np.asarray(pool.i0), spec.K)
 
 
+_AT_PUSH_KEYS = ("capture_point", "stance", "other", "ok")  # `_at_push`'s keys
+
+
 def _at_push(refs, i0, K: int) -> dict:
     """What the search needs of the reference runs `refs` (R, K, ...) (numpy, R rows): the capture
     point, stance and other foot at the push sample i0 (R,) [m] ((R, 2) each), and `ok`: the run
@@ -188,7 +191,7 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress, roun
     n_halvings = _halvings(resolution, v_max)
     B, Bp = bt.B, bt.Bp
     # capture limit from the unpushed state at the push
-    xi, stance, other, ref_ok = (bt.at_push[k] for k in ("capture_point", "stance", "other", "ok"))
+    xi, stance, other, ref_ok = (bt.at_push[k] for k in _AT_PUSH_KEYS)
     params_np = jax.tree_util.tree_map(np.asarray, bt.params)
     limit = np.asarray(jax.vmap(lambda d, x, s, o, p: capture.capture_limit(
         d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), p)[0])(
@@ -460,15 +463,21 @@ class _Progress:
         self.stream.write("\n")
 
 
-def atomic_json(path, obj, indent=None):
-    """Write `obj` as JSON to `path` atomically (a temporary file, synced, renamed over it), so a
-    reader never sees a partial file and an interrupted write leaves the old one."""
+def atomic_write(path, write, mode="w"):
+    """Write `path` atomically: `write(f)` into a temporary file (opened with `mode`), synced, then
+    renamed over `path`, so a reader never sees a partial file and an interrupted write leaves the
+    old one."""
     tmp = f"{path}.tmp.{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=indent)
+    with open(tmp, mode) as f:
+        write(f)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def atomic_json(path, obj, indent=None):
+    """Write `obj` as JSON to `path` atomically (`atomic_write`)."""
+    atomic_write(path, lambda f: json.dump(obj, f, indent=indent))
 
 
 def _load_chunk(path, key):
@@ -512,9 +521,6 @@ def _round_store(out_dir, key, name, c):
     return cached
 
 
-_AT_PUSH_KEYS = ("capture_point", "stance", "other", "ok")
-
-
 def _reference_store(out_dir, key, name, c):
     """The `_batch_setup` references memo of chunk c of method `name`: the `trials.Pool` and
     `_at_push` of its unpushed reference runs in out_dir/chunks/rounds/{name}_{c:04d}_reference.npz,
@@ -536,12 +542,8 @@ def _reference_store(out_dir, key, name, c):
             pass  # missing, partial or stale: computed again
         pool, at_push = compute()
         arrays = {f"pool_{i}": np.asarray(a) for i, a in enumerate(jax.tree_util.tree_leaves(pool))}
-        tmp = f"{path}.tmp.{os.getpid()}"
-        with open(tmp, "wb") as fh:
-            np.savez(fh, key=np.array(key), **arrays, **{f"at_{k}": at_push[k] for k in _AT_PUSH_KEYS})
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        atomic_write(path, lambda f: np.savez(f, key=np.array(key), **arrays,
+                                              **{f"at_{k}": at_push[k] for k in _AT_PUSH_KEYS}), "wb")
         return pool, at_push
 
     return cached
