@@ -613,10 +613,13 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
         Mp, Pn = small.pinv_and_null_projector(_mm(DA.T, DA), max(1e-10, 1e3 * float(jnp.finfo(dtype).eps)))
         return DA, CA, Mp, Pn, -_mm(Mp, _mm(DA.T, CA)), _mm(Mp, _mm(DA.T, bj))
 
+    # every stage's projection once, shared by the backward pass and the costate (independent
+    # across stages, so one batched evaluation outside the sequential scans)
+    DA, CA, Mp, Pn, Fx, f0 = jax.vmap(stage_proj)(qp.C, qp.D, a_s, b_s)
+
     def back(carry, stage):
         P, p = carry
-        qj, rj, Cj, Dj, aj, bj = stage
-        _, _, _, Pn, Fx, f0 = stage_proj(Cj, Dj, aj, bj)
+        qj, rj, Pn, Fx, f0 = stage
         Quu = qp.R + _mm(B.T, _mm(P, B))
         Qux = qp.S + _mm(B.T, _mm(P, A))
         Qxx = qp.Q + _mm(A.T, _mm(P, A))
@@ -634,12 +637,11 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
         pn = qx + _mm(Qux.T, kk) + _mm(K.T, _mm(Quu, kk)) + _mm(K.T, qu)
         return (0.5 * (Pn_ + Pn_.T), pn), (K, kk)
 
-    stages = (qp.q, qp.r, qp.C, qp.D, a_s, b_s)
+    stages = (qp.q, qp.r, Pn, Fx, f0)
     if rec.parallel_riccati:
         # u_j = Fx_j x_j + f0_j + Pn_j v_j: an unconstrained LQ problem in (x, v) whose P_j are
         # those of `back` (its input weight on Pn's complement only keeps R_v invertible; v has no
         # effect there); then p_j, affine in p_{j+1} given P_{j+1}, and every stage's (K_j, kk_j)
-        _, _, _, Pn, Fx, _ = jax.vmap(stage_proj)(qp.C, qp.D, a_s, b_s)
         FxT = jnp.swapaxes(Fx, -1, -2)
         SF = _mm(FxT, qp.S)
         Qv = qp.Q + SF + jnp.swapaxes(SF, -1, -2) + _mm(FxT, _mm(qp.R, Fx))
@@ -663,14 +665,12 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
     # net multipliers of the active stage rows from u-stationarity, backward with the costate:
     # D_A^T y_j = -(R u_j + S x_j + r_j + B^T psi_{j+1}), psi_j = Q x_j + S^T u_j + q_j + C_A^T y_j + A^T psi_{j+1}
     def costate(psi, stage):
-        xj, uj, qj, rj, Cj, Dj, aj, bj = stage
-        DA, CA, Mp, _, _, _ = stage_proj(Cj, Dj, aj, bj)
+        xj, uj, qj, rj, DAj, CAj, Mpj = stage
         gu = _mm(qp.R, uj) + _mm(qp.S, xj) + rj + _mm(B.T, psi)
-        y = -_mm(DA, _mm(Mp, gu))
-        return _mm(qp.Q, xj) + _mm(qp.S.T, uj) + qj + _mm(CA.T, y) + _mm(A.T, psi), y
+        y = -_mm(DAj, _mm(Mpj, gu))
+        return _mm(qp.Q, xj) + _mm(qp.S.T, uj) + qj + _mm(CAj.T, y) + _mm(A.T, psi), y
 
     if rec.parallel:  # psi_j = (A^T - C_A^T W_j B^T) psi_{j+1} + (g_x - C_A^T W_j g_u)_j, W_j = D_A M_p
-        DA, CA, Mp, _, _, _ = jax.vmap(stage_proj)(qp.C, qp.D, a_s, b_s)
         W = jnp.matmul(DA, Mp, precision=HIGHEST)  # (N, k, nu)
         g_x, g_u = _cost_gradient(qp, x, u)
         CW = jnp.einsum("jkx,jku->jxu", CA, W, precision=HIGHEST)
@@ -679,7 +679,7 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
                            reverse=True)
         ys = -jnp.einsum("jku,ju->jk", W, g_u + _mm(psi[1:], B), precision=HIGHEST)
     else:
-        _, ys = jax.lax.scan(costate, jnp.zeros_like(qp.x0), (x[:-1], u, qp.q, qp.r, qp.C, qp.D, a_s, b_s),
+        _, ys = jax.lax.scan(costate, jnp.zeros_like(qp.x0), (x[:-1], u, qp.q, qp.r, DA, CA, Mp),
                              reverse=True, unroll=rec.unroll)
     return jnp.concatenate([u.reshape(-1), f]), jnp.concatenate([ys.reshape(-1), yf]), x
 
