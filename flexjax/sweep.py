@@ -463,21 +463,21 @@ class _Progress:
         self.stream.write("\n")
 
 
-def atomic_write(path, write, mode="w"):
-    """Write `path` atomically: `write(f)` into a temporary file (opened with `mode`), synced, then
-    renamed over `path`, so a reader never sees a partial file and an interrupted write leaves the
-    old one."""
+def atomic_write(path, write, mode="w", **open_kw):
+    """Write `path` atomically: `write(f)` into a temporary file (`open(tmp, mode, **open_kw)`),
+    synced, then renamed over `path`, so a reader never sees a partial file and an interrupted
+    write leaves the old one."""
     tmp = f"{path}.tmp.{os.getpid()}"
-    with open(tmp, mode) as f:
+    with open(tmp, mode, **open_kw) as f:
         write(f)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
 
 
-def atomic_json(path, obj, indent=None):
-    """Write `obj` as JSON to `path` atomically (`atomic_write`)."""
-    atomic_write(path, lambda f: json.dump(obj, f, indent=indent))
+def atomic_json(path, obj, indent=None, default=None):
+    """Write `obj` as JSON to `path` atomically (`atomic_write`); `default` as for `json.dump`."""
+    atomic_write(path, lambda f: json.dump(obj, f, indent=indent, default=default))
 
 
 def _load_chunk(path, key):
@@ -724,8 +724,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     }
     if "variable" in area and "fixed" in area and area["fixed"] > 0:
         meta["area_ratio_variable_over_fixed"] = area["variable"] / area["fixed"]
-    with open(os.path.join(out_dir, "sweep.json"), "w") as f:
-        json.dump(meta, f, indent=2, default=str)
+    atomic_json(os.path.join(out_dir, "sweep.json"), meta, indent=2, default=str)
     return rows
 
 
@@ -764,12 +763,15 @@ def _polar_area(rows) -> float:
 
 
 def write_table(rows: list, out_dir: str) -> str:
+    """Write the rows (dicts of one sweep direction and method each) to out_dir/sweep.csv
+    atomically, floats to 6 significant digits; returns the path."""
     path = os.path.join(out_dir, "sweep.csv")
-    tmp = path + ".tmp"
-    with open(tmp, "w", newline="") as f:
+
+    def write(f):
         w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
         w.writeheader()
         for r in rows:
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-    os.replace(tmp, path)
+
+    atomic_write(path, write, newline="")
     return path
