@@ -44,12 +44,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from flexjax.config import MPCConfig, Params, SolverConfig, add_recursion_arguments
+from flexjax.files import atomic_json
 from flexjax.gait import GaitState, nominal_feet_plan, sample_counts
 from flexjax.mpc import build_qp, qp_layout
 from flexjax import stagewise
 from flexjax.qp import riccati, solve_qp
 from flexjax.qp.status import Status
-from flexjax.sweep import atomic_json
 
 SIZES = {"herdt": MPCConfig.herdt, "paper": MPCConfig.paper}
 BACKENDS = ("ipm", "riccati", "osqp")

@@ -22,8 +22,9 @@ from flexjax import recovery, scenarios, trials
 from flexjax.bench import _now, device_info
 from flexjax.config import SolverConfig, broadcast_params
 from flexjax.exceptions import ConfigError
+from flexjax.files import atomic_json
 from flexjax.simulate import loop_init
-from flexjax.sweep import SweepSpec, atomic_json
+from flexjax.sweep import SweepSpec
 
 RECURSIONS = {
     "sequential": {},

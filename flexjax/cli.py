@@ -73,6 +73,7 @@ def cmd_walk(a) -> int:
     import jax.numpy as jnp
 
     from flexjax import plots, recovery, scenarios
+    from flexjax.files import atomic_json, atomic_write
     from flexjax.simulate import simulate_jit
 
     sc = scenarios.make(a.scenario, size=a.size, weights=a.weights)
@@ -83,13 +84,12 @@ def cmd_walk(a) -> int:
     tr = simulate_jit(sc.init, sc.params, config, K, sc.push)
     pi = int(recovery.push_index(tr, int(sc.push.step))) if int(sc.push.step) >= 0 else -1
     arrs = trajectory_arrays(tr, sc.config.T, pi if pi < K else -1)
-    np.savez(os.path.join(a.out, "trajectory.npz"), **arrs)
+    atomic_write(os.path.join(a.out, "trajectory.npz"), lambda f: np.savez(f, **arrs), "wb")
     meta = {"scenario": sc.name, "description": sc.description, "config": dataclasses.asdict(config),
             "params": sc.params.to_dict(), "push": {"dv_mps": np.asarray(sc.push.dv).tolist(),
                                                     "step": int(sc.push.step), "k": int(sc.push.k)},
             "duration_s": K * sc.config.T, "weights_name": a.weights, "dtype": a.dtype}
-    with open(os.path.join(a.out, "scenario.json"), "w") as f:
-        json.dump(meta, f, indent=2)
+    atomic_json(os.path.join(a.out, "scenario.json"), meta, indent=2)
     plots.plot_walk(arrs, a.out, f"{sc.name} ({a.size} size, {a.weights} weights)",
                     tuple(np.asarray(sc.params.cop_margins).tolist()))
     fallen = bool(np.asarray(tr.fallen).any())

@@ -8,6 +8,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from flexjax.files import atomic_write  # noqa: E402
+
 
 def plot_walk(tr: dict, out_dir, title: str, cop_margins=(0.06, 0.06, 0.04, 0.04)) -> list:
     """Write walk_xy.png (CoM/CoP/footholds in the plane, Figs. 8-9) and walk_time.png (Figs. 10-11)."""
@@ -23,7 +25,7 @@ def plot_walk(tr: dict, out_dir, title: str, cop_margins=(0.06, 0.06, 0.04, 0.04
         ax.plot(*tr["com_m"][i], "k*", ms=12, label="push")
     ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]"); ax.set_aspect("equal", adjustable="datalim")
     ax.set_title(title); ax.legend(loc="best")
-    p = f"{out_dir}/walk_xy.png"; fig.tight_layout(); fig.savefig(p, dpi=110); plt.close(fig); paths.append(p)
+    p = f"{out_dir}/walk_xy.png"; fig.tight_layout(); _save(fig, p); plt.close(fig); paths.append(p)
 
     fig, axs = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     t = tr["t_s"]
@@ -43,7 +45,7 @@ def plot_walk(tr: dict, out_dir, title: str, cop_margins=(0.06, 0.06, 0.04, 0.04
                     va="top", fontsize=8)
     axs[2].set_ylabel("step duration [s]"); axs[2].set_xlabel("t [s]"); axs[2].legend(fontsize=8)
     axs[0].set_title(title)
-    p = f"{out_dir}/walk_time.png"; fig.tight_layout(); fig.savefig(p, dpi=110); plt.close(fig); paths.append(p)
+    p = f"{out_dir}/walk_time.png"; fig.tight_layout(); _save(fig, p); plt.close(fig); paths.append(p)
     return paths
 
 
@@ -65,7 +67,7 @@ def plot_sweep(rows: list, out_dir) -> list:
     ax.set_thetamin(0); ax.set_thetamax(180)
     ax.set_title("max recoverable push [m/s] (90 deg = +x, 0 deg = -y)")
     ax.legend(loc="lower left", bbox_to_anchor=(-0.1, -0.25), ncol=3, fontsize=8)
-    p = f"{out_dir}/sweep_polar.png"; fig.tight_layout(); fig.savefig(p, dpi=110); plt.close(fig); paths.append(p)
+    p = f"{out_dir}/sweep_polar.png"; fig.tight_layout(); _save(fig, p); plt.close(fig); paths.append(p)
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for m in methods:
@@ -74,5 +76,10 @@ def plot_sweep(rows: list, out_dir) -> list:
     ax.set_xlabel("push direction [deg]"); ax.set_ylabel("recovery time [s]")
     ax.set_title("recovery time at the common recoverable push (min over methods)")
     ax.legend()
-    p = f"{out_dir}/sweep_recovery_time.png"; fig.tight_layout(); fig.savefig(p, dpi=110); plt.close(fig); paths.append(p)
+    p = f"{out_dir}/sweep_recovery_time.png"; fig.tight_layout(); _save(fig, p); plt.close(fig); paths.append(p)
     return paths
+
+
+def _save(fig, path):
+    """Save `fig` as a PNG at `path` atomically (an interrupted run leaves no truncated plot)."""
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), "wb")

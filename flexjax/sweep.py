@@ -35,6 +35,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from flexjax import capture, recovery, scenarios, trials
 from flexjax.config import WEIGHT_SETS, MPCConfig, Params, SolverConfig, broadcast_params, params_batch_shape, validate_params
 from flexjax.exceptions import ConfigError
+from flexjax.files import atomic_json, atomic_write
 from flexjax.gait import GaitState, initial_state, validate_state
 
 METHODS = {"variable": "variable", "fixed": "fixed"}
@@ -461,23 +462,6 @@ class _Progress:
 
     def close(self):
         self.stream.write("\n")
-
-
-def atomic_write(path, write, mode="w", **open_kw):
-    """Write `path` atomically: `write(f)` into a temporary file (`open(tmp, mode, **open_kw)`),
-    synced, then renamed over `path`, so a reader never sees a partial file and an interrupted
-    write leaves the old one."""
-    tmp = f"{path}.tmp.{os.getpid()}"
-    with open(tmp, mode, **open_kw) as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def atomic_json(path, obj, indent=None, default=None):
-    """Write `obj` as JSON to `path` atomically (`atomic_write`); `default` as for `json.dump`."""
-    atomic_write(path, lambda f: json.dump(obj, f, indent=indent, default=default))
 
 
 def _load_chunk(path, key):

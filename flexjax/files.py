@@ -1,0 +1,39 @@
+"""Atomic file writes: every result a sweep or a benchmark leaves behind is written whole or not at
+all, so an interrupted run (Ctrl-C, a killed job, a full disk) never leaves a truncated file, and a
+reader never sees a partial one."""
+
+from __future__ import annotations
+
+import json
+import os
+import uuid
+
+
+def atomic_write(path, write, mode="w", **open_kw):
+    """Write `path` atomically: `write(f)` into a fresh temporary file beside it (`open(tmp, mode,
+    **open_kw)`), synced, then renamed over `path`. A failed or interrupted write removes its
+    temporary file and leaves the old `path` as it was. The temporary name is random (a UUID),
+    created exclusively, so concurrent writers of one path (threads, processes, hosts sharing a
+    directory) never mix their bytes: the last rename wins whole. The file gets the usual
+    permissions (the umask's), as with a plain `open`. `mode`: "w" or "wb"."""
+    if mode not in ("w", "wb"):
+        raise ValueError(f"atomic_write: mode must be 'w' or 'wb', got {mode!r}")
+    path = os.fspath(path)
+    tmp = f"{path}.{uuid.uuid4().hex}.tmp"
+    try:
+        with open(tmp, mode.replace("w", "x"), **open_kw) as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def atomic_json(path, obj, indent=None, default=None):
+    """Write `obj` as JSON to `path` atomically (`atomic_write`); `default` as for `json.dump`."""
+    atomic_write(path, lambda f: json.dump(obj, f, indent=indent, default=default))
