@@ -11,11 +11,12 @@ import uuid
 
 def atomic_write(path, write, mode="w", **open_kw):
     """Write `path` atomically: `write(f)` into a fresh temporary file beside it (`open(tmp, mode,
-    **open_kw)`), synced, then renamed over `path`. A failed or interrupted write removes its
-    temporary file and leaves the old `path` as it was. The temporary name is random (a UUID),
-    created exclusively, so concurrent writers of one path (threads, processes, hosts sharing a
-    directory) never mix their bytes: the last rename wins whole. The file gets the usual
-    permissions (the umask's), as with a plain `open`. `mode`: "w" or "wb"."""
+    **open_kw)`), synced, then renamed over `path`, and the directory synced. A failed or
+    interrupted write removes its temporary file and leaves the old `path` as it was. The
+    temporary name is random (a UUID) and created exclusively, so concurrent writers of one path
+    (threads, processes, hosts sharing a directory) never mix their bytes: the last rename wins
+    whole. The file gets the usual permissions (the umask's), as with a plain `open`. `mode`:
+    "w" or "wb"."""
     if mode not in ("w", "wb"):
         raise ValueError(f"atomic_write: mode must be 'w' or 'wb', got {mode!r}")
     path = os.fspath(path)
@@ -32,6 +33,22 @@ def atomic_write(path, write, mode="w", **open_kw):
         except FileNotFoundError:
             pass
         raise
+    _sync_directory(os.path.dirname(path) or ".")
+
+
+def _sync_directory(directory):
+    """fsync a directory, so that a rename in it survives a power loss too (POSIX; a platform
+    that cannot open a directory skips it)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def atomic_json(path, obj, indent=None, default=None):
