@@ -241,38 +241,31 @@ def test_riccati_float32_plans_match_float64(size, n):
 def test_riccati_float32_unbatched_solved_means_accurate():
     """float32 solves one at a time (jit, no vmap) of the bench's 32 Herdt-size stage QPs (full
     random velocities, up to 0.8 m/s per axis; float64 QPs rounded to float32), against quadprog on
-    the float64 QP: every instance reported SOLVED is within 1e-4 (relative, max |dz| / max |z|),
-    and at most one of the 32 is not SOLVED.
+    the float64 QP: all 32 SOLVED, within 1e-4 (relative, max |dz| / max |z|).
 
-    Measured (2 CPU cores, jax 0.10.2): 31 SOLVED within 2.2e-5, and state 1 MAX_ITERATIONS, 8.5e-2
-    off. It is the float32 rounding of this program, not a GPU effect (the H100 of sessions 7 and 9
-    gave the same figures on these states: 1 MAX_ITERATIONS, 8.5e-2): the IPM's weights lam / s span ~1e17 when a Cholesky
-    factor breaks down and stops it at mu ~ 1e-4, one row of the active set wrong, and the polish's
-    active-set steps then cycle. The batched program rounds differently and solves that state
-    (2.6e-5). Over 352 such states (seeds 0, 1, 3, 7), each solved batched and unbatched, this was
-    the only failure of the 704, and no solve was reported SOLVED while 1e-4 off. Two remedies were
-    tried and dropped, each failing 1-2 other states of the 704: a Cholesky shift relative to the
-    parameter block's diagonal, and a safeguarded active-set step (one row at a time once the
-    count of changes stops falling), the latter reporting one state SOLVED 1.4e-2 off.
-    An accurate-looking wrong answer is what this guards against, not the rare MAX_ITERATIONS."""
+    State 1 is the float32 failure of sessions 7-12: its first attempt breaks down (the IPM's
+    weights lam / s span ~1e17 when a Cholesky factor fails, which stops it at mu ~ 1e-4 with one
+    row of the active set wrong; the polish's active-set steps then cycle) and ends MAX_ITERATIONS,
+    8.5e-2 off. `riccati.solve` now solves such a float32 instance once more, warm-started from its
+    best point (fresh slacks and multipliers), which gave 1.5e-7 for this state (measured, 2-core
+    CPU). So this checks the retry too. An accurate-looking wrong answer is what the 1e-4 bound
+    guards against."""
     from flexjax import bench
     config = fj.MPCConfig.herdt()
     qps = bench._stage_data(bench.random_states(np.random.default_rng(0), P64, config, 32), P64, config)
     one = jax.jit(lambda qp: riccati.solve(qp)[::3])
     dense = [np.asarray(a) for a in jax.jit(jax.vmap(riccati.condense))(qps)]
-    statuses, worst = [], 0.0
+    statuses, rels = [], []
     for i in range(32):
         z, status = one(cast_tree(index(qps, i), jnp.float32))
         ref = reference_solve(*(a[i] for a in dense))[0]
         assert z.dtype == jnp.float32 and np.all(np.isfinite(np.asarray(z)))
         statuses.append(int(status))
-        if status == Status.SOLVED:
-            rel = float(np.max(np.abs(np.asarray(z, np.float64) - ref)) / np.max(np.abs(ref)))
-            worst = max(worst, rel)
-            assert rel < 1e-4, (i, rel)
+        rels.append(float(np.max(np.abs(np.asarray(z, np.float64) - ref)) / np.max(np.abs(ref))))
     print(f"\n[riccati float32 unbatched] statuses {np.bincount(statuses, minlength=4).tolist()}, "
-          f"max rel err of the SOLVED {worst:.1e}")
-    assert statuses.count(Status.SOLVED) >= 31
+          f"max rel err {max(rels):.1e} (state 1: {rels[1]:.1e})")
+    assert statuses == [Status.SOLVED] * 32, statuses
+    assert max(rels) < 1e-4, max(rels)
 
 
 def test_solve_qp_refuses_riccati():

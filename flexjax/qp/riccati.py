@@ -450,6 +450,9 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
         rec: static `Recursion`: how the stage recursions run (unrolled scans, parallel linear
             recursions); the same solutions up to rounding.
 
+    In float32 an instance that would end MAX_ITERATIONS is solved a second time, warm-started
+    from its first attempt's best point.
+
     Returns:
         (z (n,), lam (2 r,), s (2 r,), status ()) in the layout of `condense` (lam, s: upper
         sides of the r rows, then lower sides). Finite for any input; non-finite data give
@@ -509,60 +512,86 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
     # Start: the unconstrained minimiser (one Newton step from z = 0 with no rows), or init.
     fac0 = _factor(qp, jnp.zeros((r,), dtype), reg, rec)
     du0, df0, _ = _newton_solve(qp, fac0, stage_lin(x_0, u_0, f_0, jnp.zeros((r,), dtype)), rec)
-    z0 = jnp.concatenate([du0.reshape(-1), df0])
-    warm = jnp.array(False)
-    if init is not None:
-        warm = jnp.all(jnp.isfinite(init))
-        z0 = jnp.where(warm, jnp.asarray(init, dtype), z0)
-    a_start = state_of(z0)[3]
-    s0 = jnp.maximum(jnp.concatenate([hi - a_start, a_start - lo]), jnp.where(warm, 1e-2, 1.0))
-    lam0 = jnp.full((2 * r,), 0.1 * (1.0 + jnp.max(jnp.abs(g))) / (1.0 + Gmax), dtype)
+    z0_cold = jnp.concatenate([du0.reshape(-1), df0])
 
-    def body(carry):
-        i, z, s, lam, done, best, (rd, rp, mu, traj) = carry
-        W = lam / s
-        fac = _factor(qp, W[:r] + W[r:], reg, rec)
-        dz_a, ds_a, dl_a = newton(fac, traj, rp, s * lam, s, lam)
-        a_aff = jnp.minimum(_max_step(s, ds_a), _max_step(lam, dl_a))
-        mu_aff = jnp.dot(s + a_aff * ds_a, lam + a_aff * dl_a) / (2 * r)
-        sigma = jnp.clip((mu_aff / jnp.maximum(mu, floor)) ** 3, 0.0, 1.0)
-        rc = s * lam + ds_a * dl_a - sigma * mu
-        dz, ds, dl = newton(fac, traj, rp, rc, s, lam)
-        alpha = 0.99 * jnp.minimum(_max_step(s, ds), _max_step(lam, dl))
-        z_n = z + alpha * dz
-        s_n = jnp.maximum(s + alpha * ds, floor)
-        lam_n = jnp.maximum(lam + alpha * dl, floor)
-        ok = jnp.all(jnp.isfinite(z_n)) & jnp.all(jnp.isfinite(s_n)) & jnp.all(jnp.isfinite(lam_n))
-        z_n, s_n, lam_n = (jnp.where(ok, a, b) for a, b in zip((z_n, s_n, lam_n), (z, s, lam)))
-        rd_n, rp_n, mu_n, traj_n = residuals(z_n, s_n, lam_n)
-        conv, err = judge(rd_n, rp_n, mu_n)
-        better = err < best[3]
-        best = tuple(jnp.where(better, a, b) for a, b in zip((z_n, s_n, lam_n, err), best))
-        return i + 1, z_n, s_n, lam_n, conv | ~ok, best, (rd_n, rp_n, mu_n, traj_n)
+    def attempt(init_z):
+        """The IPM and the polish from init_z (n,) (the cold start z0_cold unless init_z is
+        finite): (z, lam, s, status)."""
+        warm = jnp.all(jnp.isfinite(init_z))
+        z0 = jnp.where(warm, init_z, z0_cold)
+        a_start = state_of(z0)[3]
+        s0 = jnp.maximum(jnp.concatenate([hi - a_start, a_start - lo]), jnp.where(warm, 1e-2, 1.0))
+        lam0 = jnp.full((2 * r,), 0.1 * (1.0 + jnp.max(jnp.abs(g))) / (1.0 + Gmax), dtype)
 
-    def cond(carry):
-        return (carry[0] < iterations) & ~carry[4]
+        def body(carry):
+            i, z, s, lam, done, best, (rd, rp, mu, traj) = carry
+            W = lam / s
+            fac = _factor(qp, W[:r] + W[r:], reg, rec)
+            dz_a, ds_a, dl_a = newton(fac, traj, rp, s * lam, s, lam)
+            a_aff = jnp.minimum(_max_step(s, ds_a), _max_step(lam, dl_a))
+            mu_aff = jnp.dot(s + a_aff * ds_a, lam + a_aff * dl_a) / (2 * r)
+            sigma = jnp.clip((mu_aff / jnp.maximum(mu, floor)) ** 3, 0.0, 1.0)
+            rc = s * lam + ds_a * dl_a - sigma * mu
+            dz, ds, dl = newton(fac, traj, rp, rc, s, lam)
+            alpha = 0.99 * jnp.minimum(_max_step(s, ds), _max_step(lam, dl))
+            z_n = z + alpha * dz
+            s_n = jnp.maximum(s + alpha * ds, floor)
+            lam_n = jnp.maximum(lam + alpha * dl, floor)
+            ok = jnp.all(jnp.isfinite(z_n)) & jnp.all(jnp.isfinite(s_n)) & jnp.all(jnp.isfinite(lam_n))
+            z_n, s_n, lam_n = (jnp.where(ok, a, b) for a, b in zip((z_n, s_n, lam_n), (z, s, lam)))
+            rd_n, rp_n, mu_n, traj_n = residuals(z_n, s_n, lam_n)
+            conv, err = judge(rd_n, rp_n, mu_n)
+            better = err < best[3]
+            best = tuple(jnp.where(better, a, b) for a, b in zip((z_n, s_n, lam_n, err), best))
+            return i + 1, z_n, s_n, lam_n, conv | ~ok, best, (rd_n, rp_n, mu_n, traj_n)
 
-    rd0, rp0, mu0, traj0 = residuals(z0, s0, lam0)
-    conv0, err0 = judge(rd0, rp0, mu0)
-    carry = (jnp.array(0, jnp.int32), z0, s0, lam0, conv0, (z0, s0, lam0, err0), (rd0, rp0, mu0, traj0))
-    _, _, _, lam_last, _, best, _ = jax.lax.while_loop(cond, body, carry)
-    # float32: the Newton steps turn non-finite once lam / s spans ~1e10 (the IPM then stops at
-    # mu ~ 1e-4..1e-10), so the active set is finished by the polish: more passes, and one round of
-    # refinement per EQP (measured on 256 Herdt-size and 96 paper-size states: without it the EQP
-    # on the exact active set is up to 1.4e-3 off, with it 3.3e-5).
+        def cond(carry):
+            return (carry[0] < iterations) & ~carry[4]
+
+        rd0, rp0, mu0, traj0 = residuals(z0, s0, lam0)
+        conv0, err0 = judge(rd0, rp0, mu0)
+        carry = (jnp.array(0, jnp.int32), z0, s0, lam0, conv0, (z0, s0, lam0, err0), (rd0, rp0, mu0, traj0))
+        _, _, _, lam_last, _, best, _ = jax.lax.while_loop(cond, body, carry)
+        # float32: the Newton steps turn non-finite once lam / s spans ~1e10 (the IPM then stops at
+        # mu ~ 1e-4..1e-10), so the active set is finished by the polish: more passes, and one round of
+        # refinement per EQP (measured on 256 Herdt-size and 96 paper-size states: without it the EQP
+        # on the exact active set is up to 1.4e-3 off, with it 3.3e-5).
+        z, s, lam, err = polish(qp, *best[:3], lambda z, s, lam, x=None: judge(*residuals(z, s, lam, x)[:3])[1],
+                                passes=16 if single else 4, refine=1 if single else 0, accept=tol, rec=rec)
+        # Farkas certificate of primal infeasibility from the last multipliers (as flexjax.qp.ipm):
+        # lam >= 0, G^T lam ~ 0, h^T lam < 0.
+        lam_n = lam_last / jnp.maximum(jnp.max(lam_last), floor)
+        Gt = _lagrangian_gradient(qp, x_0, u_0, f_0, lam_n[:r] - lam_n[r:], cost=False, rec=rec)
+        certificate = (jnp.dot(h_all, lam_n) < -1e-6) & (jnp.max(jnp.abs(Gt)) / (1.0 + Gmax) < 1e-5)
+        converged = err <= tol
+        status = jnp.where(~finite, Status.BAD_INPUT,
+                           jnp.where(converged, Status.SOLVED,
+                                     jnp.where(certificate, Status.PRIMAL_INFEASIBLE, Status.MAX_ITERATIONS)))
+        status = status.astype(jnp.int32)
+        return z, lam, s, status
+
     single = dtype != jnp.float64
-    z, s, lam, err = polish(qp, *best[:3], lambda z, s, lam, x=None: judge(*residuals(z, s, lam, x)[:3])[1],
-                            passes=16 if single else 4, refine=1 if single else 0, accept=tol, rec=rec)
-    # Farkas certificate of primal infeasibility from the last multipliers (as flexjax.qp.ipm):
-    # lam >= 0, G^T lam ~ 0, h^T lam < 0.
-    lam_n = lam_last / jnp.maximum(jnp.max(lam_last), floor)
-    Gt = _lagrangian_gradient(qp, x_0, u_0, f_0, lam_n[:r] - lam_n[r:], cost=False, rec=rec)
-    certificate = (jnp.dot(h_all, lam_n) < -1e-6) & (jnp.max(jnp.abs(Gt)) / (1.0 + Gmax) < 1e-5)
-    converged = err <= tol
-    status = jnp.where(~finite, Status.BAD_INPUT,
-                       jnp.where(converged, Status.SOLVED,
-                                 jnp.where(certificate, Status.PRIMAL_INFEASIBLE, Status.MAX_ITERATIONS))).astype(jnp.int32)
+    init_z = jnp.full((n,), jnp.nan, dtype) if init is None else jnp.asarray(init, dtype)
+    if single:
+        # float32: an instance that ends MAX_ITERATIONS (its IPM broke down: a Cholesky factor at
+        # lam / s ~ 1e17, one row of the active set wrong, then the polish's active-set steps
+        # cycled) is solved once more, warm-started from its best point (fresh slacks and
+        # multipliers). Measured on the bench's Herdt-size states (16 seeds x 32, each solved
+        # batched and unbatched, 2-core CPU): the one such failure (seed 0, state 1, 8.5e-2 off)
+        # became SOLVED within 1.5e-7, and all 1024 solves ended SOLVED. A while_loop, so the
+        # second attempt runs only for an instance that failed (in a batch: when any did).
+        def again(carry):
+            return (carry[0] < 2) & (carry[1][3] == Status.MAX_ITERATIONS)
+
+        def retry(carry):
+            i, out = carry
+            return i + 1, attempt(jnp.where(i == 0, init_z, out[0]))
+
+        none = (init_z, jnp.zeros((2 * r,), dtype), jnp.zeros((2 * r,), dtype),
+                jnp.array(Status.MAX_ITERATIONS, jnp.int32))
+        z, lam, s, status = jax.lax.while_loop(again, retry, (jnp.array(0, jnp.int32), none))[1]
+    else:
+        z, lam, s, status = attempt(init_z)
     return (jnp.where(finite, z, 0.0), jnp.where(finite, lam, 0.0), jnp.where(finite, s, 0.0), status)
 
 
