@@ -268,6 +268,15 @@ def test_riccati_float32_unbatched_solved_means_accurate():
     assert max(rels) < 1e-4, max(rels)
 
 
+def test_solve_refuses_a_misshapen_init():
+    """A warm start of the wrong shape is refused with the expected shape, before any tracing."""
+    config = fj.MPCConfig.herdt()
+    state = fj.initial_state(P64, config)
+    qp, _, _ = stagewise.build(state, P64, config)
+    with pytest.raises(ValueError, match=rf"init must have shape \({qp.n_var},\)"):
+        riccati.solve(qp, init=jnp.zeros(qp.n_var + 1))
+
+
 def test_solve_qp_refuses_riccati():
     with pytest.raises(ValueError, match="stage-wise"):
         fj.qp.solve_qp(jnp.eye(2), jnp.zeros(2), jnp.zeros((1, 2)), jnp.ones(1), RICCATI)

@@ -513,6 +513,7 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
     fac0 = _factor(qp, jnp.zeros((r,), dtype), reg, rec)
     du0, df0, _ = _newton_solve(qp, fac0, stage_lin(x_0, u_0, f_0, jnp.zeros((r,), dtype)), rec)
     z0_cold = jnp.concatenate([du0.reshape(-1), df0])
+    single = dtype != jnp.float64
 
     def attempt(init_z):
         """The IPM and the polish from init_z (n,) (the cold start z0_cold unless init_z is
@@ -570,7 +571,8 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
         status = status.astype(jnp.int32)
         return z, lam, s, status
 
-    single = dtype != jnp.float64
+    if init is not None and jnp.shape(init) != (n,):
+        raise ValueError(f"riccati.solve: init must have shape ({n},) (the QP's variables), got {jnp.shape(init)}")
     init_z = jnp.full((n,), jnp.nan, dtype) if init is None else jnp.asarray(init, dtype)
     if single:
         # float32: an instance that ends MAX_ITERATIONS (its IPM broke down: a Cholesky factor at
@@ -583,9 +585,11 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
         def again(carry):
             return (carry[0] < 2) & (carry[1][3] == Status.MAX_ITERATIONS)
 
-        def retry(carry):
+        def retry(carry):  # the second attempt's result replaces the first's unless it failed too
             i, out = carry
-            return i + 1, attempt(jnp.where(i == 0, init_z, out[0]))
+            new = attempt(jnp.where(i == 0, init_z, out[0]))
+            take = (i == 0) | (new[3] != Status.MAX_ITERATIONS)
+            return i + 1, tuple(jnp.where(take, a, b) for a, b in zip(new, out))
 
         none = (init_z, jnp.zeros((2 * r,), dtype), jnp.zeros((2 * r,), dtype),
                 jnp.array(Status.MAX_ITERATIONS, jnp.int32))
