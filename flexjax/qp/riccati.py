@@ -587,7 +587,7 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
 
         def retry(carry):  # the second attempt's result replaces the first's unless it failed too
             i, out = carry
-            new = attempt(jnp.where(i == 0, init_z, out[0]))
+            new = attempt(out[0])  # out[0]: init_z before the first attempt, then its best point
             take = (i == 0) | (new[3] != Status.MAX_ITERATIONS)
             return i + 1, tuple(jnp.where(take, a, b) for a, b in zip(new, out))
 
