@@ -241,7 +241,7 @@ def test_riccati_float32_plans_match_float64(size, n):
 def test_riccati_float32_unbatched_solved_means_accurate():
     """float32 solves one at a time (jit, no vmap) of the bench's 32 Herdt-size stage QPs (full
     random velocities, up to 0.8 m/s per axis; float64 QPs rounded to float32), against quadprog on
-    the float64 QP: all 32 SOLVED, within 1e-4 (relative, max |dz| / max |z|).
+    the float64 QP, and seed 2's state 1: all 33 SOLVED, within 1e-4 (relative, max |dz| / max |z|).
 
     State 1 is the float32 failure of sessions 7-12: its first attempt breaks down (the IPM's
     weights lam / s span ~1e17 when a Cholesky factor fails, which stops it at mu ~ 1e-4 with one
@@ -249,22 +249,25 @@ def test_riccati_float32_unbatched_solved_means_accurate():
     8.5e-2 off. `riccati.solve` now solves such a float32 instance once more, warm-started from its
     best point (fresh slacks and multipliers), which gave 1.5e-7 for this state (measured, 2-core
     CPU). So this checks the retry too. An accurate-looking wrong answer is what the 1e-4 bound
-    guards against."""
+    guards against: seed 2's state 1, also solved here, was one (SOLVED, 7.9e-2 off, a float32 KKT
+    error of 1.0e-7) until the polish broke the cycle of its active-set steps (`polish`'s
+    `break_cycles`); now 1.9e-6."""
     from flexjax import bench
     config = fj.MPCConfig.herdt()
-    qps = bench._stage_data(bench.random_states(np.random.default_rng(0), P64, config, 32), P64, config)
     one = jax.jit(lambda qp: riccati.solve(qp)[::3])
-    dense = [np.asarray(a) for a in jax.jit(jax.vmap(riccati.condense))(qps)]
     statuses, rels = [], []
-    for i in range(32):
-        z, status = one(cast_tree(index(qps, i), jnp.float32))
-        ref = reference_solve(*(a[i] for a in dense))[0]
-        assert z.dtype == jnp.float32 and np.all(np.isfinite(np.asarray(z)))
-        statuses.append(int(status))
-        rels.append(float(np.max(np.abs(np.asarray(z, np.float64) - ref)) / np.max(np.abs(ref))))
+    for seed, states in ((0, range(32)), (2, [1])):
+        qps = bench._stage_data(bench.random_states(np.random.default_rng(seed), P64, config, 32), P64, config)
+        dense = [np.asarray(a) for a in jax.jit(jax.vmap(riccati.condense))(qps)]
+        for i in states:
+            z, status = one(cast_tree(index(qps, i), jnp.float32))
+            ref = reference_solve(*(a[i] for a in dense))[0]
+            assert z.dtype == jnp.float32 and np.all(np.isfinite(np.asarray(z)))
+            statuses.append(int(status))
+            rels.append(float(np.max(np.abs(np.asarray(z, np.float64) - ref)) / np.max(np.abs(ref))))
     print(f"\n[riccati float32 unbatched] statuses {np.bincount(statuses, minlength=4).tolist()}, "
-          f"max rel err {max(rels):.1e} (state 1: {rels[1]:.1e})")
-    assert statuses == [Status.SOLVED] * 32, statuses
+          f"max rel err {max(rels):.1e} (seed 0 state 1: {rels[1]:.1e}, seed 2 state 1: {rels[32]:.1e})")
+    assert statuses == [Status.SOLVED] * 33, statuses
     assert max(rels) < 1e-4, max(rels)
 
 

@@ -556,9 +556,13 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
         # float32: the Newton steps turn non-finite once lam / s spans ~1e10 (the IPM then stops at
         # mu ~ 1e-4..1e-10), so the active set is finished by the polish: more passes, and one round of
         # refinement per EQP (measured on 256 Herdt-size and 96 paper-size states: without it the EQP
-        # on the exact active set is up to 1.4e-3 off, with it 3.3e-5).
+        # on the exact active set is up to 1.4e-3 off, with it 3.3e-5), and the active-set steps
+        # broken out of cycles (`polish`; measured on 2048 Herdt-size and 96 paper-size bench states,
+        # each solved batched and unbatched: all SOLVED within 4.5e-5, where one had been reported
+        # SOLVED 7.9e-2 off).
         z, s, lam, err = polish(qp, *best[:3], lambda z, s, lam, x=None: judge(*residuals(z, s, lam, x)[:3])[1],
-                                passes=16 if single else 4, refine=1 if single else 0, accept=tol, rec=rec)
+                                passes=16 if single else 4, refine=1 if single else 0, accept=tol,
+                                break_cycles=single, rec=rec)
         # Farkas certificate of primal infeasibility from the last multipliers (as flexjax.qp.ipm):
         # lam >= 0, G^T lam ~ 0, h^T lam < 0.
         lam_n = lam_last / jnp.maximum(jnp.max(lam_last), floor)
@@ -717,12 +721,20 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
     return jnp.concatenate([u.reshape(-1), f]), jnp.concatenate([ys.reshape(-1), yf]), x
 
 
-def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0, accept=0.0, rec: Recursion = SEQUENTIAL):
+def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0, accept=0.0,
+           break_cycles: bool = False, rec: Recursion = SEQUENTIAL):
     """Active-set polishing of an IPM point (z (n,), s, lam (2 r,)), as `flexjax.qp.ipm.polish`
     but with the stage-wise exact EQP (`_eqp`, with `refine` rounds of refinement): from the
     active set {net multiplier > slack}, each pass solves the EQP and updates the set by a
     primal-dual active-set step (add violated rows, drop negative multipliers); a pass that leaves
-    the set unchanged is the last.
+    the set unchanged is the last. With `break_cycles` (static), once the step would return to a
+    set an earlier pass solved, every later pass changes only the row of largest violation or
+    wrong-signed multiplier: the simultaneous step can cycle, and in float32 the IPM's starting set
+    is often far enough off for it to (measured: a Herdt-size state whose 16 passes cycled through
+    7 sets, none the optimum's, ending on one 7.9e-2 off with a float32 KKT error of 1.0e-7).
+    One-row steps from a fixed pass (the fifth) on, instead of from a detected cycle, reached
+    fewer fixed points in 16 passes (measured: 2 states of 1536 reported SOLVED 4.7e-3 and 1.3e-2
+    off, which the plain step had solved).
 
     `error_of(z, s, lam, x=None)`: the KKT error of a point; x (N + 1, nx) its states where known
     (each candidate's come from its EQP's forward pass: no rollout beyond the EQP solves).
@@ -738,7 +750,7 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
     floor = jnp.finfo(dtype).eps * (1.0 + jnp.maximum(jnp.max(jnp.abs(hi)), jnp.max(jnp.abs(lo))))
 
     def step(carry):
-        i, up, low, best, _ = carry
+        i, up, low, best, _, seen, cycling = carry
         zc, y, xc = _refined_eqp(qp, up, low, refine, rec)
         uc, fc = split_z(qp, zc)
         a = _rows(qp, xc, uc, fc)
@@ -749,10 +761,18 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
         err = error_of(zc, s_c, lam_c, xc)
         up_n = jnp.where(up, y, 0.0) + (a - hi) > 0
         low_n = (jnp.where(low, -y, 0.0) + (lo - a) > 0) & ~up_n
+        if break_cycles:  # sets coded per row as 0 (inactive), 1 (upper), 2 (lower); seen: passes so far
+            seen = seen.at[i].set(up.astype(jnp.int8) + 2 * low.astype(jnp.int8))
+            proposed = up_n.astype(jnp.int8) + 2 * low_n.astype(jnp.int8)
+            cycling = cycling | jnp.any(jnp.all(seen == proposed, axis=1) & (jnp.arange(passes) < i))
+            wrong = jnp.maximum(jnp.abs(jnp.where(up | low, y, 0.0)), jnp.maximum(a - hi, lo - a))
+            worst = jnp.argmax(jnp.where((up_n != up) | (low_n != low), wrong, -1.0))
+            keep = cycling & (jnp.arange(r) != worst)  # one-row step: only the most wrong row changes
+            up_n, low_n = jnp.where(keep, up, up_n), jnp.where(keep, low, low_n)
         final = jnp.all(up_n == up) & jnp.all(low_n == low)
         better = (err <= best[3]) | (final & (err <= jnp.maximum(err_in, accept)))
         best = tuple(jnp.where(better, c, b) for c, b in zip((zc, s_c, lam_c, err), best))
-        return i + 1, up_n, low_n, best, final
+        return i + 1, up_n, low_n, best, final, seen, cycling
 
     def again(carry):
         return (carry[0] < passes) & ~carry[4]
@@ -760,8 +780,9 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
     net = lam[:r] - lam[r:]
     err_in = error_of(z, s, lam)
     best = (z, s, lam, err_in)
-    init = (jnp.zeros((), jnp.int32), net > s[:r], -net > s[r:], best, jnp.array(False))
-    _, _, _, best, _ = jax.lax.while_loop(again, step, init)
+    seen = jnp.zeros((passes if break_cycles else 0, r), jnp.int8)
+    init = (jnp.zeros((), jnp.int32), net > s[:r], -net > s[r:], best, jnp.array(False), seen, jnp.array(False))
+    best = jax.lax.while_loop(again, step, init)[3]
     return best
 
 
