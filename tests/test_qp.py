@@ -403,11 +403,32 @@ def test_plan_vmap_float32_1024(float32_run):
     assert plans.z.shape == (1024, config.n_var)
     for leaf in jax.tree_util.tree_leaves(plans):
         assert np.all(np.isfinite(np.asarray(leaf)))
-    # legal states: never BAD_INPUT or PRIMAL_INFEASIBLE. The dense float32 IPM ends MAX_ITERATIONS on
-    # 0.2-1 % of such states (2 of these 1024; its active-set polish cycles, see the README; riccati solves them).
+    # legal states: never BAD_INPUT or PRIMAL_INFEASIBLE. The dense float32 IPM ended MAX_ITERATIONS on
+    # 2 of these 1024 (0.151 and 0.018 off) while its active-set polish cycled; with the cycles broken
+    # (flexjax.qp.active_set) all 1024 are SOLVED (measured, 2-core CPU). The bound leaves room for
+    # other machines' rounding.
     status = np.asarray(plans.status)
     assert set(np.unique(status)) <= {int(Status.SOLVED), int(Status.MAX_ITERATIONS)}
-    assert np.mean(status == Status.SOLVED) >= 0.97, np.bincount(status, minlength=len(Status))
+    assert np.mean(status == Status.SOLVED) >= 0.99, np.bincount(status, minlength=len(Status))
+
+
+def test_ipm_float32_polish_breaks_its_cycles():
+    """The three bench states (Herdt size, full random velocities, float32 in DCM coordinates as
+    `flexjax.plan` solves them) on which the dense float32 IPM's polish cycled through 4 sets and
+    ended MAX_ITERATIONS, 7.6e-3, 5.5e-4 and 1.5e-2 off: now SOLVED within 1e-4 of quadprog on the
+    float64 QP (measured 1.2e-7 to 4.6e-7; `flexjax.qp.active_set`)."""
+    from flexjax.bench import _single_solver
+    from flexjax.mpc import qp_layout
+    config = fj.MPCConfig.herdt()
+    build = jax.jit(jax.vmap(lambda s: build_qp(s, P64, config, coordinates="dcm")[:4]))
+    solve = _single_solver(fj.SolverConfig(backend="ipm"), qp_layout(config))
+    for seed, i in ((0, 17), (2, 31), (11, 7)):
+        with jax.default_matmul_precision("highest"):
+            qp = [np.asarray(a[i]) for a in build(random_states(np.random.default_rng(seed), P64, config, 32))]
+        ref = reference_solve(*qp)[0]
+        z, status = solve(tuple(jnp.asarray(a, jnp.float32) for a in qp))
+        rel = float(np.max(np.abs(np.asarray(z, np.float64) - ref)) / np.max(np.abs(ref)))
+        assert int(status) == Status.SOLVED and rel < 1e-4, (seed, i, Status(int(status)).name, rel)
 
 
 @pytest.mark.slow

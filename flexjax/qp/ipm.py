@@ -31,6 +31,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from flexjax.qp import active_set
 from flexjax.qp.rows import Layout, Rows
 from flexjax.qp.status import Status
 
@@ -314,7 +315,9 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
     system (H + G_A^T G_A / delta) x = ... (one Cholesky) and up to `refine` + 1 steps of iterative
     refinement on the unregularised KKT residual (stopping once a correction is at rounding level),
     then updates A <- {i : y_i + (G x - h)_i > 0} (a primal-dual active-set step: add violated rows,
-    drop negative multipliers); a pass that leaves A unchanged is the last. A pass whose
+    drop negative multipliers); a pass that leaves A unchanged is the last. In float32, once the
+    update would return to a set an earlier pass solved, each later pass changes only the row that
+    is most wrong (`flexjax.qp.active_set`: the simultaneous update can cycle). A pass whose
     refinement does not reach rounding level (the regularised matrix too badly conditioned for
     its Cholesky) and whose candidate is no better than the best so far is repeated on the same
     A with delta ten times larger, up to `delta_max`.
@@ -326,6 +329,7 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
     problem just keep the input).
     """
     dtype = H.dtype
+    single = dtype == jnp.float32
     eps = float(jnp.finfo(dtype).eps)
     if passes is None:
         # float32 starts from a cruder IPM point (it stalls at mu ~ 1e-5..1e-3 with 1-5 rows of
@@ -337,7 +341,9 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         # float64: the loop ends at the first fixed point (2-3 passes on most QPs); a start from
         # a wrong active set whose refinement fails can spend 2 retries with a larger delta
         # first (measured: a herdt QP then needed 8 passes to its fixed point).
-        passes = 8 if dtype == jnp.float64 else 12
+        # float32 breaks the step's cycles (below); of the 3 states that cycled in 12 passes
+        # (bench states, Herdt size) one then reached its fixed point only in the 12th: 16 leave room.
+        passes = 8 if dtype == jnp.float64 else 16
     if delta is None:
         # float64: small enough that refinement contracts (rate ~ delta / (delta + sigma) with
         # sigma the smallest eigenvalue of the scaled G_A H^-1 G_A^T, down to ~1e-8 on the flexjax
@@ -424,7 +430,7 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         return w[:n_], y, jnp.array(True)  # no delta to retry with
 
     def step(carry):
-        i, active, best, _, delta = carry
+        i, active, best, _, delta, seen, cycling = carry
         xs, ys, converged = (eqp_lu if dtype == jnp.float32 else eqp)(active, delta)
         zp = d * xs
         lp = jnp.maximum(e * ys, 0.0)
@@ -438,13 +444,16 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         # next set starts at the base delta again
         retry = ~converged & ~better & (10.0 * delta <= delta_max * (1 + 1e-6))
         new_active = jnp.where(retry, active, (ys + srows.mv(xs) - hs) > 0)
+        if single:  # the step's cycles broken (flexjax.qp.active_set); float32 has no delta retries
+            wrong = jnp.where(active, jnp.abs(ys), srows.mv(xs) - hs)
+            new_active, seen, cycling = active_set.guarded_step(i, active, new_active, wrong, seen, cycling)
         delta_n = jnp.where(retry, 10.0 * delta, delta0)
         # a fixed point of the active-set update is final
         final = ~retry & jnp.all(new_active == active)
-        return i + 1, new_active, best, final, delta_n
+        return i + 1, new_active, best, final, delta_n, seen, cycling
 
     def again(carry):
-        i, _, _, stable, _ = carry
+        i, _, _, stable = carry[:4]
         return (i < passes) & ~stable
 
     best = (z, s, lam, kkt_error(H, g, rows, h, z, s, lam))
@@ -454,6 +463,7 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
     # such pairs on a float32 state, whose polish then failed every pass).
     net = lam - rows.opposite(lam)
     delta0 = jnp.asarray(delta, dtype)
-    init = (jnp.zeros((), jnp.int32), net > s, best, False, delta0)
-    _, _, best, _, _ = jax.lax.while_loop(again, step, init)
+    seen, cycling = active_set.history(passes if single else 0, s.shape[0])
+    init = (jnp.zeros((), jnp.int32), net > s, best, False, delta0, seen, cycling)
+    best = jax.lax.while_loop(again, step, init)[2]
     return best[:3]

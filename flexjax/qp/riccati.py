@@ -44,7 +44,7 @@ import numbers
 import jax
 import jax.numpy as jnp
 
-from flexjax.qp import small
+from flexjax.qp import active_set, small
 from flexjax.qp.ipm import _converged, _error, _max_step
 from flexjax.qp.rows import HIGHEST, _mm
 from flexjax.qp.status import Status
@@ -728,13 +728,10 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
     active set {net multiplier > slack}, each pass solves the EQP and updates the set by a
     primal-dual active-set step (add violated rows, drop negative multipliers); a pass that leaves
     the set unchanged is the last. With `break_cycles` (static), once the step would return to a
-    set an earlier pass solved, every later pass changes only the row of largest violation or
-    wrong-signed multiplier: the simultaneous step can cycle, and in float32 the IPM's starting set
-    is often far enough off for it to (measured: a Herdt-size state whose 16 passes cycled through
-    7 sets, none the optimum's, ending on one 7.9e-2 off with a float32 KKT error of 1.0e-7).
-    One-row steps from a fixed pass (the fifth) on, instead of from a detected cycle, reached
-    fewer fixed points in 16 passes (measured: 2 states of 1536 reported SOLVED 4.7e-3 and 1.3e-2
-    off, which the plain step had solved).
+    set an earlier pass solved, every later pass changes only the row that is most wrong
+    (`flexjax.qp.active_set`): in float32 the simultaneous step cycled on a Herdt-size state
+    through 7 sets, none the optimum's, and the solve ended on one 7.9e-2 off with a float32 KKT
+    error of 1.0e-7 (measured; with the cycles broken, 1.9e-6).
 
     `error_of(z, s, lam, x=None)`: the KKT error of a point; x (N + 1, nx) its states where known
     (each candidate's come from its EQP's forward pass: no rollout beyond the EQP solves).
@@ -761,14 +758,11 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
         err = error_of(zc, s_c, lam_c, xc)
         up_n = jnp.where(up, y, 0.0) + (a - hi) > 0
         low_n = (jnp.where(low, -y, 0.0) + (lo - a) > 0) & ~up_n
-        if break_cycles:  # sets coded per row as 0 (inactive), 1 (upper), 2 (lower); seen: passes so far
-            seen = seen.at[i].set(up.astype(jnp.int8) + 2 * low.astype(jnp.int8))
-            proposed = up_n.astype(jnp.int8) + 2 * low_n.astype(jnp.int8)
-            cycling = cycling | jnp.any(jnp.all(seen == proposed, axis=1) & (jnp.arange(passes) < i))
+        if break_cycles:  # sets coded per row as 0 (inactive), 1 (upper side), 2 (lower side)
+            code = lambda u_, l_: u_.astype(jnp.int8) + 2 * l_.astype(jnp.int8)
             wrong = jnp.maximum(jnp.abs(jnp.where(up | low, y, 0.0)), jnp.maximum(a - hi, lo - a))
-            worst = jnp.argmax(jnp.where((up_n != up) | (low_n != low), wrong, -1.0))
-            keep = cycling & (jnp.arange(r) != worst)  # one-row step: only the most wrong row changes
-            up_n, low_n = jnp.where(keep, up, up_n), jnp.where(keep, low, low_n)
+            nxt, seen, cycling = active_set.guarded_step(i, code(up, low), code(up_n, low_n), wrong, seen, cycling)
+            up_n, low_n = nxt == 1, nxt == 2
         final = jnp.all(up_n == up) & jnp.all(low_n == low)
         better = (err <= best[3]) | (final & (err <= jnp.maximum(err_in, accept)))
         best = tuple(jnp.where(better, c, b) for c, b in zip((zc, s_c, lam_c, err), best))
@@ -780,8 +774,8 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
     net = lam[:r] - lam[r:]
     err_in = error_of(z, s, lam)
     best = (z, s, lam, err_in)
-    seen = jnp.zeros((passes if break_cycles else 0, r), jnp.int8)
-    init = (jnp.zeros((), jnp.int32), net > s[:r], -net > s[r:], best, jnp.array(False), seen, jnp.array(False))
+    seen, cycling = active_set.history(passes if break_cycles else 0, r)
+    init = (jnp.zeros((), jnp.int32), net > s[:r], -net > s[r:], best, jnp.array(False), seen, cycling)
     best = jax.lax.while_loop(again, step, init)[3]
     return best
 
