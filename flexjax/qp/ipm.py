@@ -326,7 +326,9 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
 
     Returns whichever of the input and the candidates has the smallest `kkt_error`, so polishing
     never makes a solution worse (a wrong active set, a failed factorisation or an infeasible
-    problem just keep the input).
+    problem just keep the input); in float32 a fixed point of the update is returned instead
+    whenever its error is at most the input's (the float32 error cannot tell a set with one
+    wrong row from the optimum's).
     """
     dtype = H.dtype
     single = dtype == jnp.float32
@@ -438,7 +440,6 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         sp = jnp.where(on, 0.0, jnp.maximum(h - rows.mv(zp), floor))
         cand = (zp, sp, lp, kkt_error(H, g, rows, h, zp, sp, lp))
         better = cand[3] < best[3]
-        best = tuple(jnp.where(better, a, b) for a, b in zip(cand, best))
         # unconverged and no better than the best so far: the same active set again with a
         # larger delta, while one is left; else the usual update from this candidate, and the
         # next set starts at the base delta again
@@ -450,13 +451,20 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         delta_n = jnp.where(retry, 10.0 * delta, delta0)
         # a fixed point of the active-set update is final
         final = ~retry & jnp.all(new_active == active)
+        # float32 also takes a fixed point (the exact KKT point of its set) over a smaller error,
+        # unless it is worse than the input, as flexjax.qp.riccati.polish does: its KKT error stops
+        # resolving the solution at ~1e-7 (measured: a state in a batch whose pass-1 candidate, one
+        # row wrongly active, had error 5.5e-8 and was 5.4e-4 off; the fixed point, 6.3e-8, 2.2e-6)
+        take = better | (final & (cand[3] <= err_in)) if single else better
+        best = tuple(jnp.where(take, a, b) for a, b in zip(cand, best))
         return i + 1, new_active, best, final, delta_n, seen, cycling
 
     def again(carry):
         i, _, _, stable = carry[:4]
         return (i < passes) & ~stable
 
-    best = (z, s, lam, kkt_error(H, g, rows, h, z, s, lam))
+    err_in = kkt_error(H, g, rows, h, z, s, lam)
+    best = (z, s, lam, err_in)
     # Initial active set. Two-sided rows (mirrored layout) net their multipliers first: an IPM
     # stalled at a large mu (float32) can hold both sides of a pair at lam_i > s_i with lam_i
     # nearly equal, and both sides active make the KKT matrix singular (measured: up to 21
