@@ -431,6 +431,28 @@ def test_ipm_float32_polish_breaks_its_cycles():
         assert int(status) == Status.SOLVED and rel < 1e-4, (seed, i, Status(int(status)).name, rel)
 
 
+
+def test_ipm_float32_batched_solved_means_accurate():
+    """A batch of the bench's 32 Herdt-size states (seed 26, full random velocities) in float32, DCM
+    coordinates: every SOLVED instance within 1e-4 of quadprog on the float64 QP, and all SOLVED.
+    In this batch state 31's polish found its fixed point in pass 2 but returned pass 1's candidate
+    (one row wrongly active, a smaller float32 KKT error: 5.5e-8 against 6.3e-8), 5.4e-4 off and
+    reported SOLVED; the float32 polish now takes the fixed point (measured 2.0e-5 for the batch)."""
+    from flexjax.bench import _batched_solver
+    from flexjax.mpc import qp_layout
+    config = fj.MPCConfig.herdt()
+    build = jax.jit(jax.vmap(lambda s: build_qp(s, P64, config, coordinates="dcm")[:4]))
+    with jax.default_matmul_precision("highest"):
+        qps = [np.asarray(a) for a in build(random_states(np.random.default_rng(26), P64, config, 32))]
+    z, status = _batched_solver(fj.SolverConfig(backend="ipm"), qp_layout(config))(
+        tuple(jnp.asarray(a, jnp.float32) for a in qps))
+    rels = []
+    for i in range(32):
+        ref = reference_solve(*(a[i] for a in qps))[0]
+        rels.append(float(np.max(np.abs(np.asarray(z[i], np.float64) - ref)) / np.max(np.abs(ref))))
+    assert np.all(np.asarray(status) == Status.SOLVED), np.bincount(np.asarray(status), minlength=4)
+    assert max(rels) < 1e-4, (int(np.argmax(rels)), max(rels))
+
 @pytest.mark.slow
 def test_float32_accuracy_typical_states():
     """float32 plans agree with float64 plans to 1e-4 relative (max |dz| / max |z|) on 64 typical
