@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import flexjax as fj
-from flexjax.mpc import _plan, build_qp
+from flexjax.mpc import _plan, build_qp, qp_layout
 from flexjax.qp import ipm, osqp, solve_qp
 from flexjax.qp.status import Status
 
@@ -412,24 +412,35 @@ def test_plan_vmap_float32_1024(float32_run):
     assert np.mean(status == Status.SOLVED) >= 0.99, np.bincount(status, minlength=len(Status))
 
 
+HERDT = fj.MPCConfig.herdt()
+_build_dcm = jax.jit(jax.vmap(lambda s: build_qp(s, P64, HERDT, coordinates="dcm")[:4]))
+
+
+def bench_dcm_qps(seed):
+    """The dense QPs (H, g, G, h), float64 numpy, batched over the bench's 32 Herdt-size random
+    states of `seed`, in DCM coordinates (as `flexjax.plan` solves float32)."""
+    with jax.default_matmul_precision("highest"):
+        return [np.asarray(a) for a in _build_dcm(random_states(np.random.default_rng(seed), P64, HERDT, 32))]
+
+
+def rel_to_reference(z, qp):
+    """max |z - z_ref| / max |z_ref| against quadprog on the float64 QP (H, g, G, h)."""
+    ref = reference_solve(*qp)[0]
+    return float(np.max(np.abs(np.asarray(z, np.float64) - ref)) / np.max(np.abs(ref)))
+
+
 def test_ipm_float32_polish_breaks_its_cycles():
     """The three bench states (Herdt size, full random velocities, float32 in DCM coordinates as
     `flexjax.plan` solves them) on which the dense float32 IPM's polish cycled through 4 sets and
     ended MAX_ITERATIONS, 7.6e-3, 5.5e-4 and 1.5e-2 off: now SOLVED within 1e-4 of quadprog on the
     float64 QP (measured 1.2e-7 to 4.6e-7; `flexjax.qp.active_set`)."""
     from flexjax.bench import _single_solver
-    from flexjax.mpc import qp_layout
-    config = fj.MPCConfig.herdt()
-    build = jax.jit(jax.vmap(lambda s: build_qp(s, P64, config, coordinates="dcm")[:4]))
-    solve = _single_solver(fj.SolverConfig(backend="ipm"), qp_layout(config))
+    solve = _single_solver(fj.SolverConfig(backend="ipm"), qp_layout(HERDT))
     for seed, i in ((0, 17), (2, 31), (11, 7)):
-        with jax.default_matmul_precision("highest"):
-            qp = [np.asarray(a[i]) for a in build(random_states(np.random.default_rng(seed), P64, config, 32))]
-        ref = reference_solve(*qp)[0]
+        qp = [a[i] for a in bench_dcm_qps(seed)]
         z, status = solve(tuple(jnp.asarray(a, jnp.float32) for a in qp))
-        rel = float(np.max(np.abs(np.asarray(z, np.float64) - ref)) / np.max(np.abs(ref)))
+        rel = rel_to_reference(z, qp)
         assert int(status) == Status.SOLVED and rel < 1e-4, (seed, i, Status(int(status)).name, rel)
-
 
 
 def test_ipm_float32_batched_solved_means_accurate():
@@ -439,19 +450,13 @@ def test_ipm_float32_batched_solved_means_accurate():
     (one row wrongly active, a smaller float32 KKT error: 5.5e-8 against 6.3e-8), 5.4e-4 off and
     reported SOLVED; the float32 polish now takes the fixed point (measured 2.0e-5 for the batch)."""
     from flexjax.bench import _batched_solver
-    from flexjax.mpc import qp_layout
-    config = fj.MPCConfig.herdt()
-    build = jax.jit(jax.vmap(lambda s: build_qp(s, P64, config, coordinates="dcm")[:4]))
-    with jax.default_matmul_precision("highest"):
-        qps = [np.asarray(a) for a in build(random_states(np.random.default_rng(26), P64, config, 32))]
-    z, status = _batched_solver(fj.SolverConfig(backend="ipm"), qp_layout(config))(
+    qps = bench_dcm_qps(26)
+    z, status = _batched_solver(fj.SolverConfig(backend="ipm"), qp_layout(HERDT))(
         tuple(jnp.asarray(a, jnp.float32) for a in qps))
-    rels = []
-    for i in range(32):
-        ref = reference_solve(*(a[i] for a in qps))[0]
-        rels.append(float(np.max(np.abs(np.asarray(z[i], np.float64) - ref)) / np.max(np.abs(ref))))
+    rels = [rel_to_reference(z[i], [a[i] for a in qps]) for i in range(32)]
     assert np.all(np.asarray(status) == Status.SOLVED), np.bincount(np.asarray(status), minlength=4)
     assert max(rels) < 1e-4, (int(np.argmax(rels)), max(rels))
+
 
 @pytest.mark.slow
 def test_float32_accuracy_typical_states():

@@ -433,7 +433,7 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
 
     def step(carry):
         i, active, best, _, delta, seen, cycling = carry
-        xs, ys, converged = (eqp_lu if dtype == jnp.float32 else eqp)(active, delta)
+        xs, ys, converged = (eqp_lu if single else eqp)(active, delta)
         zp = d * xs
         lp = jnp.maximum(e * ys, 0.0)
         on = active & (ys > 0)
@@ -444,9 +444,10 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         # larger delta, while one is left; else the usual update from this candidate, and the
         # next set starts at the base delta again
         retry = ~converged & ~better & (10.0 * delta <= delta_max * (1 + 1e-6))
-        new_active = jnp.where(retry, active, (ys + srows.mv(xs) - hs) > 0)
+        excess = srows.mv(xs) - hs  # the scaled rows' violation
+        new_active = jnp.where(retry, active, (ys + excess) > 0)
         if single:  # the step's cycles broken (flexjax.qp.active_set); float32 has no delta retries
-            wrong = jnp.where(active, jnp.abs(ys), srows.mv(xs) - hs)
+            wrong = jnp.where(active, jnp.abs(ys), excess)
             new_active, seen, cycling = active_set.guarded_step(i, active, new_active, wrong, seen, cycling)
         delta_n = jnp.where(retry, 10.0 * delta, delta0)
         # a fixed point of the active-set update is final

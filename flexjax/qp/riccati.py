@@ -458,6 +458,9 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
         sides of the r rows, then lower sides). Finite for any input; non-finite data give
         BAD_INPUT and zeros. Not differentiable by itself (see `solve_stage_qp`).
     """
+    if init is not None and jnp.shape(init) != (qp.n_var,):  # before any work on the problem
+        raise ValueError(f"riccati.solve: init must have shape ({qp.n_var},) (the QP's variables), "
+                         f"got {jnp.shape(init)}")
     dtype = qp.Q.dtype
     finite = _finite(qp)
     qp = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), qp, _trivial(qp))
@@ -575,8 +578,6 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
         status = status.astype(jnp.int32)
         return z, lam, s, status
 
-    if init is not None and jnp.shape(init) != (n,):
-        raise ValueError(f"riccati.solve: init must have shape ({n},) (the QP's variables), got {jnp.shape(init)}")
     init_z = jnp.full((n,), jnp.nan, dtype) if init is None else jnp.asarray(init, dtype)
     if single:
         # float32: an instance that ends MAX_ITERATIONS (its IPM broke down: a Cholesky factor at
