@@ -330,6 +330,19 @@ def broadcast_params(params: Params, batch_shape: tuple) -> Params:
                      for name, shape in PARAM_SHAPES.items()})
 
 
+def step_samples(params: Params, T: float, xp=jnp):
+    """Integer sample counts at period T [s]: (nominal step, double support, minimum step, maximum
+    step). The nominal and double-support durations round to the nearest sample; the limits round
+    inwards (minimum up, maximum down), so the sampled closed loop never steps faster than
+    t_step_min, which `flexjax.capture`'s limit assumes, nor slower than t_step_max. `xp`: jnp (under
+    a trace) or np."""
+    ratio = lambda x: xp.asarray(x) / T
+    nearest = lambda x: xp.round(ratio(x)).astype(xp.int32)
+    eps = 1e-9  # a duration of a whole number of samples, e.g. 0.3 / 0.1 = 2.9999999999999996, is that number
+    return (nearest(params.t_step), nearest(params.t_double),
+            xp.ceil(ratio(params.t_step_min) - eps).astype(xp.int32), xp.floor(ratio(params.t_step_max) + eps).astype(xp.int32))
+
+
 def validate_params(params: Params, config: MPCConfig, *, batch_ndim: int | None = None) -> None:
     """Check shapes and values of `params` against `config` before anything is compiled.
 
@@ -372,13 +385,17 @@ def validate_params(params: Params, config: MPCConfig, *, batch_ndim: int | None
         if not ok:
             raise ParamsError(msg)
     T = config.T
-    n_step = np.rint(p["t_step"] / T)
-    n_min = np.rint(p["t_step_min"] / T)
-    n_ds = np.rint(p["t_double"] / T)
+    n_step, n_ds, n_min, n_max = step_samples(Params(**p), T, np)
     if np.any(n_min <= n_ds):
         raise ParamsError(
             f"at T = {T} s the minimum step ({p['t_step_min']} s) leaves no single-support sample after "
             f"the double support ({p['t_double']} s)"
+        )
+    if np.any((n_step < n_min) | (n_step > n_max)):
+        raise ParamsError(
+            f"at T = {T} s the nominal step ({p['t_step']} s, {n_step} samples) lies outside t_step_min "
+            f"({p['t_step_min']} s, rounded up to {n_min} samples) .. t_step_max ({p['t_step_max']} s, rounded "
+            f"down to {n_max} samples): the sampled loop cannot keep both"
         )
     if np.any(config.N < config.M * n_step):
         raise ConfigError(

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from flexjax.config import MPCConfig, Params
+from flexjax.config import MPCConfig, Params, step_samples
 from flexjax.exceptions import StateError
 
 
@@ -44,9 +44,9 @@ class GaitState:
 
 
 def sample_counts(params: Params, T: float):
-    """Integer sample counts (nominal step, double support, minimum and maximum step) at period T."""
-    r = lambda x: jnp.round(x / T).astype(jnp.int32)
-    return r(params.t_step), r(params.t_double), r(params.t_step_min), r(params.t_step_max)
+    """Integer sample counts (nominal step, double support, minimum and maximum step) at period T
+    (`flexjax.config.step_samples`: the limits round inwards)."""
+    return step_samples(params, T)
 
 
 def nominal_feet_plan(stance, other, params: Params, M: int):

@@ -1,4 +1,5 @@
-"""Recovered or not, recovery time, and the maximum recoverable push by batched bisection.
+"""Recovered or not, and the recovery time, of a pushed run against its unpushed reference (the
+search for the maximum recoverable push that uses them is `flexjax.sweep.max_recoverable_push`).
 
 Definitions (documented in the README):
 
@@ -12,19 +13,21 @@ Definitions (documented in the README):
   within `tol` (Euclidean, m/s) of the unpushed run's.
 * recovery time: time from the push until the averaged velocity returns to, and stays within,
   `tol` of the unpushed run's.
-* maximum recoverable push: bisection on the push magnitude in [0, v_max] per direction, assuming
-  the recoverable set is an interval [0, v*] along each direction; the result is the largest push
-  verified as recovered, within `resolution` of the boundary.
+* maximum recoverable push (`flexjax.sweep`): a coarse grid over (0, v_max] refined by bisection
+  per direction, assuming the recoverable set is an interval [0, v*] along each direction; the
+  result is the largest push verified as recovered, within `resolution` of the boundary.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 import jax.numpy as jnp
 
 from flexjax.config import MPCConfig, Params
+from flexjax.exceptions import ConfigError
 from flexjax.qp import Status
 from flexjax.simulate import Trajectory
 
@@ -46,10 +49,26 @@ class RecoveryCriteria:
     tol_mps: float = 0.05
     push_step: int = 4
 
+    def __post_init__(self):
+        for name in ("window_s", "tol_mps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"{name} must be a finite number > 0, got {v!r}")
+        if isinstance(self.push_step, bool) or not isinstance(self.push_step, numbers.Integral) or self.push_step < 0:
+            raise ConfigError(f"push_step must be an integer >= 0 (0-based step index), got {self.push_step!r}")
+
+
+def window_samples(config: MPCConfig, crit: RecoveryCriteria) -> int:
+    """Samples of the window after the push."""
+    return int(round(crit.window_s / config.T))
+
 
 def n_samples(params_t_step: float, config: MPCConfig, crit: RecoveryCriteria) -> int:
-    """Samples to simulate: up to the nominal push time, the window, and half an averaging window."""
-    return int(math.ceil((crit.push_step * params_t_step + crit.window_s + params_t_step) / config.T)) + 1
+    """Samples to simulate: up to the nominal push sample (steps of the nominal duration rounded to
+    samples) plus one nominal step to spare (the unpushed steps of variable timing may run longer),
+    the window, and half an averaging window (`window_complete` tells whether they sufficed)."""
+    n_nom = max(1, int(round(params_t_step / config.T)))
+    return (crit.push_step + 1) * n_nom + window_samples(config, crit) + n_nom + 2
 
 
 def _centred_average(v, n: int):
@@ -68,10 +87,17 @@ def push_index(ref: Trajectory, push_step: int):
     return jnp.where(jnp.any(hit), jnp.argmax(hit), ref.t.shape[0])
 
 
-def window_end(i0, K: int, params: Params, config: MPCConfig, crit: RecoveryCriteria):
-    """Last sample of the window after the push at sample i0, and the averaging length n_avg (ints)."""
-    n_avg = jnp.maximum(1, jnp.round(2 * params.t_step / config.T)).astype(jnp.int32)
-    return jnp.minimum(i0 + int(round(crit.window_s / config.T)), K - 1 - n_avg // 2), n_avg
+def window_end(i0, K: int, params: Params, config: MPCConfig, crit: RecoveryCriteria, xp=jnp):
+    """Last sample of the window after the push at sample i0, and the averaging length n_avg (ints;
+    the window is cut short where K samples do not hold it: `window_complete`)."""
+    n_avg = xp.maximum(1, xp.round(2 * xp.asarray(params.t_step) / config.T)).astype(xp.int32)
+    return xp.minimum(i0 + window_samples(config, crit), K - 1 - n_avg // 2), n_avg
+
+
+def window_complete(i0, K: int, params: Params, config: MPCConfig, crit: RecoveryCriteria, xp=jnp):
+    """bool: K samples hold the whole window after the push at i0 and its averaging."""
+    i_end, _ = window_end(i0, K, params, config, crit, xp)
+    return (i0 < K) & (i_end - i0 == window_samples(config, crit))
 
 
 def sample_failed(status, cop_violation, fallen):

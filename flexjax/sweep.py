@@ -21,7 +21,6 @@ import hashlib
 import json
 import math
 import os
-import platform
 import sys
 import threading
 import time
@@ -39,8 +38,9 @@ from flexjax.files import atomic_json, atomic_write
 from flexjax.gait import GaitState, initial_state, validate_state
 
 METHODS = {"variable": "variable", "fixed": "fixed"}
-ALGORITHM_VERSION = 3  # part of the chunk key: results of an older search or QP are never reused
-# (3: the CoM acceleration term is the left limit omega^2 (c_{j+1} - p_j), see condensed._acc_and_du)
+ALGORITHM_VERSION = 4  # part of the chunk key: results of an older search or QP are never reused
+# (3: the CoM acceleration term is the left limit omega^2 (c_{j+1} - p_j), see condensed._acc_and_du;
+# 4: the coarse grid ends at v_max, step-time limits round inwards to samples, runs hold the whole window)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -87,20 +87,29 @@ class _Batch:
 def _references(init: GaitState, pb: Params, spec: trials.TrialSpec):
     """The unpushed reference runs of params rows pb (R, ...): (`trials.Pool`, `_at_push` dict)."""
     refs, pool = trials.references(init, pb, spec)
-    return pool, _at_push(refs, np.asarray(pool.i0), spec.K)
+    return pool, _at_push(refs, np.asarray(pool.i0), pb, spec)
 
 
 _AT_PUSH_KEYS = ("capture_point", "stance", "other", "ok")  # `_at_push`'s keys
 
 
-def _at_push(refs, i0, K: int) -> dict:
-    """What the search needs of the reference runs `refs` (R, K, ...) (numpy, R rows): the capture
-    point, stance and other foot at the push sample i0 (R,) [m] ((R, 2) each), and `ok`: the run
-    stayed up and reached the push step (R,)."""
+def _at_push(refs, i0, params: Params, spec: trials.TrialSpec) -> dict:
+    """What the search needs of the reference runs `refs` (R, K, ...) of params rows (R, ...)
+    (numpy, R rows): the capture point, stance and other foot at the push sample i0 (R,) [m]
+    ((R, 2) each), and `ok` (R,): up to the end of the window after the push the run passed every
+    test its pushed runs must pass (`recovery.sample_failed`: every solve succeeded, the CoP was never
+    saturated, the capture point stayed viable), it reached the push step, and its K samples hold
+    the whole window (`recovery.window_complete`). Where it is false nothing counts as recovered."""
+    K = spec.K
     rows = np.arange(i0.shape[0])
     take = lambda a: np.asarray(a)[rows, np.minimum(i0, K - 1)]
+    p = jax.tree_util.tree_map(np.asarray, params)
+    whole = recovery.window_complete(i0, K, p, spec.config, spec.crit, np)
+    i_end, _ = recovery.window_end(i0, K, p, spec.config, spec.crit, np)
+    failed = np.asarray(recovery.sample_failed(refs.status, refs.cop_violation, refs.fallen))
+    failed &= np.arange(K)[None, :] <= np.reshape(i_end, (-1, 1))
     return {"capture_point": take(refs.capture_point), "stance": take(refs.stance), "other": take(refs.other),
-            "ok": ~np.asarray(refs.fallen).any(axis=1) & (i0 < K)}
+            "ok": ~failed.any(axis=1) & whole}
 
 
 def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,
@@ -175,8 +184,9 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
     Returns:
         dict of numpy arrays (B,): max_push_mps, recovery_time_s (at max_push; inf if none),
         capture_limit_mps (`flexjax.capture`), saturated (recovered even at v_max),
-        reference_ok (the unpushed run itself stayed up), recovers_above_max (some
-        larger coarse-grid push was recovered again: the recoverable set is not an interval).
+        reference_ok (the unpushed run itself passed the tests of recovery up to the window's end,
+        and its samples held the window; where false, nothing is recovered), recovers_above_max
+        (some larger coarse-grid push was recovered again: the recoverable set is not an interval).
     """
     _halvings(resolution, v_max)  # validates them before any compilation
     refine_width = _checked_refine_width(refine_width)
@@ -197,8 +207,8 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress, roun
     limit = np.asarray(jax.vmap(lambda d, x, s, o, p: capture.capture_limit(
         d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), p)[0])(
         _pad(bt.dirs, Bp), xi, stance, other, params_np))
-    coarse = coarse_step(resolution, v_max)
-    grids = [np.arange(1, int(round(v_max / coarse)) + 1) * coarse]
+    grids = [coarse_grid(resolution, v_max)]
+    coarse = grids[0][0]
     total = n_rounds(resolution, v_max, refine_width)
 
     def trial(mags, want=None, rounds_done=0):  # mags (Bp, G) -> recovered, recovery time (Bp, G)
@@ -215,7 +225,7 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress, roun
     nc = contiguous(rec_c)
     saturated = nc == grids[0].size
     lo = np.where(nc > 0, cg[np.arange(Bp), np.maximum(nc - 1, 0)], 0.0)
-    rt_lo = np.where(nc > 0, rt_c[np.arange(Bp), np.maximum(nc - 1, 0)], 0.0)
+    rt_lo = np.where(nc > 0, rt_c[np.arange(Bp), np.maximum(nc - 1, 0)], np.inf)
     above = np.array([rec_c[b, nc[b] + 1:].any() for b in range(Bp)])
     if progress:
         progress(1, total)
@@ -242,7 +252,9 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress, roun
             progress(1 + (done + refine_width - 1) // refine_width, total)
     if progress:
         progress(total, total)
-    lo = np.where(ref_ok, lo, 0.0)
+    # a direction whose unpushed run fell, or did not hold the window, recovers nothing
+    lo, rt_lo = np.where(ref_ok, lo, 0.0), np.where(ref_ok, rt_lo, np.inf)
+    saturated, above = saturated & ref_ok, above & ref_ok
     return {
         "max_push_mps": np.round(lo[:B], 12),
         "recovery_time_s": rt_lo[:B],
@@ -276,14 +288,22 @@ def _run_trials(bt: _Batch, mags, want, slots, progress=None):
 
 
 def coarse_step(resolution: float, v_max: float) -> float:
-    """Spacing of the coarse grid: v_max / 10, but at least 2 resolutions [m/s]."""
-    return max(v_max / 10, 2 * resolution)
+    """Spacing of the coarse grid [m/s]: v_max / n for the largest n <= 10 that keeps it at least 2
+    resolutions (n = 1 if none does), so the grid's last point is v_max itself."""
+    n = max(1, min(10, int(math.floor(v_max / (2 * resolution) + 1e-9))))
+    return v_max / n
+
+
+def coarse_grid(resolution: float, v_max: float) -> np.ndarray:
+    """The coarse grid's pushes (coarse_step, 2 coarse_step, ..., v_max) [m/s]."""
+    step = coarse_step(resolution, v_max)
+    return np.arange(1, int(round(v_max / step)) + 1) * step
 
 
 def _halvings(resolution: float, v_max: float) -> int:
     """Halvings of the coarse bracket down to `resolution`."""
-    if not (resolution > 0 and v_max > resolution):
-        raise ConfigError(f"need 0 < resolution < v_max, got resolution={resolution}, v_max={v_max}")
+    if not (math.isfinite(resolution) and math.isfinite(v_max) and resolution > 0 and v_max > resolution):
+        raise ConfigError(f"need finite 0 < resolution < v_max, got resolution={resolution}, v_max={v_max}")
     return int(math.ceil(math.log2(coarse_step(resolution, v_max) / resolution - 1e-9)))
 
 
@@ -388,16 +408,17 @@ class SweepSpec:
                 raise ConfigError(f"method {m!r} unknown; choose from {sorted(METHODS)}")
         if self.size not in scenarios.SIZES:
             raise ConfigError(f"size {self.size!r} unknown; choose one of {sorted(scenarios.SIZES)}")
-        if len(self.weights) != 6 or any(w < 0 for w in self.weights):
-            raise ConfigError(f"weights must be 6 non-negative numbers, got {self.weights}")
+        if len(self.weights) != 6 or not all(math.isfinite(w) and w >= 0 for w in self.weights):
+            raise ConfigError(f"weights must be 6 finite non-negative numbers, got {self.weights}")
+        if len(self.v_ref) != 2 or not all(math.isfinite(v) for v in self.v_ref):
+            raise ConfigError(f"v_ref must be 2 finite numbers [m/s], got {self.v_ref}")
         if not self.directions_deg:
             raise ConfigError("no push directions")
+        if not all(math.isfinite(d) for d in self.directions_deg):
+            raise ConfigError(f"push directions must be finite, got {self.directions_deg}")
         if self.chunk_size < 1:
             raise ConfigError("chunk_size must be >= 1")
-        if not (self.window_s > 0 and self.tol_mps > 0):
-            raise ConfigError(f"window_s and tol_mps must be > 0, got {self.window_s}, {self.tol_mps}")
-        if int(self.push_step) != self.push_step or self.push_step < 0:
-            raise ConfigError(f"push_step must be an integer >= 0 (0-based step index), got {self.push_step!r}")
+        self.criteria()  # validates window_s, tol_mps and push_step
         if self.dtype not in ("float64", "float32"):
             raise ConfigError(f"dtype must be float64 or float32, got {self.dtype!r}")
         if not isinstance(self.warm_start, bool):
@@ -465,19 +486,24 @@ class _Progress:
 
 
 def _load_chunk(path, key):
+    """The JSON dict stored at `path` if its key is `key`, else None (missing, partial, stale or not
+    a chunk at all: computed again)."""
     try:
-        with open(path) as f:
+        with open(path, encoding="utf-8") as f:
             d = json.load(f)
-        return d if d.get("key") == key else None
-    except (OSError, json.JSONDecodeError):
+    except (OSError, ValueError):  # json.JSONDecodeError and UnicodeDecodeError are ValueErrors
         return None
+    return d if isinstance(d, dict) and d.get("key") == key else None
 
 
 def _cached_chunk(path, key, compute):
-    """The chunk stored at `path` under `key`, or `compute()` written there atomically first."""
+    """The chunk stored at `path` under `key`, or `compute()` written there atomically first (with
+    the seconds it took, "elapsed_s")."""
     got = _load_chunk(path, key)
     if got is None:
+        t0 = time.time()
         got = {"key": key, **compute()}
+        got["elapsed_s"] = time.time() - t0
         atomic_json(path, got)
     return got
 
@@ -497,9 +523,10 @@ def _round_store(out_dir, key, name, c):
         if got is not None and got.get("pushes") == tag:
             return (np.asarray(got["recovered"], bool).reshape(mags.shape),
                     _floats(got["recovery_time_s"]).reshape(mags.shape))
+        t0 = time.time()
         rec, rt = compute()
         atomic_json(path, {"key": key, "pushes": tag, "recovered": _jsonable(rec.reshape(-1)),
-                           "recovery_time_s": _jsonable(rt.reshape(-1))})
+                           "recovery_time_s": _jsonable(rt.reshape(-1)), "elapsed_s": time.time() - t0})
         return rec, rt
 
     return cached
@@ -524,9 +551,11 @@ def _reference_store(out_dir, key, name, c):
                                 {k: f[f"at_{k}"] for k in _AT_PUSH_KEYS})
         except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
             pass  # missing, partial or stale: computed again
+        t0 = time.time()
         pool, at_push = compute()
         arrays = {f"pool_{i}": np.asarray(a) for i, a in enumerate(jax.tree_util.tree_leaves(pool))}
-        atomic_write(path, lambda f: np.savez(f, key=np.array(key), **arrays,
+        elapsed = np.array(time.time() - t0)
+        atomic_write(path, lambda f: np.savez(f, key=np.array(key), elapsed_s=elapsed, **arrays,
                                               **{f"at_{k}": at_push[k] for k in _AT_PUSH_KEYS}), "wb")
         return pool, at_push
 
@@ -534,18 +563,65 @@ def _reference_store(out_dir, key, name, c):
 
 
 def _jsonable(a):
+    """A 1-D array as a JSON list: bools, or floats with inf, -inf and NaN as the strings "inf",
+    "-inf" and "nan" (JSON has no such numbers), which `_floats` reads back as they were."""
     a = np.asarray(a)
     if a.dtype == bool:
         return a.tolist()
-    return [None if not np.isfinite(x) else float(x) for x in a.astype(float)]
+    return [float(x) if np.isfinite(x) else str(float(x)) for x in a.astype(float)]
 
 
 def _floats(lst):
-    return np.array([np.inf if x is None else x for x in lst], dtype=float)
+    return np.array([float(x) for x in lst], dtype=float)
 
 
 _BOOL_KEYS = ("saturated", "reference_ok", "recovers_above_max")
 _RESULT_KEYS = ("max_push_mps", "recovery_time_s", "capture_limit_mps") + _BOOL_KEYS
+
+
+def stored_compute_s(out_dir: str, key: str) -> float:
+    """Seconds spent computing the stored parts of the sweep `key` in out_dir: every search round,
+    reference run and common-push run, summed over the processes and invocations that computed them
+    (work lost to an interruption is not in it). For a sweep spread over several jobs this is what
+    an uninterrupted single-process run would have spent in them; `sweep.json`'s wall_time_s is the
+    last invocation's alone."""
+    total = 0.0
+    rounds = os.path.join(out_dir, "chunks", "rounds")
+    for name in sorted(os.listdir(rounds)):
+        path = os.path.join(rounds, name)
+        if name.endswith(".json"):
+            got = _load_chunk(path, key)
+            total += float(got.get("elapsed_s", 0.0)) if got else 0.0
+        elif name.endswith("_reference.npz"):
+            try:
+                with np.load(path) as f:
+                    total += float(f["elapsed_s"]) if str(f["key"]) == key else 0.0
+            except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+                pass
+    chunks = os.path.join(out_dir, "chunks")
+    for name in sorted(os.listdir(chunks)):
+        if name.startswith("common_") and name.endswith(".json"):
+            got = _load_chunk(os.path.join(chunks, name), key)
+            total += float(got.get("elapsed_s", 0.0)) if got else 0.0
+    return total
+
+
+def _foreign_sweep(out_dir: str, key: str):
+    """(key, path) of a file in out_dir that belongs to a sweep other than `key` (sweep.json, a chunk
+    or a round), or None. Chunk names carry no key, so another sweep would overwrite them."""
+    paths = [os.path.join(out_dir, "sweep.json")]
+    for sub in ("chunks", os.path.join("chunks", "rounds")):
+        d = os.path.join(out_dir, sub)
+        paths += [os.path.join(d, n) for n in sorted(os.listdir(d)) if n.endswith(".json")] if os.path.isdir(d) else []
+    for path in paths:
+        try:
+            with open(path, encoding="utf-8") as f:
+                other = json.load(f).get("key")
+        except (OSError, ValueError, AttributeError):
+            continue  # missing, partial or not ours: nothing to protect
+        if isinstance(other, str) and other != key:
+            return other, path
+    return None
 
 
 def check_run(process_index: int | None, process_count: int | None, concurrent: bool) -> tuple[int, int]:
@@ -593,8 +669,15 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     """
     t0 = time.time()
     index, count = check_run(process_index, process_count, concurrent)
-    os.makedirs(os.path.join(out_dir, "chunks", "rounds"), exist_ok=True)
+    if spec.dtype == "float64" and not jax.config.jax_enable_x64:
+        raise ConfigError("a float64 sweep needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) "
+                          "first (the flexjax CLI does), or use dtype='float32'")
     key = spec.key()
+    foreign = _foreign_sweep(out_dir, key)
+    if foreign is not None:
+        raise ConfigError(f"{out_dir} holds another sweep's results (key {foreign[0]}, in {foreign[1]}), which this "
+                          f"sweep (key {key}) would overwrite: give it another output folder, or delete that one")
+    os.makedirs(os.path.join(out_dir, "chunks", "rounds"), exist_ok=True)
     dirs = np.asarray(spec.directions_deg, float)
     chunks = [dirs[i : i + spec.chunk_size] for i in range(0, len(dirs), spec.chunk_size)]
     n_iter = n_rounds(spec.resolution_mps, spec.v_max_mps, spec.refine_width)
@@ -692,17 +775,21 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                 "size": spec.size, "T_s": spec.config(m).T, "N": spec.config(m).N, "M": spec.config(m).M,
                 "ds_form": spec.ds_form, "weights": " ".join(f"{w:g}" for w in spec.weights),
                 "v_ref_x_mps": spec.v_ref[0], "v_ref_y_mps": spec.v_ref[1],
-                "resolution_mps": spec.resolution_mps, "window_s": spec.window_s, "tol_mps": spec.tol_mps,
-                "dtype": spec.dtype,
+                "resolution_mps": spec.resolution_mps, "v_max_mps": spec.v_max_mps, "window_s": spec.window_s,
+                "tol_mps": spec.tol_mps, "push_step": spec.push_step, "dtype": spec.dtype, "backend": spec.backend,
             })
     write_table(rows, out_dir)
     from flexjax import plots
+    from flexjax.bench import device_info
 
+    env = device_info()
     png = plots.plot_sweep(rows, out_dir)
     area = {m: _polar_area([r for r in rows if r["method"] == m]) for m in spec.methods}
     meta = {
-        "spec": dataclasses.asdict(spec), "key": key, "wall_time_s": time.time() - t0, "processes": count,
-        "versions": {"jax": jax.__version__, "numpy": np.__version__, "python": platform.python_version()},
+        "spec": dataclasses.asdict(spec), "key": key, "wall_time_s": time.time() - t0,
+        "stored_compute_s": stored_compute_s(out_dir, key), "processes": count,
+        "versions": {k: v for k, v in env.items() if k.endswith("_version") or k == "python"},
+        "host": {k: env[k] for k in ("host_platform", "host_cpu_count", "host_node")},
         "devices": [str(d) for d in jax.devices()], "platform": jax.default_backend(),
         "recoverable_area_m2ps2": area, "plots": png,
     }

@@ -3,6 +3,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np
+import pytest
 
 import flexjax as fj
 from flexjax import capture
@@ -41,3 +42,21 @@ def test_capture_limit_decreases_with_minimum_step_time():
 def test_push_direction_convention():
     np.testing.assert_allclose(np.asarray(capture.push_direction(np.array([90.0, 0.0, 180.0]))),
                                [[1, 0], [0, -1], [0, 1]], atol=1e-12)
+
+
+def test_the_loop_never_steps_faster_than_the_limit_assumes():
+    """The capture limit assumes no step shorter than t_step_min; the sampled loop's step-time
+    limits round inwards, so it keeps that (t_step_min = 0.25 s at T = 0.1 s: 3 samples, not the
+    nearest 2), and never exceeds t_step_max; a nominal step the rounded limits exclude is refused."""
+    from flexjax.config import step_samples
+    from flexjax.gait import sample_counts
+
+    for T in (0.1, 0.05, 0.03, 0.01):
+        for t_min in (0.21, 0.25, 0.3, 0.33):
+            p = fj.Params(t_step_min=np.array(t_min), t_step_max=np.array(0.97))
+            _, _, n_min, n_max = (int(n) for n in sample_counts(p, T))
+            assert t_min - 1e-12 <= n_min * T < t_min + T and 0.97 - T < n_max * T <= 0.97 + 1e-12
+            assert (n_min, n_max) == tuple(int(n) for n in step_samples(p, T, np)[2:])
+    assert int(sample_counts(fj.Params(), 0.1)[2]) == 3  # whole numbers of samples stay as they are
+    with pytest.raises(fj.ParamsError, match="outside t_step_min"):
+        fj.config.validate_params(fj.Params(t_step_min=np.array(0.42), t_step=np.array(0.44)), fj.MPCConfig.herdt())

@@ -51,6 +51,129 @@ def test_bisection_boundary_is_consistent():
         max_recoverable_push(dirs, p, cfg, init, refine_width=0)
 
 
+def _fake_search(v_star, resolution, v_max, width, ok=None, also=None):
+    """`sweep._max_push` on directions whose closed loops recover exactly the pushes <= v_star (B,)
+    (and, where `also` (B,) is finite, the push `also` too: a non-interval recoverable set), through
+    its `rounds` hook instead of simulations; ok (B,): the unpushed reference stayed up. Returns
+    (result, every push simulated (list of (round, pushes (B, G), wanted (B,))))."""
+    import types
+
+    from flexjax import sweep
+    from flexjax.config import broadcast_params
+
+    B = len(v_star)
+    v_star = np.asarray(v_star, float)
+    ok = np.ones(B, bool) if ok is None else np.asarray(ok, bool)
+    bt = types.SimpleNamespace(
+        B=B, Bp=B, dirs=np.full(B, 90.0), params=jax.tree_util.tree_map(np.asarray, broadcast_params(fj.Params(), (B,))),
+        at_push={"capture_point": np.zeros((B, 2)), "stance": np.zeros((B, 2)),
+                 "other": np.tile([0.0, 0.2], (B, 1)), "ok": ok})
+    calls = []
+
+    def rounds(i, mags, want, compute):
+        want = np.ones(B, bool) if want is None else np.asarray(want, bool)
+        calls.append((i, mags.copy(), want))
+        rec = mags <= v_star[:, None] + 1e-12
+        if also is not None:
+            rec |= np.abs(mags - np.asarray(also, float)[:, None]) < 1e-9
+        rec &= want[:, None]
+        return rec, np.where(rec, 10.0 * mags, np.inf)  # a made-up recovery time: 10 s per m/s
+
+    return sweep._max_push(bt, resolution, v_max, width, None, None, rounds=rounds), calls
+
+
+@pytest.mark.parametrize("resolution,v_max", [(0.01, 1.5), (0.1, 1.0), (0.2, 1.0), (0.3, 1.0), (0.07, 1.0), (0.05, 0.3)])
+def test_search_finds_a_known_boundary(resolution, v_max):
+    """With closed loops replaced by a known boundary v*: the reported maximum is a push that
+    recovered, at most v* and within the resolution of it, or v_max itself when v* >= v_max
+    (saturated: the coarse grid ends at v_max); nothing recoverable gives 0 with recovery time inf;
+    a direction whose reference fell gives 0, not saturated; a recovery beyond a failure is flagged.
+    Bisection and one-round refinement agree."""
+    rng = np.random.default_rng(7)
+    v_star = np.concatenate([rng.uniform(0.0, 1.1 * v_max, 40), [0.0, 1e-4, v_max, v_max - 1e-6, 2 * v_max, 0.5 * v_max]])
+    ok = np.ones(v_star.size, bool)
+    ok[-1] = False
+    also = np.full(v_star.size, np.nan)
+    also[0] = v_max  # direction 0 also recovers at v_max
+    v_star[0] = 0.3 * v_max
+    results = []
+    for width in (1, 2, 5):
+        r, calls = _fake_search(v_star, resolution, v_max, width, ok, also)
+        results.append(r)
+        coarse = calls[0][1]
+        assert coarse[0, -1] == pytest.approx(v_max, abs=1e-12) and coarse[0, 0] >= 2 * resolution - 1e-12
+        assert max(float(c[1].max()) for c in calls) <= v_max + 1e-12  # never a push above v_max
+        m, sat = r["max_push_mps"], r["saturated"]
+        live = ok.copy()
+        live[0] = False  # the non-interval direction: below
+        assert np.all(m[live] <= v_star[live] + 1e-9)
+        assert np.all(sat[live] == (v_star[live] >= v_max - 1e-12))
+        assert np.all((v_star[live] - m[live] <= resolution * (1 + 1e-9)) | sat[live])
+        assert np.all(m[sat] == pytest.approx(v_max))
+        assert np.all(np.isfinite(r["recovery_time_s"][live & (m > 0)]))
+        np.testing.assert_allclose(r["recovery_time_s"][live & (m > 0)], 10.0 * m[live & (m > 0)])
+        smallest = min(float(c[1][c[2]].min()) for c in calls if c[2].any())
+        nothing = live & (v_star < smallest)  # below every simulated push (v* = 0 and 1e-4 among them)
+        assert nothing[40:42].all() and np.all(m[nothing] == 0.0) and np.all(np.isinf(r["recovery_time_s"][nothing]))
+        assert m[-1] == 0.0 and np.isinf(r["recovery_time_s"][-1]) and not sat[-1] and not r["reference_ok"][-1]
+        assert not r["recovers_above_max"][-1]
+        if coarse.shape[1] > 2:  # a recovery at v_max beyond the failures between: flagged, not counted
+            assert r["recovers_above_max"][0] and m[0] <= v_star[0] + 1e-9
+        assert not r["recovers_above_max"][1:-1].any()
+    for other in results[1:]:  # the same points up to the rounding of the dyadic fractions
+        for k in results[0]:
+            np.testing.assert_allclose(other[k], results[0][k], rtol=0, atol=1e-9, err_msg=k)
+
+
+def test_sweep_refuses_float64_without_x64(tmp_path):
+    """run_sweep of a float64 spec in a process without 64-bit JAX: a clear error, not a float32
+    sweep labelled float64."""
+    code = ("import flexjax as fj\n"
+            "from flexjax.sweep import SweepSpec, run_sweep\n"
+            "try:\n"
+            "    run_sweep(SweepSpec(directions_deg=(90.0,)), __import__('sys').argv[1], progress=False)\n"
+            "except fj.ConfigError as e:\n"
+            "    print('refused:', e)\n")
+    res = subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=ROOT, capture_output=True, text=True,
+                         env=dict(os.environ, JAX_ENABLE_X64="0"), timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "refused:" in res.stdout and "jax_enable_x64" in res.stdout, res.stdout
+    assert not (tmp_path / "chunks").exists()
+
+
+def test_sweep_refuses_a_folder_of_another_sweep(tmp_path):
+    """A sweep started in a folder that holds another sweep's chunks (chunk names carry no key, so it
+    would overwrite them) stops with a clear error before computing anything; its own folder resumes."""
+    import json
+
+    spec = SweepSpec(directions_deg=(90.0,))
+    (tmp_path / "chunks" / "rounds").mkdir(parents=True)
+    theirs = {"key": "0123456789abcdef", "max_push_mps": [0.5]}
+    (tmp_path / "chunks" / "variable_0000.json").write_text(json.dumps(theirs))
+    with pytest.raises(fj.ConfigError, match="another sweep"):
+        run_sweep(spec, str(tmp_path), progress=False)
+    assert json.loads((tmp_path / "chunks" / "variable_0000.json").read_text()) == theirs
+
+
+def test_chunk_files_keep_inf_and_nan(tmp_path):
+    """Stored results read back as they were written, inf and NaN included (JSON has neither), and a
+    damaged or foreign file reads as missing (computed again), not as an error."""
+    import json
+
+    from flexjax.sweep import _floats, _jsonable, _load_chunk
+
+    a = np.array([0.25, np.inf, -np.inf, np.nan, 0.0])
+    back = _floats(json.loads(json.dumps(_jsonable(a))))
+    np.testing.assert_array_equal(back, a)
+    assert _jsonable(np.array([True, False])) == [True, False]
+    for name, content in (("bytes.json", b"\xff\xfe\x00"), ("list.json", b"[1, 2]"), ("cut.json", b'{"key": "k", "x": [1,')):
+        (tmp_path / name).write_bytes(content)
+        assert _load_chunk(tmp_path / name, "k") is None
+    (tmp_path / "ok.json").write_text(json.dumps({"key": "k", "x": 1}))
+    assert _load_chunk(tmp_path / "ok.json", "k") == {"key": "k", "x": 1}
+    assert _load_chunk(tmp_path / "ok.json", "other") is None
+
+
 def _cli(out, extra=()):
     return [sys.executable, "-m", "flexjax.cli", "sweep", "--out", str(out), "--directions", "0,90,180",
             "--chunk-size", "1", "--resolution", "0.1", "--v-max", "1.0", "--window", "3", "--slots", "4", "--quiet",

@@ -8,6 +8,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import csv
+import json
 import os
 
 import pytest
@@ -42,3 +43,9 @@ def test_default_sweep_outputs(default_sweep):
     assert len(table) == len(rows)
     for r, t in zip(rows, table):
         assert abs(float(t["max_push_mps"]) - r["max_push_mps"]) < 1e-5
+    with open(os.path.join(out, "sweep.json")) as f:
+        meta = json.load(f)
+    assert meta["spec"]["directions_deg"] == list(SweepSpec().directions_deg) and meta["key"] == SweepSpec().key()
+    assert meta["versions"]["jax_version"] == jax.__version__ and meta["devices"] and meta["platform"] == "cpu"
+    # one uninterrupted process: the stored parts' compute time is part of its wall time
+    assert 0 < meta["stored_compute_s"] <= meta["wall_time_s"]

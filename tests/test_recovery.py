@@ -1,0 +1,70 @@
+"""flexjax.recovery: the recovered verdict and recovery time on made-up velocity records, the window
+the simulated runs must hold, and the criteria's validation."""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np
+import pytest
+
+import flexjax as fj
+from flexjax import recovery
+
+CFG = fj.MPCConfig.herdt()  # T = 0.1 s
+P = fj.Params()  # t_step = 0.5 s: velocities averaged over 10 samples
+CRIT = recovery.RecoveryCriteria(window_s=3.0, tol_mps=0.05)
+
+
+def _verdict(dev_x, i0=10, failed=False):
+    """Verdict of a pushed run whose x velocity deviates from the reference's by dev_x (K,)."""
+    K = dev_x.shape[0]
+    ref = np.tile([0.4, 0.0], (K, 1))
+    vel = ref + np.stack([dev_x, np.zeros(K)], -1)
+    rec, rt = recovery.verdict(vel, np.asarray(failed), ref, np.asarray(i0), P, CFG, CRIT)
+    return bool(rec), float(rt)
+
+
+def test_verdict_on_made_up_velocities():
+    """Recovery time is when the averaged deviation returns within tol for good (a return that is
+    left again does not count); a run that leaves the band by the window's end, that failed a sample,
+    or was never pushed has not recovered (time inf)."""
+    K, i0 = 60, 10  # the window is samples 10..40; K holds its averaging (window_complete)
+    assert bool(recovery.window_complete(np.asarray(i0), K, P, CFG, CRIT))
+    dev = np.zeros(K)
+    dev[i0:i0 + 12] = 1.0  # a push that has died out by sample 22
+    rec, rt = _verdict(dev, i0)
+    # averaged over 10 samples (centred: samples j-5 .. j+4) it is >= 0.1 to sample 26 and 0 from 27 on
+    assert rec and rt == pytest.approx((27 - i0) * CFG.T)
+    dev2 = dev.copy()
+    dev2[i0 + 20:i0 + 24] = 1.0  # leaves the band again at 30-33: the later return counts
+    rec2, rt2 = _verdict(dev2, i0)
+    assert rec2 and rt2 == pytest.approx((i0 + 24 + 5 - i0) * CFG.T)
+    dev3 = dev.copy()
+    dev3[i0 + 26:] = 1.0  # diverges again before the window's end (sample 40)
+    assert _verdict(dev3, i0) == (False, np.inf)
+    assert _verdict(dev, i0, failed=True) == (False, np.inf)
+    assert _verdict(dev, i0=K) == (False, np.inf)  # the push step was never reached
+
+
+def test_runs_hold_the_whole_window():
+    """`n_samples` leaves room for the window and its averaging after the nominal push sample, also
+    when the nominal step is not a whole number of samples (0.55 s at T = 0.1 s: 6 samples); a push
+    later than the room allows is reported as an incomplete window, not silently shortened."""
+    crit = recovery.RecoveryCriteria()  # 6 s window, push at step 4
+    for t_step in (0.5, 0.55, 0.45):
+        p = P.replace(t_step=np.array(t_step))
+        K = recovery.n_samples(t_step, CFG, crit)
+        n_nom = int(round(t_step / CFG.T))
+        for i0 in (crit.push_step * n_nom, (crit.push_step + 1) * n_nom):  # nominal, and one step late
+            i_end, _ = recovery.window_end(np.asarray(i0), K, p, CFG, crit, np)
+            assert i_end - i0 == 60 and bool(recovery.window_complete(np.asarray(i0), K, p, CFG, crit, np))
+        assert not bool(recovery.window_complete(np.asarray(K - 40), K, p, CFG, crit, np))
+
+
+@pytest.mark.parametrize("kw", [dict(window_s=0.0), dict(window_s=float("nan")), dict(tol_mps=-0.1),
+                                dict(tol_mps=float("inf")), dict(push_step=-1), dict(push_step=2.5),
+                                dict(push_step=True), dict(window_s="6")])
+def test_criteria_refuse_bad_values(kw):
+    with pytest.raises(fj.ConfigError):
+        recovery.RecoveryCriteria(**kw)
