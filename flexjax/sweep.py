@@ -106,8 +106,8 @@ def _at_push(refs, i0, params: Params, spec: trials.TrialSpec) -> dict:
     p = jax.tree_util.tree_map(np.asarray, params)
     whole = recovery.window_complete(i0, K, p, spec.config, spec.crit, np)
     i_end, _ = recovery.window_end(i0, K, p, spec.config, spec.crit, np)
-    failed = np.asarray(recovery.sample_failed(refs.status, refs.cop_violation, refs.fallen))
-    failed &= np.arange(K)[None, :] <= np.reshape(i_end, (-1, 1))
+    failed = (np.asarray(recovery.sample_failed(refs.status, refs.cop_violation, refs.fallen))
+              & (np.arange(K)[None, :] <= np.reshape(i_end, (-1, 1))))
     return {"capture_point": take(refs.capture_point), "stance": take(refs.stance), "other": take(refs.other),
             "ok": ~failed.any(axis=1) & whole}
 
