@@ -757,6 +757,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                                       for p in parts]) for k in _RESULT_KEYS} for m in spec.methods}
     for m in spec.methods:
         results[m]["recovery_time_common_s"] = np.concatenate([_floats(p[1][m]["recovery_time_s"]) for p in parts])
+        results[m]["recovered_common"] = np.concatenate([np.asarray(p[1][m]["recovered"], bool) for p in parts])
     common = np.concatenate([p[2] for p in parts])
     rows = []
     for m in spec.methods:
@@ -767,7 +768,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                 "method": m, "direction_deg": float(d), "max_push_mps": float(r["max_push_mps"][i]),
                 "recovery_time_s": float(r["recovery_time_s"][i]),
                 "recovery_time_common_s": float(r["recovery_time_common_s"][i]),
-                "common_push_mps": float(common[i]),
+                "common_push_mps": float(common[i]), "recovered_at_common": bool(r["recovered_common"][i]),
                 "capture_limit_mps": lim,
                 "fraction_of_limit": float(r["max_push_mps"][i]) / lim if lim > 0 else float("nan"),
                 "saturated": bool(r["saturated"][i]), "reference_ok": bool(r["reference_ok"][i]),

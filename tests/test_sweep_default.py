@@ -31,6 +31,7 @@ def test_default_sweep_never_beats_the_capturability_limit(default_sweep):
         assert not r["saturated"]
         assert r["max_push_mps"] <= r["capture_limit_mps"] + 1e-9, r
         assert r["max_push_mps"] > 0.0, r
+        assert r["recovered_at_common"] and r["common_push_mps"] <= r["max_push_mps"], r  # Fig. 12c's push
 
 
 def test_default_sweep_outputs(default_sweep):
