@@ -260,6 +260,9 @@ def test_two_processes_share_a_sweep(tmp_path, small_sweep_table, cli_env, distr
 
 @pytest.mark.slow
 def test_sharded_over_four_cpu_devices_matches_single_device(tmp_path):
+    """max_recoverable_push sharded over 4 (forced host) devices gives the 1-device result."""
+    import json
+
     code = (
         "import jax; jax.config.update('jax_enable_x64', True)\n"
         "import numpy as np, flexjax as fj, json, sys\n"
@@ -268,15 +271,20 @@ def test_sharded_over_four_cpu_devices_matches_single_device(tmp_path):
         "p = fj.Params.with_weights('tracking', v_ref=np.array([0.4, 0.0]))\n"
         "cfg = fj.MPCConfig.herdt()\n"
         "r = max_recoverable_push(np.array([0.0, 45.0, 90.0, 135.0, 180.0]), p, cfg, fj.initial_state(p, cfg), resolution=0.1, v_max=1.0)\n"
-        "print(json.dumps([float(x) for x in r['max_push_mps']]))\n"
+        "print(json.dumps({k: [float(x) for x in v] for k, v in r.items()}))\n"
     )
     outs = []
     for n in (1, 4):
         env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}", JAX_PLATFORMS="cpu")
         res = subprocess.run([sys.executable, "-c", code, str(n)], env=env, cwd=ROOT, capture_output=True, text=True)
         assert res.returncode == 0, res.stderr[-2000:]
-        outs.append(res.stdout.strip().splitlines()[-1])
-    assert outs[0] == outs[1]
+        outs.append(json.loads(res.stdout.strip().splitlines()[-1]))
+    one, four = outs
+    assert one.keys() == four.keys()
+    for k in ("max_push_mps", "saturated", "reference_ok", "recovers_above_max"):  # the search's verdicts: equal
+        assert one[k] == four[k], k
+    for k in ("recovery_time_s", "capture_limit_mps"):  # equal up to the rounding of another partition (~1e-12)
+        np.testing.assert_allclose(four[k], one[k], rtol=1e-9, err_msg=k)
 
 
 @pytest.mark.slow
