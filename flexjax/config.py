@@ -338,7 +338,9 @@ def step_samples(params: Params, T: float, xp=jnp):
     a trace) or np."""
     ratio = lambda x: xp.asarray(x) / T
     nearest = lambda x: xp.round(ratio(x)).astype(xp.int32)
-    eps = 1e-9  # a duration of a whole number of samples, e.g. 0.3 / 0.1 = 2.9999999999999996, is that number
+    # a duration within 1e-3 samples of a whole number is that number: 0.3 / 0.1 = 2.9999999999999996 in
+    # float64, and in float32 0.3 / 0.01 comes out about 1e-6 above 30 (1e-9 was below float32's resolution)
+    eps = 1e-3
     return (nearest(params.t_step), nearest(params.t_double),
             xp.ceil(ratio(params.t_step_min) - eps).astype(xp.int32), xp.floor(ratio(params.t_step_max) + eps).astype(xp.int32))
 

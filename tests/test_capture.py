@@ -2,6 +2,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -58,5 +59,9 @@ def test_the_loop_never_steps_faster_than_the_limit_assumes():
             assert t_min - 1e-12 <= n_min * T < t_min + T and 0.97 - T < n_max * T <= 0.97 + 1e-12
             assert (n_min, n_max) == tuple(int(n) for n in step_samples(p, T, np)[2:])
     assert int(sample_counts(fj.Params(), 0.1)[2]) == 3  # whole numbers of samples stay as they are
+    for T, n in ((0.01, 30), (0.02, 15), (0.05, 6), (0.1, 3)):  # in float32 too (the DCM path, JAX without x64)
+        p32 = fj.Params().astype(jnp.float32)
+        assert [int(c) for c in sample_counts(p32, T)][2] == n
+        assert [int(c) for c in sample_counts(p32, jnp.float32(T))][2] == n
     with pytest.raises(fj.ParamsError, match="outside t_step_min"):
         fj.config.validate_params(fj.Params(t_step_min=np.array(0.42), t_step=np.array(0.44)), fj.MPCConfig.herdt())
