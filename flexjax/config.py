@@ -388,6 +388,11 @@ def validate_params(params: Params, config: MPCConfig, *, batch_ndim: int | None
             raise ParamsError(msg)
     T = config.T
     n_step, n_ds, n_min, n_max = step_samples(Params(**p), T, np)
+    if np.any((p["t_double"] > 0) & (n_ds < 1)):
+        raise ParamsError(
+            f"at T = {T} s the double support ({p['t_double']} s) rounds to no sample: the double-support "
+            f"CoP forms would vanish (use t_double = 0 for none, or at least T / 2)"
+        )
     if np.any(n_min <= n_ds):
         raise ParamsError(
             f"at T = {T} s the minimum step ({p['t_step_min']} s) leaves no single-support sample after "

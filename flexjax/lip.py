@@ -50,7 +50,7 @@ def prediction(omega, T: float, N: int, method: str = "exact"):
 
         c     = Pc  @ x0 + Qc  @ p        (N,)  at t = T..NT        [m]
         c_dot = Pv  @ x0 + Qv  @ p        (N,)                      [m/s]
-        c_ddot = omega^2 (c - S p)        (N,)  S shifts by one sample [m/s^2]
+        c_ddot = omega^2 (c - p)          (N,)  row j: the left limit at t_{j+1}, c_{j+1} - p_j [m/s^2]
 
     Returns:
         dict with Pc, Pv (N, 2), Qc, Qv (N, N), L (N, N) and omega2.

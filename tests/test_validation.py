@@ -58,6 +58,8 @@ def test_horizon_too_short_and_contradictory_limits(setup):
     _raises_fast(fj.ConfigError, lambda: fj.plan(fj.initial_state(p, short), p, short), "horizon too short")
     _raises_fast(fj.ParamsError, lambda: fj.plan(s, p.replace(lateral_min=np.array(0.4)), cfg), "lateral_min")
     _raises_fast(fj.ParamsError, lambda: fj.plan(s, p.replace(t_step_min=np.array(0.05)), cfg), "t_step_min")
+    # a double support that rounds to no sample at T = 0.1 s (its CoP forms would vanish unnoticed)
+    _raises_fast(fj.ParamsError, lambda: fj.plan(s, p.replace(t_double=np.array(0.04)), cfg), "double support")
 
 
 def test_unknown_options():
