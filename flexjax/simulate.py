@@ -205,6 +205,9 @@ def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
     Returns:
         `Trajectory` of K samples. Differentiable (reverse mode) in params and the initial state
         through the implicit gradients of each solve (the support switching is piecewise constant).
+        Step durations reach the loop only as integer sample counts, so the gradients through the
+        landing times are zero (t_step_max, t_double, and the step-time path of t_step_min and
+        eq. 25's bound); a6 changes nothing (the plan's T_step optimum does not depend on it).
     """
     push = Push.none(init.com.dtype) if push is None else push
     _, rec = jax.lax.scan(lambda s, i: loop_step(s, i, params, config, push, plant),
