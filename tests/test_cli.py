@@ -41,6 +41,7 @@ def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
 
     cases = {("--push-step", "-1"): "push_step", ("--window", "0"): "window_s", ("--tol", "-0.1"): "tol_mps",
              ("--methods", "variable,slow"): "method 'slow' unknown",
+             ("--directions", "0,nan"): "push directions must be finite", ("--v-max", "inf"): "need finite 0 < resolution",
              ("--process-id", "1"): "give both --num-processes and --process-id",
              ("--coordinator", "localhost:1234"): "--coordinator needs --distributed",
              ("--num-processes", "2", "--process-id", "2"): "need 0 <= process_index < process_count"}

@@ -39,6 +39,7 @@ def test_bisection_boundary_is_consistent():
     dirs = np.array([60.0, 120.0])
     slots = 4  # one slot count in every call: one compiled trial program for all of them (2 rows each)
     r = max_recoverable_push(dirs, p, cfg, init, resolution=0.02, slots=slots)
+    assert np.all(r["max_push_mps"] > 0) and not r["saturated"].any()  # a boundary inside (0, v_max) to test
     rec, _ = recovery_times(dirs, r["max_push_mps"], p, cfg, init, slots=slots)
     assert rec.all()
     rec, _ = recovery_times(dirs, r["max_push_mps"] + 0.02, p, cfg, init, slots=slots)
