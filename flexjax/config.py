@@ -349,7 +349,9 @@ def validate_params(params: Params, config: MPCConfig, *, batch_ndim: int | None
     """Check shapes and values of `params` against `config` before anything is compiled.
 
     Shapes must be `PARAM_SHAPES` with an optional common leading batch shape. Values are checked
-    only when concrete (not under a JAX trace). Raises `ParamsError` with the offending field.
+    where concrete: under a JAX trace (e.g. `jax.grad` with respect to the weights) the checks that
+    involve a traced field are skipped and the others still run. Raises `ParamsError` with the
+    offending field.
     """
     if not isinstance(params, Params):
         raise ParamsError(f"params must be a flexjax.Params, got {type(params).__name__}")
@@ -360,52 +362,58 @@ def validate_params(params: Params, config: MPCConfig, *, batch_ndim: int | None
         for name, b in _field_batch_shapes(params).items():
             if len(b) != batch_ndim:
                 raise ParamsError(f"params.{name} has batch shape {b}, expected {batch_ndim} batch dim(s)")
-    if not all(_is_concrete(getattr(params, n)) for n in PARAM_SHAPES):
-        return
-    p = {n: np.asarray(getattr(params, n), dtype=float) for n in PARAM_SHAPES}
+    p = {n: np.asarray(getattr(params, n), dtype=float) for n in PARAM_SHAPES if _is_concrete(getattr(params, n))}
     for name, a in p.items():
         if not np.all(np.isfinite(a)):
             raise ParamsError(f"params.{name} contains NaN or inf: {a}")
-    checks = [
-        (np.all(p["weights"] >= 0), "weights a1..a6 must be non-negative"),
-        (np.all(p["weights"][..., 3:6] > 0), "weights a4, a5, a6 must be positive (they make the QP strictly convex)"),
-        (np.all(p["omega2"] > 0), "omega2 = g / z_c must be positive"),
-        (np.all(p["t_step"] > 0), "t_step must be positive"),
-        (np.all(p["t_double"] >= 0), "t_double must be non-negative"),
-        (np.all(p["t_step_min"] > p["t_double"]), "t_step_min must exceed t_double (a step needs a single-support phase)"),
-        (np.all(p["t_step_min"] <= p["t_step"]), "t_step_min must not exceed the nominal t_step"),
-        (np.all(p["t_step_max"] >= p["t_step"]), "t_step_max must be at least the nominal t_step"),
-        (np.all(p["step_max"] > 0), "step_max (Delta_dx, Delta_dy) must be positive"),
-        (np.all(p["lateral_min"] >= 0), "lateral_min must be non-negative"),
-        (np.all(p["lateral_min"] <= p["step_max"][..., 1]),
+    checks = [  # (fields, check, message)
+        (("weights",), lambda: np.all(p["weights"] >= 0), "weights a1..a6 must be non-negative"),
+        (("weights",), lambda: np.all(p["weights"][..., 3:6] > 0),
+         "weights a4, a5, a6 must be positive (they make the QP strictly convex)"),
+        (("omega2",), lambda: np.all(p["omega2"] > 0), "omega2 = g / z_c must be positive"),
+        (("t_step",), lambda: np.all(p["t_step"] > 0), "t_step must be positive"),
+        (("t_double",), lambda: np.all(p["t_double"] >= 0), "t_double must be non-negative"),
+        (("t_step_min", "t_double"), lambda: np.all(p["t_step_min"] > p["t_double"]),
+         "t_step_min must exceed t_double (a step needs a single-support phase)"),
+        (("t_step_min", "t_step"), lambda: np.all(p["t_step_min"] <= p["t_step"]),
+         "t_step_min must not exceed the nominal t_step"),
+        (("t_step_max", "t_step"), lambda: np.all(p["t_step_max"] >= p["t_step"]),
+         "t_step_max must be at least the nominal t_step"),
+        (("step_max",), lambda: np.all(p["step_max"] > 0), "step_max (Delta_dx, Delta_dy) must be positive"),
+        (("lateral_min",), lambda: np.all(p["lateral_min"] >= 0), "lateral_min must be non-negative"),
+        (("lateral_min", "step_max"), lambda: np.all(p["lateral_min"] <= p["step_max"][..., 1]),
          "contradictory limits: lateral_min (minimum lateral spacing, eq. 24) exceeds the maximum lateral step step_max[1] (eq. 23)"),
-        (np.all(p["cop_margins"] >= 0), "cop_margins must be non-negative"),
-        (np.all(p["ds_rotated"] >= 0), "ds_rotated margins must be non-negative"),
-        (np.all(p["ds_midpoint"] >= 0), "ds_midpoint margins must be non-negative"),
+        (("cop_margins",), lambda: np.all(p["cop_margins"] >= 0), "cop_margins must be non-negative"),
+        (("ds_rotated",), lambda: np.all(p["ds_rotated"] >= 0), "ds_rotated margins must be non-negative"),
+        (("ds_midpoint",), lambda: np.all(p["ds_midpoint"] >= 0), "ds_midpoint margins must be non-negative"),
     ]
-    for ok, msg in checks:
-        if not ok:
+    for fields, ok, msg in checks:
+        if all(f in p for f in fields) and not ok():
             raise ParamsError(msg)
     T = config.T
-    n_step, n_ds, n_min, n_max = step_samples(Params(**p), T, np)
-    if np.any((p["t_double"] > 0) & (n_ds < 1)):
-        raise ParamsError(
-            f"at T = {T} s the double support ({p['t_double']} s) rounds to no sample: the double-support "
-            f"CoP forms would vanish (use t_double = 0 for none, or at least T / 2)"
-        )
-    if np.any(n_min <= n_ds):
-        raise ParamsError(
-            f"at T = {T} s the minimum step ({p['t_step_min']} s) leaves no single-support sample after "
-            f"the double support ({p['t_double']} s)"
-        )
-    if np.any((n_step < n_min) | (n_step > n_max)):
-        raise ParamsError(
-            f"at T = {T} s the nominal step ({p['t_step']} s, {n_step} samples) lies outside t_step_min "
-            f"({p['t_step_min']} s, rounded up to {n_min} samples) .. t_step_max ({p['t_step_max']} s, rounded "
-            f"down to {n_max} samples): the sampled loop cannot keep both"
-        )
-    if np.any(config.N < config.M * n_step):
-        raise ConfigError(
-            f"horizon too short: N*T = {config.N * T:.3g} s cannot hold M = {config.M} steps of "
-            f"t_step = {np.max(p['t_step'])} s; use N >= {int(np.max(config.M * n_step))}"
-        )
+    timing = ("t_step", "t_double", "t_step_min", "t_step_max")
+    if all(f in p for f in timing):
+        n_step, n_ds, n_min, n_max = step_samples(Params(**{f: p[f] for f in timing}), T, np)
+        if np.any((p["t_double"] > 0) & (n_ds < 1)):
+            raise ParamsError(
+                f"at T = {T} s the double support ({p['t_double']} s) rounds to no sample: the double-support "
+                f"CoP forms would vanish (use t_double = 0 for none, or at least T / 2)"
+            )
+        if np.any(n_min <= n_ds):
+            raise ParamsError(
+                f"at T = {T} s the minimum step ({p['t_step_min']} s) leaves no single-support sample after "
+                f"the double support ({p['t_double']} s)"
+            )
+        if np.any((n_step < n_min) | (n_step > n_max)):
+            raise ParamsError(
+                f"at T = {T} s the nominal step ({p['t_step']} s, {n_step} samples) lies outside t_step_min "
+                f"({p['t_step_min']} s, rounded up to {n_min} samples) .. t_step_max ({p['t_step_max']} s, rounded "
+                f"down to {n_max} samples): the sampled loop cannot keep both"
+            )
+    if "t_step" in p:
+        n_step = step_samples(Params(t_step=p["t_step"]), T, np)[0]
+        if np.any(config.N < config.M * n_step):
+            raise ConfigError(
+                f"horizon too short: N*T = {config.N * T:.3g} s cannot hold M = {config.M} steps of "
+                f"t_step = {np.max(p['t_step'])} s; use N >= {int(np.max(config.M * n_step))}"
+            )

@@ -4,6 +4,7 @@ jax.config.update("jax_enable_x64", True)
 
 import time
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -96,3 +97,14 @@ def test_simulate_rejects_bad_input_before_compiling(setup):
     _raises_fast(fj.StateError, lambda: simulate_jit(s.replace(com=np.array([np.nan, 0.0])), p, cfg, 10), "NaN")
     _raises_fast(fj.ParamsError, lambda: simulate_jit(s, p.replace(lateral_min=np.array(0.4)), cfg, 10), "lateral_min")
     _raises_fast(fj.ConfigError, lambda: simulate_jit(s, p, cfg, 0), "n_samples")
+
+
+def test_traced_fields_leave_the_concrete_fields_checked(setup):
+    """Under jax.grad with respect to the weights (traced), contradictory concrete limits are still
+    refused before anything is solved; the same call on good limits runs."""
+    cfg, p, s = setup
+    loss = lambda w, q: fj.plan(s, q.replace(weights=w), cfg).z.sum()
+    w = jnp.asarray(p.weights)
+    _raises_fast(fj.ParamsError, lambda: jax.grad(loss)(w, p.replace(lateral_min=np.array(0.4))), "lateral_min")
+    _raises_fast(fj.ParamsError, lambda: jax.grad(loss)(w, p.replace(t_double=np.array(0.04))), "double support")
+    assert np.all(np.isfinite(np.asarray(jax.grad(loss)(w, p))))
