@@ -7,6 +7,9 @@ plan's step duration min(T_xstep, T_ystep) becomes the duration of the current s
 solve (never shorter than the samples already spent in it, never below t_step_min); with "fixed"
 it stays t_step (Herdt et al. 2010).
 
+A solve that fails (status not SOLVED) keeps the last successful plan's step duration and
+footholds; its first CoP, saturated to the support region, is still applied.
+
 A push is an instantaneous change of the CoM velocity at the start of a given step (sample `k`
 within step `step`, counting steps from 0). After the capture point leaves the viable region
 (`flexjax.capture`), the robot has fallen: the state freezes and `fallen` stays true.
@@ -174,9 +177,12 @@ def loop_step(s: LoopState, i, params: Params, config: MPCConfig, push: Push, pl
         n_next = n_nom
     land = k_next >= jnp.maximum(n_next, 1)
     land = land & ~fallen_now
-    new_stance = jnp.where(land, pl.footholds[0], gs.stance)
+    # a failed solve's footholds are an unconverged iterate, not bound by eqs. 23-24: keep the plan
+    # of the last solve that succeeded (as its step duration is kept above)
+    feet = jnp.where(pl.status == Status.SOLVED, pl.footholds, gs.feet_plan)
+    new_stance = jnp.where(land, feet[0], gs.stance)
     new_other = jnp.where(land, gs.stance, gs.other)
-    feet_plan = jnp.where(land, _shift_plan(pl.footholds, gs.stance, params), pl.footholds)
+    feet_plan = jnp.where(land, _shift_plan(feet, gs.stance, params), feet)
     gs_next = gs.replace(
         stance=new_stance, other=new_other,
         k=jnp.where(land, 0, k_next).astype(jnp.int32),

@@ -152,3 +152,24 @@ def test_plan_init_is_a_start_not_a_constraint():
         np.testing.assert_allclose(np.asarray(warm.z), np.asarray(cold.z), atol=1e-8)
     with pytest.raises(fj.FlexjaxError, match="init must have shape"):
         fj.plan(state, p, cfg, init=np.zeros(cfg.n_var + 1))
+
+
+def test_failed_solves_keep_the_last_plan():
+    """Solves that do not converge (two interior-point iterations: some end SOLVED, most not) do not
+    steer the feet: the swing foot lands where the last successful plan put it (not at a failed
+    iterate's foothold), within the step limits; the applied CoP stays finite."""
+    p = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))
+    cfg = fj.MPCConfig.herdt(solver=fj.SolverConfig(iterations=2))
+    init = fj.initial_state(p, cfg)
+    tr = simulate_jit(init, p, cfg, 12)
+    status, steps = np.asarray(tr.status), np.asarray(tr.step_index)
+    first = int(np.argmax(steps == 1))  # the first sample after the first landing
+    assert status[first - 1] != fj.Status.SOLVED and (status[:first] == fj.Status.SOLVED).any(), status
+    last_ok = int(np.flatnonzero(status[:first] == fj.Status.SOLVED)[-1])
+    landed, planned = np.asarray(tr.stance)[first], np.asarray(tr.footholds)
+    np.testing.assert_allclose(landed, planned[last_ok, 0], atol=1e-12)
+    assert np.max(np.abs(landed - planned[first - 1, 0])) > 1e-3  # the failed iterate's foothold differs
+    np.testing.assert_allclose(np.asarray(tr.other)[first], np.asarray(init.stance), atol=1e-12)
+    d = np.abs(landed - np.asarray(init.stance))
+    assert d[0] <= float(p.step_max[0]) + 1e-12 and float(p.lateral_min) - 1e-12 <= d[1] <= float(p.step_max[1]) + 1e-12
+    assert np.all(np.isfinite(np.asarray(tr.cop)))
