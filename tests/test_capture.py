@@ -18,9 +18,30 @@ def test_forward_reach_is_koolen_d_inf():
     r = max(0.06, np.hypot(0.06, 0.04), 0.06)  # largest CoP reach forward over the forms
     d_inf = r + 0.3 / (np.exp(w * 0.3) - 1.0)
     np.testing.assert_allclose(float(h), d_inf, rtol=1e-12)
-    # N-step partial sums converge to d_inf
-    d = [r + 0.3 * sum(np.exp(-i * w * 0.3) for i in range(1, n + 1)) for n in (1, 2, 10, 60)]
-    assert d[0] < d[1] < d[2] < d_inf and abs(d[3] - d_inf) < 1e-12
+    np.testing.assert_allclose(float(capture.standing_limit(p)), w * (0.06 + 0.3 / (np.exp(w * 0.3) - 1.0)), rtol=1e-12)
+
+
+def test_capture_limit_is_the_hand_derived_support_function():
+    """capture_limit against the support function worked out by hand for the default limits, the
+    other foot 0.2 m to +y (the next step goes there) and a capture point off the stance foot: along
+    +x the steps reach 0.3 m each (sum_i q^i); along -y the first step must go +y (at least 0.2 m, so
+    it pulls back) and only every second one can go -y (0.3 m); along +y the reverse, plus the other
+    foot's 0.2 m. Reach of the CoP: the rotated box's corner, hypot(0.06, 0.04), in every direction
+    here. A limit is omega (h - e . xi)."""
+    p = fj.Params()
+    w = np.sqrt(9.81)
+    q = np.exp(-w * 0.3)
+    odd, even = q / (1 - q**2), q**2 / (1 - q**2)  # sum over odd i of q^i, over even i
+    r = np.hypot(0.06, 0.04)
+    h = {90.0: r + 0.3 * (odd + even),  # e = +x
+         0.0: r - 0.2 * odd + 0.3 * even,  # e = -y: odd steps go +y (>= 0.2 m), even ones -y (<= 0.3 m)
+         180.0: 0.2 + r + 0.3 * odd - 0.2 * even}  # e = +y: the other foot, then odd steps +y, even -y
+    e = {90.0: np.array([1.0, 0.0]), 0.0: np.array([0.0, -1.0]), 180.0: np.array([0.0, 1.0])}
+    xi = np.array([0.03, -0.02])
+    dirs = np.array(list(h))
+    got = np.asarray(capture.capture_limit(dirs, xi, np.array([0.0, 0.2]), 1.0, p))
+    want = np.array([w * (h[d] - e[d] @ xi) for d in dirs])
+    np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
 def test_lateral_limit_is_asymmetric_and_directional():

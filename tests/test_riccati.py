@@ -100,9 +100,9 @@ def test_riccati_agrees_with_reference(agreement):
     print(f"\n[riccati agreement] {total} states, {infeasible} infeasible, max |z - z_ref| = {worst:.1e}")
 
 
-def test_riccati_paper_size_agrees_with_ipm_and_reference():
-    """At the paper's size (N = 150): riccati plans equal quadprog's and the dense IPM's (where
-    that one converged) on 6 random states."""
+def test_riccati_paper_size_agrees_with_reference():
+    """At the paper's size (N = 150): riccati plans equal quadprog's (to 1e-7) on 6 random states,
+    all SOLVED, every output finite."""
     config = fj.MPCConfig.paper()
     states = random_states(np.random.default_rng(22), P64, config, 6)
     ric = jax.jit(jax.vmap(lambda s: _plan(s, P64, _ric(config))))(states)

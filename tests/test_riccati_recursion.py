@@ -48,7 +48,7 @@ def _sequential(n):
 def test_recursion_modes_give_the_same_plans(solver, dtypes):
     """unroll 7 (does not divide N = 16; slow: lax.scan's own unrolling, ~22 s of compiling) and the
     parallel prefix scans (of every recursion; of the linear ones only; all slow, ~90-130 s each on the
-    2-core machine: the default run checks the parallel factorisations themselves, below) give the sequential plans to
+    2-core machine; the factorisations themselves: the slow test below) give the sequential plans to
     rounding at the Herdt size (8 states), float64; parallel float32 plans (slow, ~50 s of
     compiling) are within the float32 accuracy (1e-4 relative) of the float64 sequential ones."""
     za = _sequential(8)
