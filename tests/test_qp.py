@@ -97,6 +97,8 @@ def test_plan_agrees_with_reference(agreement):
     print(f"\n[agreement] {total} random states, {infeasible} infeasible, "
           f"max |z - z_ref| = {worst_err:.2e}, max(Gz - h) = {worst_viol:.2e}")
     assert total >= 500
+    # the random states are legal: a few may be infeasible (measured: none), not a class of them
+    assert infeasible <= total // 100, infeasible
 
 
 def test_plan_obeys_the_lip(agreement):
@@ -267,8 +269,8 @@ def _perturbed(theta, state, params):
     return state, params
 
 
-def _scalar(plan, w_cop, w_feet):
-    return jnp.sum(plan.cop * w_cop) + jnp.sum(plan.footholds * w_feet)
+def _scalar(plan, w_cop, w_feet, w_T=(0.0, 0.0)):
+    return jnp.sum(plan.cop * w_cop) + jnp.sum(plan.footholds * w_feet) + jnp.sum(plan.step_durations * jnp.asarray(w_T))
 
 
 def check_gradient_groups(grad, fd, stable):
@@ -293,7 +295,9 @@ def check_gradient_groups(grad, fd, stable):
 
 
 def test_gradients_match_finite_differences():
-    """jax.grad of a scalar of plan() vs central differences (step 1e-6, float64) on 50 problems.
+    """jax.grad of a scalar of plan() (CoPs, footholds and step durations: eq. 25's bound makes the
+    durations depend on com_vel and step_max, on 10 of the 56 problems) vs central differences
+    (step 1e-6, float64) on 50 problems.
 
     Weights are perturbed in log space (relative steps), the rest absolutely. Per group of
     parameters the error is relative to the group's largest derivative, floored at 1 % of the
@@ -305,13 +309,14 @@ def test_gradients_match_finite_differences():
     n_prob = 56
     w_cop = jnp.asarray(rng.normal(size=(CONFIGS[0].N, 2)))
     w_feet = jnp.asarray(rng.normal(size=(CONFIGS[0].M, 2)))
+    w_T = jnp.asarray([0.7, -1.3])  # the step durations too (eq. 25's bound makes them depend on com_vel, step_max)
     results = []
     for config in CONFIGS[:2]:
         states = random_states(rng, P64, config, n_prob // 2)
 
         def value(theta, state):
             s, p = _perturbed(theta, state, P64)
-            return _scalar(_plan(s, p, config), w_cop, w_feet)
+            return _scalar(_plan(s, p, config), w_cop, w_feet, w_T)
 
         def value_and_pattern(theta, state):
             # The same scalar from one solve, with its active set. (Calling plan() and a second
@@ -323,7 +328,8 @@ def test_gradients_match_finite_differences():
             zx, zy = sol.z[:n_a], sol.z[n_a:]
             cop = jnp.stack([mx.cop_A @ zx + mx.cop_b, my.cop_A @ zy + my.cop_b], axis=-1)
             feet = jnp.stack([zx[N:N + M], zy[N:N + M]], axis=-1)
-            val = jnp.sum(cop * w_cop) + jnp.sum(feet * w_feet)
+            Ts = jnp.stack([zx[N + M], zy[N + M]])
+            val = jnp.sum(cop * w_cop) + jnp.sum(feet * w_feet) + jnp.sum(Ts * w_T)
             return val, sol.lam > sol.s, jnp.any((sol.lam < 1e-9) & (sol.s < 1e-9)), sol.status
 
         eps = 1e-6

@@ -98,6 +98,7 @@ def test_riccati_agrees_with_reference(agreement):
             assert err <= 1e-6, (config, i, err)
             assert np.max(G[i] @ z[i] - h[i]) <= 1e-7
     print(f"\n[riccati agreement] {total} states, {infeasible} infeasible, max |z - z_ref| = {worst:.1e}")
+    assert total == 128 * len(agreement) and infeasible <= total // 100, (total, infeasible)  # measured: none
 
 
 def test_riccati_paper_size_agrees_with_reference():
@@ -152,10 +153,12 @@ def test_riccati_batch_with_infeasible_and_nan():
 def test_riccati_gradients_match_finite_differences():
     """jax.grad through a riccati plan vs central differences of the riccati plan (step 1e-6) on
     50+ problems with a stable active set, per parameter group (weights in log space, step_max,
-    cop_margins, com, com_vel) relative 1e-4, as test_qp's dense test."""
+    cop_margins, com, com_vel) relative 1e-4, as test_qp's dense test; the scalar includes the
+    step durations."""
     rng = np.random.default_rng(17)
     w_cop = jnp.asarray(rng.normal(size=(CONFIGS[0].N, 2)))
     w_feet = jnp.asarray(rng.normal(size=(CONFIGS[0].M, 2)))
+    w_T = jnp.asarray([0.7, -1.3])  # the step durations (closed form outside the QP) too
     grads, fds, stables = [], [], []
     for config in CONFIGS[:1]:
         cfg = _ric(config)
@@ -164,15 +167,15 @@ def test_riccati_gradients_match_finite_differences():
         def value(theta, state):
             s, p = _perturbed(theta, state, P64)
             plan = _plan(s, p, cfg)
-            return jnp.sum(plan.cop * w_cop) + jnp.sum(plan.footholds * w_feet)
+            return jnp.sum(plan.cop * w_cop) + jnp.sum(plan.footholds * w_feet) + jnp.sum(plan.step_durations * w_T)
 
         def value_and_pattern(theta, state):
             s, p = _perturbed(theta, state, P64)
             with jax.default_matmul_precision("highest"):
-                qp, _, _ = stagewise.build(s, p, cfg)
+                qp, _, Ts = stagewise.build(s, p, cfg)
                 z, lam, sl, status = riccati.solve(qp)
                 tr = stagewise.trajectory(qp, z, p.omega, cfg)
-            val = jnp.sum(tr["cop"] * w_cop) + jnp.sum(tr["footholds"] * w_feet)
+            val = jnp.sum(tr["cop"] * w_cop) + jnp.sum(tr["footholds"] * w_feet) + jnp.sum(jnp.asarray(Ts) * w_T)
             return val, lam > sl, jnp.any((lam < 1e-9) & (sl < 1e-9)), status
 
         eps = 1e-6
