@@ -418,6 +418,23 @@ def test_plan_vmap_float32_1024(float32_run):
     assert np.mean(status == Status.SOLVED) >= 0.99, np.bincount(status, minlength=len(Status))
 
 
+def test_plan_float32_against_the_paper_coordinate_reference(float32_run):
+    """The first 64 float32 plans (solved in DCM coordinates, returned in paper coordinates) against
+    quadprog on the float64 QP in paper coordinates, an independent path (no DCM transform), where
+    SOLVED. Measured (2-core CPU): 64 of 64 SOLVED, max 1.1e-4 relative (max |dz| / max |z_ref|), 3 of
+    64 above 8e-5: one state (61, lateral CoM velocity 0.58 m/s) misses the 1e-4 float32 target; the
+    float32 rounding of the state moves the optimum by 3.5e-7 at most, so the rest is the float32
+    solve. The bound 2e-4 catches a wrong transform (errors of order 1), not that miss."""
+    config, states, params, plans = float32_run
+    n = 64
+    build = jax.jit(jax.vmap(lambda s, p: build_qp(s, p, config)[:4]))
+    qps = [np.asarray(a) for a in build(index(states, slice(0, n)), index(params, slice(0, n)))]
+    status = np.asarray(plans.status)[:n]
+    rels = [rel_to_reference(plans.z[i], [a[i] for a in qps]) for i in range(n) if status[i] == Status.SOLVED]
+    print(f"\n[float32 vs paper-coordinate reference] {len(rels)} SOLVED, max rel {max(rels):.1e}")
+    assert len(rels) >= n - 1 and max(rels) < 2e-4, max(rels)
+
+
 HERDT = fj.MPCConfig.herdt()
 _build_dcm = jax.jit(jax.vmap(lambda s: build_qp(s, P64, HERDT, coordinates="dcm")[:4]))
 
