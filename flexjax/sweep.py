@@ -485,15 +485,21 @@ class _Progress:
         self.stream.write("\n")
 
 
-def _load_chunk(path, key):
-    """The JSON dict stored at `path` if its key is `key`, else None (missing, partial, stale or not
-    a chunk at all: computed again)."""
+def _read_json(path):
+    """The JSON dict stored at `path`, or None (missing, partial, not UTF-8, or not a dict)."""
     try:
         with open(path, encoding="utf-8") as f:
             d = json.load(f)
     except (OSError, ValueError):  # json.JSONDecodeError and UnicodeDecodeError are ValueErrors
         return None
-    return d if isinstance(d, dict) and d.get("key") == key else None
+    return d if isinstance(d, dict) else None
+
+
+def _load_chunk(path, key):
+    """The JSON dict stored at `path` if its key is `key`, else None (missing, partial, stale or not
+    a chunk at all: computed again)."""
+    d = _read_json(path)
+    return d if d is not None and d.get("key") == key else None
 
 
 def _cached_chunk(path, key, compute):
@@ -614,11 +620,7 @@ def _foreign_sweep(out_dir: str, key: str):
         d = os.path.join(out_dir, sub)
         paths += [os.path.join(d, n) for n in sorted(os.listdir(d)) if n.endswith(".json")] if os.path.isdir(d) else []
     for path in paths:
-        try:
-            with open(path, encoding="utf-8") as f:
-                other = json.load(f).get("key")
-        except (OSError, ValueError, AttributeError):
-            continue  # missing, partial or not ours: nothing to protect
+        other = (_read_json(path) or {}).get("key")  # missing, partial or not ours: nothing to protect
         if isinstance(other, str) and other != key:
             return other, path
     return None
