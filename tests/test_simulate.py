@@ -133,6 +133,21 @@ def test_warm_start_gives_the_cold_start_trajectory(name):
                                    err_msg=field)
 
 
+@pytest.mark.parametrize("backend", ["ipm", "riccati"])
+def test_warm_start_is_used_in_the_closed_loop(backend):
+    """The start matters where the solver is short of iterations: with 6 IPM iterations per solve
+    the warm-started closed loop solves most samples and walks through the push, the cold one
+    solves few (measured, 2-core CPU: ipm 96 % against 18 %, riccati 94 % against 15 %).
+    Fails if the previous plan never reaches the solver (the two runs would be identical)."""
+    sc = scenarios.make("walk_push_variable")
+    runs = {warm: simulate_jit(sc.init, sc.params, sc.config.replace(
+        solver=fj.SolverConfig(backend=backend, iterations=6, warm_start=warm)), sc.n_samples, sc.push)
+        for warm in (False, True)}
+    solved = {warm: np.mean(np.asarray(tr.status) == fj.Status.SOLVED) for warm, tr in runs.items()}
+    assert solved[True] > 0.85 and solved[False] < 0.5, solved
+    assert not np.asarray(runs[True].fallen).any()
+
+
 def test_solver_config_rejects_non_bool_warm_start():
     with pytest.raises(fj.FlexjaxError, match="warm_start"):
         fj.SolverConfig(warm_start=1)
