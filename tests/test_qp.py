@@ -421,10 +421,14 @@ def test_plan_vmap_float32_1024(float32_run):
 def test_plan_float32_against_the_paper_coordinate_reference(float32_run):
     """The first 64 float32 plans (solved in DCM coordinates, returned in paper coordinates) against
     quadprog on the float64 QP in paper coordinates, an independent path (no DCM transform), where
-    SOLVED. Measured (2-core CPU): 64 of 64 SOLVED, max 1.1e-4 relative (max |dz| / max |z_ref|), 3 of
-    64 above 8e-5: one state (61, lateral CoM velocity 0.58 m/s) misses the 1e-4 float32 target; the
-    float32 rounding of the state moves the optimum by 3.5e-7 at most, so the rest is the float32
-    solve. The bound 2e-4 catches a wrong transform (errors of order 1), not that miss."""
+    SOLVED. Measured (2-core CPU): 64 of 64 SOLVED, max 1.1e-4 relative (max |dz| / max |z_ref|), median
+    7.6e-6, 3 of 64 above 8e-5: one state (61, lateral CoM velocity 0.58 m/s) misses the 1e-4 float32
+    target. Most of the error is in the float32 QP data, not the solve: quadprog on the DCM QP built in
+    float32 (converted to float64) is already median 7.5e-6, max 7.9e-5 off (7.4e-5 on state 61; the
+    float64 DCM QP merely rounded to float32: max 5.2e-5, mostly from G's rounding), where rounding the
+    state alone moves the optimum by 3.5e-7. The error is largest in the last foothold, which the
+    objective barely constrains. The bound 2e-4 catches a wrong transform (errors of order 1), not that
+    miss."""
     config, states, params, plans = float32_run
     n = 64
     build = jax.jit(jax.vmap(lambda s, p: build_qp(s, p, config)[:4]))
