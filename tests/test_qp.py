@@ -426,8 +426,8 @@ def test_plan_float32_against_the_paper_coordinate_reference(float32_run):
     target. Most of the error is in the float32 QP data, not the solve: quadprog on the DCM QP built in
     float32 (converted to float64) is already median 7.5e-6, max 7.9e-5 off (7.4e-5 on state 61; the
     float64 DCM QP merely rounded to float32: max 5.2e-5, mostly from G's rounding), where rounding the
-    state alone moves the optimum by 3.5e-7. The error is largest in the last foothold, which the
-    objective barely constrains. The bound 2e-4 catches a wrong transform (errors of order 1), not that
+    state alone moves the optimum by 3.5e-7. On the 5 worst states the largest error is in the
+    last foothold x_f3 (entry 18 of z). The bound 2e-4 catches a wrong transform (errors of order 1), not that
     miss."""
     config, states, params, plans = float32_run
     n = 64
