@@ -202,7 +202,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--v-ref-y", type=float, default=0.0, help="lateral velocity reference m/s")
     s.add_argument("--push-step", type=int, default=4,
                    help="0-based step at whose start (double support) the push is applied (4: the paper's 5th)")
-    s.add_argument("--ds-form", default="rotated", choices=["rotated", "midpoint", "coincide"])
+    from flexjax.config import DS_FORMS
+
+    s.add_argument("--ds-form", default="hull", choices=list(DS_FORMS),
+                   help="double-support CoP constraint of the planner (default hull: the feet's convex hull; "
+                        "rotated, the paper's eq. 17-20 box, reaches outside the feet where they are diagonal, "
+                        "and the plant cannot realise a CoP there)")
     s.add_argument("--weights", default="tracking", help="'tracking', 'paper', or a JSON file with 6 weights")
     s.add_argument("--chunk-size", type=int, default=64)
     s.add_argument("--dtype", default="float64", choices=["float64", "float32"])

@@ -23,13 +23,13 @@ import numpy as np
 
 from flexjax.exceptions import ConfigError, ParamsError
 
-DSForm = Literal["rotated", "midpoint", "coincide"]
+DSForm = Literal["rotated", "midpoint", "coincide", "hull"]
 Objective = Literal["walk", "recover_one", "recover_multi"]
 Timing = Literal["variable", "fixed"]
 Discretisation = Literal["exact", "taylor"]
 CostScaling = Literal["time", "sample"]
 
-DS_FORMS = ("rotated", "midpoint", "coincide")
+DS_FORMS = ("rotated", "midpoint", "coincide", "hull")
 OBJECTIVES = ("walk", "recover_one", "recover_multi")
 TIMINGS = ("variable", "fixed")
 DISCRETISATIONS = ("exact", "taylor")
@@ -129,7 +129,10 @@ class MPCConfig:
         M: number of planned footholds (the paper uses M = 3).
         T: sample period [s]; the controller re-plans every T.
         ds_form: double-support CoP constraint: "rotated" (eq. 20, rotation fixed to the previous
-            plan so the QP stays convex), "midpoint" (eq. 22) or "coincide" (Fig. 6c).
+            plan so the QP stays convex), "midpoint" (eq. 22), "coincide" (Fig. 6c) or "hull"
+            (not the paper's: the convex hull of both feet's eq. 14 boxes, exact, with the foot
+            line fixed as for "rotated"; the rotated box reaches outside the feet where they are
+            diagonal, and the closed loop's plant realises no CoP outside this hull).
         objective: "walk" (eq. 12), "recover_one" (eq. 26, Fig. 7a) or "recover_multi" (Fig. 7b).
         timing: "variable" (the paper: the optimised step duration sets the next schedule) or
             "fixed" (Herdt et al. 2010: step duration pinned to t_step).

@@ -2,15 +2,16 @@
 
 Per axis (1-D, shared by x and y):
   * CoP in the support region at every sample (eq. 16 in single support; in double support the
-    midpoint box of eq. 22, or the single-support box of the new stance foot for the "coincide"
-    form of Fig. 6c). Rows of samples that are constrained by the rotated 2-D form instead are
-    inactive (zero row, h = 1).
+    midpoint box of eq. 22, the box around both feet for the "hull" form, or the single-support
+    box of the new stance foot for the "coincide" form of Fig. 6c). Rows of samples that are
+    constrained by the rotated 2-D form instead are inactive (zero row, h = 1).
   * step length (eq. 23) and lateral no-crossing (eq. 24) as bounds on f_i - f_{i-1};
   * step duration (eq. 25) with the robot's minimum step time: t_min <= T_step <= clip(Delta_d /
     |c_dot_0|, t_min, t_max). When eq. 25 alone would demand a step faster than t_min, it is
     relaxed to t_min (the robot cannot step faster); the plan then reaches the step limit anyway.
 
-Coupled (2-D): the rotated double-support box of eqs. (17)-(20). Eq. (20) is bilinear (CoP times
+Coupled (2-D): the rotated double-support box of eqs. (17)-(20), or the slab across the foot line
+that with the per-axis box makes the feet's convex hull ("hull"). Eq. (20) is bilinear (CoP times
 future foot positions). We keep it convex by fixing the foot-line direction and length to the
 previous plan's footholds (exact for the current double support, whose feet are both known),
 while the box's position follows the decision footholds linearly.
@@ -50,37 +51,65 @@ def mirrored_order(sizes):
     return np.concatenate(upper + lower)
 
 
-def cop_reference(sched: Schedule, *, ss_lo, ss_hi, ds_half, ds_form: str, M: int, dtype):
+def fixed_feet(state, dtype=None):
+    """(M + 2, 2) footholds [f_{-1}, f_0, f_1..f_M] [m] that fix the double-support geometry of the
+    2-D rows (eq. 20) and of the hull's extent: the other and stance foot (exact) and the previous
+    plan's footholds `state.feet_plan`. Constants of the QP: no gradient flows into the geometry."""
+    F = jnp.concatenate([state.other[None], state.stance[None], state.feet_plan], axis=0)
+    return F if dtype is None else F.astype(dtype)
+
+
+def coupled_directions(ds_form: str) -> int:
+    """Number of 2-D directions constrained at each double-support sample (static): the rotated
+    box bounds two (across and along the foot line), the hull one (across the foot line; the
+    per-axis rows bound the rest), the other forms none."""
+    return {"rotated": 2, "hull": 1}.get(ds_form, 0)
+
+
+def cop_reference(sched: Schedule, *, ss_lo, ss_hi, ds_half, ds_form: str, M: int, dtype, feet_axis=None):
     """What the CoP rows of one axis bound, independent of the trajectory's parametrisation:
     lo_j <= p_j - ref_j . F <= hi_j where active_j, with F = [f_{-1}, f_0, f_1..f_M].
+
+    In double support: the midpoint box of eq. (22) ("midpoint"); the box of the two feet's
+    boxes around their midpoint, its half-span |f_i - f_{i-1}| / 2 wider than one foot's on each
+    side ("hull"; the span from `feet_axis` (M + 2,), this axis' column of `fixed_feet`); no row
+    ("rotated": the 2-D rows bound it); the new stance foot's box ("coincide").
 
     Returns ref (N, M + 2), lo (N,), hi (N,), active (N,) bool (see `cop_axis`)."""
     idx = jnp.arange(M + 2)
     newest = (idx[None, :] == sched.foot[:, None] + 1).astype(dtype)  # f_i
     previous = (idx[None, :] == sched.foot[:, None]).astype(dtype)  # f_{i-1}
-    if ds_form == "midpoint":
-        ref = jnp.where(sched.double[:, None], 0.5 * (newest + previous), newest)
-        lo = jnp.where(sched.double, -ds_half, ss_lo)
-        hi = jnp.where(sched.double, ds_half, ss_hi)
-        active = jnp.ones_like(sched.double)
+    ds = sched.double
+    if ds_form in ("midpoint", "hull"):
+        ref = jnp.where(ds[:, None], 0.5 * (newest + previous), newest)
+        if ds_form == "midpoint":
+            ds_lo, ds_hi = -ds_half, ds_half
+        else:
+            F = jnp.asarray(feet_axis, dtype)
+            half_span = 0.5 * jnp.abs(F[sched.foot + 1] - F[sched.foot])
+            ds_lo, ds_hi = ss_lo - half_span, ss_hi + half_span
+        lo = jnp.where(ds, ds_lo, ss_lo)
+        hi = jnp.where(ds, ds_hi, ss_hi)
+        active = jnp.ones_like(ds)
     else:
         ref = newest
         lo = jnp.full(sched.foot.shape, ss_lo, dtype)
         hi = jnp.full(sched.foot.shape, ss_hi, dtype)
-        active = ~sched.double if ds_form == "rotated" else jnp.ones_like(sched.double)
+        active = ~ds if ds_form == "rotated" else jnp.ones_like(ds)
     return ref, lo.astype(dtype), hi.astype(dtype), active
 
 
-def cop_axis(maps: AxisMaps, sched: Schedule, *, ss_lo, ss_hi, ds_half, ds_form: str, M: int):
+def cop_axis(maps: AxisMaps, sched: Schedule, *, ss_lo, ss_hi, ds_half, ds_form: str, M: int, feet_axis=None):
     """CoP rows of one axis (2N rows).
 
     Args:
         ss_lo, ss_hi: single-support CoP box relative to the stance foot, e.g. (-Delta_1, Delta_2) [m].
         ds_half: midpoint double-support half-width (Delta_x or Delta_y of eq. 22) [m].
         ds_form: static double-support form.
+        feet_axis: (M + 2,) this axis' column of `fixed_feet` ("hull" only).
     """
     ref, lo, hi, active = cop_reference(sched, ss_lo=ss_lo, ss_hi=ss_hi, ds_half=ds_half, ds_form=ds_form, M=M,
-                                        dtype=maps.cop_A.dtype)
+                                        dtype=maps.cop_A.dtype, feet_axis=feet_axis)
     A = maps.cop_A - ref @ maps.feet_A
     b = maps.cop_b - ref @ maps.feet_b
     return _rows(A, b, lo, hi, active)
@@ -105,14 +134,26 @@ def step_time_axis(maps: AxisMaps, *, lo, hi, active, N: int, M: int):
                  jnp.reshape(active, (1,)))
 
 
-def rotated_geometry(sched: Schedule, feet_fixed, margins, M: int):
-    """The rotated double-support box (eqs. 17-20) at every sample, independent of the
-    trajectory's parametrisation: for each of its two directions (u_hat, half),
-    -half_j <= u_hat_j . (p_j - mid_j . F) <= half_j where `active` (the 2-D CoP p_j, F the
-    extended footholds of each axis).
+def coupled_geometry(sched: Schedule, feet_fixed, params, ds_form: str, M: int):
+    """The 2-D double-support rows at every sample, independent of the trajectory's
+    parametrisation: for each direction (u_hat (N, 2), lo (N,), hi (N,)),
+    lo_j <= u_hat_j . (p_j - mid_j . F) <= hi_j where `active` (the 2-D CoP p_j, F the extended
+    footholds of each axis, mid_j . F the midpoint of the feet f_{i-1}, f_i).
 
-    Args: as `rotated_ds`. Returns (((n_hat (N, 2), half (N,)), (t_hat (N, 2), half (N,))),
-    mid (N, M + 2), active (N,) bool)."""
+    "rotated" (eqs. 17-20): the box in the foot line's frame, `params.ds_rotated` = (half-width
+    across the line, margin beyond each foot along it) [m]. "hull": the convex hull of the two
+    feet's boxes (eq. 14's box around each foot) is the axis-aligned box of `cop_reference`
+    intersected with one slab across the foot line, whose bounds are the foot box's support in
+    that direction (the hull is the segment f_{i-1} f_i swept by the foot box, so its edges are the
+    box's and two parallel to the line). Unlike the rotated box it never holds a CoP outside the
+    feet; the rotated box's corners do where the feet are diagonal (3.2 cm outside at a (0.3, 0.2) m
+    foot offset with the default margins).
+
+    The foot line's direction and length come from `feet_fixed` (`fixed_feet`), so the rows stay
+    linear in the decision footholds (eq. 20 is bilinear otherwise).
+
+    Returns (dirs, mid (N, M + 2), active (N,) bool), `coupled_directions(ds_form)` entries in dirs.
+    """
     dtype = feet_fixed.dtype
     a = feet_fixed[sched.foot]  # f_{i-1} in extended indexing is index i
     b = feet_fixed[sched.foot + 1]
@@ -122,31 +163,44 @@ def rotated_geometry(sched: Schedule, feet_fixed, margins, M: int):
     n_hat = jnp.stack([-t_hat[:, 1], t_hat[:, 0]], axis=-1)
     idx = jnp.arange(M + 2)
     mid_w = 0.5 * ((idx[None, :] == sched.foot[:, None]) + (idx[None, :] == sched.foot[:, None] + 1)).astype(dtype)
-    dirs = ((n_hat, jnp.full(length.shape, margins[0], dtype)), (t_hat, 0.5 * length + margins[1]))
+    if ds_form == "rotated":
+        m = jnp.asarray(params.ds_rotated, dtype)
+        half_t = 0.5 * length + m[1]
+        dirs = ((n_hat, jnp.full(length.shape, -m[0], dtype), jnp.full(length.shape, m[0], dtype)),
+                (t_hat, -half_t, half_t))
+    elif ds_form == "hull":
+        c = jnp.asarray(params.cop_margins, dtype)
+        box_lo, box_hi = jnp.stack([-c[0], -c[2]]), jnp.stack([c[1], c[3]])
+        # the foot box's extent along n_hat: sum over the axes of the smaller / larger end
+        lo = jnp.sum(jnp.minimum(n_hat * box_lo, n_hat * box_hi), axis=-1)
+        hi = jnp.sum(jnp.maximum(n_hat * box_lo, n_hat * box_hi), axis=-1)
+        dirs = ((n_hat, lo, hi),)
+    else:
+        raise ValueError(f"ds_form {ds_form!r} has no 2-D double-support rows")
     return dirs, mid_w, sched.double
 
 
-def rotated_ds(maps_x: AxisMaps, maps_y: AxisMaps, sched: Schedule, feet_fixed, margins, M: int):
-    """Rotated double-support rows (eqs. 17-20), 4N rows over the stacked [z_x, z_y].
+def coupled_ds(maps_x: AxisMaps, maps_y: AxisMaps, sched: Schedule, feet_fixed, params, ds_form: str, M: int):
+    """The 2-D double-support rows (`coupled_geometry`), 2N rows per direction over the stacked
+    [z_x, z_y]: eqs. (17)-(20) ("rotated") or the hull's slab across the foot line ("hull").
 
     Args:
-        feet_fixed: (M + 2, 2) footholds [f_{-1}, f_0, f_1..f_M] that fix the foot-line direction
-            and length (f_{-1}, f_0 exact; f_1..f_M from the previous plan).
-        margins: (2,) (perpendicular to the foot line, beyond each foot along it) [m].
+        feet_fixed: (M + 2, 2) `fixed_feet` (f_{-1}, f_0 exact; f_1..f_M from the previous plan).
+        params: `Params` (ds_rotated, cop_margins).
 
     Rows are active only at double-support samples.
     """
-    dirs, mid_w, active = rotated_geometry(sched, feet_fixed, margins, M)
+    dirs, mid_w, active = coupled_geometry(sched, feet_fixed, params, ds_form, M)
     # CoP minus box centre, per axis: A_a z_a + b_a
     Ax = maps_x.cop_A - mid_w @ maps_x.feet_A
     bx = maps_x.cop_b - mid_w @ maps_x.feet_b
     Ay = maps_y.cop_A - mid_w @ maps_y.feet_A
     by = maps_y.cop_b - mid_w @ maps_y.feet_b
     Gs, hs = [], []
-    for u_hat, half in dirs:
+    for u_hat, lo, hi in dirs:
         A = jnp.concatenate([u_hat[:, :1] * Ax, u_hat[:, 1:] * Ay], axis=1)
         bb = u_hat[:, 0] * bx + u_hat[:, 1] * by
-        G, h = _rows(A, bb, -half, half, active)
+        G, h = _rows(A, bb, lo, hi, active)
         Gs.append(G)
         hs.append(h)
     return jnp.concatenate(Gs, axis=0), jnp.concatenate(hs)

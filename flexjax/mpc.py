@@ -73,6 +73,7 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
     sched = schedule(state.k, state.n_step, n_ds, N, M)
     fixed = config.timing == "fixed"
     axes, sizes = [], []  # sizes: row counts of the two-sided blocks [A; -A], in order
+    feet_fixed = constraints.fixed_feet(state)
     for a in range(2):
         maps = make_maps(
             jnp.stack([state.com[a], state.com_vel[a]]), state.cop[a], state.other[a],
@@ -88,7 +89,7 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
         )
         blocks = [
             constraints.cop_axis(maps, sched, ss_lo=ss_lo, ss_hi=ss_hi, ds_half=ds_half,
-                                 ds_form=config.ds_form, M=M),
+                                 ds_form=config.ds_form, M=M, feet_axis=feet_fixed[:, a]),
             constraints.steps_axis(maps, lo=lo_step, hi=hi_step),
             constraints.step_time_axis(maps, lo=params.t_step_min, hi=t_hi, active=not fixed, N=N, M=M),
         ]
@@ -104,12 +105,12 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
     G = jnp.block([[Gx, jnp.zeros((Gx.shape[0], n_a), Gx.dtype)],
                    [jnp.zeros((Gy.shape[0], n_a), Gy.dtype), Gy]])
     h = jnp.concatenate([hx, hy])
-    if config.ds_form == "rotated":
-        feet_fixed = jnp.concatenate([state.other[None], state.stance[None], state.feet_plan], axis=0)
-        Gr, hr = constraints.rotated_ds(mx, my, sched, feet_fixed, params.ds_rotated, M)
+    n_dirs = constraints.coupled_directions(config.ds_form)
+    if n_dirs:
+        Gr, hr = constraints.coupled_ds(mx, my, sched, feet_fixed, params, config.ds_form, M)
         G = jnp.concatenate([G, Gr], axis=0)
         h = jnp.concatenate([h, hr])
-        sizes += [Gr.shape[0] // 2] * 2
+        sizes += [2 * N] * n_dirs
     # Every block is two-sided, [A_b; -A_b]: order the rows as [A; -A] over all blocks, so the
     # solver can work with A alone (`qp_layout`).
     order = constraints.mirrored_order(sizes)
@@ -120,11 +121,13 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
 def qp_layout(config: MPCConfig) -> Layout:
     """Static layout of `build_qp`'s G (m, n): G = [A; -A], and A's rows are the N + M + 1 rows of
     the x axis (CoP, steps, step time; columns of z_x), the same of the y axis (columns of z_y),
-    then the 2N rotated double-support rows over both axes (`ds_form="rotated"` only)."""
+    then the N double-support rows per 2-D direction over both axes (2N for "rotated", N for
+    "hull"; `constraints.coupled_directions`)."""
     N, M, n_a = config.N, config.M, config.n_axis
     blocks = ((N + M + 1, 0, n_a), (N + M + 1, n_a, 2 * n_a))
-    if config.ds_form == "rotated":
-        blocks += ((2 * N, 0, 2 * n_a),)
+    n_dirs = constraints.coupled_directions(config.ds_form)
+    if n_dirs:
+        blocks += ((n_dirs * N, 0, 2 * n_a),)
     return Layout(mirrored=True, blocks=blocks)
 
 

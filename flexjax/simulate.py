@@ -150,7 +150,7 @@ def loop_step(s: LoopState, i, params: Params, config: MPCConfig, push: Push, pl
     pl = _plan(gs, params, config, init=z_prev if config.solver.warm_start else None)
     double = gs.k < n_ds
     cop_cmd = pl.cop[0]
-    cop = support.project_cop(cop_cmd, gs.stance, gs.other, double, params, config.ds_form)
+    cop = support.project_cop(cop_cmd, gs.stance, gs.other, double, params)
     violation = jnp.sqrt(jnp.sum((cop - cop_cmd) ** 2))
     xi = com + vel / omega
     side = jnp.where(gs.other[1] >= gs.stance[1], 1.0, -1.0)

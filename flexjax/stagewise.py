@@ -10,7 +10,7 @@ constant over the horizon and free at j = 0), the input u_j = [u_x, u_y] (the Co
 eq. 13, p_j = p_{j-1} + u_j) and the footholds as free parameters. The dynamics are the sampled
 LIP (eq. 3, `lip.discretise`) with the CoP held over each sample. Costs and limits come from the
 same definitions as the condensed form (`objectives.axis_terms`, `constraints.cop_reference`,
-`constraints.rotated_geometry`, `gait.axis_setup`), so both forms are one QP: its optimum is the
+`constraints.coupled_geometry`, `gait.axis_setup`), so both forms are one QP: its optimum is the
 same (tested against quadprog on `build_qp`'s QP).
 
 The step durations T_xstep, T_ystep enter no other term of the QP (eq. 25 bounds them, a6 pulls
@@ -75,6 +75,7 @@ def build(state, params: Params, config: MPCConfig):
         return w[..., 2:] @ sel
 
     known = [jnp.stack([state.other[a], state.stance[a]]).astype(dtype) for a in range(2)]  # f_{-1}, f_0
+    feet_fixed = constraints.fixed_feet(state, dtype)
     Q = jnp.zeros((nx, nx), dtype)
     S = jnp.zeros((nu, nx), dtype)
     R = jnp.zeros((nu, nu), dtype)
@@ -117,7 +118,7 @@ def build(state, params: Params, config: MPCConfig):
         # CoP rows (eqs. 16, 22): p_j - ref_j . F in [lo_j, hi_j]; p_j = x_j[p] + u_j
         ref, lo, hi, active = constraints.cop_reference(
             sched, ss_lo=lim["ss_lo"], ss_hi=lim["ss_hi"], ds_half=lim["ds_half"], ds_form=config.ds_form,
-            M=M, dtype=dtype)
+            M=M, dtype=dtype, feet_axis=feet_fixed[:, a])
         act = active.astype(dtype)[:, None]
         c0 = ref[:, :2] @ known[a]
         C_rows.append(act * (e_x(o + 2)[None, :] - feet_x(a, ref)))
@@ -131,18 +132,17 @@ def build(state, params: Params, config: MPCConfig):
         Cf_rows.append(D_f)
         lof.append(lim["lo_step"] + shift)
         hif.append(lim["hi_step"] + shift)
-    if config.ds_form == "rotated":
-        # eqs. (17)-(20): u_hat . (p_j - mid_j . F) in [-half, half] at double-support samples
-        feet_fixed = jnp.concatenate([state.other[None], state.stance[None], state.feet_plan], axis=0).astype(dtype)
-        dirs, mid, active = constraints.rotated_geometry(sched, feet_fixed, params.ds_rotated, M)
+    if constraints.coupled_directions(config.ds_form):
+        # eqs. (17)-(20) or the hull's slab: u_hat . (p_j - mid_j . F) in [lo, hi] at double-support samples
+        dirs, mid, active = constraints.coupled_geometry(sched, feet_fixed, params, config.ds_form, M)
         act = active.astype(dtype)[:, None]
-        for u_hat, half in dirs:
+        for u_hat, lo, hi in dirs:
             Cr = sum(u_hat[:, a:a + 1] * (e_x(a * na + 2)[None, :] - feet_x(a, mid)) for a in range(2))
             c0 = sum(u_hat[:, a] * (mid[:, :2] @ known[a]) for a in range(2))
             C_rows.append(act * Cr)
             D_rows.append(act * u_hat)
-            lo_rows.append(jnp.where(active, -half + c0, -1.0))
-            hi_rows.append(jnp.where(active, half + c0, 1.0))
+            lo_rows.append(jnp.where(active, lo + c0, -1.0))
+            hi_rows.append(jnp.where(active, hi + c0, 1.0))
     qp = StageQP(
         A=A, B=B, x0=x0, Ef=Ef, Q=0.5 * (Q + Q.T), S=S, R=0.5 * (R + R.T), q=q, r=r,
         Hf=0.5 * (Hf + Hf.T), gf=gf,

@@ -1,7 +1,12 @@
-"""The support region the realised CoP must lie in, for the current feet (eqs. 14, 17, 22, Fig. 6).
+"""The support region the realised CoP can lie in, for the current feet (eq. 14 and the feet's hull).
 
 Used by the closed loop to saturate the commanded CoP physically (a foot cannot push outside
-itself) and to check that the realised CoP stayed in the support region.
+itself) and to check that the realised CoP stayed in the support region. In single support that is
+the stance foot's box (eq. 14); in double support it is the convex hull of the two feet's boxes,
+whatever constraint form the planner uses there (eqs. 17-22, Fig. 6): the midpoint box (eq. 22) and
+the "coincide" form lie inside that hull, but the rotated box (eq. 17) does not where the feet are
+diagonal (its corners reach 3.2 cm outside the hull at a (0.3, 0.2) m foot offset with the default
+margins), and a CoP there cannot be realised by the feet.
 """
 
 from __future__ import annotations
@@ -15,35 +20,44 @@ def _box_project(p, lo, hi):
     return jnp.clip(p, lo, hi)
 
 
-def _rotated_frame(a, b):
+def hull_project(p, a, b, lo, hi):
+    """Project p (2,) [m] onto the convex hull of the boxes a + [lo, hi] and b + [lo, hi].
+
+    The hull is the segment [a, b] swept by the box: {a + t (b - a) + q : t in [0, 1], q in [lo, hi]}.
+    Its squared distance phi(t) = |r(t) - clip(r(t), lo, hi)|^2, r(t) = p - a - t (b - a), is convex and
+    piecewise quadratic in t, so its minimum over [0, 1] is an end, a breakpoint (a component of r
+    meets lo or hi) or the stationary point of one piece (each component below, inside or above its
+    bounds); all 15 candidates are evaluated and the best taken (exact, no iteration).
+
+    Args: p, a, b, lo, hi: (2,) [m]; lo <= hi are the box's offsets from its foot.
+    Returns: (2,) the closest point of the hull (p itself when inside). Differentiable almost everywhere.
+    """
     d = b - a
-    length = jnp.sqrt(jnp.sum(d * d) + 1e-12)
-    t_hat = jnp.where(length > 1e-6, d / length, jnp.array([0.0, 1.0], d.dtype))
-    n_hat = jnp.stack([-t_hat[1], t_hat[0]])
-    return t_hat, n_hat, length
+    r0 = p - a
+    dd = jnp.where(jnp.abs(d) > 1e-12, d, 1.0)
+    breaks = jnp.concatenate([(r0 - lo) / dd, (r0 - hi) / dd])
+    sides = jnp.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)], r0.dtype)  # (9, 2)
+    bound = jnp.where(sides < 0, lo, hi)  # the bound a component outside its box sits at
+    out = sides != 0
+    num = jnp.sum(jnp.where(out, d * (r0 - bound), 0.0), axis=1)
+    den = jnp.sum(jnp.where(out, d * d, 0.0), axis=1)
+    stationary = num / jnp.where(den > 1e-12, den, 1.0)
+    t = jnp.clip(jnp.concatenate([jnp.array([0.0, 1.0], r0.dtype), breaks, stationary]), 0.0, 1.0)
+    r = r0[None, :] - t[:, None] * d[None, :]
+    phi = jnp.sum((r - jnp.clip(r, lo, hi)) ** 2, axis=1)
+    t_best = t[jnp.argmin(phi)]
+    r_best = r0 - t_best * d
+    return a + t_best * d + jnp.clip(r_best, lo, hi)
 
 
-def project_cop(p, stance, other, double, params: Params, ds_form: str):
-    """Project the CoP p (2,) [m] onto the current support region.
-
-    Single support (or the "coincide" form): the stance-foot box of eq. (14). Double support:
-    the midpoint box of eq. (22) or the rotated box of eq. (17) between `other` and `stance`.
+def project_cop(p, stance, other, double, params: Params):
+    """Project the CoP p (2,) [m] onto the current support region: in single support the stance
+    foot's box of eq. (14); in double support the convex hull of both feet's boxes (`hull_project`).
 
     Returns:
         (2,) the closest point of the support region (p itself when inside).
     """
     m = params.cop_margins
-    ss = _box_project(p, stance + jnp.stack([-m[0], -m[2]]), stance + jnp.stack([m[1], m[3]]))
-    if ds_form == "coincide":
-        return ss
-    if ds_form == "midpoint":
-        mid = 0.5 * (stance + other)
-        ds = _box_project(p, mid - params.ds_midpoint, mid + params.ds_midpoint)
-    else:
-        t_hat, n_hat, length = _rotated_frame(other, stance)
-        mid = 0.5 * (stance + other)
-        r = p - mid
-        a_t = jnp.clip(jnp.dot(r, t_hat), -(0.5 * length + params.ds_rotated[1]), 0.5 * length + params.ds_rotated[1])
-        a_n = jnp.clip(jnp.dot(r, n_hat), -params.ds_rotated[0], params.ds_rotated[0])
-        ds = mid + a_t * t_hat + a_n * n_hat
-    return jnp.where(double, ds, ss)
+    lo, hi = jnp.stack([-m[0], -m[2]]), jnp.stack([m[1], m[3]])
+    ss = _box_project(p, stance + lo, stance + hi)
+    return jnp.where(double, hull_project(p, other, stance, lo, hi), ss)

@@ -38,9 +38,10 @@ from flexjax.files import atomic_json, atomic_write
 from flexjax.gait import GaitState, initial_state, validate_state
 
 METHODS = {"variable": "variable", "fixed": "fixed"}
-ALGORITHM_VERSION = 4  # part of the chunk key: results of an older search or QP are never reused
+ALGORITHM_VERSION = 5  # part of the chunk key: results of an older search or QP are never reused
 # (3: the CoM acceleration term is the left limit omega^2 (c_{j+1} - p_j), see condensed._acc_and_du;
-# 4: the coarse grid ends at v_max, step-time limits round inwards to samples, runs hold the whole window)
+# 4: the coarse grid ends at v_max, step-time limits round inwards to samples, runs hold the whole window;
+# 5: the plant realises a double-support CoP only inside the feet's convex hull, `support.project_cop`)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -361,7 +362,8 @@ class SweepSpec:
         size: "herdt" (T = 0.1 s, N = 16), "fine" (T = 0.05 s, N = 32) or "paper" (T = 0.01 s, N = 150).
         weights: 6 weights a1..a6.
         v_ref: (2,) walking velocity reference [m/s] (the paper's Fig. 12 uses 0.4 m/s forward).
-        ds_form: double-support form.
+        ds_form: the planner's double-support form (default "hull", the feet's convex hull; see
+            `MPCConfig.ds_form`).
         resolution_mps, v_max_mps: search resolution and upper end [m/s].
         window_s, tol_mps, push_step: `RecoveryCriteria`.
         chunk_size: directions per chunk file.
@@ -387,7 +389,7 @@ class SweepSpec:
     size: str = "herdt"
     weights: tuple = WEIGHT_SETS["tracking"]
     v_ref: tuple = (0.4, 0.0)
-    ds_form: str = "rotated"
+    ds_form: str = "hull"
     resolution_mps: float = 0.01
     v_max_mps: float = 1.5
     window_s: float = 6.0

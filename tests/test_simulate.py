@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 
 import flexjax as fj
-from flexjax import scenarios
+from flexjax import capture, recovery, scenarios
 from flexjax.simulate import Push, simulate_jit
+from flexjax.sweep import SweepSpec
+from test_support import feet_hull, outside
 
-DS_FORMS = ("rotated", "midpoint", "coincide")
+DS_FORMS = ("rotated", "midpoint", "coincide", "hull")
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +42,7 @@ def _lip_rollout(com0, vel0, cop, omega, T, dv=None, push_at=None):
     return np.array(cs), np.array(vs)
 
 
-@pytest.mark.parametrize("name", ["rotated", "midpoint", "coincide", "pushed"])
+@pytest.mark.parametrize("name", [*DS_FORMS, "pushed"])
 def test_com_follows_exact_lip_for_realised_cop(walks, name):
     cfg, p, tr = walks[name]
     cop = np.asarray(tr.cop)
@@ -66,7 +68,7 @@ def test_coincide_form_falls_sideways_from_standing(walks):
     assert i < 3 * 5  # within three steps
 
 
-@pytest.mark.parametrize("form", ["rotated", "midpoint"])
+@pytest.mark.parametrize("form", ["rotated", "midpoint", "hull"])
 def test_realised_cop_in_support_and_steps_within_limits(walks, form):
     cfg, p, tr = walks[form]
     assert np.all(np.asarray(tr.status) == fj.Status.SOLVED)
@@ -87,6 +89,33 @@ def test_realised_cop_in_support_and_steps_within_limits(walks, form):
     assert np.all(np.abs(d[:, 0]) <= 0.3 + 1e-9)
     assert np.all(np.abs(d[:, 1]) <= 0.3 + 1e-9) and np.all(np.abs(d[:, 1]) >= 0.2 - 1e-9)
     assert np.all(np.sign(d[1:, 1]) == -np.sign(d[:-1, 1]))  # alternating sides, no crossing
+
+
+@pytest.mark.parametrize("ds_form", ["rotated", "hull"])
+def test_double_support_cop_stays_in_the_feet(ds_form):
+    """A 0.25 m/s push to the right (0 deg) at the start of the 5th step, the sweep's setting: the
+    realised CoP never leaves the feet's convex hull (scipy's, tests/test_support.py) in double
+    support nor the stance foot's box in single support. The "hull" planner never commands a CoP
+    the feet cannot realise and recovers; the rotated box (eqs. 17-20) commands one outside the
+    hull, so the CoP is saturated, which rules the trial out (`recovery.sample_failed`)."""
+    spec = SweepSpec(ds_form=ds_form)
+    cfg, p = spec.config("variable"), spec.params()
+    dv = 0.25 * np.asarray(capture.push_direction(np.array([0.0])))[0]
+    tr = simulate_jit(spec.init(cfg), p, cfg, 80, Push(dv=dv, step=np.asarray(4), k=np.asarray(0)))
+    cop, st, ot, sup = (np.asarray(a) for a in (tr.cop, tr.stance, tr.other, tr.support))
+    assert np.all(np.asarray(tr.status) == fj.Status.SOLVED)
+    for i in range(cop.shape[0]):
+        if sup[i] == 0:
+            assert outside(feet_hull(ot[i], st[i]), cop[i]) < 1e-9, i
+        else:
+            m = np.asarray(p.cop_margins)
+            rel = cop[i] - st[i]
+            assert -m[0] - 1e-9 <= rel[0] <= m[1] + 1e-9 and -m[2] - 1e-9 <= rel[1] <= m[3] + 1e-9, i
+    saturated = np.asarray(tr.cop_violation) > recovery.COP_TOL
+    if ds_form == "hull":
+        assert not saturated.any() and not np.asarray(tr.fallen).any()
+    else:
+        assert saturated.any() and np.all(sup[saturated] == 0)
 
 
 def test_nominal_walking_reaches_reference(walks):
