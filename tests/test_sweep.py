@@ -19,7 +19,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 @pytest.mark.slow
 def test_fine_sweep_never_beats_the_capturability_limit(tmp_path):
-    """The README's T = 0.05 s sweep (variable timing reaching 97 % of the limit forward): every
+    """The README's T = 0.05 s sweep (variable timing reaching 95 % of the limit forward): every
     maximum push, both methods, 19 directions, is at most the capturability limit (~8 min)."""
     rows = run_sweep(SweepSpec(size="fine"), str(tmp_path), progress=False)
     assert len(rows) == 2 * 19
