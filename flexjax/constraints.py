@@ -54,7 +54,8 @@ def mirrored_order(sizes):
 def fixed_feet(state, dtype=None):
     """(M + 2, 2) footholds [f_{-1}, f_0, f_1..f_M] [m] that fix the double-support geometry of the
     2-D rows (eq. 20) and of the hull's extent: the other and stance foot (exact) and the previous
-    plan's footholds `state.feet_plan`. Constants of the QP: no gradient flows into the geometry."""
+    plan's footholds `state.feet_plan`. Differentiable like any input (the geometry is a smooth
+    function of them away from coincident feet and, for the hull's span, equal coordinates)."""
     F = jnp.concatenate([state.other[None], state.stance[None], state.feet_plan], axis=0)
     return F if dtype is None else F.astype(dtype)
 
