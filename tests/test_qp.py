@@ -352,6 +352,32 @@ def test_gradients_match_finite_differences():
     print(f"\n[gradients] {stable.sum()} of {len(stable)} problems used; " + "; ".join(lines))
 
 
+def test_osqp_gradients_equal_the_checked_ipm_gradients():
+    """jax.grad of a scalar of plan() (CoPs and footholds) with respect to weights, step limits, CoP
+    margins and the initial state, through the OSQP backend (ADMM + the shared active-set polish),
+    equals the IPM backend's gradient, which test_gradients_match_finite_differences checks against
+    central differences, on 12 random states where both are SOLVED. Measured: equal to the bit (both
+    land on the same polished KKT point, and the implicit gradient reads z, lambda and s only)."""
+    rng = np.random.default_rng(4)
+    base, n = CONFIGS[1], 12
+    states, params = random_states(rng, P64, base, n), batch_params(P64, n)
+    w_cop, w_feet = rng.standard_normal((n, base.N, 2)), rng.standard_normal((n, base.M, 2))
+    theta = jnp.zeros((n, _NTHETA))
+    out = {}
+    for backend, tol in (("ipm", 1e-9), ("osqp", 1e-5)):
+        cfg = base.replace(solver=fj.SolverConfig(backend=backend, tol=tol))
+        plan_of = lambda th, s, p: fj.mpc._plan_jit(*_perturbed(th, s, p), cfg)
+        grad = jax.vmap(jax.grad(lambda th, s, p, wc, wf: _scalar(plan_of(th, s, p), wc, wf)))
+        status = jax.vmap(lambda th, s, p: plan_of(th, s, p).status)
+        out[backend] = (np.asarray(jax.jit(grad)(theta, states, params, w_cop, w_feet)),
+                        np.asarray(jax.jit(status)(theta, states, params)))
+    (g_ipm, s_ipm), (g_osqp, s_osqp) = out["ipm"], out["osqp"]
+    both = (s_ipm == Status.SOLVED) & (s_osqp == Status.SOLVED)
+    assert both.sum() >= 10, (s_ipm, s_osqp)
+    rel = np.max(np.abs(g_osqp - g_ipm), axis=1) / np.max(np.abs(g_ipm), axis=1)
+    assert np.max(rel[both]) < 1e-6, rel
+
+
 def test_solve_qp_gradient_through_z_lam_s():
     """Implicit VJP of solve_qp through all of z, lam and s (= h - G z) vs central differences."""
     rng = np.random.default_rng(11)
