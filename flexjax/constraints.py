@@ -135,6 +135,9 @@ def step_time_axis(maps: AxisMaps, *, lo, hi, active, N: int, M: int):
                  jnp.reshape(active, (1,)))
 
 
+HULL_SLAB_INSET = 1e-4  # [m] the "hull" form's slab lies this far inside the exact hull (see coupled_geometry)
+
+
 def coupled_geometry(sched: Schedule, feet_fixed, params, ds_form: str, M: int):
     """The 2-D double-support rows at every sample, independent of the trajectory's
     parametrisation: for each direction (u_hat (N, 2), lo (N,), hi (N,)),
@@ -146,7 +149,9 @@ def coupled_geometry(sched: Schedule, feet_fixed, params, ds_form: str, M: int):
     feet's boxes (eq. 14's box around each foot) is the axis-aligned box of `cop_reference`
     intersected with one slab across the foot line, whose bounds are the foot box's support in
     that direction (the hull is the segment f_{i-1} f_i swept by the foot box, so its edges are the
-    box's and two parallel to the line). Unlike the rotated box it never holds a CoP outside the
+    box's and two parallel to the line). The slab is `HULL_SLAB_INSET` (0.1 mm) inside the hull's
+    edges, so that it never coincides with a box face (feet aligned with an axis: two identical
+    active rows, whose gradient is undefined). Unlike the rotated box it never holds a CoP outside the
     feet; the rotated box's corners do where the feet are diagonal (3.2 cm outside at a (0.3, 0.2) m
     foot offset with the default margins).
 
@@ -172,9 +177,11 @@ def coupled_geometry(sched: Schedule, feet_fixed, params, ds_form: str, M: int):
     elif ds_form == "hull":
         c = jnp.asarray(params.cop_margins, dtype)
         box_lo, box_hi = jnp.stack([-c[0], -c[2]]), jnp.stack([c[1], c[3]])
-        # the foot box's extent along n_hat: sum over the axes of the smaller / larger end
-        lo = jnp.sum(jnp.minimum(n_hat * box_lo, n_hat * box_hi), axis=-1)
-        hi = jnp.sum(jnp.maximum(n_hat * box_lo, n_hat * box_hi), axis=-1)
+        # the foot box's extent along n_hat (sum over the axes of the smaller / larger end), less
+        # HULL_SLAB_INSET: with the feet aligned with an axis the exact slab is a face of the box, two
+        # identical rows active together, and the KKT system of the gradient singular
+        lo = jnp.sum(jnp.minimum(n_hat * box_lo, n_hat * box_hi), axis=-1) + HULL_SLAB_INSET
+        hi = jnp.sum(jnp.maximum(n_hat * box_lo, n_hat * box_hi), axis=-1) - HULL_SLAB_INSET
         dirs = ((n_hat, lo, hi),)
     else:
         raise ValueError(f"ds_form {ds_form!r} has no 2-D double-support rows")
