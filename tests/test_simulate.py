@@ -2,12 +2,13 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import flexjax as fj
 from flexjax import capture, recovery, scenarios
-from flexjax.simulate import Push, simulate_jit
+from flexjax.simulate import Push, simulate, simulate_jit
 from flexjax.sweep import SweepSpec
 from test_support import feet_hull, outside
 
@@ -175,6 +176,45 @@ def test_warm_start_is_used_in_the_closed_loop(backend):
     solved = {warm: np.mean(np.asarray(tr.status) == fj.Status.SOLVED) for warm, tr in runs.items()}
     assert solved[True] > 0.85 and solved[False] < 0.5, solved
     assert not np.asarray(runs[True].fallen).any()
+
+
+@pytest.mark.parametrize("timing", ["fixed", "variable"])
+def test_closed_loop_gradient_matches_finite_differences(timing):
+    """jax.grad of a scalar of a 30-sample pushed closed loop (weighted sums of CoM position,
+    velocity and realised CoP; push (0.2, 0.05) m/s at the 5th step, the "hull" double support, no
+    fall, no saturation) with respect to the log-weights, step limits, CoP margins, the initial CoM
+    velocity and the push, against central differences (step 1e-6). Measured (2-core CPU): within
+    1.2e-5 of the largest derivative, both timings. (With the rotated or midpoint form and the
+    default margins the commanded CoP lies on a face of the feet's hull, where the plant's
+    saturation has a kink: d/d cop_margins[0] is then 3.4-3.8 off, the one-sided derivatives
+    differing.)"""
+    sc = scenarios.make("walk_push_variable")
+    cfg = sc.config.replace(timing=timing, ds_form="hull")
+    K = 30
+
+    def run(theta):
+        p = sc.params.replace(weights=sc.params.weights * jnp.exp(theta[:6]), step_max=sc.params.step_max + theta[6:8],
+                              cop_margins=sc.params.cop_margins + theta[8:12])
+        init = sc.init.replace(com_vel=sc.init.com_vel + theta[12:14])
+        push = Push(dv=jnp.array([0.2, 0.05]) + theta[14:16], step=jnp.asarray(4), k=jnp.asarray(0))
+        return simulate(init, p, cfg, K, push)
+
+    def loss(theta):
+        tr = run(theta)
+        w = jnp.linspace(0.5, 1.5, K)[:, None]
+        return jnp.sum(w * tr.com) + jnp.sum(w * tr.com_vel) + 0.3 * jnp.sum(tr.cop)
+
+    zero = jnp.zeros(16)
+    tr = jax.jit(run)(zero)
+    assert np.all(np.asarray(tr.status) == fj.Status.SOLVED) and not np.asarray(tr.fallen).any()
+    assert np.max(np.asarray(tr.cop_violation)) < recovery.COP_TOL
+    assert np.any(np.asarray(tr.step_index) >= 5)  # the push happened and a step followed
+    grad = np.asarray(jax.jit(jax.grad(loss))(zero))
+    f = jax.jit(loss)
+    eye = np.eye(16) * 1e-6
+    fd = np.array([(float(f(jnp.asarray(e))) - float(f(jnp.asarray(-e)))) / 2e-6 for e in eye])
+    assert np.sum(np.abs(fd) > 1e-3) >= 10  # most parameters matter
+    assert np.max(np.abs(grad - fd)) <= 1e-4 * np.max(np.abs(fd)), (grad, fd)
 
 
 def test_solver_config_rejects_non_bool_warm_start():
