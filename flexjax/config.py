@@ -130,7 +130,7 @@ class MPCConfig:
         T: sample period [s]; the controller re-plans every T.
         ds_form: double-support CoP constraint: "rotated" (eq. 20, rotation fixed to the previous
             plan so the QP stays convex), "midpoint" (eq. 22), "coincide" (Fig. 6c) or "hull"
-            (not the paper's: the convex hull of both feet's eq. 14 boxes, exact, with the foot
+            (not the paper's: the convex hull of both feet's eq. 14 boxes, its slab 0.1 mm inset, with the foot
             line fixed as for "rotated"; the rotated box reaches outside the feet where they are
             diagonal, and the closed loop's plant realises no CoP outside this hull).
         objective: "walk" (eq. 12), "recover_one" (eq. 26, Fig. 7a) or "recover_multi" (Fig. 7b).

@@ -23,7 +23,8 @@ from conftest import assert_plan_obeys_lip, cast_tree, index, random_states, ref
 
 P64 = fj.Params().astype(jnp.float64)
 
-# Every ds_form, objective and timing appears; the rotated form (the hardest QP) twice.
+# Every paper ds_form, objective and timing appears; the rotated form (the hardest QP) twice. The "hull"
+# form (not the paper's): test_hull_form_agrees_with_reference.
 CONFIGS = [
     fj.MPCConfig.herdt(ds_form="rotated", objective="walk", timing="variable"),
     fj.MPCConfig.herdt(ds_form="midpoint", objective="recover_one", timing="fixed"),
@@ -99,6 +100,31 @@ def test_plan_agrees_with_reference(agreement):
     assert total >= 500
     # the random states are legal: a few may be infeasible (measured: none), not a class of them
     assert infeasible <= total // 100, infeasible
+
+
+@pytest.mark.parametrize("backend", ["ipm", "riccati"])
+def test_hull_form_agrees_with_reference(backend):
+    """ds_form="hull" (the feet's convex hull in double support; `constraints.coupled_geometry`):
+    plans of both backends (the riccati one from the stage-wise builder, an independent path)
+    against quadprog on build_qp's QP, 16 random states in each of two configurations. Measured
+    (2-core CPU): all SOLVED, max |z - z_ref| 2.1e-11 (ipm) and 2.0e-11 (riccati)."""
+    rng = np.random.default_rng(31)
+    worst = 0.0
+    for cfg in (fj.MPCConfig.herdt(ds_form="hull", objective="walk", timing="variable"),
+                fj.MPCConfig.herdt(ds_form="hull", objective="recover_one", timing="fixed")):
+        cfg = cfg.replace(solver=fj.SolverConfig(backend=backend))
+        n = 16
+        states, params = random_states(rng, P64, cfg, n), batch_params(P64, n)
+        plans, qp = plan_and_qp(cfg)(states, params)
+        H, g, G, h = (np.asarray(a) for a in qp)
+        assert np.all(np.asarray(plans.status) == Status.SOLVED)
+        for i in range(n):
+            ref = reference_solve(H[i], g[i], G[i], h[i])[0]
+            z = np.asarray(plans.z[i])
+            worst = max(worst, float(np.max(np.abs(z - ref))))
+            assert np.max(np.abs(z - ref)) <= 1e-6 * max(1.0, np.max(np.abs(ref))), (cfg, i)
+            assert np.max(G[i] @ z - h[i]) <= 1e-7, (cfg, i)
+    print(f"\n[hull, {backend}] max |z - z_ref| = {worst:.1e}")
 
 
 def test_plan_obeys_the_lip(agreement):
@@ -357,7 +383,8 @@ def test_osqp_gradients_equal_the_checked_ipm_gradients():
     margins and the initial state, through the OSQP backend (ADMM + the shared active-set polish),
     equals the IPM backend's gradient, which test_gradients_match_finite_differences checks against
     central differences, on 12 random states where both are SOLVED. Measured: equal to the bit (both
-    land on the same polished KKT point, and the implicit gradient reads z, lambda and s only)."""
+    land on the same polished KKT point, and the implicit gradient reads z, lambda and s only); the
+    bound is 1e-6 relative. (Step durations are left out of the scalar here.)"""
     rng = np.random.default_rng(4)
     base, n = CONFIGS[1], 12
     states, params = random_states(rng, P64, base, n), batch_params(P64, n)

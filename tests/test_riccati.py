@@ -41,8 +41,9 @@ def ric_plan_and_qp(config):
 @pytest.mark.slow
 def test_stage_qp_is_build_qp():
     """Same optimum: quadprog on the condensed stage-wise QP (`riccati.condense`, plus the
-    closed-form step durations) against quadprog on build_qp's QP, at both sizes. (Every ds_form,
-    objective and timing: `test_riccati_agrees_with_reference`.)"""
+    closed-form step durations) against quadprog on build_qp's QP, at both sizes. (Every paper
+    ds_form, objective and timing: `test_riccati_agrees_with_reference`; the "hull" form:
+    test_qp's `test_hull_form_agrees_with_reference`.)"""
     rng = np.random.default_rng(21)
     worst = 0.0
     build = jax.jit(stagewise.build, static_argnums=2)

@@ -87,9 +87,11 @@ def _rows_at_first_sample(ds_form, other, stance):
 
 def test_hull_form_rows_are_the_feet_hull():
     """The "hull" form's rows (per-axis box around both feet and the slab across the foot line)
-    hold exactly the points of scipy's hull: 200 random foot pairs x 50 points, every point farther
-    than 1e-9 m from the boundary classified alike."""
+    hold the points of scipy's hull: 200 random foot pairs x 50 points, every point farther than
+    HULL_SLAB_INSET + 1e-9 m from the boundary classified alike (the slab lies HULL_SLAB_INSET
+    inside the hull's two edges along the foot line; its bounds are checked exactly below)."""
     rng = np.random.default_rng(1)
+    band = constraints.HULL_SLAB_INSET + 1e-9
     checked = 0
     for _ in range(200):
         other, stance = random_feet(rng)
@@ -98,10 +100,27 @@ def test_hull_form_rows_are_the_feet_hull():
         for _ in range(50):
             p = 0.5 * (other + stance) + rng.uniform(-0.35, 0.35, 2)
             e = outside(eq, p)
-            if abs(e) > 1e-9:
+            if abs(e) > band:
                 assert inside(p) == (e < 0), (other, stance, p, e)
                 checked += 1
     assert checked > 9000
+
+
+def test_hull_slab_is_the_foot_box_support_less_the_inset():
+    """The slab's bounds across the foot line: the foot box's extent along n_hat (its corners'
+    smallest and largest n_hat . q), each HULL_SLAB_INSET inside; n_hat is perpendicular to the feet."""
+    rng = np.random.default_rng(3)
+    corners = np.array([[x, y] for x in (LO[0], HI[0]) for y in (LO[1], HI[1])])
+    for _ in range(50):
+        other, stance = random_feet(rng)
+        F = jnp.asarray(np.concatenate([other[None], stance[None], np.zeros((3, 2))]))
+        (n, lo, hi), = constraints.coupled_geometry(schedule(0, 5, 1, 16, 3), F, P, "hull", 3)[0]
+        n, lo, hi = np.asarray(n[0]), float(lo[0]), float(hi[0])
+        # (unit to 1e-10: the line length is regularised, sqrt(|d|^2 + 1e-12))
+        assert abs(n @ (stance - other)) < 1e-12 and abs(np.linalg.norm(n) - 1) < 1e-10
+        proj = corners @ n
+        assert lo == pytest.approx(proj.min() + constraints.HULL_SLAB_INSET, abs=1e-12)
+        assert hi == pytest.approx(proj.max() - constraints.HULL_SLAB_INSET, abs=1e-12)
 
 
 def test_rotated_box_reaches_outside_the_feet_where_they_are_diagonal():
