@@ -25,6 +25,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from flexjax import support
 from flexjax.config import Params
 
 
@@ -34,9 +35,8 @@ def cop_reach(e, params: Params):
     The largest of the single-support box (eq. 14) and the double-support margins (eqs. 17, 22;
     the rotated box bounded by the disc of radius sqrt(perp^2 + along^2) around its foot line).
     """
-    m = params.cop_margins
     ex, ey = e[..., 0], e[..., 1]
-    h_ss = m[1] * jnp.maximum(ex, 0) + m[0] * jnp.maximum(-ex, 0) + m[3] * jnp.maximum(ey, 0) + m[2] * jnp.maximum(-ey, 0)
+    h_ss = support.box_support(e, *support.foot_box(params))
     h_rot = jnp.sqrt(jnp.sum(params.ds_rotated**2)) * jnp.sqrt(ex**2 + ey**2)
     h_mid = params.ds_midpoint[0] * jnp.abs(ex) + params.ds_midpoint[1] * jnp.abs(ey)
     return jnp.maximum(h_ss, jnp.maximum(h_rot, h_mid))

@@ -395,8 +395,9 @@ def validate_params(params: Params, config: MPCConfig, *, batch_ndim: int | None
             raise ParamsError(msg)
     T = config.T
     timing = ("t_step", "t_double", "t_step_min", "t_step_max")
+    # sample counts of the concrete timing fields (a traced one's count is the default's, and unused)
+    n_step, n_ds, n_min, n_max = step_samples(Params(**{f: p[f] for f in timing if f in p}), T, np)
     if all(f in p for f in timing):
-        n_step, n_ds, n_min, n_max = step_samples(Params(**{f: p[f] for f in timing}), T, np)
         if np.any((p["t_double"] > 0) & (n_ds < 1)):
             raise ParamsError(
                 f"at T = {T} s the double support ({p['t_double']} s) rounds to no sample: the double-support "
@@ -413,10 +414,8 @@ def validate_params(params: Params, config: MPCConfig, *, batch_ndim: int | None
                 f"({p['t_step_min']} s, rounded up to {n_min} samples) .. t_step_max ({p['t_step_max']} s, rounded "
                 f"down to {n_max} samples): the sampled loop cannot keep both"
             )
-    if "t_step" in p:
-        n_step = step_samples(Params(t_step=p["t_step"]), T, np)[0]
-        if np.any(config.N < config.M * n_step):
-            raise ConfigError(
-                f"horizon too short: N*T = {config.N * T:.3g} s cannot hold M = {config.M} steps of "
-                f"t_step = {np.max(p['t_step'])} s; use N >= {int(np.max(config.M * n_step))}"
-            )
+    if "t_step" in p and np.any(config.N < config.M * n_step):
+        raise ConfigError(
+            f"horizon too short: N*T = {config.N * T:.3g} s cannot hold M = {config.M} steps of "
+            f"t_step = {np.max(p['t_step'])} s; use N >= {int(np.max(config.M * n_step))}"
+        )

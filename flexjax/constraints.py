@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from flexjax import support
 from flexjax.condensed import AxisMaps, step_time_row
 from flexjax.phases import Schedule
 
@@ -175,13 +176,12 @@ def coupled_geometry(sched: Schedule, feet_fixed, params, ds_form: str, M: int):
         dirs = ((n_hat, jnp.full(length.shape, -m[0], dtype), jnp.full(length.shape, m[0], dtype)),
                 (t_hat, -half_t, half_t))
     elif ds_form == "hull":
-        c = jnp.asarray(params.cop_margins, dtype)
-        box_lo, box_hi = jnp.stack([-c[0], -c[2]]), jnp.stack([c[1], c[3]])
-        # the foot box's extent along n_hat (sum over the axes of the smaller / larger end), less
-        # HULL_SLAB_INSET: with the feet aligned with an axis the exact slab is a face of the box, two
-        # identical rows active together, and the KKT system of the gradient singular
-        lo = jnp.sum(jnp.minimum(n_hat * box_lo, n_hat * box_hi), axis=-1) + HULL_SLAB_INSET
-        hi = jnp.sum(jnp.maximum(n_hat * box_lo, n_hat * box_hi), axis=-1) - HULL_SLAB_INSET
+        box = [jnp.asarray(b, dtype) for b in support.foot_box(params)]
+        # the foot box's extent along n_hat, less HULL_SLAB_INSET: with the feet aligned with an axis
+        # the exact slab is a face of the box, two identical rows active together, and the KKT
+        # system of the gradient singular
+        lo = -support.box_support(-n_hat, *box) + HULL_SLAB_INSET
+        hi = support.box_support(n_hat, *box) - HULL_SLAB_INSET
         dirs = ((n_hat, lo, hi),)
     else:
         raise ValueError(f"ds_form {ds_form!r} has no 2-D double-support rows")

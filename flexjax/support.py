@@ -16,8 +16,17 @@ import jax.numpy as jnp
 from flexjax.config import Params
 
 
-def _box_project(p, lo, hi):
-    return jnp.clip(p, lo, hi)
+def foot_box(params: Params):
+    """(lo (2,), hi (2,)) [m]: the CoP box of eq. (14) around a foot, as offsets from the foot
+    (x behind / ahead, y right / left from `params.cop_margins`)."""
+    m = params.cop_margins
+    return jnp.stack([-m[0], -m[2]]), jnp.stack([m[1], m[3]])
+
+
+def box_support(e, lo, hi):
+    """Support function of the box [lo, hi] (2,): max over its points q of e . q, for directions
+    e (..., 2). Differentiable in e, lo and hi (almost everywhere)."""
+    return jnp.sum(jnp.maximum(e * lo, e * hi), axis=-1)
 
 
 def hull_project(p, a, b, lo, hi):
@@ -57,7 +66,6 @@ def project_cop(p, stance, other, double, params: Params):
     Returns:
         (2,) the closest point of the support region (p itself when inside).
     """
-    m = params.cop_margins
-    lo, hi = jnp.stack([-m[0], -m[2]]), jnp.stack([m[1], m[3]])
-    ss = _box_project(p, stance + lo, stance + hi)
+    lo, hi = foot_box(params)
+    ss = jnp.clip(p, stance + lo, stance + hi)
     return jnp.where(double, hull_project(p, other, stance, lo, hi), ss)
