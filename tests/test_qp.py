@@ -605,8 +605,10 @@ def test_osqp_backend_matches_reference():
     """ADMM (jaxopt BoxOSQP + polishing) at tol 1e-5 against quadprog on 48 random states.
 
     ADMM alone gets z to ~1e-1 here (weakly weighted components: last CoP changes, far footholds,
-    step durations); polishing lands most instances on the exact solution. Checked: the status,
-    the objective gap and feasibility of every SOLVED instance, and z within 1e-3 for most.
+    step durations); polishing lands on the exact solution of the active set ADMM found. Checked
+    for every SOLVED instance, one by one: the objective gap, feasibility, and z within 1e-6 of
+    quadprog (a SOLVED status at tol 1e-5 alone would allow far more: the tolerance is relative to
+    1 + |g|_inf, ~2e5 here). Measured (2-core CPU, session 17): 48 of 48 SOLVED, max |dz| 4.4e-11.
     """
     rng = np.random.default_rng(21)
     errs, gaps, viols, statuses = [], [], [], []
@@ -634,5 +636,5 @@ def test_osqp_backend_matches_reference():
     assert np.all(statuses[~solved] == Status.MAX_ITERATIONS)
     assert gaps[solved].max() <= 1e-4
     assert viols[solved].max() <= 1e-5
-    assert np.median(errs) <= 1e-3
-    assert np.mean(errs <= 1e-3) >= 0.75
+    worst = int(np.argmax(np.where(solved, errs, 0.0)))
+    assert np.all(errs[solved] <= 1e-6), (worst, errs[worst])

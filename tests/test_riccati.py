@@ -150,12 +150,12 @@ def test_riccati_batch_with_infeasible_and_nan():
     print(f"\n[riccati batch {n}] statuses {np.bincount(status, minlength=4).tolist()}")
 
 
-@pytest.mark.slow
 def test_riccati_gradients_match_finite_differences():
     """jax.grad through a riccati plan vs central differences of the riccati plan (step 1e-6) on
     50+ problems with a stable active set, per parameter group (weights in log space, step_max,
     cop_margins, com, com_vel) relative 1e-4, as test_qp's dense test; the scalar includes the
-    step durations."""
+    step durations. In the default run since the backward pass became stage-wise (session 17;
+    measured: 56 problems, max 1.5e-6, weights)."""
     rng = np.random.default_rng(17)
     w_cop = jnp.asarray(rng.normal(size=(CONFIGS[0].N, 2)))
     w_feet = jnp.asarray(rng.normal(size=(CONFIGS[0].M, 2)))
@@ -273,6 +273,57 @@ def test_riccati_float32_unbatched_solved_means_accurate():
           f"max rel err {max(rels):.1e} (seed 0 state 1: {rels[1]:.1e}, seed 2 state 1: {rels[32]:.1e})")
     assert statuses == [Status.SOLVED] * 33, statuses
     assert max(rels) < 1e-4, max(rels)
+
+
+def test_riccati_float32_gradients_match_float64():
+    """jax.grad of a scalar of float32 riccati plans (CoPs, footholds; states, params and the stage
+    QP in float32) against the float64 gradient, which test_riccati_gradients_match_finite_differences
+    checks against central differences: 24 states at typical speeds (the midpoint form, recover_one,
+    fixed timing), all SOLVED in both.
+
+    Per group (relative to the group's largest derivative, floored at 1 % of the whole gradient's,
+    as check_gradient_groups): weights, step limits and CoP margins within 5e-4, the whole gradient
+    within 3e-2 of its largest entry. Measured (2-core CPU, session 17): weights 1.7e-5, step_max
+    1.3e-7, cop_margins 5.0e-6; com 4.6e-2 and com_vel 1.5e-2 (medians 7e-4), so the whole gradient
+    1.3e-2: the derivatives in the initial state stay float32's weak spot (not analysed further; the
+    state enters every stage through the unstable LIP dynamics, the likely cause). The
+    backward pass that condensed the QP and solved the dense KKT system by LU (until session 17)
+    fails here: weights 8.7e-2."""
+    config = _ric(CONFIGS[1])
+    rng = np.random.default_rng(3)
+    n = 24
+    states = random_states(rng, P64, config, n)
+    states = states.replace(com_vel=0.3 * states.com_vel)
+    params = batch_params(P64, n)
+    w_cop, w_feet = rng.standard_normal((n, config.N, 2)), rng.standard_normal((n, config.M, 2))
+
+    def value(theta, s, p, wc, wf):
+        plan = _plan(*_perturbed(theta, s, p), config)
+        return jnp.sum(plan.cop * wc) + jnp.sum(plan.footholds * wf), plan.status
+
+    grad = jax.jit(jax.vmap(jax.grad(value, has_aux=True)))
+    out = {}
+    for dt in (jnp.float64, jnp.float32):
+        args = cast_tree((jnp.zeros((n, _NTHETA)), states, params, w_cop, w_feet), dt)
+        g, status = grad(*args)
+        assert g.dtype == dt
+        out[dt] = np.asarray(g, np.float64), np.asarray(status)
+    (g64, s64), (g32, s32) = out[jnp.float64], out[jnp.float32]
+    assert np.all(s64 == Status.SOLVED) and np.all(s32 == Status.SOLVED), (s64, s32)
+    whole = np.max(np.abs(g64), axis=1)
+    lines = []
+    for name, sl in (("weights", slice(0, 6)), ("step_max", slice(6, 8)), ("cop_margins", slice(8, 12))):
+        scale = np.maximum(np.max(np.abs(g64[:, sl]), axis=1), 1e-2 * whole)
+        rel = np.max(np.abs(g32[:, sl] - g64[:, sl]), axis=1) / scale
+        lines.append(f"{name} {rel.max():.1e}")
+        assert rel.max() <= 5e-4, (name, int(np.argmax(rel)), rel.max())
+    for name, sl in (("com", slice(12, 14)), ("com_vel", slice(14, 16))):  # reported, not bounded
+        scale = np.maximum(np.max(np.abs(g64[:, sl]), axis=1), 1e-2 * whole)
+        rel = np.max(np.abs(g32[:, sl] - g64[:, sl]), axis=1) / scale
+        lines.append(f"{name} {rel.max():.1e} (median {np.median(rel):.1e})")
+    rel = np.max(np.abs(g32 - g64), axis=1) / whole
+    print(f"\n[riccati float32 gradients] " + ", ".join(lines) + f"; whole {rel.max():.1e}")
+    assert rel.max() <= 3e-2, (int(np.argmax(rel)), rel.max())
 
 
 def test_solve_refuses_a_misshapen_init():

@@ -29,10 +29,15 @@ per EQP, and the preference for its fixed point) then brings float32 solves with
 float64 optimum (256 Herdt-size and 96 paper-size random states, all SOLVED), and a well-scaled
 reduced Hessian in the EQP (`_eqp`) within 8.2e-6 / 3.2e-6 (other 256 / 96 states).
 
-Gradients (`solve_stage_qp`): `jax.custom_vjp`; the backward pass condenses the QP (`condense`)
-and applies the implicit-function-theorem cotangents of the dense solver
-(`flexjax.qp.solve.kkt_cotangents`) at the solution, then pulls them back to the stage data with
-`jax.vjp(condense)`. Exact, at the dense cost, only when differentiating.
+Gradients (`solve_stage_qp`): `jax.custom_vjp` by the implicit function theorem on the
+solution's active set, stage-wise (`_solve_bwd`): the adjoint system is itself an
+equality-constrained QP on that set, solved by the polish's exact O(N) EQP, and its solution is
+pulled back to the stage data through one `jax.vjp` of the stage-wise KKT residual. No condensed
+matrix is formed. Against the former backward pass (condense, then an LU of the dense KKT system):
+the same float64 gradients to 3e-11 (relative), 7x faster at the paper size (value and gradient of
+a batch of 4 plans, 2-core CPU: 0.082 against 0.570 s), and float32 gradients in the weights,
+step limits and CoP margins within 2e-5 of float64 where the former were up to 8.7e-2 off; in
+the initial state they stay up to 5e-2 off (tests/test_riccati.py, session 17).
 """
 
 from __future__ import annotations
@@ -278,7 +283,8 @@ def condense(qp: StageQP):
     """The same QP in z (`split_z`): (H (n, n), g (n,), G (2 r, n), h (2 r,)) with r = N k + kf
     two-sided rows stacked as G = [A; -A] (stage rows in order, then the parameter rows), so that
     1/2 z^T H z + g^T z equals the stage cost up to a constant. Differentiable in every leaf; used
-    for tests, the CPU reference solvers and the backward pass of `solve_stage_qp`."""
+    for tests and the CPU reference solvers (the backward pass of `solve_stage_qp` does not form
+    it)."""
     N, nx, nu, nf, k, kf = qp.dims
     n = qp.n_var
     dtype = qp.Q.dtype
@@ -791,14 +797,71 @@ def _solve_fwd(qp, init, iterations, tol, rec):
     return out, (qp, out, init)
 
 
-def _solve_bwd(iterations, tol, rec, res, cts):
-    from flexjax.qp.solve import kkt_cotangents
+def _active_sides(qp: StageQP, lam, s):
+    """(up, low) (r,) bool: the rows active on their upper / lower side at (lam, s), the sides whose
+    net multiplier exceeds its slack (as `polish` starts from)."""
+    r = qp.n_rows
+    net = lam[:r] - lam[r:]
+    return net > s[:r], -net > s[r:]
 
+
+def _kkt_residual(qp: StageQP, z, y, up, low, rec: Recursion = SEQUENTIAL):
+    """F(z, y; qp) of the equality-constrained QP on the active set (up, low): the condensed
+    stationarity H z + g + G_A^T y (n,) and the active rows' residual G_A z - b_A (r,) (zero on
+    inactive rows), computed stage-wise (no condensed matrix). y (r,): net multipliers."""
+    act = up | low
+    u, f = split_z(qp, z)
+    x = rollout(qp, u, f, rec)
+    rd = _lagrangian_gradient(qp, x, u, f, jnp.where(act, y, 0.0), rec=rec)
+    hi = jnp.concatenate([qp.hi.reshape(-1), qp.hif])
+    lo = jnp.concatenate([qp.lo.reshape(-1), qp.lof])
+    return rd, jnp.where(act, _rows(qp, x, u, f) - jnp.where(up, hi, lo), 0.0)
+
+
+def _solution_outputs(qp: StageQP, z, y, up, low, rec: Recursion = SEQUENTIAL):
+    """(z, lam (2 r,), s (2 r,)) in `solve`'s layout from z and the net multipliers y on (up, low),
+    s = h - G z of the condensed rows."""
+    u, f = split_z(qp, z)
+    a = _rows(qp, rollout(qp, u, f, rec), u, f)
+    hi = jnp.concatenate([qp.hi.reshape(-1), qp.hif])
+    lo = jnp.concatenate([qp.lo.reshape(-1), qp.lof])
+    lam = jnp.concatenate([jnp.where(up, y, 0.0), jnp.where(low, -y, 0.0)])
+    return z, lam, jnp.concatenate([hi - a, a - lo])
+
+
+def _solve_bwd(iterations, tol, rec, res, cts):
+    """Implicit-function-theorem VJP on the solution's active set, stage-wise in O(N).
+
+    At a solution with strict complementarity the solution is that of the equality-constrained QP
+    on its active set A, F(z, y; qp) = 0 (`_kkt_residual`), whose Jacobian in (z, y) is the
+    symmetric K = [[H, G_A^T], [G_A, 0]]. The cotangents (v_z, v_y) of (z, y) (those of lam and s
+    pulled back through `_solution_outputs`, which also gives s's direct dependence on qp) then
+    give qp's as  direct - (dF/dqp)^T w  with  K w = (v_z, v_y).  K w = rhs is itself an EQP on A
+    (linear term -rhs_z, zero initial state and stage costs, active bounds rhs_y), solved by the
+    same exact Riccati EQP as the polish (`_refined_eqp`, with its float32 refinement round), and
+    (dF/dqp)^T w is one `jax.vjp` of the stage-wise residual: no condensed matrix is formed, and
+    float32 keeps the stage data's conditioning (see the module docstring for what was measured).
+    Where complementarity is not strict (a row active with a zero multiplier) the derivative is
+    that of the active set (net multiplier > slack), one of the one-sided derivatives.
+    Zero for instances that are not SOLVED (or whose adjoint is not finite)."""
     qp, (z, lam, s, status), init = res
     v_z, v_lam, v_s, _ = cts
-    dense, pullback = jax.vjp(condense, qp)
-    H, _, G, _ = dense
-    (ct,) = pullback(kkt_cotangents(H, G, z, lam, s, status, v_z, v_lam, v_s))
+    dtype = qp.Q.dtype
+    up, low = _active_sides(qp, lam, s)
+    act = up | low
+    y = jnp.where(act, lam[:qp.n_rows] - lam[qp.n_rows:], 0.0)
+    _, out_vjp = jax.vjp(lambda z_, y_, q_: _solution_outputs(q_, z_, y_, up, low, rec), z, y, qp)
+    vz, vy, ct_direct = out_vjp((v_z, v_lam, v_s))
+    vu, vf = split_z(qp, vz)
+    vy_s, vy_f = _split_rows(qp, jnp.where(act, vy, 0.0))
+    adjoint = dataclasses.replace(qp, x0=jnp.zeros_like(qp.x0), q=jnp.zeros_like(qp.q), r=-vu, gf=-vf,
+                                  hi=vy_s, lo=vy_s, hif=vy_f, lof=vy_f)
+    wz, wy, _ = _refined_eqp(adjoint, up, low, 1 if dtype != jnp.float64 else 0, rec)
+    ok = (status == Status.SOLVED) & jnp.all(jnp.isfinite(wz)) & jnp.all(jnp.isfinite(wy))
+    wz, wy = jnp.where(ok, wz, 0.0), jnp.where(ok, jnp.where(act, wy, 0.0), 0.0)
+    _, res_vjp = jax.vjp(lambda q_: _kkt_residual(q_, z, y, up, low, rec), qp)
+    (ct_implicit,) = res_vjp((wz, wy))
+    ct = jax.tree_util.tree_map(lambda d, i: jnp.where(ok, d - i, 0.0), ct_direct, ct_implicit)
     return ct, jnp.zeros_like(init)
 
 
