@@ -36,8 +36,9 @@ pulled back to the stage data through one `jax.vjp` of the stage-wise KKT residu
 matrix is formed. Against the former backward pass (condense, then an LU of the dense KKT system):
 the same float64 gradients to 3e-11 (relative), 7x faster at the paper size (value and gradient of
 a batch of 4 plans, 2-core CPU: 0.082 against 0.570 s), and float32 gradients in the weights,
-step limits and CoP margins within 2e-5 of float64 where the former were up to 8.7e-2 off; in
-the initial state they stay up to 5e-2 off (tests/test_riccati.py, session 17).
+step limits and CoP margins within 7e-5 of float64 where the former were up to 8.7e-2 off; in
+the initial state they stay up to 1.4e-1 off relative to their own size (README, "float32
+gradients"; session 17).
 """
 
 from __future__ import annotations
