@@ -275,6 +275,40 @@ def test_riccati_float32_unbatched_solved_means_accurate():
     assert max(rels) < 1e-4, max(rels)
 
 
+def test_riccati_gradients_of_a_batch_with_infeasible_and_nan():
+    """jax.grad through a batch of 16 riccati plans: 10 good, 3 with contradictory (traced) limits,
+    3 with NaN (in the CoM or the weights). The good instances' gradients are finite and equal
+    their unbatched gradients, the infeasible ones' are zero (the solve is not SOLVED), and the NaN
+    instances do not reach any other instance (their own gradient may be NaN: so is their loss)."""
+    config = _ric(CONFIGS[0])
+    n = 16
+    rng = np.random.default_rng(98)
+    states = random_states(rng, P64, config, n)
+    kind = np.repeat([0, 1, 2], [10, 3, 3])
+    nan_com = (kind == 2) & (np.arange(n) % 2 == 0)
+    states = states.replace(com=np.where(nan_com[:, None], np.nan, states.com))
+    weights = np.where(((kind == 2) & ~nan_com)[:, None], np.nan, np.broadcast_to(np.asarray(P64.weights), (n, 6)))
+    params = batch_params(P64, n, lateral_min=np.where(kind == 1, 0.35, float(P64.lateral_min)), weights=weights)
+    w_cop, w_feet = rng.standard_normal((n, config.N, 2)), rng.standard_normal((n, config.M, 2))
+
+    def value(theta, s, p, wc, wf):
+        plan = _plan(*_perturbed(theta, s, p), config)
+        return jnp.sum(plan.cop * wc) + jnp.sum(plan.footholds * wf), plan.status
+
+    grad = jax.grad(value, has_aux=True)
+    g, status = jax.jit(jax.vmap(grad))(jnp.zeros((n, _NTHETA)), states, params, w_cop, w_feet)
+    g, status = np.asarray(g), np.asarray(status)
+    assert np.all(status[kind == 0] == Status.SOLVED) and np.all(status[kind == 2] == Status.BAD_INPUT), status
+    assert not np.any(status[kind == 1] == Status.SOLVED), status
+    assert np.all(np.isfinite(g[kind != 2]))
+    assert np.all(g[kind == 1] == 0.0)
+    assert np.all(np.max(np.abs(g[kind == 0]), axis=1) > 1.0)
+    single = jax.jit(grad)
+    for i in (0, 9):
+        gi, _ = single(jnp.zeros(_NTHETA), index(states, i), index(params, i), w_cop[i], w_feet[i])
+        assert np.max(np.abs(np.asarray(gi) - g[i])) <= 1e-9 * np.max(np.abs(g[i]))
+
+
 def test_riccati_float32_gradients_match_float64():
     """jax.grad of a scalar of float32 riccati plans (CoPs, footholds; states, params and the stage
     QP in float32) against the float64 gradient, which test_riccati_gradients_match_finite_differences
