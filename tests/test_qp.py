@@ -481,15 +481,25 @@ def test_plan_float32_against_the_paper_coordinate_reference(float32_run):
     float64 DCM QP merely rounded to float32: max 5.2e-5, mostly from G's rounding), where rounding the
     state alone moves the optimum by 3.5e-7. On the 5 worst states the largest error is in the
     last foothold x_f3 (entry 18 of z). The bound 2e-4 catches a wrong transform (errors of order 1), not that
-    miss."""
+    miss. The riccati backend (`--backend auto` picks it for float32) meets the target on the same 64 states,
+    against the same reference: 64 of 64 SOLVED, max 1.8e-5, median 4.5e-7, state 61 3.9e-6 (session 17); that
+    is asserted at 1e-4."""
     config, states, params, plans = float32_run
     n = 64
+    first = lambda tree: index(tree, slice(0, n))
     build = jax.jit(jax.vmap(lambda s, p: build_qp(s, p, config)[:4]))
-    qps = [np.asarray(a) for a in build(index(states, slice(0, n)), index(params, slice(0, n)))]
+    qps = [np.asarray(a) for a in build(first(states), first(params))]
     status = np.asarray(plans.status)[:n]
     rels = [rel_to_reference(plans.z[i], [a[i] for a in qps]) for i in range(n) if status[i] == Status.SOLVED]
-    print(f"\n[float32 vs paper-coordinate reference] {len(rels)} SOLVED, max rel {max(rels):.1e}")
+    # the riccati backend (stage-wise data, which round well) on the same 64 states meets the target
+    ric = config.replace(solver=fj.SolverConfig(backend="riccati"))
+    plans_r, _ = plan_and_qp(ric)(cast_tree(first(states), jnp.float32), cast_tree(first(params), jnp.float32))
+    assert np.all(np.asarray(plans_r.status) == Status.SOLVED)
+    rels_r = [rel_to_reference(plans_r.z[i], [a[i] for a in qps]) for i in range(n)]
+    print(f"\n[float32 vs paper-coordinate reference] ipm: {len(rels)} SOLVED, max rel {max(rels):.1e}; "
+          f"riccati: 64 SOLVED, max rel {max(rels_r):.1e}")
     assert len(rels) >= n - 1 and max(rels) < 2e-4, max(rels)
+    assert max(rels_r) < 1e-4, max(rels_r)
 
 
 HERDT = fj.MPCConfig.herdt()
