@@ -13,6 +13,7 @@ N = 150: n = 308, m = 1216) and measures, in one run, on the current default JAX
   * accuracy: max |z - z_ref| against quadprog (ProxQP at eps 1e-12 where quadprog fails), and the
     statuses;
   * the closed loop (walking push, Herdt size) with and without `SolverConfig.warm_start`;
+  * the cost of gradients through `plan` in the weights (`bench_gradients`, ipm and riccati);
   * for float64 and float32. As `flexjax.plan` does, float64 solves the QP in the paper's
     coordinates and float32 the QP in DCM coordinates (`build_qp(..., coordinates="dcm")`, built in
     float64 and rounded); the riccati backend solves the stage-wise QP (paper coordinates) in both.
@@ -476,11 +477,69 @@ def bench_closed_loop(size: str = "herdt", repeats: int = 5, log=lambda msg: Non
     return out
 
 
+def bench_gradients(size: str, solvers=None, batch: int = 64, repeats: int = 5, *,
+                    seed: int = 0, vel_scale: float = 0.3, log=lambda msg: None) -> dict:
+    """Cost of reverse-mode gradients through `flexjax.plan`, what weight tuning pays per step.
+
+    For each backend in `solvers` (name -> `SolverConfig`; default the benchmark's ipm and riccati
+    settings), in float64: a scalar of a batch of plans (a
+    fixed random weighting of the CoPs and footholds) as a function of the six log-weights, timed as
+    jit(vmap(scalar)) and jit(vmap(value_and_grad(scalar))), median over `repeats` after
+    compilation, and their ratio. The states are `random_states` with velocities scaled by
+    `vel_scale` (typical walking speeds). The backends' gradients are compared with each other
+    (max |g - g_first| / max |g_first| over the instances SOLVED by both): they solve the same QP, so
+    they must agree. Differentiates with respect to the log-weights only (`Params.weights`)."""
+    solvers = {k: SOLVER_CONFIGS[k] for k in ("ipm", "riccati")} if solvers is None else dict(solvers)
+    if not solvers:
+        return {}
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise ValueError(f"batch must be a positive integer, got {batch!r}")
+    config = SIZES[size]()
+    params = Params().astype(jnp.float64)
+    rng = np.random.default_rng(seed)
+    states = random_states(rng, params, config, batch)
+    states = dataclasses.replace(states, com_vel=vel_scale * states.com_vel)
+    w_cop = jnp.asarray(rng.standard_normal((batch, config.N, 2)))
+    w_feet = jnp.asarray(rng.standard_normal((batch, config.M, 2)))
+    out = {"size": size, "batch": batch, "repeats": repeats, "differentiated": "log Params.weights (6)",
+           "backends": {}}
+    grads = {}
+    for backend, solver in solvers.items():
+        cfg = config.replace(solver=solver)
+
+        def scalar(log_w, state, wc, wf, cfg=cfg):
+            from flexjax.mpc import _plan
+
+            plan = _plan(state, params.replace(weights=params.weights * jnp.exp(log_w)), cfg)
+            return jnp.sum(plan.cop * wc) + jnp.sum(plan.footholds * wf), plan.status
+
+        value = jax.jit(jax.vmap(lambda *a: scalar(*a)[0]))
+        vgrad = jax.jit(jax.vmap(jax.value_and_grad(scalar, has_aux=True)))
+        args = (jnp.zeros((batch, 6)), states, w_cop, w_feet)
+        log(f"[gradients {size}] {backend}, batch {batch}")
+        first_v, _ = _first_call(value, *args)
+        first_g, ((_, status), g) = _first_call(vgrad, *args)
+        t_v = _timed(value, *args, repeats=repeats, budget_s=60.0)[0]
+        t_g = _timed(vgrad, *args, repeats=repeats, budget_s=60.0)[0]
+        grads[backend] = (np.asarray(g), np.asarray(status) == Status.SOLVED)
+        out["backends"][backend] = {
+            "value_s": t_v, "value_and_grad_s": t_g, "grad_over_value": t_g / t_v,
+            "compile_value_s": max(first_v - t_v, 0.0), "compile_value_and_grad_s": max(first_g - t_g, 0.0),
+            "statuses": _status_counts(status), "all_finite": bool(np.all(np.isfinite(np.asarray(g))))}
+    first, *others = solvers
+    for backend in others:
+        (g0, ok0), (g1, ok1) = grads[first], grads[backend]
+        both = ok0 & ok1
+        rel = np.max(np.abs(g1 - g0), axis=1) / np.maximum(np.max(np.abs(g0), axis=1), 1e-300)
+        out["backends"][backend][f"max_rel_dgrad_vs_{first}"] = float(rel[both].max()) if both.any() else None
+    return out
+
+
 def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384), repeats: int = 20, *,
              dtypes=("float64", "float32"), backends=BACKENDS, reference_solvers=REFERENCE_SOLVERS,
              n_problems: int | None = None, max_seconds: float = 120.0, memory_budget: int | None = None,
              seed: int = 0, quick: bool = False, unroll: int = 1, parallel_scan: bool | str = False,
-             verbose: bool = True) -> dict:
+             grad_batch: int = 64, verbose: bool = True) -> dict:
     """Run the QP benchmark and write JSON to `out_path` (parent folders are created).
 
     Args:
@@ -505,6 +564,8 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         unroll, parallel_scan: the riccati backend's `SolverConfig.unroll` (stages per scan
             iteration) and `SolverConfig.parallel_scan` (True: every recursion as a parallel prefix
             scan; "linear": the linear ones only).
+        grad_batch: batch of the gradient timing (`bench_gradients`, per size, for the ipm and
+            riccati backends among `backends`).
         verbose: print progress to stderr.
 
     Returns:
@@ -515,12 +576,15 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
     if quick:
         sizes, batches, repeats, dtypes, max_seconds = ("herdt",), (1, 8), 3, ("float64",), 10.0
         n_problems = n_problems or 4
+        grad_batch = min(grad_batch, 4)
     unknown = set(sizes) - set(SIZES)
     if unknown:
         raise ValueError(f"unknown size(s) {sorted(unknown)}; choose from {sorted(SIZES)}")
     unknown = set(backends) - set(BACKENDS)
     if unknown:
         raise ValueError(f"unknown backend(s) {sorted(unknown)}; choose from {BACKENDS}")
+    if isinstance(grad_batch, bool) or not isinstance(grad_batch, int) or grad_batch < 1:
+        raise ValueError(f"grad_batch must be a positive integer, got {grad_batch!r}")
     configs = {k: SOLVER_CONFIGS[k] for k in backends}  # in the order asked
     if "riccati" in configs:
         configs["riccati"] = dataclasses.replace(configs["riccati"], unroll=unroll,  # validated there
@@ -549,6 +613,13 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         atomic_json(out_path, result, indent=1)  # after every size: an interrupted run keeps what it measured
     if "herdt" in sizes:
         result["closed_loop"] = bench_closed_loop("herdt", repeats=min(repeats, 5), log=log)
+        atomic_json(out_path, result, indent=1)
+    grad_solvers = {k: v for k, v in configs.items() if k in ("ipm", "riccati")}
+    result["gradients"] = []
+    for size in sizes:
+        result["gradients"].append(bench_gradients(size, grad_solvers, grad_batch, repeats=min(repeats, 5),
+                                                   seed=seed, log=log))
+        atomic_json(out_path, result, indent=1)
     result["finished"] = _now()
     result["wall_time_s"] = time.perf_counter() - t0
     atomic_json(out_path, result, indent=1)
@@ -565,6 +636,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"], choices=["float64", "float32"])
     ap.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=list(BACKENDS))
     ap.add_argument("--max-seconds", type=float, default=120.0)
+    ap.add_argument("--grad-batch", type=int, default=64,
+                    help="batch of the gradient timing (value and gradient of plans in the weights)")
     return add_recursion_arguments(ap)
 
 
@@ -572,7 +645,7 @@ def run_from_args(a) -> int:
     """Run `bench_qp` with parsed `add_arguments` options."""
     bench_qp(a.out, sizes=tuple(a.sizes), batches=tuple(a.batches), repeats=a.repeats, dtypes=tuple(a.dtypes),
              backends=tuple(a.backends), max_seconds=a.max_seconds, quick=a.quick, unroll=a.unroll,
-             parallel_scan=a.parallel_scan)
+             parallel_scan=a.parallel_scan, grad_batch=a.grad_batch)
     print(f"wrote {a.out}")
     return 0
 

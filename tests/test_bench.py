@@ -50,6 +50,22 @@ def test_bench_qp_quick_writes_json(tmp_path):
     for key in ("cold", "warm"):
         assert loop[key]["median_s"] > 0 and loop[key]["statuses"]["SOLVED"] == loop["n_samples"], loop
     assert loop["warm_over_cold"] > 0 and loop["max_abs_dcom"] < 1e-6, loop
+    (grads,) = data["gradients"]  # gradients through plan in the weights: timed, finite, equal across backends
+    assert grads["size"] == "herdt" and grads["batch"] == 4 and set(grads["backends"]) == {"ipm", "riccati"}
+    for backend, entry in grads["backends"].items():
+        assert entry["value_s"] > 0 and entry["value_and_grad_s"] > 0 and entry["all_finite"], (backend, entry)
+        assert entry["statuses"]["SOLVED"] == 4, (backend, entry)
+    assert grads["backends"]["riccati"]["max_rel_dgrad_vs_ipm"] < 1e-6, grads
+
+
+def test_bench_refuses_a_bad_gradient_batch(tmp_path):
+    """A gradient batch that is not a positive integer is refused before anything runs."""
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match="grad_batch must be a positive integer"):
+            bench.bench_qp(str(tmp_path / "b.json"), grad_batch=bad, verbose=False)
+        with pytest.raises(ValueError, match="batch must be a positive integer"):
+            bench.bench_gradients("herdt", batch=bad)
+    assert not (tmp_path / "b.json").exists()
 
 
 def test_bench_main_bench_cli(tmp_path, monkeypatch):
