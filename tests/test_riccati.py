@@ -6,6 +6,7 @@ differences; the closed loop; float32 plans against float64 plans.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -277,8 +278,8 @@ def test_riccati_float32_unbatched_solved_means_accurate():
 
 def test_riccati_gradients_of_a_batch_with_infeasible_and_nan():
     """jax.grad through a batch of 16 riccati plans: 10 good, 3 with contradictory (traced) limits,
-    3 with NaN (in the CoM or the weights). The good instances' gradients are finite and equal
-    their unbatched gradients, the infeasible ones' are zero (the solve is not SOLVED), and the NaN
+    3 with NaN (in the CoM or the weights). The good instances' gradients are finite (two of them,
+    the first and the last, equal their unbatched gradients), the infeasible ones' are zero (the solve is not SOLVED), and the NaN
     instances do not reach any other instance (their own gradient may be NaN: so is their loss)."""
     config = _ric(CONFIGS[0])
     n = 16
@@ -307,6 +308,84 @@ def test_riccati_gradients_of_a_batch_with_infeasible_and_nan():
     for i in (0, 9):
         gi, _ = single(jnp.zeros(_NTHETA), index(states, i), index(params, i), w_cop[i], w_feet[i])
         assert np.max(np.abs(np.asarray(gi) - g[i])) <= 1e-9 * np.max(np.abs(g[i]))
+
+
+def _scalar_of(solve, qp, cz, cl, cs):
+    z, lam, s = solve(qp)[:3]
+    return jnp.dot(cz, z) + jnp.dot(cl, lam) + jnp.dot(cs, s)
+
+
+def _dense_zls(qp):
+    sol = fj.qp.solve_qp(*riccati.condense(qp), fj.SolverConfig(backend="ipm", iterations=100))
+    return sol.z, sol.lam, sol.s
+
+
+@jax.jit
+def _grads_new_and_dense(qp, cz, cl, cs):
+    """jax.grad in the StageQP of c_z.z + c_lam.lam + c_s.s through `solve_stage_qp`, and the same
+    through the dense IPM on `condense(qp)` (the same QP, lam and s in the same layout; its implicit
+    gradients are checked against finite differences in test_qp)."""
+    return tuple(jax.grad(lambda q: _scalar_of(f, q, cz, cl, cs))(qp) for f in (riccati.solve_stage_qp, _dense_zls))
+
+
+def _rel_tree(a, b):
+    """max |a - b| / max |b| over every leaf of two StageQP cotangents (Q, R, Hf symmetrised: only
+    their symmetric part is a derivative, the stage QP being symmetric in them)."""
+    sym = lambda t: dataclasses.replace(t, Q=0.5 * (t.Q + t.Q.T), R=0.5 * (t.R + t.R.T), Hf=0.5 * (t.Hf + t.Hf.T))
+    fa, fb = (np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(sym(t))]) for t in (a, b))
+    return float(np.max(np.abs(fa - fb)) / np.max(np.abs(fb)))
+
+
+def test_riccati_gradients_through_lam_and_s():
+    """Cotangents on the multipliers and slacks (not only z; `flexjax.plan` passes z alone): the
+    StageQP gradient of c_z.z + c_lam.lam + c_s.s through `solve_stage_qp` against the dense IPM's on
+    the condensed QP, 8 Herdt-size stage QPs (hull form), all SOLVED. Measured: within 3.1e-12 relative
+    (2-core CPU, session 17)."""
+    rng = np.random.default_rng(12)
+    worst = 0.0
+    for config in (fj.MPCConfig.herdt(ds_form="hull"),):
+        states = random_states(rng, P64, config, 8)
+        for i in range(8):
+            qp, _, _ = stagewise.build(index(states, i), P64, config)
+            z, lam, s, status = jax.jit(riccati.solve)(qp)
+            assert int(status) == Status.SOLVED
+            assert 0 < int(np.sum(np.asarray(lam) > np.asarray(s)))  # some rows active
+            cz, cl, cs = (jnp.asarray(rng.standard_normal(a.shape)) for a in (z, lam, s))
+            worst = max(worst, _rel_tree(*_grads_new_and_dense(qp, cz, cl, cs)))
+    print(f"\n[riccati gradients through z, lam, s] max rel vs dense {worst:.1e}")
+    assert worst < 1e-7, worst
+
+
+def test_riccati_gradient_with_an_active_pure_state_row():
+    """A stage row with no input coefficient (D_j = 0: the CoM x at mid-horizon bounded above, 2 mm
+    below where the plan puts it), active at the solution: the stage-wise EQP can meet it only in
+    the least-squares sense, so the adjoint's residual exceeds riccati.ADJOINT_TOL and the backward
+    pass takes the dense cotangents. The gradient then equals the dense IPM's (measured 1.6e-10 and
+    1.0e-9 on the SOLVED ones of 4 such QPs; without the fallback it was 8-30 % off). Instances not
+    SOLVED get zero gradients."""
+    rng = np.random.default_rng(1)
+    config = fj.MPCConfig.herdt()
+    states = random_states(np.random.default_rng(5), P64, config, 4)
+    solved = 0
+    for i in range(4):
+        qp, _, _ = stagewise.build(index(states, i), P64, config)
+        N, nx, _, _, k, _ = qp.dims
+        z = jax.jit(riccati.solve)(qp)[0]
+        x = np.asarray(riccati.rollout(qp, *riccati.split_z(qp, z)))
+        j = N // 2
+        c = next(c for c in range(k) if not np.any(np.asarray(qp.C[j, c])) and not np.any(np.asarray(qp.D[j, c])))
+        qp = dataclasses.replace(qp, C=qp.C.at[j, c, 0].set(1.0), hi=qp.hi.at[j, c].set(x[j, 0] - 2e-3),
+                                 lo=qp.lo.at[j, c].set(x[j, 0] - 10.0))
+        _, lam, s, status = jax.jit(riccati.solve)(qp)
+        assert float(lam[j * k + c]) > float(s[j * k + c])  # the row is active
+        cz = jnp.asarray(rng.standard_normal(qp.n_var))
+        g, ref = _grads_new_and_dense(qp, cz, jnp.zeros_like(lam), jnp.zeros_like(s))
+        if int(status) != Status.SOLVED:
+            assert all(np.all(np.asarray(a) == 0.0) for a in jax.tree_util.tree_leaves(g))
+            continue
+        solved += 1
+        assert _rel_tree(g, ref) < 1e-6, (i, _rel_tree(g, ref))
+    assert solved >= 1
 
 
 def test_riccati_float32_gradients_match_float64():

@@ -34,8 +34,8 @@ solution's active set, stage-wise (`_solve_bwd`): the adjoint system is itself a
 equality-constrained QP on that set, solved by the polish's exact O(N) EQP, and its solution is
 pulled back to the stage data through one `jax.vjp` of the stage-wise KKT residual. No condensed
 matrix is formed. Against the former backward pass (condense, then an LU of the dense KKT system):
-the same float64 gradients to 3e-11 (relative), 7x faster at the paper size (value and gradient of
-a batch of 4 plans, 2-core CPU: 0.082 against 0.570 s), and float32 gradients in the weights,
+the same float64 gradients to 3e-11 (relative), 4.8x faster at the paper size (value and gradient
+of a batch of 4 plans, 2-core CPU: 0.085 against 0.407 s), and float32 gradients in the weights,
 step limits and CoP margins within 7e-5 of float64 where the former were up to 8.7e-2 off; in
 the initial state they stay up to 1.4e-1 off relative to their own size (README, "float32
 gradients"; session 17).
@@ -838,7 +838,7 @@ def _solve_bwd(iterations, tol, rec, res, cts):
     symmetric K = [[H, G_A^T], [G_A, 0]]. The cotangents (v_z, v_y) of (z, y) (those of lam and s
     pulled back through `_solution_outputs`, which also gives s's direct dependence on qp) then
     give qp's as  direct - (dF/dqp)^T w  with  K w = (v_z, v_y).  K w = rhs is itself an EQP on A
-    (linear term -rhs_z, zero initial state and stage costs, active bounds rhs_y), solved by the
+    (the same Q, S, R, Hf; linear terms -rhs_z, zero initial state, active bounds rhs_y), solved by the
     same exact Riccati EQP as the polish (`_refined_eqp`, with its float32 refinement round), and
     (dF/dqp)^T w is one `jax.vjp` of the stage-wise residual: no condensed matrix is formed, and
     float32 keeps the stage data's conditioning (see the module docstring for what was measured).
@@ -858,12 +858,56 @@ def _solve_bwd(iterations, tol, rec, res, cts):
     adjoint = dataclasses.replace(qp, x0=jnp.zeros_like(qp.x0), q=jnp.zeros_like(qp.q), r=-vu, gf=-vf,
                                   hi=vy_s, lo=vy_s, hif=vy_f, lof=vy_f)
     wz, wy, _ = _refined_eqp(adjoint, up, low, 1 if dtype != jnp.float64 else 0, rec)
-    ok = (status == Status.SOLVED) & jnp.all(jnp.isfinite(wz)) & jnp.all(jnp.isfinite(wy))
-    wz, wy = jnp.where(ok, wz, 0.0), jnp.where(ok, jnp.where(act, wy, 0.0), 0.0)
+    wy = jnp.where(act, wy, 0.0)
+    solved = status == Status.SOLVED
+    # The EQP meets each active row through its own stage's input; a row it cannot meet so (no
+    # input coefficient, or more active rows than inputs at a stage: not in flexjax's MPC QPs) is
+    # met in the least-squares sense only, and w would be wrong. Such an instance (adjoint residual
+    # above ADJOINT_TOL of the right-hand side) takes the dense cotangents instead (`_dense_cotangents`).
+    rd_w, rp_w = _kkt_residual(adjoint, wz, wy, up, low, rec)
+    rhs = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(vz)), jnp.max(jnp.abs(jnp.where(act, vy, 0.0)))),
+                      jnp.finfo(dtype).tiny)
+    exact = jnp.maximum(jnp.max(jnp.abs(rd_w)), jnp.max(jnp.abs(rp_w))) <= ADJOINT_TOL[dtype == jnp.float64] * rhs
+    ok = solved & exact & jnp.all(jnp.isfinite(wz)) & jnp.all(jnp.isfinite(wy))
+    wz, wy = jnp.where(ok, wz, 0.0), jnp.where(ok, wy, 0.0)
     _, res_vjp = jax.vjp(lambda q_: _kkt_residual(q_, z, y, up, low, rec), qp)
     (ct_implicit,) = res_vjp((wz, wy))
     ct = jax.tree_util.tree_map(lambda d, i: jnp.where(ok, d - i, 0.0), ct_direct, ct_implicit)
+
+    # A while_loop of at most one pass, so that the dense cotangents are computed only when some
+    # instance needs them (under vmap: when any instance of the batch does), not at every call. The
+    # optimization barrier ties the body's inputs to the loop's flag: without it XLA hoists the
+    # loop-invariant dense computation out of the loop (measured: value and gradient of 4
+    # paper-size plans 0.49 s instead of 0.07 s, the fallback never taken).
+    def fallback(carry):
+        need, ct_ = carry
+        need, args = jax.lax.optimization_barrier((need, (qp, z, lam, s, status, v_z, v_lam, v_s)))
+        return jnp.zeros_like(need), jax.tree_util.tree_map(lambda a, b: jnp.where(need, b, a), ct_,
+                                                            _dense_cotangents(*args))
+
+    ct = jax.lax.while_loop(lambda carry: carry[0], fallback, (solved & ~ok, ct))[1]
     return ct, jnp.zeros_like(init)
+
+
+#: Relative residual of the adjoint EQP (to its right-hand side) above which `_solve_bwd` takes the
+#: dense cotangents, indexed by dtype == float64: (float32, float64). Measured (session 17) on 63
+#: solved MPC stage QPs (every test config, the hull form, the paper size): float64 at most 3.3e-10,
+#: float32 at most 1.9e-2; with an active pure-state row (D_j = 0; 4 Herdt-size QPs) 2.1e-4 to 2.3e-3
+#: in float64 and 2e-5 to 3e-4 in float32. So float64 detects such rows; float32 cannot tell them
+#: from its rounding, and only gross failures reach its bound.
+ADJOINT_TOL = (1e-1, 1e-6)
+
+
+def _dense_cotangents(qp: StageQP, z, lam, s, status, v_z, v_lam, v_s):
+    """The cotangents of qp by the dense implicit-function system on the condensed QP (`condense`,
+    then `flexjax.qp.solve.kkt_cotangents`, pulled back through `condense`): exact for any active
+    set, at the dense cost. `_solve_bwd`'s fallback."""
+    from flexjax.qp.solve import kkt_cotangents
+
+    dense, pullback = jax.vjp(condense, qp)
+    H, _, G, _ = dense
+    (ct,) = pullback(kkt_cotangents(H, G, z, lam, s, status, v_z, v_lam, v_s))
+    return ct
 
 
 _solve.defvjp(_solve_fwd, _solve_bwd)
