@@ -378,6 +378,7 @@ def test_gradients_match_finite_differences():
     print(f"\n[gradients] {stable.sum()} of {len(stable)} problems used; " + "; ".join(lines))
 
 
+@pytest.mark.slow  # ~45-60 s; OSQP is the comparison backend
 def test_osqp_gradients_equal_the_checked_ipm_gradients():
     """jax.grad of a scalar of plan() (CoPs and footholds) with respect to weights, step limits, CoP
     margins and the initial state, through the OSQP backend (ADMM + the shared active-set polish),

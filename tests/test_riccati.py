@@ -151,12 +151,14 @@ def test_riccati_batch_with_infeasible_and_nan():
     print(f"\n[riccati batch {n}] statuses {np.bincount(status, minlength=4).tolist()}")
 
 
+@pytest.mark.slow  # ~50 s; the default run checks the same backward against the dense IPM (through lam and s)
 def test_riccati_gradients_match_finite_differences():
     """jax.grad through a riccati plan vs central differences of the riccati plan (step 1e-6) on
     50+ problems with a stable active set, per parameter group (weights in log space, step_max,
     cop_margins, com, com_vel) relative 1e-4, as test_qp's dense test; the scalar includes the
-    step durations. In the default run since the backward pass became stage-wise (session 17;
-    measured: 56 problems, max 1.5e-6, weights)."""
+    step durations. Measured with the stage-wise backward (session 17): 56 problems, max 1.5e-6
+    (weights). Slow; the default run compares the same backward with the dense IPM, whose gradients
+    the default run checks against finite differences (test_riccati_gradients_through_lam_and_s)."""
     rng = np.random.default_rng(17)
     w_cop = jnp.asarray(rng.normal(size=(CONFIGS[0].N, 2)))
     w_feet = jnp.asarray(rng.normal(size=(CONFIGS[0].M, 2)))
@@ -276,6 +278,7 @@ def test_riccati_float32_unbatched_solved_means_accurate():
     assert max(rels) < 1e-4, max(rels)
 
 
+@pytest.mark.slow  # ~50 s
 def test_riccati_gradients_of_a_batch_with_infeasible_and_nan():
     """jax.grad through a batch of 16 riccati plans: 10 good, 3 with contradictory (traced) limits,
     3 with NaN (in the CoM or the weights). The good instances' gradients are finite (two of them,
