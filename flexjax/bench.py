@@ -47,7 +47,7 @@ import numpy as np
 from flexjax.config import MPCConfig, Params, SolverConfig, add_recursion_arguments
 from flexjax.files import atomic_json
 from flexjax.gait import GaitState, nominal_feet_plan, sample_counts
-from flexjax.mpc import build_qp, qp_layout
+from flexjax.mpc import _plan, build_qp, qp_layout
 from flexjax import stagewise
 from flexjax.qp import riccati, solve_qp
 from flexjax.qp.status import Status
@@ -125,6 +125,11 @@ def _timed(fn, *args, repeats: int, budget_s: float):
         if time.perf_counter() - t_start > budget_s:
             break
     return float(np.median(times)), float(np.min(times)), len(times)
+
+
+def _require_positive_int(name: str, value) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
 
 
 def _first_call(fn, *args):
@@ -492,8 +497,7 @@ def bench_gradients(size: str, solvers=None, batch: int = 64, repeats: int = 5, 
     solvers = {k: SOLVER_CONFIGS[k] for k in ("ipm", "riccati")} if solvers is None else dict(solvers)
     if not solvers:
         return {}
-    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
-        raise ValueError(f"batch must be a positive integer, got {batch!r}")
+    _require_positive_int("batch", batch)
     config = SIZES[size]()
     params = Params().astype(jnp.float64)
     rng = np.random.default_rng(seed)
@@ -508,8 +512,6 @@ def bench_gradients(size: str, solvers=None, batch: int = 64, repeats: int = 5, 
         cfg = config.replace(solver=solver)
 
         def scalar(log_w, state, wc, wf, cfg=cfg):
-            from flexjax.mpc import _plan
-
             plan = _plan(state, params.replace(weights=params.weights * jnp.exp(log_w)), cfg)
             return jnp.sum(plan.cop * wc) + jnp.sum(plan.footholds * wf), plan.status
 
@@ -583,8 +585,7 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
     unknown = set(backends) - set(BACKENDS)
     if unknown:
         raise ValueError(f"unknown backend(s) {sorted(unknown)}; choose from {BACKENDS}")
-    if isinstance(grad_batch, bool) or not isinstance(grad_batch, int) or grad_batch < 1:
-        raise ValueError(f"grad_batch must be a positive integer, got {grad_batch!r}")
+    _require_positive_int("grad_batch", grad_batch)  # before any work (the gradients run last)
     configs = {k: SOLVER_CONFIGS[k] for k in backends}  # in the order asked
     if "riccati" in configs:
         configs["riccati"] = dataclasses.replace(configs["riccati"], unroll=unroll,  # validated there

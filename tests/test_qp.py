@@ -299,6 +299,13 @@ def _scalar(plan, w_cop, w_feet, w_T=(0.0, 0.0)):
     return jnp.sum(plan.cop * w_cop) + jnp.sum(plan.footholds * w_feet) + jnp.sum(plan.step_durations * jnp.asarray(w_T))
 
 
+def group_errors(grad, ref, sl):
+    """Per problem (rows), the error of grad against ref (problems x _NTHETA) on the parameter group
+    `sl`, relative to the group's largest derivative in ref, floored at 1 % of ref's largest."""
+    scale = np.maximum(np.max(np.abs(ref[:, sl]), axis=1), 1e-2 * np.max(np.abs(ref), axis=1))
+    return np.max(np.abs(grad[:, sl] - ref[:, sl]), axis=1) / scale
+
+
 def check_gradient_groups(grad, fd, stable):
     """Assert grad matches the central differences fd (problems x _NTHETA) per parameter group on
     the problems with a stable active set (at least 50), and that some have an active step-length
@@ -310,8 +317,7 @@ def check_gradient_groups(grad, fd, stable):
         # Relative to the group's size, floored at 1 % of the whole gradient's: FD noise is
         # ~1e-11 / 2e-6 ~ 5e-6 absolute (solver rounding over the step), which would dominate
         # groups with vanishing derivatives (e.g. a weight whose term is nearly zero).
-        scale = np.maximum(np.max(np.abs(f), axis=1), 1e-2 * np.max(np.abs(fd[stable]), axis=1))
-        rel = np.max(np.abs(a - f), axis=1) / scale
+        rel = group_errors(grad[stable], fd[stable], sl)
         nonzero = int(np.sum(np.max(np.abs(f), axis=1) > 1e-6))
         lines.append(f"{name}: max rel err {rel.max():.1e} (nonzero on {nonzero})")
         assert rel.max() <= 1e-4, (name, rel.max(), a[np.argmax(rel)], f[np.argmax(rel)])

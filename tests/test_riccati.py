@@ -21,7 +21,8 @@ from flexjax.qp import riccati
 from flexjax.qp.status import Status
 
 from conftest import assert_plan_obeys_lip, cast_tree, index, random_states, reference_solve
-from test_qp import CONFIGS, P64, _NTHETA, _perturbed, batch_params, check_gradient_groups, v_ref_batch
+from test_qp import (CONFIGS, P64, _GROUPS, _NTHETA, _perturbed, batch_params, check_gradient_groups, group_errors,
+                     v_ref_batch)
 
 RICCATI = fj.SolverConfig(backend="riccati")
 
@@ -426,18 +427,13 @@ def test_riccati_float32_gradients_match_float64():
         out[dt] = np.asarray(g, np.float64), np.asarray(status)
     (g64, s64), (g32, s32) = out[jnp.float64], out[jnp.float32]
     assert np.all(s64 == Status.SOLVED) and np.all(s32 == Status.SOLVED), (s64, s32)
-    whole = np.max(np.abs(g64), axis=1)
     lines = []
-    for name, sl in (("weights", slice(0, 6)), ("step_max", slice(6, 8)), ("cop_margins", slice(8, 12))):
-        scale = np.maximum(np.max(np.abs(g64[:, sl]), axis=1), 1e-2 * whole)
-        rel = np.max(np.abs(g32[:, sl] - g64[:, sl]), axis=1) / scale
-        lines.append(f"{name} {rel.max():.1e}")
-        assert rel.max() <= 5e-4, (name, int(np.argmax(rel)), rel.max())
-    for name, sl in (("com", slice(12, 14)), ("com_vel", slice(14, 16))):  # reported, not bounded
-        scale = np.maximum(np.max(np.abs(g64[:, sl]), axis=1), 1e-2 * whole)
-        rel = np.max(np.abs(g32[:, sl] - g64[:, sl]), axis=1) / scale
+    for name, sl in _GROUPS.items():
+        rel = group_errors(g32, g64, sl)
         lines.append(f"{name} {rel.max():.1e} (median {np.median(rel):.1e})")
-    rel = np.max(np.abs(g32 - g64), axis=1) / whole
+        if name in ("weights (log)", "step_max", "cop_margins"):  # com, com_vel: reported, not bounded
+            assert rel.max() <= 5e-4, (name, int(np.argmax(rel)), rel.max())
+    rel = np.max(np.abs(g32 - g64), axis=1) / np.max(np.abs(g64), axis=1)
     print(f"\n[riccati float32 gradients] " + ", ".join(lines) + f"; whole {rel.max():.1e}")
     assert rel.max() <= 3e-2, (int(np.argmax(rel)), rel.max())
 

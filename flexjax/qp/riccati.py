@@ -231,6 +231,12 @@ def _rows(qp: StageQP, x, u, f):
     return jnp.concatenate([a.reshape(-1), _mm(qp.Cf, f)])
 
 
+def _row_bounds(qp: StageQP):
+    """(hi (r,), lo (r,)): the upper and lower bounds of every two-sided row, stage rows in order
+    and then the parameter rows (the layout of `_rows`)."""
+    return jnp.concatenate([qp.hi.reshape(-1), qp.hif]), jnp.concatenate([qp.lo.reshape(-1), qp.lof])
+
+
 def _split_rows(qp: StageQP, v):
     N, _, _, _, k, _ = qp.dims
     return v[: N * k].reshape(N, k), v[N * k:]
@@ -311,8 +317,7 @@ def condense(qp: StageQP):
     Gs = jnp.einsum("jka,jan->jkn", qp.C, Jx, precision=HIGHEST) + jnp.einsum("jka,jan->jkn", qp.D, Ju, precision=HIGHEST)
     Ga = jnp.concatenate([Gs.reshape(N * k, n), _mm(qp.Cf, Jf)], axis=0)
     a0 = _rows(qp, X0, U0, F0)
-    hi = jnp.concatenate([qp.hi.reshape(-1), qp.hif])
-    lo = jnp.concatenate([qp.lo.reshape(-1), qp.lof])
+    hi, lo = _row_bounds(qp)
     return 0.5 * (H + H.T), g, jnp.concatenate([Ga, -Ga]), jnp.concatenate([hi - a0, a0 - lo])
 
 
@@ -477,8 +482,7 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
     floor = 1e3 * jnp.finfo(dtype).tiny ** 0.5 if dtype == jnp.float64 else 1e-20
     tol = jnp.maximum(tol, 100.0 * eps)
     reg = 1e3 * eps * (1.0 + jnp.maximum(jnp.max(jnp.abs(jnp.diag(qp.R))), jnp.max(jnp.abs(jnp.diag(qp.Hf)))))
-    hi = jnp.concatenate([qp.hi.reshape(-1), qp.hif])
-    lo = jnp.concatenate([qp.lo.reshape(-1), qp.lof])
+    hi, lo = _row_bounds(qp)
 
     def state_of(z, x=None):
         """(x, u, f, rows) of z; x (N + 1, nx): z's states if known (else rolled out)."""
@@ -645,8 +649,7 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
     dtype = qp.Q.dtype
     A, B = qp.A, qp.B
     act = (up | low).astype(dtype)
-    hi = jnp.concatenate([qp.hi.reshape(-1), qp.hif])
-    lo = jnp.concatenate([qp.lo.reshape(-1), qp.lof])
+    hi, lo = _row_bounds(qp)
     bound = jnp.where(up, hi, lo) * act
     a_s, a_f = _split_rows(qp, act)
     b_s, b_f = _split_rows(qp, bound)
@@ -750,8 +753,7 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
     (relative) off, while the fixed point was within 3e-5."""
     r = qp.n_rows
     dtype = qp.Q.dtype
-    hi = jnp.concatenate([qp.hi.reshape(-1), qp.hif])
-    lo = jnp.concatenate([qp.lo.reshape(-1), qp.lof])
+    hi, lo = _row_bounds(qp)
     floor = jnp.finfo(dtype).eps * (1.0 + jnp.maximum(jnp.max(jnp.abs(hi)), jnp.max(jnp.abs(lo))))
 
     def step(carry):
@@ -814,8 +816,7 @@ def _kkt_residual(qp: StageQP, z, y, up, low, rec: Recursion = SEQUENTIAL):
     u, f = split_z(qp, z)
     x = rollout(qp, u, f, rec)
     rd = _lagrangian_gradient(qp, x, u, f, jnp.where(act, y, 0.0), rec=rec)
-    hi = jnp.concatenate([qp.hi.reshape(-1), qp.hif])
-    lo = jnp.concatenate([qp.lo.reshape(-1), qp.lof])
+    hi, lo = _row_bounds(qp)
     return rd, jnp.where(act, _rows(qp, x, u, f) - jnp.where(up, hi, lo), 0.0)
 
 
@@ -824,8 +825,7 @@ def _solution_outputs(qp: StageQP, z, y, up, low, rec: Recursion = SEQUENTIAL):
     s = h - G z of the condensed rows."""
     u, f = split_z(qp, z)
     a = _rows(qp, rollout(qp, u, f, rec), u, f)
-    hi = jnp.concatenate([qp.hi.reshape(-1), qp.hif])
-    lo = jnp.concatenate([qp.lo.reshape(-1), qp.lof])
+    hi, lo = _row_bounds(qp)
     lam = jnp.concatenate([jnp.where(up, y, 0.0), jnp.where(low, -y, 0.0)])
     return z, lam, jnp.concatenate([hi - a, a - lo])
 
@@ -853,8 +853,9 @@ def _solve_bwd(iterations, tol, rec, res, cts):
     y = jnp.where(act, lam[:qp.n_rows] - lam[qp.n_rows:], 0.0)
     _, out_vjp = jax.vjp(lambda z_, y_, q_: _solution_outputs(q_, z_, y_, up, low, rec), z, y, qp)
     vz, vy, ct_direct = out_vjp((v_z, v_lam, v_s))
+    vy = jnp.where(act, vy, 0.0)  # only the active rows' multipliers vary
     vu, vf = split_z(qp, vz)
-    vy_s, vy_f = _split_rows(qp, jnp.where(act, vy, 0.0))
+    vy_s, vy_f = _split_rows(qp, vy)
     adjoint = dataclasses.replace(qp, x0=jnp.zeros_like(qp.x0), q=jnp.zeros_like(qp.q), r=-vu, gf=-vf,
                                   hi=vy_s, lo=vy_s, hif=vy_f, lof=vy_f)
     wz, wy, _ = _refined_eqp(adjoint, up, low, 1 if dtype != jnp.float64 else 0, rec)
@@ -865,8 +866,7 @@ def _solve_bwd(iterations, tol, rec, res, cts):
     # met in the least-squares sense only, and w would be wrong. Such an instance (adjoint residual
     # above ADJOINT_TOL of the right-hand side) takes the dense cotangents instead (`_dense_cotangents`).
     rd_w, rp_w = _kkt_residual(adjoint, wz, wy, up, low, rec)
-    rhs = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(vz)), jnp.max(jnp.abs(jnp.where(act, vy, 0.0)))),
-                      jnp.finfo(dtype).tiny)
+    rhs = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(vz)), jnp.max(jnp.abs(vy))), jnp.finfo(dtype).tiny)
     exact = jnp.maximum(jnp.max(jnp.abs(rd_w)), jnp.max(jnp.abs(rp_w))) <= ADJOINT_TOL[dtype == jnp.float64] * rhs
     ok = solved & exact & jnp.all(jnp.isfinite(wz)) & jnp.all(jnp.isfinite(wy))
     wz, wy = jnp.where(ok, wz, 0.0), jnp.where(ok, wy, 0.0)
