@@ -399,13 +399,13 @@ def test_riccati_float32_gradients_match_float64():
     fixed timing), all SOLVED in both.
 
     Per group (relative to the group's largest derivative, floored at 1 % of the whole gradient's,
-    as check_gradient_groups): weights, step limits and CoP margins within 5e-4, the whole gradient
-    within 3e-2 of its largest entry. Measured (2-core CPU, session 17): weights 1.7e-5, step_max
-    1.3e-7, cop_margins 5.0e-6; com 4.6e-2 and com_vel 1.5e-2 (medians 7e-4), so the whole gradient
-    1.3e-2: the derivatives in the initial state stay float32's weak spot (not analysed further; the
-    state enters every stage through the unstable LIP dynamics, the likely cause). The
-    backward pass that condensed the QP and solved the dense KKT system by LU (until session 17)
-    fails here: weights 8.7e-2."""
+    as check_gradient_groups): weights, step limits and CoP margins within 5e-4, the initial CoM
+    state within 2e-3, the whole gradient within 5e-4 of its largest entry. Measured (2-core CPU,
+    session 18): weights 1.7e-5, step_max 1.3e-7, cop_margins 5.0e-6, com 5.1e-4, com_vel 1.3e-4,
+    whole 1.3e-4. Two former backward passes fail here: the one that condensed the QP and solved
+    the dense KKT system by LU (until session 17; weights 8.7e-2), and session 17's, which took
+    d/dx0 from the residual's vjp, a sum through the open-loop LIP (com 4.6e-2, com_vel 1.5e-2;
+    now the adjoint EQP's Riccati costate, `riccati._solve_bwd`)."""
     config = _ric(CONFIGS[1])
     rng = np.random.default_rng(3)
     n = 24
@@ -431,11 +431,11 @@ def test_riccati_float32_gradients_match_float64():
     for name, sl in _GROUPS.items():
         rel = group_errors(g32, g64, sl)
         lines.append(f"{name} {rel.max():.1e} (median {np.median(rel):.1e})")
-        if name in ("weights (log)", "step_max", "cop_margins"):  # com, com_vel: reported, not bounded
-            assert rel.max() <= 5e-4, (name, int(np.argmax(rel)), rel.max())
+        bound = 2e-3 if name in ("com", "com_vel") else 5e-4
+        assert rel.max() <= bound, (name, int(np.argmax(rel)), rel.max())
     rel = np.max(np.abs(g32 - g64), axis=1) / np.max(np.abs(g64), axis=1)
     print(f"\n[riccati float32 gradients] " + ", ".join(lines) + f"; whole {rel.max():.1e}")
-    assert rel.max() <= 3e-2, (int(np.argmax(rel)), rel.max())
+    assert rel.max() <= 5e-4, (int(np.argmax(rel)), rel.max())
 
 
 def test_solve_refuses_a_misshapen_init():

@@ -86,7 +86,9 @@ def test_parallel_riccati_factorisations_match_the_sequential_ones(size):
             qps, w, jnp.asarray(up), jnp.asarray(low))
         if rec_ is riccati.SEQUENTIAL:
             ref = out
-    for name, a, b in zip(["K", "Quu_inv", "Lf", "z", "y", "x"], jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(out)):
+    names = ["K", "Quu_inv", "Lf", "z", "y", "x", "psi0"]
+    assert len(jax.tree_util.tree_leaves(ref)) == len(names)
+    for name, a, b in zip(names, jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(out)):
         a, b = np.asarray(a), np.asarray(b)
         assert np.all(np.isfinite(b)), name
         scale = np.max(np.abs(a), axis=tuple(range(1, a.ndim)), keepdims=True)

@@ -32,13 +32,15 @@ reduced Hessian in the EQP (`_eqp`) within 8.2e-6 / 3.2e-6 (other 256 / 96 state
 Gradients (`solve_stage_qp`): `jax.custom_vjp` by the implicit function theorem on the
 solution's active set, stage-wise (`_solve_bwd`): the adjoint system is itself an
 equality-constrained QP on that set, solved by the polish's exact O(N) EQP, and its solution is
-pulled back to the stage data through one `jax.vjp` of the stage-wise KKT residual. No condensed
-matrix is formed. Against the former backward pass (condense, then an LU of the dense KKT system):
-the same float64 gradients to 3e-11 (relative), 4.8x faster at the paper size (value and gradient
-of a batch of 4 plans, 2-core CPU: 0.085 against 0.407 s), and float32 gradients in the weights,
-step limits and CoP margins within 7e-5 of float64 where the former were up to 8.7e-2 off; in
-the initial state they stay up to 1.4e-1 off relative to their own size (README, "float32
-gradients"; session 17).
+pulled back to the stage data through one `jax.vjp` of the stage-wise KKT residual, except for x0,
+whose cotangent is the adjoint EQP's costate at stage 0 from its Riccati recursion (the vjp's
+open-loop sum amplifies float32 rounding as e^{omega t}). No condensed matrix is formed. Against
+the former backward pass (condense, then an LU of the dense KKT system): the same float64
+gradients to 3e-11 (relative), 4.8x faster at the paper size (value and gradient of a batch of 4
+plans, 2-core CPU: 0.085 against 0.407 s), and float32 gradients in the weights, step limits and
+CoP margins within 1.1e-4 of float64 where the former were up to 8.7e-2 off, and in the initial
+CoM state within 7.9e-4 of the group's size (were up to 4.6e-2 with the vjp's sum; README,
+"float32 gradients"; sessions 17-18).
 """
 
 from __future__ import annotations
@@ -619,9 +621,15 @@ def _refined_eqp(qp: StageQP, up, low, steps: int, rec: Recursion = SEQUENTIAL):
     """`_eqp` followed by `steps` (static) rounds of iterative refinement in the working precision.
     Each round solves the EQP of the correction on the same active set: linear term the condensed
     stationarity residual, zero initial state, bounds shifted by the current row values; and adds
-    it. Returns (z (n,), y (r,), x (N + 1, nx)) as `_eqp`; the correction's states add to x (the
-    dynamics are linear, and the correction's x0 is 0, so its states start at Ef df)."""
-    z, y, x = _eqp(qp, up, low, rec)
+    it. Returns (z (n,), y (r,), x (N + 1, nx), psi0 (nx,)) as `_eqp`; the correction's states add to
+    x (the dynamics are linear, and the correction's x0 is 0, so its states start at Ef df).
+
+    psi0 is the first EQP's, without the corrections' (exact in exact arithmetic, where they are
+    zero): the residual a round corrects is computed by the open-loop adjoint recursion (A^T over
+    the horizon), whose float32 rounding grows as e^{omega t} along it; its correction improves z
+    and y but spoils the costate (measured, session 18: d/dx0 of float32 gradients 9.7e-3 off with
+    the correction's psi0 added, 5.1e-4 without)."""
+    z, y, x, psi0 = _eqp(qp, up, low, rec)
     act = up | low
     for _ in range(steps):
         u, f = split_z(qp, z)
@@ -629,18 +637,21 @@ def _refined_eqp(qp: StageQP, up, low, steps: int, rec: Recursion = SEQUENTIAL):
         a_s, a_f = _split_rows(qp, _rows(qp, x, u, f))
         correction = dataclasses.replace(qp, x0=jnp.zeros_like(qp.x0), q=jnp.zeros_like(qp.q), r=rd_u, gf=rd_f,
                                          hi=qp.hi - a_s, lo=qp.lo - a_s, hif=qp.hif - a_f, lof=qp.lof - a_f)
-        dz, dy, dx = _eqp(correction, up, low, rec)
+        dz, dy, dx, _ = _eqp(correction, up, low, rec)
         z, y, x = z + dz, y + dy, x + dx
-    return z, y, x
+    return z, y, x, psi0
 
 
 def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
     """The equality-constrained QP on an active set, exactly, in O(N): every active stage row is
     met through the stage's input (u_j on the affine set D_A u = b_A - C_A x_j, the rest of u_j
     free; `up`/`low` (r,) select the upper or lower bound of each two-sided row), the active
-    parameter rows through the small KKT system of f. Returns (z (n,), y (r,), x (N + 1, nx)) with
-    y the net multipliers (upper minus lower side) from stationarity and x the states of z (from
-    the forward pass, the same operations as `rollout`).
+    parameter rows through the small KKT system of f. Returns (z (n,), y (r,), x (N + 1, nx),
+    psi0 (nx,)) with y the net multipliers (upper minus lower side) from stationarity, x the states
+    of z (from the forward pass, the same operations as `rollout`) and psi0 the costate at stage 0,
+    the gradient of the EQP's optimal value in x_0: P_0 x_0 + p_0 from the Riccati recursion, whose
+    closed-loop propagation keeps float32 rounding bounded where the open-loop sum
+    sum_j (A^T)^j (Q x_j + S^T u_j + q_j + C_A^T y_j) amplifies it as e^{omega t}.
 
     A stage whose active rows do not determine u_j's constrained part consistently (more active
     rows than independent input directions, or rows with D_j = 0) is met in the least-squares
@@ -709,6 +720,7 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
     w = small.solve(KKT, jnp.concatenate([-lf, b_f])[:, None])[:, 0]
     f, yf = w[:nf], w[nf:]
     u, x = _feedback_rollout(A, B, qp.x0 + _mm(qp.Ef, f), K, kk, rec)
+    psi0 = _mm(P0, x[0]) + p0
 
     # net multipliers of the active stage rows from u-stationarity, backward with the costate:
     # D_A^T y_j = -(R u_j + S x_j + r_j + B^T psi_{j+1}), psi_j = Q x_j + S^T u_j + q_j + C_A^T y_j + A^T psi_{j+1}
@@ -729,7 +741,7 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
     else:
         _, ys = jax.lax.scan(costate, jnp.zeros_like(qp.x0), (x[:-1], u, qp.q, qp.r, DA, CA, Mp),
                              reverse=True, unroll=rec.unroll)
-    return jnp.concatenate([u.reshape(-1), f]), jnp.concatenate([ys.reshape(-1), yf]), x
+    return jnp.concatenate([u.reshape(-1), f]), jnp.concatenate([ys.reshape(-1), yf]), x, psi0
 
 
 def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0, accept=0.0,
@@ -758,7 +770,7 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
 
     def step(carry):
         i, up, low, best, _, seen, cycling = carry
-        zc, y, xc = _refined_eqp(qp, up, low, refine, rec)
+        zc, y, xc, _ = _refined_eqp(qp, up, low, refine, rec)
         uc, fc = split_z(qp, zc)
         a = _rows(qp, xc, uc, fc)
         on_up, on_low = up & (y > 0), low & (y < 0)
@@ -840,8 +852,10 @@ def _solve_bwd(iterations, tol, rec, res, cts):
     give qp's as  direct - (dF/dqp)^T w  with  K w = (v_z, v_y).  K w = rhs is itself an EQP on A
     (the same Q, S, R, Hf; linear terms -rhs_z, zero initial state, active bounds rhs_y), solved by the
     same exact Riccati EQP as the polish (`_refined_eqp`, with its float32 refinement round), and
-    (dF/dqp)^T w is one `jax.vjp` of the stage-wise residual: no condensed matrix is formed, and
-    float32 keeps the stage data's conditioning (see the module docstring for what was measured).
+    (dF/dqp)^T w is one `jax.vjp` of the stage-wise residual, except in x0, where it is the adjoint
+    EQP's Riccati costate at stage 0 (the same number, through the closed loop): no condensed matrix
+    is formed, and float32 keeps the stage data's conditioning (see the module docstring for what
+    was measured). x0's direct part (through s) is still the vjp's open-loop sum.
     Where complementarity is not strict (a row active with a zero multiplier) the derivative is
     that of the active set (net multiplier > slack), one of the one-sided derivatives.
     Zero for instances that are not SOLVED (or whose adjoint is not finite)."""
@@ -858,7 +872,7 @@ def _solve_bwd(iterations, tol, rec, res, cts):
     vy_s, vy_f = _split_rows(qp, vy)
     adjoint = dataclasses.replace(qp, x0=jnp.zeros_like(qp.x0), q=jnp.zeros_like(qp.q), r=-vu, gf=-vf,
                                   hi=vy_s, lo=vy_s, hif=vy_f, lof=vy_f)
-    wz, wy, _ = _refined_eqp(adjoint, up, low, 1 if dtype != jnp.float64 else 0, rec)
+    wz, wy, _, wpsi0 = _refined_eqp(adjoint, up, low, 1 if dtype != jnp.float64 else 0, rec)
     wy = jnp.where(act, wy, 0.0)
     solved = status == Status.SOLVED
     # The EQP meets each active row through its own stage's input; a row it cannot meet so (no
@@ -872,6 +886,12 @@ def _solve_bwd(iterations, tol, rec, res, cts):
     wz, wy = jnp.where(ok, wz, 0.0), jnp.where(ok, wy, 0.0)
     _, res_vjp = jax.vjp(lambda q_: _kkt_residual(q_, z, y, up, low, rec), qp)
     (ct_implicit,) = res_vjp((wz, wy))
+    # x0 enters F only through the rollout, so its part is the adjoint's costate at stage 0: the
+    # vjp sums it through the open-loop LIP (sum_j (A^T)^j g_j, float32 rounding amplified as
+    # e^{omega t}); the adjoint EQP's Riccati value gradient is the same number through the closed
+    # loop (float64: equal to 6.6e-13; float32 gradients in the initial CoM state 5.1e-4 off instead of
+    # 4.6e-2, README "float32 gradients")
+    ct_implicit = dataclasses.replace(ct_implicit, x0=wpsi0)
     ct = jax.tree_util.tree_map(lambda d, i: jnp.where(ok, d - i, 0.0), ct_direct, ct_implicit)
 
     # A while_loop of at most one pass, so that the dense cotangents are computed only when some
