@@ -10,6 +10,7 @@ import flexjax as fj
 from flexjax import capture, recovery, scenarios
 from flexjax.simulate import Push, simulate, simulate_jit
 from flexjax.sweep import SweepSpec
+from conftest import cast_tree
 from test_support import feet_hull, outside
 
 DS_FORMS = ("rotated", "midpoint", "coincide", "hull")
@@ -215,6 +216,39 @@ def test_closed_loop_gradient_matches_finite_differences(timing):
     fd = np.array([(float(f(jnp.asarray(e))) - float(f(jnp.asarray(-e)))) / 2e-6 for e in eye])
     assert np.sum(np.abs(fd) > 1e-3) >= 10  # most parameters matter
     assert np.max(np.abs(grad - fd)) <= 1e-4 * np.max(np.abs(fd)), (grad, fd)
+
+
+def test_closed_loop_float32_gradient_matches_float64():
+    """The closed loop of test_closed_loop_gradient_matches_finite_differences (variable timing,
+    30 samples, pushed) with the Riccati backend, every input in float32: its jax.grad of the same
+    scalar against the float64 gradient (which that test checks against central differences, with
+    the IPM; the two backends solve the same QPs). Within 5e-5 of the largest derivative. Measured
+    (2-core CPU, session 18): 2.0e-6 (fixed timing 2.5e-6; the dense IPM 1.1e-5). The closed loop
+    chains every solve's initial-state derivative through the next, so this fails with session
+    17's backward pass, whose d/dx0 was summed through the open-loop LIP (2.5e-3)."""
+    sc = scenarios.make("walk_push_variable")
+    cfg = sc.config.replace(ds_form="hull", solver=fj.SolverConfig(backend="riccati"))
+    K = 30
+
+    def loss(theta, params, init):
+        dt = theta.dtype
+        p = params.replace(weights=params.weights * jnp.exp(theta[:6]), step_max=params.step_max + theta[6:8],
+                           cop_margins=params.cop_margins + theta[8:12])
+        push = Push(dv=jnp.array([0.2, 0.05], dt) + theta[14:16], step=jnp.asarray(4), k=jnp.asarray(0))
+        tr = simulate(init.replace(com_vel=init.com_vel + theta[12:14]), p, cfg, K, push)
+        w = jnp.linspace(0.5, 1.5, K, dtype=dt)[:, None]
+        return jnp.sum(w * tr.com) + jnp.sum(w * tr.com_vel) + 0.3 * jnp.sum(tr.cop)
+
+    grad = jax.jit(jax.grad(loss))
+    g = {}
+    for dt in (jnp.float64, jnp.float32):
+        out = grad(*cast_tree((jnp.zeros(16), sc.params, sc.init), dt))
+        assert out.dtype == dt
+        g[dt] = np.asarray(out, np.float64)
+    assert np.sum(np.abs(g[jnp.float64]) > 1e-3) >= 10  # most parameters matter
+    err = np.max(np.abs(g[jnp.float32] - g[jnp.float64])) / np.max(np.abs(g[jnp.float64]))
+    print(f"\n[closed-loop float32 gradient, riccati] {err:.1e} of the largest derivative")
+    assert err <= 5e-5, (g[jnp.float32], g[jnp.float64])
 
 
 def test_solver_config_rejects_non_bool_warm_start():
