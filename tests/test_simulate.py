@@ -179,6 +179,25 @@ def test_warm_start_is_used_in_the_closed_loop(backend):
     assert not np.asarray(runs[True].fallen).any()
 
 
+def _pushed_loop(cfg, K: int = 30):
+    """(run, loss) of a K-sample closed loop pushed by (0.2, 0.05) m/s at the 5th step, both of
+    (theta (16,), params, init): theta perturbs the log-weights (0:6), step_max (6:8), cop_margins
+    (8:12), the initial CoM velocity (12:14) and the push (14:16), in theta's dtype. loss: weighted
+    sums of the CoM position, velocity and realised CoP."""
+    def run(theta, params, init):
+        p = params.replace(weights=params.weights * jnp.exp(theta[:6]), step_max=params.step_max + theta[6:8],
+                           cop_margins=params.cop_margins + theta[8:12])
+        push = Push(dv=jnp.array([0.2, 0.05], theta.dtype) + theta[14:16], step=jnp.asarray(4), k=jnp.asarray(0))
+        return simulate(init.replace(com_vel=init.com_vel + theta[12:14]), p, cfg, K, push)
+
+    def loss(theta, params, init):
+        tr = run(theta, params, init)
+        w = jnp.linspace(0.5, 1.5, K, dtype=theta.dtype)[:, None]
+        return jnp.sum(w * tr.com) + jnp.sum(w * tr.com_vel) + 0.3 * jnp.sum(tr.cop)
+
+    return run, loss
+
+
 @pytest.mark.parametrize("timing", ["fixed", "variable"])
 def test_closed_loop_gradient_matches_finite_differences(timing):
     """jax.grad of a scalar of a 30-sample pushed closed loop (weighted sums of CoM position,
@@ -190,21 +209,9 @@ def test_closed_loop_gradient_matches_finite_differences(timing):
     saturation has a kink: d/d cop_margins[0] is then 3.4-3.8 off, the one-sided derivatives
     differing.)"""
     sc = scenarios.make("walk_push_variable")
-    cfg = sc.config.replace(timing=timing, ds_form="hull")
-    K = 30
-
-    def run(theta):
-        p = sc.params.replace(weights=sc.params.weights * jnp.exp(theta[:6]), step_max=sc.params.step_max + theta[6:8],
-                              cop_margins=sc.params.cop_margins + theta[8:12])
-        init = sc.init.replace(com_vel=sc.init.com_vel + theta[12:14])
-        push = Push(dv=jnp.array([0.2, 0.05]) + theta[14:16], step=jnp.asarray(4), k=jnp.asarray(0))
-        return simulate(init, p, cfg, K, push)
-
-    def loss(theta):
-        tr = run(theta)
-        w = jnp.linspace(0.5, 1.5, K)[:, None]
-        return jnp.sum(w * tr.com) + jnp.sum(w * tr.com_vel) + 0.3 * jnp.sum(tr.cop)
-
+    run_, loss_ = _pushed_loop(sc.config.replace(timing=timing, ds_form="hull"))
+    run = lambda theta: run_(theta, sc.params, sc.init)
+    loss = lambda theta: loss_(theta, sc.params, sc.init)
     zero = jnp.zeros(16)
     tr = jax.jit(run)(zero)
     assert np.all(np.asarray(tr.status) == fj.Status.SOLVED) and not np.asarray(tr.fallen).any()
@@ -227,18 +234,7 @@ def test_closed_loop_float32_gradient_matches_float64():
     chains every solve's initial-state derivative through the next, so this fails with session
     17's backward pass, whose d/dx0 was summed through the open-loop LIP (2.5e-3)."""
     sc = scenarios.make("walk_push_variable")
-    cfg = sc.config.replace(ds_form="hull", solver=fj.SolverConfig(backend="riccati"))
-    K = 30
-
-    def loss(theta, params, init):
-        dt = theta.dtype
-        p = params.replace(weights=params.weights * jnp.exp(theta[:6]), step_max=params.step_max + theta[6:8],
-                           cop_margins=params.cop_margins + theta[8:12])
-        push = Push(dv=jnp.array([0.2, 0.05], dt) + theta[14:16], step=jnp.asarray(4), k=jnp.asarray(0))
-        tr = simulate(init.replace(com_vel=init.com_vel + theta[12:14]), p, cfg, K, push)
-        w = jnp.linspace(0.5, 1.5, K, dtype=dt)[:, None]
-        return jnp.sum(w * tr.com) + jnp.sum(w * tr.com_vel) + 0.3 * jnp.sum(tr.cop)
-
+    _, loss = _pushed_loop(sc.config.replace(ds_form="hull", solver=fj.SolverConfig(backend="riccati")))
     grad = jax.jit(jax.grad(loss))
     g = {}
     for dt in (jnp.float64, jnp.float32):
