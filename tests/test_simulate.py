@@ -225,8 +225,10 @@ def test_closed_loop_gradient_matches_finite_differences(timing):
     assert np.max(np.abs(grad - fd)) <= 1e-4 * np.max(np.abs(fd)), (grad, fd)
 
 
+@pytest.mark.slow
 def test_closed_loop_float32_gradient_matches_float64():
-    """The closed loop of test_closed_loop_gradient_matches_finite_differences (variable timing,
+    """(slow: ~40 s alone, ~80 s beside another module; the default run's guard of the same backward
+    pass is test_riccati.py::test_riccati_float32_gradients_match_float64.) The closed loop of test_closed_loop_gradient_matches_finite_differences (variable timing,
     30 samples, pushed) with the Riccati backend, every input in float32: its jax.grad of the same
     scalar against the float64 gradient (which that test checks against central differences, with
     the IPM; the two backends solve the same QPs). Within 5e-5 of the largest derivative. Measured
