@@ -408,7 +408,7 @@ def test_osqp_gradients_equal_the_checked_ipm_gradients():
     (g_ipm, s_ipm), (g_osqp, s_osqp) = out["ipm"], out["osqp"]
     both = (s_ipm == Status.SOLVED) & (s_osqp == Status.SOLVED)
     assert both.sum() >= 10, (s_ipm, s_osqp)
-    rel = np.max(np.abs(g_osqp - g_ipm), axis=1) / np.max(np.abs(g_ipm), axis=1)
+    rel = group_errors(g_osqp, g_ipm, slice(None))  # relative to the whole gradient's largest entry
     assert np.max(rel[both]) < 1e-6, rel
 
 

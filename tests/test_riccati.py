@@ -433,7 +433,7 @@ def test_riccati_float32_gradients_match_float64():
         lines.append(f"{name} {rel.max():.1e} (median {np.median(rel):.1e})")
         bound = 5e-3 if name in ("com", "com_vel") else 5e-4
         assert rel.max() <= bound, (name, int(np.argmax(rel)), rel.max())
-    rel = np.max(np.abs(g32 - g64), axis=1) / np.max(np.abs(g64), axis=1)
+    rel = group_errors(g32, g64, slice(None))  # the whole gradient, relative to its largest entry
     print(f"\n[riccati float32 gradients] " + ", ".join(lines) + f"; whole {rel.max():.1e}")
     assert rel.max() <= 1e-3, (int(np.argmax(rel)), rel.max())
 

@@ -227,14 +227,15 @@ def test_closed_loop_gradient_matches_finite_differences(timing):
 
 @pytest.mark.slow
 def test_closed_loop_float32_gradient_matches_float64():
-    """(slow: ~40 s alone, ~80 s beside another module; the default run's guard of the same backward
-    pass is test_riccati.py::test_riccati_float32_gradients_match_float64.) The closed loop of test_closed_loop_gradient_matches_finite_differences (variable timing,
+    """The closed loop of test_closed_loop_gradient_matches_finite_differences (variable timing,
     30 samples, pushed) with the Riccati backend, every input in float32: its jax.grad of the same
     scalar against the float64 gradient (which that test checks against central differences, with
     the IPM; the two backends solve the same QPs). Within 5e-5 of the largest derivative. Measured
     (2-core CPU, session 18): 2.0e-6 (fixed timing 2.5e-6; the dense IPM 1.1e-5). The closed loop
     chains every solve's initial-state derivative through the next, so this fails with session
-    17's backward pass, whose d/dx0 was summed through the open-loop LIP (2.5e-3)."""
+    17's backward pass, whose d/dx0 was summed through the open-loop LIP (2.5e-3). Slow (~40 s
+    alone, ~80 s beside another module); the default run's guard of the same backward pass is
+    test_riccati.py::test_riccati_float32_gradients_match_float64."""
     sc = scenarios.make("walk_push_variable")
     _, loss = _pushed_loop(sc.config.replace(ds_form="hull", solver=fj.SolverConfig(backend="riccati")))
     grad = jax.jit(jax.grad(loss))
