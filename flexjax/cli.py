@@ -1,4 +1,4 @@
-"""Command line: `flexjax walk`, `flexjax sweep`, `flexjax bench qp`, `flexjax bench trials`."""
+"""Command line: `flexjax walk`, `flexjax sweep`, `flexjax replay`, `flexjax bench qp`, `flexjax bench trials`."""
 
 from __future__ import annotations
 
@@ -102,10 +102,33 @@ def cmd_walk(a) -> int:
     return 0
 
 
-def cmd_sweep(a) -> int:
+def _weights(a) -> tuple:
+    """The 6 weights --weights names: a built-in set, or a JSON file (a list, or {"weights": [...]})."""
     from flexjax.config import WEIGHT_SETS
     from flexjax.exceptions import ConfigError
-    from flexjax.sweep import SweepSpec, check_run, run_sweep
+
+    if a.weights in WEIGHT_SETS:
+        return tuple(float(x) for x in WEIGHT_SETS[a.weights])
+    with open(a.weights) as f:
+        w = json.load(f)
+    weights = w["weights"] if isinstance(w, dict) else w
+    if len(weights) != 6:
+        raise ConfigError(f"{a.weights}: expected 6 weights a1..a6, got {weights}")
+    return tuple(float(x) for x in weights)
+
+
+def _spec(a, **kw):
+    """The `SweepSpec` of the scenario options (`_add_scenario_arguments`) and `kw`."""
+    from flexjax.sweep import SweepSpec
+
+    return SweepSpec(size=a.size, weights=_weights(a), v_ref=(a.v_ref, a.v_ref_y), ds_form=a.ds_form,
+                     window_s=a.window, tol_mps=a.tol, push_step=a.push_step, dtype=a.dtype,
+                     warm_start=a.warm_start, backend=_backend(a), unroll=a.unroll, parallel_scan=a.parallel_scan, **kw)
+
+
+def cmd_sweep(a) -> int:
+    from flexjax.exceptions import ConfigError
+    from flexjax.sweep import check_run, run_sweep
 
     if a.distributed:
         import jax
@@ -116,24 +139,12 @@ def cmd_sweep(a) -> int:
         raise ConfigError("--coordinator needs --distributed")
     elif (a.num_processes is None) != (a.process_id is None):
         raise ConfigError("without --distributed, give both --num-processes and --process-id (or neither)")
-    if a.weights in WEIGHT_SETS:
-        weights = WEIGHT_SETS[a.weights]
-    else:
-        with open(a.weights) as f:
-            w = json.load(f)
-        weights = w["weights"] if isinstance(w, dict) else w
-        if len(weights) != 6:
-            raise ConfigError(f"{a.weights}: expected 6 weights a1..a6, got {weights}")
     if a.directions:
         dirs = tuple(float(x) for x in a.directions.split(","))
     else:
         dirs = tuple(float(d) for d in np.arange(a.dir_start, a.dir_stop + 1e-9, a.dir_step))
-    spec = SweepSpec(directions_deg=dirs, methods=tuple(a.methods.split(",")), size=a.size,
-                     weights=tuple(float(x) for x in weights), v_ref=(a.v_ref, a.v_ref_y), ds_form=a.ds_form,
-                     resolution_mps=a.resolution, v_max_mps=a.v_max, window_s=a.window, tol_mps=a.tol,
-                     push_step=a.push_step, chunk_size=a.chunk_size, dtype=a.dtype, warm_start=a.warm_start,
-                     backend=_backend(a), refine_width=_refine_width(a), unroll=a.unroll,
-                     parallel_scan=a.parallel_scan, slots=a.slots)
+    spec = _spec(a, directions_deg=dirs, methods=tuple(a.methods.split(",")), resolution_mps=a.resolution,
+                 v_max_mps=a.v_max, chunk_size=a.chunk_size, refine_width=_refine_width(a), slots=a.slots)
     # with --distributed, run_sweep takes the process's place from jax; without it, from the options
     shard = {} if a.distributed else {"process_index": a.process_id, "process_count": a.num_processes}
     check_run(shard.get("process_index"), shard.get("process_count"), a.concurrent_methods)
@@ -156,6 +167,48 @@ def cmd_sweep(a) -> int:
     return 0
 
 
+def cmd_replay(a) -> int:
+    from flexjax.exceptions import ConfigError
+
+    if not (np.isfinite(a.direction) and np.isfinite(a.push) and a.push >= 0):
+        raise ConfigError(f"need a finite --direction and a finite --push >= 0, got {a.direction} deg, {a.push} m/s")
+    spec = _spec(a, directions_deg=(a.direction,), methods=(a.method,))  # validates the options
+    _enable_x64(a.dtype)
+    from flexjax import plots
+    from flexjax.files import atomic_json, atomic_write
+    from flexjax.replay import replay
+
+    rp = replay(spec, a.method, a.direction, a.push)
+    T = spec.config(a.method).T
+    os.makedirs(a.out, exist_ok=True)
+    arrs = trajectory_arrays(rp.trajectory, T, rp.push_index if rp.push_index < len(rp.trajectory.t) else -1)
+    arrs["deviation_mps"] = rp.deviation_mps
+    ref = trajectory_arrays(rp.reference, T)
+    atomic_write(os.path.join(a.out, "trajectory.npz"), lambda f: np.savez(f, **arrs), "wb")
+    atomic_write(os.path.join(a.out, "reference.npz"), lambda f: np.savez(f, **ref), "wb")
+    summary = rp.summary()
+    meta = {"spec": dataclasses.asdict(spec), "method": a.method, "direction_deg": a.direction, "push_mps": a.push,
+            "dv_mps": rp.dv_mps.tolist(), **summary}
+    atomic_json(os.path.join(a.out, "replay.json"), meta, indent=2)
+    title = f"{a.method} timing, {a.size} size: {a.push:g} m/s at {a.direction:g} deg"
+    plots.plot_walk(arrs, a.out, title, tuple(np.asarray(spec.params().cop_margins).tolist()))
+    plots.plot_replay(arrs, ref, summary, a.tol, a.out, title)
+    if summary["recovered"]:
+        verdict = f"recovered, recovery time {summary['recovery_time_s']:.3g} s"
+    elif summary["failure"]:
+        f = summary["failure"]
+        verdict = f"not recovered: at t = {f['t_s']:.3g} s, {', '.join(f['reasons'])}"
+    elif not summary["reference_ok"]:
+        verdict = "not recovered: the unpushed reference run itself fails the tests (nothing counts as recovered)"
+    else:
+        verdict = (f"not recovered: the averaged velocity is {summary['deviation_at_window_end_mps']:.3g} m/s from the "
+                   f"unpushed run's at the window's end (tolerance {a.tol:g})")
+    print(f"{title}: {verdict}; capture limit {summary['capture_limit_mps']:.3f} m/s "
+          f"(push / limit = {summary['push_over_capture_limit']:.2f})")
+    print(f"wrote {a.out}/trajectory.npz, reference.npz, replay.json, walk_xy.png, walk_time.png, replay_velocity.png")
+    return 0
+
+
 def cmd_bench(a) -> int:
     _enable_x64("float64")  # float64 references and float64 rows; float32 rows cast explicitly
     from flexjax import bench
@@ -170,8 +223,33 @@ def cmd_bench_trials(a) -> int:
     return bench_trials.run_from_args(a)
 
 
+def _add_scenario_arguments(s):
+    """The options that define a sweep's trials (its `SweepSpec` apart from the search): shared by
+    `flexjax sweep` and `flexjax replay`, so a replay takes a sweep's own command line."""
+    from flexjax.config import DS_FORMS, add_recursion_arguments
+    from flexjax.scenarios import SIZES
+
+    s.add_argument("--size", default="herdt", choices=sorted(SIZES))
+    s.add_argument("--window", type=float, default=6.0, help="s after the push")
+    s.add_argument("--tol", type=float, default=0.05, help="m/s, velocity tolerance against the unpushed run")
+    s.add_argument("--v-ref", type=float, default=0.4, help="forward velocity reference m/s")
+    s.add_argument("--v-ref-y", type=float, default=0.0, help="lateral velocity reference m/s")
+    s.add_argument("--push-step", type=int, default=4,
+                   help="0-based step at whose start (double support) the push is applied (4: the paper's 5th)")
+    s.add_argument("--ds-form", default="hull", choices=list(DS_FORMS),
+                   help="double-support CoP constraint of the planner (default hull: the feet's convex hull; "
+                        "rotated, the paper's eq. 17-20 box, reaches outside the feet where they are diagonal, "
+                        "and the plant cannot realise a CoP there)")
+    s.add_argument("--weights", default="tracking", help="'tracking', 'paper', or a JSON file with 6 weights")
+    s.add_argument("--dtype", default="float64", choices=["float64", "float32"])
+    s.add_argument("--backend", default="auto", choices=["auto", "ipm", "riccati"], help=BACKEND_HELP)
+    add_recursion_arguments(s)
+    s.add_argument("--warm-start", action="store_true",
+                   help="start each closed-loop solve from the previous plan (same table; 0.7-1.04x "
+                        "the cold time in the closed-loop bench)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    from flexjax.config import add_recursion_arguments
     from flexjax.scenarios import NAMES, SIZES
 
     p = argparse.ArgumentParser(prog="flexjax", description="Flexible MPC gait generation (Dong et al. 2020) in JAX")
@@ -188,7 +266,6 @@ def build_parser() -> argparse.ArgumentParser:
     w.set_defaults(func=cmd_walk)
     s = sub.add_parser("sweep", help="max recoverable push per direction, variable vs fixed timing (Fig. 12)")
     s.add_argument("--out", default="runs/sweep")
-    s.add_argument("--size", default="herdt", choices=sorted(SIZES))
     s.add_argument("--methods", default="variable,fixed")
     s.add_argument("--directions", default=None, help="comma-separated degrees (overrides --dir-*)")
     s.add_argument("--dir-start", type=float, default=0.0)
@@ -196,28 +273,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dir-step", type=float, default=10.0)
     s.add_argument("--resolution", type=float, default=0.01, help="m/s")
     s.add_argument("--v-max", type=float, default=1.5, help="m/s, upper end of the search (pushes recovered even there are flagged 'saturated')")
-    s.add_argument("--window", type=float, default=6.0, help="s after the push")
-    s.add_argument("--tol", type=float, default=0.05, help="m/s, velocity tolerance against the unpushed run")
-    s.add_argument("--v-ref", type=float, default=0.4, help="forward velocity reference m/s")
-    s.add_argument("--v-ref-y", type=float, default=0.0, help="lateral velocity reference m/s")
-    s.add_argument("--push-step", type=int, default=4,
-                   help="0-based step at whose start (double support) the push is applied (4: the paper's 5th)")
-    from flexjax.config import DS_FORMS
-
-    s.add_argument("--ds-form", default="hull", choices=list(DS_FORMS),
-                   help="double-support CoP constraint of the planner (default hull: the feet's convex hull; "
-                        "rotated, the paper's eq. 17-20 box, reaches outside the feet where they are diagonal, "
-                        "and the plant cannot realise a CoP there)")
-    s.add_argument("--weights", default="tracking", help="'tracking', 'paper', or a JSON file with 6 weights")
+    _add_scenario_arguments(s)
     s.add_argument("--chunk-size", type=int, default=64)
-    s.add_argument("--dtype", default="float64", choices=["float64", "float32"])
-    s.add_argument("--backend", default="auto", choices=["auto", "ipm", "riccati"], help=BACKEND_HELP)
     s.add_argument("--refine-width", default="1",
                    help="halvings of the push bracket per round of simulations: 1 (default) = bisection, the "
                         "cheapest on a CPU; 'full' = one round of 2^h - 1 pushes, for a GPU (a round's time "
                         "hardly grows with its batch there); 'auto' = 'full' on a GPU, else 1. The same table "
                         "where recovery is monotone in the push; part of the chunk key unless 1")
-    add_recursion_arguments(s)
     s.add_argument("--slots", type=int, default=None,
                    help="closed loops in flight at once per round (default: a third of the round's trials); "
                         "a trial stops when it fails and its slot takes the next one. The same table; on a GPU, "
@@ -227,9 +289,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the methods of a chunk at once, one thread each, on the same devices (the same "
                         "table; for a GPU, which a paper-size closed loop leaves mostly idle; refused on the CPU, where "
                         "two executions at once can wedge XLA's thread pool)")
-    s.add_argument("--warm-start", action="store_true",
-                   help="start each closed-loop solve from the previous plan (same table; 0.7-1.04x "
-                        "the cold time in the closed-loop bench)")
     s.add_argument("--distributed", action="store_true",
                    help="several processes (hosts) share the sweep through a shared --out: calls "
                         "jax.distributed.initialize (arguments below, or auto-detected on SLURM/Cloud TPU)")
@@ -240,6 +299,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "own local devices and process 0 writes the table)")
     s.add_argument("--process-id", type=int, default=None, help="this process's index, 0 .. num-processes - 1")
     s.set_defaults(func=cmd_sweep)
+    r = sub.add_parser("replay", help="one push trial of a sweep, simulated in full next to its unpushed run, "
+                                      "with why it is or is not recovered")
+    r.add_argument("--method", default="variable", choices=["variable", "fixed"])
+    r.add_argument("--direction", type=float, required=True, help="push direction, deg (90 = +x, 0 = -y)")
+    r.add_argument("--push", type=float, required=True, help="push size, m/s (e.g. a sweep row's max_push_mps)")
+    r.add_argument("--out", default="runs/replay")
+    _add_scenario_arguments(r)
+    r.set_defaults(func=cmd_replay)
     b = sub.add_parser("bench", help="benchmarks (writes JSON)")
     bsub = b.add_subparsers(dest="what", required=True)
     from flexjax.bench import add_arguments

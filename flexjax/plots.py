@@ -80,6 +80,36 @@ def plot_sweep(rows: list, out_dir) -> list:
     return paths
 
 
+def plot_replay(tr: dict, ref: dict, summary: dict, tol_mps: float, out_dir, title: str) -> str:
+    """replay_velocity.png: a pushed run's CoM velocity against its unpushed reference's (x, y),
+    and the distance of their averages (`recovery.velocity_deviation`) against the tolerance over
+    the window, with the push, the window's end and the first failed sample marked. tr, ref:
+    `trajectory.npz` arrays (`cli.trajectory_arrays`; tr with "deviation_mps")."""
+    fig, axs = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    t = tr["t_s"]
+    for a, lab in enumerate("xy"):
+        axs[a].plot(ref["t_s"], ref["com_vel_mps"][:, a], "k-", lw=1, label="unpushed")
+        axs[a].plot(t, tr["com_vel_mps"][:, a], "b-", lw=1.5, label="pushed")
+        axs[a].set_ylabel(f"CoM velocity {lab} [m/s]")
+    axs[2].plot(t, tr["deviation_mps"], "b-", label="|averaged velocity - unpushed|")
+    axs[2].axhline(tol_mps, color="r", ls="--", lw=1, label=f"tolerance {tol_mps:g} m/s")
+    axs[2].set_ylabel("deviation [m/s]"); axs[2].set_xlabel("t [s]")
+    for ax in axs:
+        ax.axvline(summary["push_time_s"], color="k", ls=":", lw=1)
+        ax.axvline(summary["window_end_time_s"], color="0.5", ls="--", lw=1)
+        if summary["failure"]:
+            ax.axvline(summary["failure"]["t_s"], color="r", lw=1)
+    if summary["failure"]:
+        axs[0].text(summary["failure"]["t_s"], axs[0].get_ylim()[1], " " + ", ".join(summary["failure"]["reasons"]),
+                    va="top", fontsize=8, color="r")
+    rt = summary["recovery_time_s"]
+    verdict = f"recovered in {rt:.3g} s" if summary["recovered"] else "not recovered"
+    axs[0].set_title(f"{title}: {verdict} (push: dotted, window end: dashed)")
+    axs[0].legend(fontsize=8); axs[2].legend(fontsize=8)
+    p = f"{out_dir}/replay_velocity.png"; fig.tight_layout(); _save(fig, p); plt.close(fig)
+    return p
+
+
 def _save(fig, path):
     """Save `fig` as a PNG at `path` atomically (an interrupted run leaves no truncated plot)."""
     atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), "wb")

@@ -81,6 +81,13 @@ def _centred_average(v, n: int):
     return (c[hi] - c[lo]) / (hi - lo)[:, None]
 
 
+def velocity_deviation(com_vel, ref_com_vel, n_avg):
+    """(K,) |v_avg - v_ref_avg| [m/s]: the Euclidean distance between the centred moving averages
+    over n_avg samples of a run's CoM velocity and its reference's ((K, 2) each), which the
+    recovery test holds against `tol_mps`."""
+    return jnp.linalg.norm(_centred_average(com_vel, n_avg) - _centred_average(ref_com_vel, n_avg), axis=-1)
+
+
 def push_index(ref: Trajectory, push_step: int):
     """Sample at which the push is applied (start of step `push_step` in the unpushed run)."""
     hit = (ref.step_index == push_step) & (ref.k == 0)
@@ -122,7 +129,7 @@ def verdict(com_vel, failed, ref_com_vel, i0, params: Params, config: MPCConfig,
     i_end, n_avg = window_end(i0, K, params, config, crit)
     idx = jnp.arange(K)
     after = (idx >= i0) & (idx <= i_end)
-    dev = jnp.linalg.norm(_centred_average(com_vel, n_avg) - _centred_average(ref_com_vel, n_avg), axis=-1)
+    dev = velocity_deviation(com_vel, ref_com_vel, n_avg)
     ok_dev = (dev <= crit.tol_mps) | ~after
     end_ok = dev[i_end] <= crit.tol_mps
     recovered = ~failed & end_ok & (i0 < K)

@@ -114,6 +114,17 @@ def _at_push(refs, i0, params: Params, spec: trials.TrialSpec) -> dict:
             "ok": ~failed.any(axis=1) & whole}
 
 
+def capture_limits(directions_deg, at_push: dict, params: Params) -> np.ndarray:
+    """(R,) capturability limit [m/s] (`flexjax.capture.capture_limit`) of R pushes along
+    directions_deg (R,) [deg], each from its reference run's state at the push sample (`_at_push`'s
+    capture point, stance and other foot, (R, 2) each [m]) with params rows (R, ...)."""
+    xi, stance, other = (np.asarray(at_push[k]) for k in _AT_PUSH_KEYS[:3])
+    p = jax.tree_util.tree_map(np.asarray, params)
+    return np.asarray(jax.vmap(lambda d, x, s, o, pr: capture.capture_limit(
+        d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), pr)[0])(
+        np.asarray(directions_deg, float), xi, stance, other, p))
+
+
 def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,
                  criteria: recovery.RecoveryCriteria, references=None) -> _Batch:
     """Validated, sharded batch of one instance per direction, and its unpushed reference runs
@@ -204,11 +215,8 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress, roun
     n_halvings = _halvings(resolution, v_max)
     B, Bp = bt.B, bt.Bp
     # capture limit from the unpushed state at the push
-    xi, stance, other, ref_ok = (bt.at_push[k] for k in _AT_PUSH_KEYS)
-    params_np = jax.tree_util.tree_map(np.asarray, bt.params)
-    limit = np.asarray(jax.vmap(lambda d, x, s, o, p: capture.capture_limit(
-        d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), p)[0])(
-        _pad(bt.dirs, Bp), xi, stance, other, params_np))
+    ref_ok = bt.at_push["ok"]
+    limit = capture_limits(_pad(bt.dirs, Bp), bt.at_push, bt.params)
     grids = [coarse_grid(resolution, v_max)]
     coarse = grids[0][0]
     total = n_rounds(resolution, v_max, refine_width)

@@ -7,6 +7,25 @@ import numpy as np
 from flexjax import cli
 
 
+def assert_obeys_lip(d, omega, T, dv):
+    """The written CoM of trajectory.npz arrays `d` obeys the exact LIP (cosh / sinh, eqs. 1-3)
+    under the written CoP, sample by sample up to a fall, and the velocity jumps by the push dv (2,)
+    [m/s] at d["push_index"] (-1: no push), nowhere else."""
+    fall = float(d["fall_time_s"])
+    end = int(round(fall / T)) if fall >= 0 else len(d["t_s"])
+    pi = int(d["push_index"])
+    assert pi < end
+    ch, sh = np.cosh(omega * T), np.sinh(omega * T)
+    c, v, p = d["com_m"][:end], d["com_vel_mps"][:end], d["cop_m"][:end]
+    c_next = p[:-1] + (c[:-1] - p[:-1]) * ch + v[:-1] / omega * sh
+    v_next = (c[:-1] - p[:-1]) * omega * sh + v[:-1] * ch
+    jump = np.zeros_like(v_next)
+    if pi >= 0:
+        jump[pi - 1] = dv
+    np.testing.assert_allclose(c[1:], c_next, atol=1e-9)
+    np.testing.assert_allclose(v[1:] - v_next, jump, atol=1e-9)
+
+
 def test_walk_writes_the_documented_trajectory(tmp_path):
     out = tmp_path / "walk"
     assert cli.main(["walk", "--scenario", "walk_push_fixed", "--duration", "4.0", "--out", str(out)]) == 0
@@ -30,19 +49,8 @@ def test_walk_writes_the_documented_trajectory(tmp_path):
         assert np.all(d["com_m"][i:] == d["com_m"][i])
     meta = json.loads((out / "scenario.json").read_text())
     assert meta["config"]["timing"] == "fixed" and meta["push"]["dv_mps"] == [0.3, 0.1]
-    # the written CoM obeys the exact LIP (cosh / sinh, eqs. 1-3) under the written CoP, sample by
-    # sample up to the fall, and the velocity jumps by the push's dv at push_index, nowhere else
-    end = int(round(fall / 0.1)) if fall >= 0 else K
-    assert end > int(d["push_index"]) > 0
-    omega = np.sqrt(meta["params"]["omega2"])
-    ch, sh = np.cosh(omega * 0.1), np.sinh(omega * 0.1)
-    c, v, p = d["com_m"][:end], d["com_vel_mps"][:end], d["cop_m"][:end]
-    c_next = p[:-1] + (c[:-1] - p[:-1]) * ch + v[:-1] / omega * sh
-    v_next = (c[:-1] - p[:-1]) * omega * sh + v[:-1] * ch
-    jump = np.zeros_like(v_next)
-    jump[int(d["push_index"]) - 1] = meta["push"]["dv_mps"]
-    np.testing.assert_allclose(c[1:], c_next, atol=1e-9)
-    np.testing.assert_allclose(v[1:] - v_next, jump, atol=1e-9)
+    assert int(d["push_index"]) > 0
+    assert_obeys_lip(d, np.sqrt(meta["params"]["omega2"]), 0.1, meta["push"]["dv_mps"])
     assert len(meta["params"]["weights"]) == 6
     for png in ("walk_xy.png", "walk_time.png"):
         assert (out / png).stat().st_size > 10_000
