@@ -109,12 +109,17 @@ def _weights(a) -> tuple:
 
     if a.weights in WEIGHT_SETS:
         return tuple(float(x) for x in WEIGHT_SETS[a.weights])
-    with open(a.weights) as f:
-        w = json.load(f)
-    weights = w["weights"] if isinstance(w, dict) else w
+    try:
+        with open(a.weights) as f:
+            w = json.load(f)
+        weights = w["weights"] if isinstance(w, dict) else w
+        weights = tuple(float(x) for x in weights)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ConfigError(f"--weights {a.weights!r}: neither {sorted(WEIGHT_SETS)} nor a readable JSON file with 6 "
+                          f"weights (a list, or {{\"weights\": [...]}}): {type(e).__name__}: {e}") from None
     if len(weights) != 6:
-        raise ConfigError(f"{a.weights}: expected 6 weights a1..a6, got {weights}")
-    return tuple(float(x) for x in weights)
+        raise ConfigError(f"{a.weights}: expected 6 weights a1..a6, got {list(weights)}")
+    return weights
 
 
 def _spec(a, **kw):
@@ -193,18 +198,25 @@ def cmd_replay(a) -> int:
     title = f"{a.method} timing, {a.size} size: {a.push:g} m/s at {a.direction:g} deg"
     plots.plot_walk(arrs, a.out, title, tuple(np.asarray(spec.params().cop_margins).tolist()))
     plots.plot_replay(arrs, ref, summary, a.tol, a.out, title)
+    failure = lambda f: f"at t = {f['t_s']:.3g} s, {', '.join(f['reasons'])}"
     if summary["recovered"]:
         verdict = f"recovered, recovery time {summary['recovery_time_s']:.3g} s"
+    elif summary["push_index"] is None:
+        verdict = "not recovered: the unpushed run never reached the push step"
+        if summary["reference_failure"]:
+            verdict += f" (it failed {failure(summary['reference_failure'])})"
     elif summary["failure"]:
-        f = summary["failure"]
-        verdict = f"not recovered: at t = {f['t_s']:.3g} s, {', '.join(f['reasons'])}"
+        verdict = f"not recovered: {failure(summary['failure'])}"
     elif not summary["reference_ok"]:
-        verdict = "not recovered: the unpushed reference run itself fails the tests (nothing counts as recovered)"
+        why = (f"failed {failure(summary['reference_failure'])}" if summary["reference_failure"]
+               else "does not hold the window" if not summary["window_complete"] else "failed its tests")
+        verdict = f"not recovered: the unpushed reference run {why}, so nothing counts as recovered"
     else:
         verdict = (f"not recovered: the averaged velocity is {summary['deviation_at_window_end_mps']:.3g} m/s from the "
                    f"unpushed run's at the window's end (tolerance {a.tol:g})")
-    print(f"{title}: {verdict}; capture limit {summary['capture_limit_mps']:.3f} m/s "
-          f"(push / limit = {summary['push_over_capture_limit']:.2f})")
+    limit = (f"capture limit {summary['capture_limit_mps']:.3f} m/s (push / limit = {summary['push_over_capture_limit']:.2f})"
+             if summary["capture_limit_mps"] is not None else "no capture limit (no push)")
+    print(f"{title}: {verdict}; {limit}")
     print(f"wrote {a.out}/trajectory.npz, reference.npz, replay.json, walk_xy.png, walk_time.png, replay_velocity.png")
     return 0
 
@@ -224,8 +236,9 @@ def cmd_bench_trials(a) -> int:
 
 
 def _add_scenario_arguments(s):
-    """The options that define a sweep's trials (its `SweepSpec` apart from the search): shared by
-    `flexjax sweep` and `flexjax replay`, so a replay takes a sweep's own command line."""
+    """The options that define a sweep's trials (its `SweepSpec` apart from the directions, methods
+    and the search): shared by `flexjax sweep` and `flexjax replay`, so a replay takes a sweep's
+    scenario options as they are."""
     from flexjax.config import DS_FORMS, add_recursion_arguments
     from flexjax.scenarios import SIZES
 
@@ -303,7 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
                                       "with why it is or is not recovered")
     r.add_argument("--method", default="variable", choices=["variable", "fixed"])
     r.add_argument("--direction", type=float, required=True, help="push direction, deg (90 = +x, 0 = -y)")
-    r.add_argument("--push", type=float, required=True, help="push size, m/s (e.g. a sweep row's max_push_mps)")
+    r.add_argument("--push", type=float, required=True, help="push size, m/s (e.g. a sweep row's max_push_mps; sweep.csv rounds to 6 digits, "
+                                                         "the chunk files under DIR/chunks/ hold it in full)")
     r.add_argument("--out", default="runs/replay")
     _add_scenario_arguments(r)
     r.set_defaults(func=cmd_replay)

@@ -95,8 +95,9 @@ def plot_replay(tr: dict, ref: dict, summary: dict, tol_mps: float, out_dir, tit
     axs[2].axhline(tol_mps, color="r", ls="--", lw=1, label=f"tolerance {tol_mps:g} m/s")
     axs[2].set_ylabel("deviation [m/s]"); axs[2].set_xlabel("t [s]")
     for ax in axs:
-        ax.axvline(summary["push_time_s"], color="k", ls=":", lw=1)
-        ax.axvline(summary["window_end_time_s"], color="0.5", ls="--", lw=1)
+        if summary["push_time_s"] is not None:  # None: the unpushed run never reached the push step
+            ax.axvline(summary["push_time_s"], color="k", ls=":", lw=1)
+            ax.axvline(summary["window_end_time_s"], color="0.5", ls="--", lw=1)
         if summary["failure"]:
             ax.axvline(summary["failure"]["t_s"], color="r", lw=1)
     if summary["failure"]:

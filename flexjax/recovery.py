@@ -101,6 +101,14 @@ def window_end(i0, K: int, params: Params, config: MPCConfig, crit: RecoveryCrit
     return xp.minimum(i0 + window_samples(config, crit), K - 1 - n_avg // 2), n_avg
 
 
+def window_mask(i0, K: int, params: Params, config: MPCConfig, crit: RecoveryCriteria, xp=jnp):
+    """(K,) bool: the samples of the window after the push at i0, [i0, `window_end`], over which
+    every sample must pass (`sample_failed`)."""
+    i_end, _ = window_end(i0, K, params, config, crit, xp)
+    idx = xp.arange(K)
+    return (idx >= i0) & (idx <= i_end)
+
+
 def window_complete(i0, K: int, params: Params, config: MPCConfig, crit: RecoveryCriteria, xp=jnp):
     """bool: K samples hold the whole window after the push at i0 and its averaging."""
     i_end, _ = window_end(i0, K, params, config, crit, xp)
@@ -146,10 +154,7 @@ def assess(tr: Trajectory, ref: Trajectory, params: Params, config: MPCConfig, c
     Returns:
         (recovered () bool, recovery_time_s () float, inf when never within tolerance).
     """
-    K = tr.t.shape[0]
     i0 = push_index(ref, crit.push_step)
-    i_end, _ = window_end(i0, K, params, config, crit)
-    idx = jnp.arange(K)
-    after = (idx >= i0) & (idx <= i_end)
-    failed = jnp.any(sample_failed(tr.status, tr.cop_violation, tr.fallen) & after)
+    failed = jnp.any(sample_failed(tr.status, tr.cop_violation, tr.fallen)
+                     & window_mask(i0, tr.t.shape[0], params, config, crit))
     return verdict(tr.com_vel, failed, ref.com_vel, i0, params, config, crit)

@@ -21,12 +21,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from flexjax import capture, recovery
+from flexjax import recovery
 from flexjax.exceptions import ConfigError
 from flexjax.qp import Status
 from flexjax.simulate import Push, Trajectory, simulate
-from flexjax.sweep import METHODS, SweepSpec, _at_push, capture_limits
-from flexjax.trials import TrialSpec
+from flexjax.sweep import METHODS, SweepSpec, _batch_setup, _pad, capture_limits, push_velocities
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,61 +34,92 @@ class Replay:
 
     Attributes:
         trajectory, reference: `Trajectory` (K, ...) of the pushed and the unpushed run.
-        dv_mps: (2,) the push [m/s]. push_index: sample of the push (K: the run never reached the
-            push step). window_end_index: last sample of the window.
-        recovered: what the sweep counts (the pushed run passes `recovery.assess` and the reference
-            passes its own tests, `reference_ok`). recovery_time_s: inf unless recovered.
-        reference_ok: the unpushed run passed every sample test up to the window's end and its K
-            samples hold the window (`sweep._at_push`).
+        dv_mps: (2,) the push [m/s]. T_s: the sample time [s].
+        push_index: sample of the push (K: the unpushed run never reached the push step, and
+            nothing is pushed). window_end_index: last sample of the window.
+        recovered: what the sweep counts: the pushed run passes `recovery.assess` and the reference
+            passes its own tests (`reference_ok`). recovery_time_s: inf unless recovered.
+        reference_ok: the unpushed run reached the push step, passed every sample test up to the
+            window's end, and its K samples hold the window (the sweep's `_at_push`).
+        window_complete: the K samples hold the whole window after the push (`recovery.window_complete`).
         deviation_mps: (K,) distance of the averaged CoM velocity from the reference's
-            (`recovery.velocity_deviation`), tested against tol_mps over the window.
-        failure: None, or the first sample of the window [push_index, window_end_index] that rules
-            recovery out: {"sample", "t_s", "reasons"} (one or more of "solve <STATUS>", "CoP saturated
-            by <d> m", "fell").
+            (`recovery.velocity_deviation`), tested against tol_mps at the window's end.
+        failure, reference_failure: None, or the first sample that rules recovery out, of the
+            pushed run within the window [push_index, window_end_index], of the reference up to
+            window_end_index: {"sample", "t_s", "reasons"} (one or more of "solve <STATUS>",
+            "CoP saturated by <d> m", "fell").
         capture_limit_mps: the capturability limit along this direction from the reference's state
-            at the push (`flexjax.capture`), the bound no controller can beat.
+            at the push (`flexjax.capture`; the sweep's own `capture_limits`), the bound no
+            controller can beat; NaN if the reference never reached the push.
     """
 
     trajectory: Trajectory
     reference: Trajectory
     dv_mps: np.ndarray
+    T_s: float
     push_index: int
     window_end_index: int
     recovered: bool
     recovery_time_s: float
     reference_ok: bool
+    window_complete: bool
     deviation_mps: np.ndarray
     failure: dict | None
+    reference_failure: dict | None
     capture_limit_mps: float
 
     def summary(self) -> dict:
-        """The verdict as plain JSON-able values."""
-        T = float(self.trajectory.t[1] - self.trajectory.t[0])
-        i_end = self.window_end_index
+        """The verdict as plain JSON-able values (None where the run never reached the push)."""
+        pushed = self.push_index < len(self.trajectory.t)
+        limit = self.capture_limit_mps
         return {"recovered": self.recovered, "recovery_time_s": self.recovery_time_s,
-                "reference_ok": self.reference_ok, "failure": self.failure,
-                "push_index": self.push_index, "push_time_s": self.push_index * T,
-                "window_end_index": i_end, "window_end_time_s": i_end * T,
-                "deviation_at_window_end_mps": float(self.deviation_mps[min(i_end, len(self.deviation_mps) - 1)]),
-                "capture_limit_mps": self.capture_limit_mps,
-                "push_over_capture_limit": float(np.linalg.norm(self.dv_mps)) / self.capture_limit_mps
-                if self.capture_limit_mps > 0 else math.inf}
+                "reference_ok": self.reference_ok, "window_complete": self.window_complete,
+                "failure": self.failure, "reference_failure": self.reference_failure,
+                "push_index": self.push_index if pushed else None,
+                "push_time_s": self.push_index * self.T_s if pushed else None,
+                "window_end_index": self.window_end_index if pushed else None,
+                "window_end_time_s": self.window_end_index * self.T_s if pushed else None,
+                "deviation_at_window_end_mps": float(self.deviation_mps[self.window_end_index]) if pushed else None,
+                "capture_limit_mps": limit if pushed else None,
+                "push_over_capture_limit": (float(np.linalg.norm(self.dv_mps)) / limit if limit > 0 else math.inf)
+                if pushed else None}
 
 
 @functools.partial(jax.jit, static_argnums=(2, 3))
 def _runs(init, params, config, K, dv, step):
-    """The pushed run (push dv at the start of step `step`) and the unpushed one, as one vmapped
-    `simulate` (one compilation for both)."""
+    """The pushed run (push dv (2,) [m/s] at the start of step `step`) and the unpushed one, as one
+    vmapped `simulate` (one compilation for both): `Trajectory` (2, K, ...)."""
     run = lambda d, s: simulate(init, params, config, K, Push(dv=d, step=s, k=jnp.asarray(0)))
     return jax.vmap(run)(jnp.stack([dv, jnp.zeros_like(dv)]), jnp.stack([step, jnp.asarray(-1)]))
+
+
+def _first_failure(tr: Trajectory, mask) -> dict | None:
+    """The first sample where `mask` (K,) and `recovery.sample_failed`, and why, or None."""
+    bad = np.asarray(recovery.sample_failed(tr.status, tr.cop_violation, tr.fallen)) & np.asarray(mask)
+    if not bad.any():
+        return None
+    i = int(np.argmax(bad))
+    reasons = []
+    if int(tr.status[i]) != Status.SOLVED:
+        reasons.append(f"solve {Status(int(tr.status[i])).name}")
+    if float(tr.cop_violation[i]) > recovery.COP_TOL:
+        reasons.append(f"CoP saturated by {float(tr.cop_violation[i]):.4g} m")
+    if bool(tr.fallen[i]):
+        reasons.append("fell")
+    return {"sample": i, "t_s": float(tr.t[i]), "reasons": reasons}
 
 
 def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) -> Replay:
     """Simulate one push trial of the sweep `spec` in full, with its reference, and explain its verdict.
 
+    The trial is set up by the sweep's own code (`sweep._batch_setup`: validation, params in the
+    sweep's dtype, the reference's push sample, `reference_ok` and capture limit; the push vector
+    rounded as the sweep rounds it, `sweep.push_velocities`), then simulated from the initial state
+    with `flexjax.simulate`.
+
     Args:
-        spec: the sweep's `SweepSpec` (its directions, resolution, v_max, chunking and slots do
-            not matter here). method: one of `spec.methods`' names ("variable" or "fixed").
+        spec: the sweep's `SweepSpec` (its directions, methods, resolution, v_max, chunking and
+            slots do not matter here). method: "variable" or "fixed".
         direction_deg: push direction [deg] (90 = +x, 0 = -y). push_mps: push size [m/s], >= 0.
 
     Returns:
@@ -103,35 +133,22 @@ def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) 
         raise ConfigError("a float64 replay needs 64-bit JAX (jax.config.update('jax_enable_x64', True))")
     config, params, crit = spec.config(method), spec.params(), spec.criteria()
     init = spec.init(config)
-    K = recovery.n_samples(float(np.max(np.asarray(params.t_step))), config, crit)
-    dtype = jnp.dtype(spec.dtype)
-    e = np.asarray(capture.push_direction(np.asarray([direction_deg], float)))[0]
-    dv = jnp.asarray(e * push_mps, dtype)
-    both = _runs(init, params, config, K, dv, jnp.asarray(crit.push_step))
+    bt = _batch_setup([direction_deg], params, config, init, crit)  # validates params and state
+    K = bt.spec.K
+    dv = push_velocities(bt, np.full((bt.Bp, 1), push_mps))[0, 0]
+    row = jax.tree_util.tree_map(lambda a: np.asarray(a)[0], bt.params)
+    both = _runs(init, row, config, K, jnp.asarray(dv), jnp.asarray(crit.push_step))
     tr, ref = (jax.tree_util.tree_map(lambda a, i=i: np.asarray(a[i]), both) for i in (0, 1))
-    rec, rt = recovery.assess(tr, ref, params, config, crit)
-    i0 = int(recovery.push_index(ref, crit.push_step))
-    i_end, n_avg = recovery.window_end(i0, K, params, config, crit)
-    i_end = int(i_end)
-    at = _at_push(jax.tree_util.tree_map(lambda a: a[None], ref), np.asarray([i0]),
-                  jax.tree_util.tree_map(lambda a: np.asarray(a)[None], params), TrialSpec(config, crit, K))
-    ref_ok = bool(at["ok"][0])
-    limit = float(capture_limits([direction_deg], at, jax.tree_util.tree_map(lambda a: np.asarray(a)[None], params))[0])
-    failed = np.asarray(recovery.sample_failed(tr.status, tr.cop_violation, tr.fallen))
-    in_window = (np.arange(K) >= i0) & (np.arange(K) <= i_end)
-    failure = None
-    if (failed & in_window).any():
-        i = int(np.argmax(failed & in_window))
-        reasons = []
-        if int(tr.status[i]) != Status.SOLVED:
-            reasons.append(f"solve {Status(int(tr.status[i])).name}")
-        if float(tr.cop_violation[i]) > recovery.COP_TOL:
-            reasons.append(f"CoP saturated by {float(tr.cop_violation[i]):.4g} m")
-        if bool(tr.fallen[i]):
-            reasons.append("fell")
-        failure = {"sample": i, "t_s": float(tr.t[i]), "reasons": reasons}
+    rec, rt = recovery.assess(tr, ref, row, config, crit)
+    i0 = int(np.asarray(bt.pool.i0)[0])
+    i_end, n_avg = recovery.window_end(i0, K, row, config, crit, np)
+    ref_ok = bool(bt.at_push["ok"][0])
+    limit = float(capture_limits(_pad(bt.dirs, bt.Bp), bt.at_push, bt.params)[0]) if i0 < K else math.nan
     recovered = bool(rec) and ref_ok
-    return Replay(trajectory=tr, reference=ref, dv_mps=np.asarray(dv), push_index=i0, window_end_index=i_end,
-                  recovered=recovered, recovery_time_s=float(rt) if recovered else math.inf, reference_ok=ref_ok,
+    return Replay(trajectory=tr, reference=ref, dv_mps=np.asarray(dv), T_s=config.T, push_index=i0,
+                  window_end_index=int(i_end), recovered=recovered,
+                  recovery_time_s=float(rt) if recovered else math.inf, reference_ok=ref_ok,
+                  window_complete=bool(recovery.window_complete(i0, K, row, config, crit, np)),
                   deviation_mps=np.asarray(recovery.velocity_deviation(tr.com_vel, ref.com_vel, n_avg)),
-                  failure=failure, capture_limit_mps=limit)
+                  failure=_first_failure(tr, recovery.window_mask(i0, K, row, config, crit, np)),
+                  reference_failure=_first_failure(ref, np.arange(K) <= int(i_end)), capture_limit_mps=limit)

@@ -275,6 +275,12 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress, roun
     }
 
 
+def push_velocities(bt: _Batch, mags) -> np.ndarray:
+    """(Bp, G, 2) push velocity changes [m/s], in the batch's dtype, of pushes mags (Bp, G) [m/s]
+    along each row's direction (rounded once, from float64 magnitudes)."""
+    return (bt.e[:, None, :] * np.asarray(mags, float)[..., None]).astype(bt.dtype)
+
+
 def _run_trials(bt: _Batch, mags, want, slots, progress=None):
     """Recovered flags and recovery times (Bp, G) of pushes mags (Bp, G) [m/s] along each row's
     direction, simulated for the rows where `want` (Bp,) is true (all if None; the others: not
@@ -286,7 +292,7 @@ def _run_trials(bt: _Batch, mags, want, slots, progress=None):
         return rec, rt
     sel = np.repeat(want, G)
     rows = np.repeat(np.arange(Bp), G)[sel]
-    dv = (bt.e[:, None, :] * mags[..., None]).reshape(Bp * G, 2)[sel].astype(bt.dtype)
+    dv = push_velocities(bt, mags).reshape(Bp * G, 2)[sel]
     order = np.argsort(mags.reshape(-1)[sel], kind="stable")  # the smallest pushes, which run longest, first
     n_slots = trials.slot_count(Bp * G, slots, len(bt.mesh.devices.flat))
     r, t = trials.run(bt.pool, rows[order], dv[order], bt.spec, slots=n_slots,
@@ -459,7 +465,9 @@ class SweepSpec:
                                                               unroll=self.unroll, parallel_scan=self.parallel_scan))
 
     def params(self) -> Params:
-        return Params(weights=np.asarray(self.weights, float), v_ref=np.asarray(self.v_ref, float))
+        """The sweep's `Params` (unbatched), in its dtype."""
+        p = Params(weights=np.asarray(self.weights, float), v_ref=np.asarray(self.v_ref, float))
+        return p.astype(jnp.float32) if self.dtype == "float32" else p
 
     def criteria(self) -> recovery.RecoveryCriteria:
         return recovery.RecoveryCriteria(window_s=self.window_s, tol_mps=self.tol_mps, push_step=self.push_step)
@@ -701,8 +709,6 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     todo = sum(1 for m in spec.methods for c in mine if _load_chunk(path(m, c), key) is None)
     bar = _Progress(todo * n_iter + len(spec.methods) * len(mine)) if progress else None
     params = spec.params()
-    if spec.dtype == "float32":
-        params = params.astype(jnp.float32)
     methods = {m: (spec.config(m), spec.init(spec.config(m))) for m in spec.methods}
     each = _in_threads if concurrent else (lambda f, ms: [f(m) for m in ms])
 

@@ -18,7 +18,9 @@ from test_cli import assert_obeys_lip
 
 SPEC = sweep.SweepSpec(window_s=3.0)  # the default sweep's trials (Herdt size, hull), a shorter window
 DIRECTION = 90.0
-PUSHES = (0.2, 1.2)  # m/s forward: recovered; beyond the capture limit (~0.8 m/s)
+# m/s forward: well inside, the two sides of this window's boundary (bisection points of the
+# default search), beyond the capture limit (~0.8 m/s)
+PUSHES = (0.2, 0.403125, 0.4125, 1.2)
 
 
 @pytest.fixture(scope="module")
@@ -26,33 +28,67 @@ def replays():
     return [replay(SPEC, "variable", DIRECTION, v) for v in PUSHES]
 
 
+def _trials_verdicts(spec, method, direction, pushes):
+    """The sweep's own trials (`sweep.recovery_times`: early exit, slots) for the same pushes."""
+    cfg = spec.config(method)
+    return sweep.recovery_times([direction] * len(pushes), pushes, spec.params(), cfg, spec.init(cfg),
+                                criteria=spec.criteria())
+
+
 def test_replay_gives_the_sweep_trials_verdict_and_its_reason(replays):
-    """The verdicts and recovery times are those of the sweep's own trials (`sweep.recovery_times`:
-    early exit, slots), the recovered push is within the tolerance at the window's end with no
-    failed sample, and the push beyond the capturability limit fails at a stated first sample."""
-    cfg = SPEC.config("variable")
-    rec, rt = sweep.recovery_times([DIRECTION] * len(PUSHES), PUSHES, SPEC.params(), cfg, SPEC.init(cfg),
-                                   criteria=SPEC.criteria())
-    assert list(rec) == [True, False]
+    """Verdicts and recovery times equal the sweep's trials' on both sides of the boundary; the
+    recovered pushes end within the tolerance with no failed sample; a failed push names its first
+    failed sample of the window, and nothing before it in the window failed."""
+    rec, rt = _trials_verdicts(SPEC, "variable", DIRECTION, PUSHES)
+    assert list(rec) == [True, True, False, False]
     for r, ok, t in zip(replays, rec, rt):
-        assert r.recovered == bool(ok)
-        assert r.recovery_time_s == pytest.approx(float(t), abs=1e-9) if ok else math.isinf(r.recovery_time_s)
-        assert r.reference_ok
-    small, big = replays
-    assert small.capture_limit_mps == big.capture_limit_mps  # one reference state at the push
-    assert PUSHES[0] < small.capture_limit_mps < PUSHES[1]
-    assert small.failure is None and small.deviation_mps[small.window_end_index] <= SPEC.tol_mps
-    assert small.summary()["push_over_capture_limit"] < 1 < big.summary()["push_over_capture_limit"]
-    f = big.failure
-    assert f is not None and f["reasons"] and small.push_index <= f["sample"] <= big.window_end_index
-    tr = big.trajectory
-    failed = np.asarray(recovery.sample_failed(tr.status, tr.cop_violation, tr.fallen))
-    assert failed[f["sample"]] and not failed[big.push_index:f["sample"]].any()
-    # before the push the two runs are the same run
-    i0 = small.push_index
-    np.testing.assert_array_equal(small.trajectory.com[:i0], small.reference.com[:i0])
-    np.testing.assert_allclose(small.trajectory.com_vel[i0] - small.reference.com_vel[i0],
-                               small.dv_mps, atol=1e-12)
+        assert r.recovered == bool(ok) and r.reference_ok and r.window_complete and r.reference_failure is None
+        if ok:
+            assert r.recovery_time_s == pytest.approx(float(t), abs=1e-9)
+            assert r.failure is None and r.deviation_mps[r.window_end_index] <= SPEC.tol_mps
+    assert replays[1].recovery_time_s > 1.0  # a real recovery, not a push that never left the tolerance
+    for r in replays[2:]:
+        f, tr = r.failure, r.trajectory
+        failed = np.asarray(recovery.sample_failed(tr.status, tr.cop_violation, tr.fallen))
+        assert f is not None and f["reasons"] and r.push_index <= f["sample"] <= r.window_end_index
+        assert failed[f["sample"]] and not failed[r.push_index:f["sample"]].any()
+    assert replays[0].summary()["push_over_capture_limit"] < 1 < replays[-1].summary()["push_over_capture_limit"]
+    # before the push the two runs are the same run, and the push is the velocity jump at push_index
+    r = replays[1]
+    i0 = r.push_index
+    np.testing.assert_array_equal(r.trajectory.com[:i0 + 1], r.reference.com[:i0 + 1])
+    np.testing.assert_allclose(r.trajectory.com_vel[i0] - r.reference.com_vel[i0], r.dv_mps, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(r.dv_mps), PUSHES[1], atol=1e-12)
+
+
+@pytest.mark.slow
+def test_replay_of_a_failing_reference_recovers_nothing_and_says_why(tmp_path, capsys):
+    """The coincident double support falls sideways from standing (README) before the push step:
+    nothing is pushed, nothing counts as recovered, and the reference's failure is named."""
+    spec = sweep.SweepSpec(window_s=3.0, ds_form="coincide")
+    r = replay(spec, "fixed", DIRECTION, 0.2)
+    K = len(r.trajectory.t)
+    assert not r.recovered and not r.reference_ok and math.isinf(r.recovery_time_s)
+    assert r.push_index == K and math.isnan(r.capture_limit_mps)
+    assert r.reference_failure is not None and "fell" in r.reference_failure["reasons"]
+    s = r.summary()
+    assert s["push_index"] is None and s["capture_limit_mps"] is None
+    assert cli.main(["replay", "--method", "fixed", "--direction", "90", "--push", "0.2", "--window", "3",
+                     "--ds-form", "coincide", "--out", str(tmp_path / "c")]) == 0
+    assert "never reached the push step" in capsys.readouterr().out
+    assert json.loads((tmp_path / "c" / "replay.json").read_text())["push_index"] is None
+
+
+@pytest.mark.slow
+def test_replay_float32_gives_the_sweep_trials_verdict():
+    """A float32 sweep's trial (params cast as the sweep casts them) in a 64-bit process."""
+    spec = sweep.SweepSpec(window_s=3.0, dtype="float32")
+    pushes = (0.2, 1.2)
+    rec, rt = _trials_verdicts(spec, "variable", DIRECTION, pushes)
+    for v, ok, t in zip(pushes, rec, rt):
+        r = replay(spec, "variable", DIRECTION, v)
+        assert r.trajectory.com.dtype == np.float32 and r.recovered == bool(ok)
+        assert r.recovery_time_s == pytest.approx(float(t), abs=1e-6) if ok else not r.recovered
 
 
 def test_replay_cli_writes_its_files(tmp_path, replays):
@@ -80,8 +116,13 @@ def test_replay_cli_writes_its_files(tmp_path, replays):
     (["--push", "0.2", "--direction", "nan"], "finite --direction"),
     (["--push", "0.2", "--window", "0"], "window_s"),
     (["--push", "0.2", "--size", "paper", "--backend", "ipm", "--unroll", "2"], "riccati backend only"),
+    (["--push", "0.2", "--weights", "no_such_file.json"], "neither"),
+    (["--push", "0.2", "--weights", "ZEROS"], "weights a4, a5, a6 must be positive"),
 ])
 def test_replay_cli_refuses_bad_options_before_simulating(tmp_path, capsys, argv, message):
+    if "ZEROS" in argv:  # weights the spec accepts (>= 0) but the MPC refuses (a4..a6 > 0: strictly convex QP)
+        (tmp_path / "w.json").write_text(json.dumps({"weights": [0.01, 1.0, 0.001, 0.0, 0.0, 0.0]}))
+        argv = [str(tmp_path / "w.json") if x == "ZEROS" else x for x in argv]
     argv = ["replay", "--direction", "90", *argv] if "--direction" not in argv else ["replay", *argv]
     assert cli.main([*argv, "--out", str(tmp_path / "x")]) == 2
     assert message in capsys.readouterr().err
