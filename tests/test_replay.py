@@ -1,5 +1,7 @@
 """`flexjax.replay` and `flexjax replay`: one sweep trial simulated in full, with the sweep's verdict
-and the reason for it."""
+and the reason for it. The default run checks replays of the default sweep's rows against its
+table (tests/test_sweep_default.py, which has that sweep at hand) and the bad-input refusals here;
+the slow run adds a boundary against the sweep's trials, a failing reference and float32."""
 
 import json
 import math
@@ -14,7 +16,6 @@ import pytest
 from flexjax import cli, recovery, sweep
 from flexjax.exceptions import ConfigError
 from flexjax.replay import replay
-from test_cli import assert_obeys_lip
 
 SPEC = sweep.SweepSpec(window_s=3.0)  # the default sweep's trials (Herdt size, hull), a shorter window
 DIRECTION = 90.0
@@ -35,6 +36,7 @@ def _trials_verdicts(spec, method, direction, pushes):
                                 criteria=spec.criteria())
 
 
+@pytest.mark.slow
 def test_replay_gives_the_sweep_trials_verdict_and_its_reason(replays):
     """Verdicts and recovery times equal the sweep's trials' on both sides of the boundary; the
     recovered pushes end within the tolerance with no failed sample; a failed push names its first
@@ -89,26 +91,6 @@ def test_replay_float32_gives_the_sweep_trials_verdict():
         r = replay(spec, "variable", DIRECTION, v)
         assert r.trajectory.com.dtype == np.float32 and r.recovered == bool(ok)
         assert r.recovery_time_s == pytest.approx(float(t), abs=1e-6) if ok else not r.recovered
-
-
-def test_replay_cli_writes_its_files(tmp_path, replays):
-    out = tmp_path / "rp"
-    assert cli.main(["replay", "--direction", str(DIRECTION), "--push", str(PUSHES[0]), "--window", "3",
-                     "--out", str(out)]) == 0
-    meta = json.loads((out / "replay.json").read_text())
-    small = replays[0]
-    assert meta["recovered"] and meta["failure"] is None
-    assert meta["recovery_time_s"] == pytest.approx(small.recovery_time_s, abs=1e-12)
-    assert meta["capture_limit_mps"] == pytest.approx(small.capture_limit_mps, abs=1e-12)
-    assert meta["spec"]["window_s"] == 3.0 and meta["method"] == "variable"
-    omega = math.sqrt(float(SPEC.params().omega2))
-    d, ref = np.load(out / "trajectory.npz"), np.load(out / "reference.npz")
-    assert int(d["push_index"]) == small.push_index and int(ref["push_index"]) == -1
-    assert_obeys_lip(d, omega, 0.1, meta["dv_mps"])
-    assert_obeys_lip(ref, omega, 0.1, None)
-    np.testing.assert_allclose(d["deviation_mps"], small.deviation_mps, atol=1e-12)
-    for png in ("replay_velocity.png", "walk_xy.png", "walk_time.png"):
-        assert (out / png).stat().st_size > 10_000
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -1,7 +1,8 @@
 """The main job's default sweep (`flexjax sweep` with no options: 19 directions, both methods, Herdt
 size, 0.01 m/s), run once: no method is reported to recover from a push above the capturability
-limit, and the files it writes hold the table it returns. In its own module so that pytest-xdist
-(`--dist loadfile`) runs it beside tests/test_sweep.py, not after it."""
+limit, the files it writes hold the table it returns, and `flexjax replay` of its rows gives its
+verdicts. In its own module so that pytest-xdist (`--dist loadfile`) runs it beside
+tests/test_sweep.py, not after it."""
 
 import jax
 
@@ -9,11 +10,16 @@ jax.config.update("jax_enable_x64", True)
 
 import csv
 import json
+import math
 import os
 
+import numpy as np
 import pytest
 
+from flexjax import cli, recovery
+from flexjax.replay import replay
 from flexjax.sweep import SweepSpec, run_sweep
+from test_cli import assert_obeys_lip
 
 
 @pytest.fixture(scope="module")
@@ -50,3 +56,62 @@ def test_default_sweep_outputs(default_sweep):
     assert meta["versions"]["jax_version"] == jax.__version__ and meta["devices"] and meta["platform"] == "cpu"
     # one uninterrupted process: the stored parts' compute time is part of its wall time
     assert 0 < meta["stored_compute_s"] <= meta["wall_time_s"]
+
+
+def _interval_rows(rows):
+    """Two rows of one method (one compiled replay) whose recoverable sets are intervals, so the
+    push one bisection step (0.009375 m/s at the defaults) above each maximum was simulated by the
+    search and failed."""
+    pick = {("fixed", 90.0), ("fixed", 0.0)}
+    out = [r for r in rows if (r["method"], r["direction_deg"]) in pick]
+    assert len(out) == 2 and not any(r["recovers_above_max"] for r in out)
+    return out
+
+
+def test_replay_gives_the_sweeps_verdicts(default_sweep):
+    """`replay` of a row's maximum push is recovered in the row's recovery time, from the row's
+    capture limit; one bisection step above it is not, and the replay names the failed sample or
+    the velocity left outside the tolerance. The full runs obey the exact LIP."""
+    rows, _ = default_sweep
+    spec = SweepSpec()
+    for r in _interval_rows(rows):
+        at = replay(spec, r["method"], r["direction_deg"], r["max_push_mps"])
+        assert at.recovered and at.failure is None and at.reference_ok, r
+        assert at.recovery_time_s == pytest.approx(r["recovery_time_s"], abs=1e-9), r
+        assert at.capture_limit_mps == pytest.approx(r["capture_limit_mps"], rel=1e-9), r
+        assert at.deviation_mps[at.window_end_index] <= spec.tol_mps
+        above = replay(spec, r["method"], r["direction_deg"], r["max_push_mps"] + 0.009375)
+        assert not above.recovered and math.isinf(above.recovery_time_s) and above.reference_ok, r
+        if above.failure is None:  # up all window long: then the velocity is what fails
+            assert above.deviation_mps[above.window_end_index] > spec.tol_mps
+        else:
+            tr, f = above.trajectory, above.failure
+            failed = np.asarray(recovery.sample_failed(tr.status, tr.cop_violation, tr.fallen))
+            assert f["reasons"] and above.push_index <= f["sample"] <= above.window_end_index
+            assert failed[f["sample"]] and not failed[above.push_index:f["sample"]].any()
+        # before the push the two runs are one run; the push is the velocity jump at push_index
+        i0 = at.push_index
+        np.testing.assert_array_equal(at.trajectory.com[:i0 + 1], at.reference.com[:i0 + 1])
+        np.testing.assert_allclose(at.trajectory.com_vel[i0] - at.reference.com_vel[i0], at.dv_mps, atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(at.dv_mps), r["max_push_mps"], atol=1e-12)
+
+
+def test_replay_cli_writes_its_files(default_sweep, tmp_path):
+    rows, _ = default_sweep
+    r = _interval_rows(rows)[0]
+    out = tmp_path / "rp"
+    assert cli.main(["replay", "--method", r["method"], "--direction", str(r["direction_deg"]),
+                     "--push", repr(r["max_push_mps"]), "--out", str(out)]) == 0
+    meta = json.loads((out / "replay.json").read_text())
+    assert meta["recovered"] and meta["failure"] is None and meta["method"] == r["method"]
+    assert meta["recovery_time_s"] == pytest.approx(r["recovery_time_s"], abs=1e-9)
+    assert meta["capture_limit_mps"] == pytest.approx(r["capture_limit_mps"], rel=1e-9)
+    assert meta["spec"]["window_s"] == 6.0 and meta["spec"]["directions_deg"] == [r["direction_deg"]]
+    omega = math.sqrt(float(SweepSpec().params().omega2))
+    d, ref = np.load(out / "trajectory.npz"), np.load(out / "reference.npz")
+    assert int(d["push_index"]) == meta["push_index"] > 0 and int(ref["push_index"]) == -1
+    assert_obeys_lip(d, omega, 0.1, meta["dv_mps"])
+    assert_obeys_lip(ref, omega, 0.1, None)
+    assert d["deviation_mps"].shape == d["t_s"].shape
+    for png in ("replay_velocity.png", "walk_xy.png", "walk_time.png"):
+        assert (out / png).stat().st_size > 10_000
