@@ -198,7 +198,7 @@ def _pushed_loop(cfg, K: int = 30):
     return run, loss
 
 
-@pytest.mark.parametrize("timing", ["fixed", "variable"])
+@pytest.mark.parametrize("timing", [pytest.param("fixed", marks=pytest.mark.slow), "variable"])  # fixed: slow run (time)
 def test_closed_loop_gradient_matches_finite_differences(timing):
     """jax.grad of a scalar of a 30-sample pushed closed loop (weighted sums of CoM position,
     velocity and realised CoP; push (0.2, 0.05) m/s at the 5th step, the "hull" double support, no
