@@ -63,7 +63,7 @@ def bench_trials(out_path: str, *, size: str = "paper", recursions=("sequential"
     if dtype == "float64" and not jax.config.jax_enable_x64:
         raise ConfigError("float64 needs jax_enable_x64 (the CLI enables it)")
     spec0 = SweepSpec(size=size, backend="riccati", dtype=dtype)
-    params = spec0.params() if dtype == "float64" else spec0.params().astype(jnp.float32)
+    params = spec0.params()  # in spec0's dtype
     result = {"benchmark": "trials", "started": _now(), "device": device_info(),
               "settings": dict(size=size, recursions=list(recursions), slots=[int(b) for b in slots],
                                segment=int(segment), repeats=int(repeats), timing=timing, dtype=dtype),

@@ -184,7 +184,7 @@ def cmd_replay(a) -> int:
     from flexjax.replay import replay
 
     rp = replay(spec, a.method, a.direction, a.push)
-    T = spec.config(a.method).T
+    T = rp.T_s
     os.makedirs(a.out, exist_ok=True)
     arrs = trajectory_arrays(rp.trajectory, T, rp.push_index if rp.push_index < len(rp.trajectory.t) else -1)
     arrs["deviation_mps"] = rp.deviation_mps

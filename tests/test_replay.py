@@ -29,6 +29,24 @@ def replays():
     return [replay(SPEC, "variable", DIRECTION, v) for v in PUSHES]
 
 
+def assert_first_failure(r):
+    """A not-recovered replay `r` that failed a sample names its first failed sample of the window,
+    with reasons, and nothing in the window before it failed."""
+    f, tr = r.failure, r.trajectory
+    failed = np.asarray(recovery.sample_failed(tr.status, tr.cop_violation, tr.fallen))
+    assert f is not None and f["reasons"] and r.push_index <= f["sample"] <= r.window_end_index
+    assert failed[f["sample"]] and not failed[r.push_index:f["sample"]].any()
+
+
+def assert_pushed_once(r, push_mps):
+    """Before the push the pushed and the unpushed run of replay `r` are one run; the push is the
+    velocity jump of size push_mps [m/s] at push_index."""
+    i0 = r.push_index
+    np.testing.assert_array_equal(r.trajectory.com[:i0 + 1], r.reference.com[:i0 + 1])
+    np.testing.assert_allclose(r.trajectory.com_vel[i0] - r.reference.com_vel[i0], r.dv_mps, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(r.dv_mps), push_mps, atol=1e-12)
+
+
 def _trials_verdicts(spec, method, direction, pushes):
     """The sweep's own trials (`sweep.recovery_times`: early exit, slots) for the same pushes."""
     cfg = spec.config(method)
@@ -50,17 +68,9 @@ def test_replay_gives_the_sweep_trials_verdict_and_its_reason(replays):
             assert r.failure is None and r.deviation_mps[r.window_end_index] <= SPEC.tol_mps
     assert replays[1].recovery_time_s > 1.0  # a real recovery, not a push that never left the tolerance
     for r in replays[2:]:
-        f, tr = r.failure, r.trajectory
-        failed = np.asarray(recovery.sample_failed(tr.status, tr.cop_violation, tr.fallen))
-        assert f is not None and f["reasons"] and r.push_index <= f["sample"] <= r.window_end_index
-        assert failed[f["sample"]] and not failed[r.push_index:f["sample"]].any()
+        assert_first_failure(r)
     assert replays[0].summary()["push_over_capture_limit"] < 1 < replays[-1].summary()["push_over_capture_limit"]
-    # before the push the two runs are the same run, and the push is the velocity jump at push_index
-    r = replays[1]
-    i0 = r.push_index
-    np.testing.assert_array_equal(r.trajectory.com[:i0 + 1], r.reference.com[:i0 + 1])
-    np.testing.assert_allclose(r.trajectory.com_vel[i0] - r.reference.com_vel[i0], r.dv_mps, atol=1e-12)
-    np.testing.assert_allclose(np.linalg.norm(r.dv_mps), PUSHES[1], atol=1e-12)
+    assert_pushed_once(replays[1], PUSHES[1])
 
 
 @pytest.mark.slow

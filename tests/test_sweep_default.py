@@ -16,10 +16,11 @@ import os
 import numpy as np
 import pytest
 
-from flexjax import cli, recovery
+from flexjax import cli
 from flexjax.replay import replay
 from flexjax.sweep import SweepSpec, run_sweep
 from test_cli import assert_obeys_lip
+from test_replay import assert_first_failure, assert_pushed_once
 
 
 @pytest.fixture(scope="module")
@@ -85,15 +86,8 @@ def test_replay_gives_the_sweeps_verdicts(default_sweep):
         if above.failure is None:  # up all window long: then the velocity is what fails
             assert above.deviation_mps[above.window_end_index] > spec.tol_mps
         else:
-            tr, f = above.trajectory, above.failure
-            failed = np.asarray(recovery.sample_failed(tr.status, tr.cop_violation, tr.fallen))
-            assert f["reasons"] and above.push_index <= f["sample"] <= above.window_end_index
-            assert failed[f["sample"]] and not failed[above.push_index:f["sample"]].any()
-        # before the push the two runs are one run; the push is the velocity jump at push_index
-        i0 = at.push_index
-        np.testing.assert_array_equal(at.trajectory.com[:i0 + 1], at.reference.com[:i0 + 1])
-        np.testing.assert_allclose(at.trajectory.com_vel[i0] - at.reference.com_vel[i0], at.dv_mps, atol=1e-12)
-        np.testing.assert_allclose(np.linalg.norm(at.dv_mps), r["max_push_mps"], atol=1e-12)
+            assert_first_failure(above)
+        assert_pushed_once(at, r["max_push_mps"])
 
 
 def test_replay_cli_writes_its_files(default_sweep, tmp_path):
