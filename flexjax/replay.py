@@ -86,11 +86,9 @@ class Replay:
 
 
 @functools.partial(jax.jit, static_argnums=(2, 3))
-def _runs(init, params, config, K, dv, step):
-    """The pushed run (push dv (2,) [m/s] at the start of step `step`) and the unpushed one, as one
-    vmapped `simulate` (one compilation for both): `Trajectory` (2, K, ...)."""
-    run = lambda d, s: simulate(init, params, config, K, Push(dv=d, step=s, k=jnp.asarray(0)))
-    return jax.vmap(run)(jnp.stack([dv, jnp.zeros_like(dv)]), jnp.stack([step, jnp.asarray(-1)]))
+def _pushed_run(init, params, config, K, dv, step):
+    """The pushed run (push dv (2,) [m/s] at the start of step `step`): `Trajectory` (K, ...)."""
+    return simulate(init, params, config, K, Push(dv=dv, step=step, k=jnp.asarray(0)))
 
 
 def _first_failure(tr: Trajectory, mask) -> dict | None:
@@ -115,7 +113,7 @@ def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) 
     The trial is set up by the sweep's own code (`sweep._batch_setup`: validation, params in the
     sweep's dtype, the reference's push sample, `reference_ok` and capture limit; the push vector
     rounded as the sweep rounds it, `sweep.push_velocities`), then simulated from the initial state
-    with `flexjax.simulate`.
+    with `flexjax.simulate`; the reference is the unpushed run that set-up simulated, as the sweep's.
 
     Args:
         spec: the sweep's `SweepSpec` (its directions, methods, resolution, v_max, chunking and
@@ -133,12 +131,14 @@ def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) 
         raise ConfigError("a float64 replay needs 64-bit JAX (jax.config.update('jax_enable_x64', True))")
     config, params, crit = spec.config(method), spec.params(), spec.criteria()
     init = spec.init(config)
-    bt = _batch_setup([direction_deg], params, config, init, crit)  # validates params and state
+    bt = _batch_setup([direction_deg], params, config, init, crit,  # validates params and state
+                      keep_reference_runs=True)
     K = bt.spec.K
     dv = push_velocities(bt, np.full((bt.Bp, 1), push_mps))[0, 0]
     row = jax.tree_util.tree_map(lambda a: np.asarray(a)[0], bt.params)
-    both = _runs(init, row, config, K, jnp.asarray(dv), jnp.asarray(crit.push_step))
-    tr, ref = (jax.tree_util.tree_map(lambda a, i=i: np.asarray(a[i]), both) for i in (0, 1))
+    tr = jax.tree_util.tree_map(np.asarray, _pushed_run(init, row, config, K, jnp.asarray(dv),
+                                                        jnp.asarray(crit.push_step)))
+    ref = jax.tree_util.tree_map(lambda a: np.asarray(a)[0], bt.reference_runs)  # the sweep's own reference
     rec, rt = recovery.assess(tr, ref, row, config, crit)
     i0 = int(np.asarray(bt.pool.i0)[0])
     i_end, n_avg = recovery.window_end(i0, K, row, config, crit, np)

@@ -36,6 +36,7 @@ from flexjax.config import WEIGHT_SETS, MPCConfig, Params, SolverConfig, broadca
 from flexjax.exceptions import ConfigError
 from flexjax.files import atomic_json, atomic_write
 from flexjax.gait import GaitState, initial_state, validate_state
+from flexjax.simulate import Trajectory
 
 METHODS = {"variable": "variable", "fixed": "fixed"}
 ALGORITHM_VERSION = 6  # part of the chunk key: results of an older search or QP are never reused
@@ -84,12 +85,15 @@ class _Batch:
     mesh: Mesh
     e: np.ndarray
     dtype: object
+    reference_runs: Trajectory | None = None  # (Bp, K, ...), kept only where asked for (`flexjax replay`)
 
 
-def _references(init: GaitState, pb: Params, spec: trials.TrialSpec):
-    """The unpushed reference runs of params rows pb (R, ...): (`trials.Pool`, `_at_push` dict)."""
+def _references(init: GaitState, pb: Params, spec: trials.TrialSpec, keep_runs: bool = False):
+    """The unpushed reference runs of params rows pb (R, ...): (`trials.Pool`, `_at_push` dict), and
+    with `keep_runs` the runs themselves (`Trajectory` (R, K, ...)) third."""
     refs, pool = trials.references(init, pb, spec)
-    return pool, _at_push(refs, np.asarray(pool.i0), pb, spec)
+    out = pool, _at_push(refs, np.asarray(pool.i0), pb, spec)
+    return out + (refs,) if keep_runs else out
 
 
 _AT_PUSH_KEYS = ("capture_point", "stance", "other", "ok")  # `_at_push`'s keys
@@ -126,10 +130,11 @@ def capture_limits(directions_deg, at_push: dict, params: Params) -> np.ndarray:
 
 
 def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,
-                 criteria: recovery.RecoveryCriteria, references=None) -> _Batch:
+                 criteria: recovery.RecoveryCriteria, references=None, keep_reference_runs: bool = False) -> _Batch:
     """Validated, sharded batch of one instance per direction, and its unpushed reference runs
     (`references(compute, shapes, sharding)`: optional memo of `_references`, `_reference_store`;
-    `shapes()` gives the `Pool`'s shapes without simulating, `sharding` the batch axis's)."""
+    `shapes()` gives the `Pool`'s shapes without simulating, `sharding` the batch axis's). With
+    `keep_reference_runs` (no memo then) the runs' trajectories are kept in `_Batch.reference_runs`."""
     dirs = np.asarray(directions_deg, dtype=float).reshape(-1)
     B = dirs.shape[0]
     if B == 0:
@@ -149,11 +154,19 @@ def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitSt
     Bp = int(math.ceil(B / ndev) * ndev)
     mesh = _mesh()
     pb = _shard_batch(broadcast_params(params, (B,)), Bp, mesh)  # unbatched fields: the same for every row
-    compute = lambda: _references(init, pb, spec)
-    pool, at_push = compute() if references is None else references(
-        compute, lambda: jax.eval_shape(_references_shapes, init, pb, spec), NamedSharding(mesh, PartitionSpec("batch")))
+    runs = None
+    if keep_reference_runs:
+        if references is not None:
+            raise ValueError("keep_reference_runs needs the runs simulated, not a memo of them")
+        pool, at_push, runs = _references(init, pb, spec, keep_runs=True)
+    elif references is None:
+        pool, at_push = _references(init, pb, spec)
+    else:
+        pool, at_push = references(lambda: _references(init, pb, spec),
+                                   lambda: jax.eval_shape(_references_shapes, init, pb, spec),
+                                   NamedSharding(mesh, PartitionSpec("batch")))
     return _Batch(dirs, B, Bp, spec, pb, at_push, pool, mesh, np.asarray(capture.push_direction(_pad(dirs, Bp))),
-                  jnp.asarray(init.com).dtype)
+                  jnp.asarray(init.com).dtype, runs)
 
 
 def _references_shapes(init, pb, spec):

@@ -40,10 +40,12 @@ def assert_first_failure(r):
 
 def assert_pushed_once(r, push_mps):
     """Before the push the pushed and the unpushed run of replay `r` are one run; the push is the
-    velocity jump of size push_mps [m/s] at push_index."""
+    velocity jump of size push_mps [m/s] at push_index. (The reference is the sweep's batched run,
+    the pushed one a separate program: equal to rounding, 1e-9 m and m/s, far below the sweep's
+    0.01 m/s push resolution.)"""
     i0 = r.push_index
-    np.testing.assert_array_equal(r.trajectory.com[:i0 + 1], r.reference.com[:i0 + 1])
-    np.testing.assert_allclose(r.trajectory.com_vel[i0] - r.reference.com_vel[i0], r.dv_mps, atol=1e-12)
+    np.testing.assert_allclose(r.trajectory.com[:i0 + 1], r.reference.com[:i0 + 1], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(r.trajectory.com_vel[i0] - r.reference.com_vel[i0], r.dv_mps, rtol=0, atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(r.dv_mps), push_mps, atol=1e-12)
 
 
