@@ -5,7 +5,7 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 nvidia-smi -L; date -u
 export PYTHONUNBUFFERED=1 MPLBACKEND=Agg
 run() {  # name, XLA_FLAGS
-  XLA_FLAGS="$2" timeout 110 python3 -m flexjax.cli bench trials --size paper --recursions unroll10 --slots 256 1024 \
+  XLA_FLAGS="$2" timeout 100 python3 -m flexjax.cli bench trials --size paper --recursions unroll10 --slots 256 1024 \
     --segment 10 --repeats 2 --out $OUT/trials_$1.json > $OUT/log_$1.txt 2>&1; echo "$1 rc=$?"; tail -8 $OUT/log_$1.txt
 }
 run default ""
