@@ -6,7 +6,7 @@ nvidia-smi -L; date -u
 export PYTHONUNBUFFERED=1 MPLBACKEND=Agg
 run() {  # name, XLA_FLAGS
   XLA_FLAGS="$2" timeout 100 python3 -m flexjax.cli bench trials --size paper --recursions unroll10 --slots 256 1024 \
-    --segment 10 --repeats 2 --out $OUT/trials_$1.json > $OUT/log_$1.txt 2>&1; echo "$1 rc=$?"; tail -8 $OUT/log_$1.txt
+    --segment 10 --repeats 2 --out $OUT/trials_$1.json > $OUT/log_$1.txt 2>&1; echo "$1 rc=$?"; tail -8 $OUT/log_$1.txt | tr "\r" "\n" | tail -8
 }
 run default ""
 run graphs "--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
