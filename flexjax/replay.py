@@ -14,7 +14,6 @@ nothing counts as recovered where the reference itself fails, as in the sweep.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 
 import jax
@@ -24,7 +23,7 @@ import numpy as np
 from flexjax import recovery
 from flexjax.exceptions import ConfigError
 from flexjax.qp import Status
-from flexjax.simulate import Push, Trajectory, simulate
+from flexjax.simulate import Push, Trajectory, simulate_jit
 from flexjax.sweep import METHODS, SweepSpec, _batch_setup, _pad, capture_limits, push_velocities
 
 
@@ -85,12 +84,6 @@ class Replay:
                 if pushed else None}
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3))
-def _pushed_run(init, params, config, K, dv, step):
-    """The pushed run (push dv (2,) [m/s] at the start of step `step`): `Trajectory` (K, ...)."""
-    return simulate(init, params, config, K, Push(dv=dv, step=step, k=jnp.asarray(0)))
-
-
 def _first_failure(tr: Trajectory, mask) -> dict | None:
     """The first sample where `mask` (K,) and `recovery.sample_failed`, and why, or None."""
     bad = np.asarray(recovery.sample_failed(tr.status, tr.cop_violation, tr.fallen)) & np.asarray(mask)
@@ -113,7 +106,8 @@ def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) 
     The trial is set up by the sweep's own code (`sweep._batch_setup`: validation, params in the
     sweep's dtype, the reference's push sample, `reference_ok` and capture limit; the push vector
     rounded as the sweep rounds it, `sweep.push_velocities`), then simulated from the initial state
-    with `flexjax.simulate`; the reference is the unpushed run that set-up simulated, as the sweep's.
+    with `flexjax.simulate.simulate_jit` and the sweep's plant; the reference is the unpushed run that the
+    set-up simulated, the one the sweep's trials compare with.
 
     Args:
         spec: the sweep's `SweepSpec` (its directions, methods, resolution, v_max, chunking and
@@ -135,10 +129,11 @@ def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) 
                       keep_reference_runs=True)
     K = bt.spec.K
     dv = push_velocities(bt, np.full((bt.Bp, 1), push_mps))[0, 0]
-    row = jax.tree_util.tree_map(lambda a: np.asarray(a)[0], bt.params)
-    tr = jax.tree_util.tree_map(np.asarray, _pushed_run(init, row, config, K, jnp.asarray(dv),
-                                                        jnp.asarray(crit.push_step)))
-    ref = jax.tree_util.tree_map(lambda a: np.asarray(a)[0], bt.reference_runs)  # the sweep's own reference
+    first = lambda tree: jax.tree_util.tree_map(lambda a: np.asarray(a)[0], tree)  # the batch's one direction
+    row = first(bt.params)
+    push = Push(dv=jnp.asarray(dv), step=jnp.asarray(crit.push_step), k=jnp.asarray(0))
+    tr = jax.tree_util.tree_map(np.asarray, simulate_jit(init, row, config, K, push, bt.spec.plant))
+    ref = first(bt.reference_runs)  # the sweep's own reference run
     rec, rt = recovery.assess(tr, ref, row, config, crit)
     i0 = int(np.asarray(bt.pool.i0)[0])
     i_end, n_avg = recovery.window_end(i0, K, row, config, crit, np)
