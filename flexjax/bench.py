@@ -370,7 +370,8 @@ def _bench_size(size: str, *, dtypes, configs, batches, repeats, reference_solve
             log(f"[{size} {dtype_name} {backend}] single-instance latency and accuracy")
             cfg = configs[backend]
             entry = {"solver_config": {"backend": cfg.backend, "iterations": cfg.iterations, "tol": cfg.tol,
-                                       **({"unroll": cfg.unroll, "parallel_scan": cfg.parallel_scan}
+                                       **({"unroll": cfg.unroll, "parallel_scan": cfg.parallel_scan,
+                                           "block": cfg.block}
                                           if backend == "riccati" else {})}}
             if backend == "riccati":
                 # the same QPs in stage-wise form (paper coordinates, built in float64 and rounded
@@ -541,7 +542,7 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
              dtypes=("float64", "float32"), backends=BACKENDS, reference_solvers=REFERENCE_SOLVERS,
              n_problems: int | None = None, max_seconds: float = 120.0, memory_budget: int | None = None,
              seed: int = 0, quick: bool = False, unroll: int = 1, parallel_scan: bool | str = False,
-             grad_batch: int = 64, verbose: bool = True) -> dict:
+             block: int = 1, grad_batch: int = 64, verbose: bool = True) -> dict:
     """Run the QP benchmark and write JSON to `out_path` (parent folders are created).
 
     Args:
@@ -566,6 +567,8 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         unroll, parallel_scan: the riccati backend's `SolverConfig.unroll` (stages per scan
             iteration) and `SolverConfig.parallel_scan` (True: every recursion as a parallel prefix
             scan; "linear": the linear ones only).
+        block: the riccati backend's `SolverConfig.block` (stages merged into one before each
+            solve); it must divide the horizon N of every size (16 herdt, 150 paper).
         grad_batch: batch of the gradient timing (`bench_gradients`, per size, for the ipm and
             riccati backends among `backends`).
         verbose: print progress to stderr.
@@ -589,7 +592,9 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
     configs = {k: SOLVER_CONFIGS[k] for k in backends}  # in the order asked
     if "riccati" in configs:
         configs["riccati"] = dataclasses.replace(configs["riccati"], unroll=unroll,  # validated there
-                                                 parallel_scan=parallel_scan)
+                                                 parallel_scan=parallel_scan, block=block)
+        for size in sizes:  # block must divide each size's N (ConfigError), before any work
+            SIZES[size](solver=configs["riccati"])
     log = (lambda msg: print(msg, file=sys.stderr, flush=True)) if verbose else (lambda msg: None)
     budget = memory_budget or _memory_budget()
     t0 = time.perf_counter()
@@ -646,7 +651,7 @@ def run_from_args(a) -> int:
     """Run `bench_qp` with parsed `add_arguments` options."""
     bench_qp(a.out, sizes=tuple(a.sizes), batches=tuple(a.batches), repeats=a.repeats, dtypes=tuple(a.dtypes),
              backends=tuple(a.backends), max_seconds=a.max_seconds, quick=a.quick, unroll=a.unroll,
-             parallel_scan=a.parallel_scan, grad_batch=a.grad_batch)
+             parallel_scan=a.parallel_scan, block=a.block, grad_batch=a.grad_batch)
     print(f"wrote {a.out}")
     return 0
 

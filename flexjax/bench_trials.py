@@ -2,7 +2,7 @@
 
 A sweep's wall time is its rounds of closed-loop samples (`flexjax.trials`), each a batched solve of
 every slot's QP. How long one such sample takes, per recursion setting of the riccati backend
-(`SolverConfig.unroll`, `parallel_scan`) and per slot count, decides which settings and how many
+(`SolverConfig.unroll`, `parallel_scan`, `block`) and per slot count, decides which settings and how many
 slots a sweep should use on a machine: on a GPU a sample is latency-bound up to some batch size
 and throughput-bound beyond it. This measures exactly that step (`trials._segment`), with every
 slot walking unpushed from the initial state, and writes one JSON row per (recursion, slots).
@@ -31,6 +31,9 @@ RECURSIONS = {
     "unroll10": {"unroll": 10},
     "parallel": {"parallel_scan": True},
     "linear": {"parallel_scan": "linear"},
+    "block5": {"block": 5},  # blocks must divide the size's N (paper 150, fine 32, herdt 16)
+    "block10": {"block": 10},
+    "block10_unroll5": {"block": 10, "unroll": 5},
 }
 
 
@@ -69,9 +72,10 @@ def bench_trials(out_path: str, *, size: str = "paper", recursions=("sequential"
                                segment=int(segment), repeats=int(repeats), timing=timing, dtype=dtype),
               "results": []}
     t0 = time.perf_counter()
-    for name in recursions:
-        cfg = scenarios.SIZES[size](timing=timing, ds_form="rotated", objective="walk",
-                                    solver=SolverConfig(backend="riccati", **RECURSIONS[name]))
+    configs = {name: scenarios.SIZES[size](timing=timing, ds_form="rotated", objective="walk",  # validated here
+                                           solver=SolverConfig(backend="riccati", **RECURSIONS[name]))
+               for name in recursions}
+    for name, cfg in configs.items():
         init = spec0.init(cfg)
         crit = spec0.criteria()
         K = recovery.n_samples(float(params.t_step), cfg, crit)

@@ -128,7 +128,8 @@ def _spec(a, **kw):
 
     return SweepSpec(size=a.size, weights=_weights(a), v_ref=(a.v_ref, a.v_ref_y), ds_form=a.ds_form,
                      window_s=a.window, tol_mps=a.tol, push_step=a.push_step, dtype=a.dtype,
-                     warm_start=a.warm_start, backend=_backend(a), unroll=a.unroll, parallel_scan=a.parallel_scan, **kw)
+                     warm_start=a.warm_start, backend=_backend(a), unroll=a.unroll, parallel_scan=a.parallel_scan,
+                     block=a.block, **kw)
 
 
 def cmd_sweep(a) -> int:

@@ -73,6 +73,11 @@ class SolverConfig:
             (rollouts, adjoint, the Newton solve's affine pass, the EQP's costate), as before
             session 9 (`flexjax.qp.riccati.Recursion`). O(log N) sequential depth for ~nx times
             the arithmetic; the same solutions up to rounding; for a GPU, slower on a CPU.
+        block: backend "riccati" only: stages merged into one before each solve (partial
+            condensing, `flexjax.qp.riccati.blocked`); it must divide the horizon N. N / block
+            sequential stages of block x 2 inputs: ~the arithmetic of block 1 at block 5-10 on the
+            paper's size, a tenth of the sequential depth (for a GPU). The same solutions up to
+            rounding.
     """
 
     backend: str = "ipm"
@@ -81,6 +86,7 @@ class SolverConfig:
     warm_start: bool = False
     unroll: int = 1
     parallel_scan: bool | str = False
+    block: int = 1
 
     def __post_init__(self):
         if self.backend not in SOLVERS:
@@ -95,6 +101,10 @@ class SolverConfig:
             raise ConfigError(f"solver unroll must be a positive integer, got {self.unroll!r}")
         if not (isinstance(self.parallel_scan, bool) or self.parallel_scan == "linear"):
             raise ConfigError(f"solver parallel_scan must be True, False or 'linear', got {self.parallel_scan!r}")
+        if not isinstance(self.block, numbers.Integral) or isinstance(self.block, bool) or self.block < 1:
+            raise ConfigError(f"solver block must be a positive integer, got {self.block!r}")
+        if self.block != 1 and self.backend != "riccati":
+            raise ConfigError(f"solver block applies to the riccati backend only (backend {self.backend!r})")
 
 
 PARALLEL_SCAN_CHOICES = {"none": False, "linear": "linear", "all": True}
@@ -110,9 +120,11 @@ def parallel_scan_option(text: str) -> bool | str:
 
 
 def add_recursion_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """`--unroll` and `--parallel-scan` (the riccati backend's `SolverConfig.unroll` and
-    `parallel_scan`), shared by the sweep and bench command lines."""
+    """`--unroll`, `--block` and `--parallel-scan` (the riccati backend's `SolverConfig.unroll`,
+    `block` and `parallel_scan`), shared by the sweep and bench command lines."""
     ap.add_argument("--unroll", type=int, default=1, help="riccati backend: stages per scan iteration")
+    ap.add_argument("--block", type=int, default=1,
+                    help="riccati backend: stages merged into one (partial condensing; must divide the horizon N)")
     ap.add_argument("--parallel-scan", nargs="?", const=True, default=False, type=parallel_scan_option,
                     help="riccati backend: every stage recursion as a parallel prefix scan (bare flag or 'all'), "
                          "the linear ones only ('linear'), or none ('none', the default); for a GPU")
@@ -168,6 +180,9 @@ class MPCConfig:
             raise ConfigError(f"number of planned steps M must be an integer >= 1, got {self.M!r}")
         if not (isinstance(self.T, (int, float)) and math.isfinite(self.T) and self.T > 0):
             raise ConfigError(f"sample period T must be a positive finite number of seconds, got {self.T!r}")
+        if self.N % self.solver.block:
+            raise ConfigError(f"solver block {self.solver.block} must divide the horizon N = {self.N} "
+                              f"(stages merged into blocks of equal length)")
 
     # -- sizes ---------------------------------------------------------------------------------
     @property

@@ -408,6 +408,9 @@ class SweepSpec:
             its stage recursions run: the same solutions up to rounding; parallel_scan True for
             every recursion in parallel, "linear" for the linear ones). Part of the key unless at
             their defaults (1, False).
+        block: the riccati backend's `SolverConfig.block` (stages merged into one before each
+            solve; must divide the size's horizon N). The same table up to rounding; part of the
+            key unless 1.
         slots: closed loops in flight at once per round (`max_recoverable_push`; None: a third of
             the round's trials). The same table up to rounding; part of the key unless None.
     """
@@ -430,6 +433,7 @@ class SweepSpec:
     refine_width: int = 1
     unroll: int = 1
     parallel_scan: bool | str = False
+    block: int = 1
     slots: int | None = None
 
     def __post_init__(self):
@@ -455,10 +459,10 @@ class SweepSpec:
             raise ConfigError(f"warm_start must be True or False, got {self.warm_start!r}")
         if self.backend not in ("ipm", "riccati"):
             raise ConfigError(f"backend must be 'ipm' or 'riccati', got {self.backend!r}")
-        SolverConfig(backend=self.backend, unroll=self.unroll, parallel_scan=self.parallel_scan)  # validates both
+        if self.backend != "riccati" and (self.unroll != 1 or self.parallel_scan or self.block != 1):
+            raise ConfigError("unroll, parallel_scan and block apply to the riccati backend only")
+        self.config(self.methods[0])  # validates unroll, parallel_scan and block (against the size's N)
         trials.slot_count(1, self.slots)  # validates it
-        if self.backend != "riccati" and (self.unroll != 1 or self.parallel_scan):
-            raise ConfigError("unroll and parallel_scan apply to the riccati backend only")
         object.__setattr__(self, "refine_width", min(_checked_refine_width(self.refine_width),
                                                      full_width(self.resolution_mps, self.v_max_mps)))  # validates both
 
@@ -466,7 +470,8 @@ class SweepSpec:
         spec = dataclasses.asdict(self)
         if spec["backend"] == "ipm":
             del spec["backend"]
-        for name, default in (("refine_width", 1), ("unroll", 1), ("parallel_scan", False), ("slots", None)):
+        for name, default in (("refine_width", 1), ("unroll", 1), ("parallel_scan", False), ("block", 1),
+                              ("slots", None)):
             if spec[name] == default:
                 del spec[name]
         blob = json.dumps({"spec": spec, "algorithm": ALGORITHM_VERSION}, sort_keys=True)
@@ -475,7 +480,8 @@ class SweepSpec:
     def config(self, method: str) -> MPCConfig:
         return scenarios.SIZES[self.size](timing=METHODS[method], ds_form=self.ds_form, objective="walk",
                                           solver=SolverConfig(backend=self.backend, warm_start=self.warm_start,
-                                                              unroll=self.unroll, parallel_scan=self.parallel_scan))
+                                                              unroll=self.unroll, parallel_scan=self.parallel_scan,
+                                                              block=self.block))
 
     def params(self) -> Params:
         """The sweep's `Params` (unbatched), in its dtype."""

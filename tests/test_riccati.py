@@ -152,21 +152,25 @@ def test_riccati_batch_with_infeasible_and_nan():
     print(f"\n[riccati batch {n}] statuses {np.bincount(status, minlength=4).tolist()}")
 
 
-@pytest.mark.slow  # ~50 s; the default run checks the same backward against the dense IPM (through lam and s)
-def test_riccati_gradients_match_finite_differences():
+@pytest.mark.slow  # ~50 s each; the default run checks the same backward against the dense IPM (through lam and s)
+@pytest.mark.parametrize("block", [1, 4], ids=["stages", "blocks4"])
+def test_riccati_gradients_match_finite_differences(block):
     """jax.grad through a riccati plan vs central differences of the riccati plan (step 1e-6) on
     50+ problems with a stable active set, per parameter group (weights in log space, step_max,
     cop_margins, com, com_vel) relative 1e-4, as test_qp's dense test; the scalar includes the
     step durations. Measured with the stage-wise backward (session 17): 56 problems, max 1.5e-6
     (weights). Slow; the default run compares the same backward with the dense IPM, whose gradients
-    the default run checks against finite differences (test_riccati_gradients_through_lam_and_s)."""
+    the default run checks against finite differences (test_riccati_gradients_through_lam_and_s).
+    `blocks4`: the stages merged in blocks of 4 (`SolverConfig.block`, `riccati.blocked`), whose
+    gradients pass through the merge by autodiff."""
     rng = np.random.default_rng(17)
     w_cop = jnp.asarray(rng.normal(size=(CONFIGS[0].N, 2)))
     w_feet = jnp.asarray(rng.normal(size=(CONFIGS[0].M, 2)))
     w_T = jnp.asarray([0.7, -1.3])  # the step durations (closed form outside the QP) too
     grads, fds, stables = [], [], []
     for config in CONFIGS[:1]:
-        cfg = _ric(config)
+        cfg = config.replace(solver=fj.SolverConfig(backend="riccati", block=block))
+        rec = riccati.Recursion.of(cfg.solver)
         states = random_states(rng, P64, config, 56)
 
         def value(theta, state):
@@ -178,7 +182,7 @@ def test_riccati_gradients_match_finite_differences():
             s, p = _perturbed(theta, state, P64)
             with jax.default_matmul_precision("highest"):
                 qp, _, Ts = stagewise.build(s, p, cfg)
-                z, lam, sl, status = riccati.solve(qp)
+                z, lam, sl, status = riccati.solve(qp, rec=rec)
                 tr = stagewise.trajectory(qp, z, p.omega, cfg)
             val = jnp.sum(tr["cop"] * w_cop) + jnp.sum(tr["footholds"] * w_feet) + jnp.sum(jnp.asarray(Ts) * w_T)
             return val, lam > sl, jnp.any((lam < 1e-9) & (sl < 1e-9)), status
@@ -196,7 +200,7 @@ def test_riccati_gradients_match_finite_differences():
         grads.append(np.asarray(grad))
     grad, fd, stable = (np.concatenate(a) for a in (grads, fds, stables))
     lines = check_gradient_groups(grad, fd, stable)
-    print(f"\n[riccati gradients] {stable.sum()} problems; " + "; ".join(lines))
+    print(f"\n[riccati gradients, block {block}] {stable.sum()} problems; " + "; ".join(lines))
 
 
 @pytest.mark.slow

@@ -1,6 +1,7 @@
-"""flexjax.qp.riccati.Recursion (SolverConfig.unroll, SolverConfig.parallel_scan): how the stage
-recursions run changes, what they compute does not. (Its own module so that the test runner can
-schedule it beside test_riccati.)"""
+"""flexjax.qp.riccati.Recursion (SolverConfig.unroll, SolverConfig.parallel_scan, SolverConfig.block):
+how the stage recursions run changes, what they compute does not; stages merged into blocks
+(`riccati.blocked`) are the same QP. (Its own module so that the test runner can schedule it beside
+test_riccati.)"""
 
 from __future__ import annotations
 
@@ -15,7 +16,12 @@ import flexjax as fj
 from flexjax.mpc import _plan
 from flexjax.qp.status import Status
 
-from conftest import cast_tree, random_states
+from flexjax.mpc import build_qp
+from flexjax.qp import riccati
+from flexjax.qp.riccati import Recursion
+from flexjax.sweep import SweepSpec
+
+from conftest import cast_tree, index, random_states, reference_solve
 from test_qp import P64
 
 CONFIG = fj.MPCConfig.herdt()
@@ -26,10 +32,10 @@ def _states(n):
     return random_states(np.random.default_rng(5), P64, CONFIG, n)
 
 
-def _plans(solver, n, dtype=jnp.float64):
+def _plans(solver, n, dtype=jnp.float64, states=None):
     cfg = CONFIG.replace(solver=fj.SolverConfig(backend="riccati", **solver))
     params = P64.astype(dtype)
-    return jax.jit(jax.vmap(lambda s: _plan(s, params, cfg)))(cast_tree(_states(n), dtype))
+    return jax.jit(jax.vmap(lambda s: _plan(s, params, cfg)))(cast_tree(_states(n) if states is None else states, dtype))
 
 
 @functools.lru_cache(maxsize=None)
@@ -96,6 +102,21 @@ def test_parallel_riccati_factorisations_match_the_sequential_ones(size):
 
 
 def test_recursion_settings_are_validated():
+    for bad in (0, -2, 2.0, True):
+        with pytest.raises(fj.ConfigError, match="block"):
+            fj.SolverConfig(backend="riccati", block=bad)
+    with pytest.raises(fj.ConfigError, match="riccati backend only"):
+        fj.SolverConfig(backend="ipm", block=2)
+    with pytest.raises(fj.ConfigError, match="must divide the horizon N = 16"):
+        fj.MPCConfig.herdt(solver=fj.SolverConfig(backend="riccati", block=5))
+    with pytest.raises(ValueError, match="divides the 16 stages"):
+        riccati.blocked(_stage_qps(1, CONFIG), 3)
+    with pytest.raises(fj.ConfigError, match="must divide the horizon N = 150"):
+        SweepSpec(size="paper", backend="riccati", block=4)
+    with pytest.raises(fj.ConfigError, match="riccati backend only"):
+        SweepSpec(block=2)
+    assert SweepSpec(backend="riccati", block=2).key() != SweepSpec(backend="riccati").key()
+    assert Recursion.of(fj.SolverConfig(backend="riccati", block=4)).block == 4
     with pytest.raises(fj.ConfigError, match="unroll"):
         fj.SolverConfig(backend="riccati", unroll=0)
     with pytest.raises(fj.ConfigError, match="unroll"):
@@ -108,7 +129,98 @@ def test_recursion_settings_are_validated():
 
 
 def riccati_recursion(parallel_scan):
-    from flexjax.qp.riccati import Recursion
-
     r = Recursion.of(fj.SolverConfig(backend="riccati", parallel_scan=parallel_scan))
     return r.parallel, r.parallel_riccati
+
+
+def _stage_qps(n, config, seed=11):
+    """n random stage QPs (`flexjax.bench._stage_data`), batched, or one QP for n = 1."""
+    from flexjax.bench import _stage_data
+
+    qps = jax.tree_util.tree_map(jnp.asarray, _stage_data(random_states(np.random.default_rng(seed), P64, config, n),
+                                                          P64, config))
+    return index(qps, 0) if n == 1 else qps
+
+
+@pytest.mark.parametrize("size,blocks", [("herdt", (2, 4, 8, 16)), ("paper", (10,))], ids=["herdt", "paper"])
+def test_blocked_is_the_same_qp(size, blocks):
+    """`riccati.blocked` merges stages, not the problem: the condensed form (`riccati.condense`: the
+    QP in z with its Hessian, gradient and rows, no solver involved) of the blocked QP equals the
+    original's to rounding, in every block size that divides N, including one block (full
+    condensing)."""
+    cfg = CONFIG if size == "herdt" else fj.MPCConfig.paper()
+    qp = _stage_qps(1, cfg, seed=3)
+    ref = riccati.condense(qp)
+    for b in blocks:
+        bq = riccati.blocked(qp, b)
+        assert bq.dims[0] == cfg.N // b and bq.dims[2] == 2 * b and bq.dims[4] == 4 * b
+        for name, a, c in zip("HgGh", ref, riccati.condense(bq)):
+            a, c = np.asarray(a), np.asarray(c)
+            assert np.max(np.abs(a - c)) <= 1e-12 * (1 + np.max(np.abs(a))), (b, name, np.max(np.abs(a - c)))
+
+
+def test_blocked_plans_agree_with_reference():
+    """Plans with the stages merged in blocks of 2 and 4 (SolverConfig.block) on 512 random
+    Herdt-size states against quadprog on build_qp's QP (1e-8), all SOLVED, and against the
+    stage-wise plans (1e-9). With the Riccati recursion's P formed through the explicit inverse of
+    the block input Hessian (before session 21) the IPM broke down on 2 and 7 of these states
+    (blocks of 2 and 4: MAX_ITERATIONS; P indefinite at row weights ~1e13); the square-root form
+    solves all."""
+    n = 512
+    states = random_states(np.random.default_rng(1), P64, CONFIG, n)
+    qps = jax.jit(jax.vmap(lambda s: build_qp(s, P64, CONFIG)[:4]))(states)
+    refs = [reference_solve(*(np.asarray(a[i]) for a in qps))[0] for i in range(n)]
+    assert all(r is not None for r in refs)
+    refs = np.stack(refs)
+    base = np.asarray(_plans({}, n, states=states).z)
+    for b in (2, 4):
+        p = _plans(dict(block=b), n, states=states)
+        assert np.all(np.asarray(p.status) == Status.SOLVED), (b, np.bincount(np.asarray(p.status), minlength=4))
+        z = np.asarray(p.z)
+        err = np.max(np.abs(z - refs))
+        print(f"\n[block {b}] {n} states: max |z - z_ref| {err:.1e}, max |z - z_stages| {np.max(np.abs(z - base)):.1e}")
+        assert err <= 1e-8
+        np.testing.assert_allclose(z, base, rtol=0, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_blocked_paper_size_plans_agree_with_reference():
+    """The paper's size (N = 150) in blocks of 10 and 15: plans equal quadprog's (1e-7) on 6 random
+    states, all SOLVED."""
+    cfg = fj.MPCConfig.paper()
+    states = random_states(np.random.default_rng(22), P64, cfg, 6)
+    refs = [reference_solve(*build_qp(index(states, i), P64, cfg)[:4])[0] for i in range(6)]
+    for b in (10, 15):
+        c = cfg.replace(solver=fj.SolverConfig(backend="riccati", block=b))
+        p = jax.jit(jax.vmap(lambda s: _plan(s, P64, c)))(states)
+        assert np.all(np.asarray(p.status) == Status.SOLVED)
+        assert max(np.max(np.abs(np.asarray(p.z[i]) - refs[i])) for i in range(6)) < 1e-7
+
+
+def test_blocked_gradients_equal_the_stagewise_ones():
+    """jax.grad of a scalar of the plan (CoPs, footholds, step durations) in the weights, limits and
+    initial state, with the stages in blocks of 4 (the backward runs on the blocked QP and autodiff
+    pulls it back through `riccati.blocked`) equals the stage-wise gradient (checked against finite
+    differences: test_riccati) to 1e-7 relative, on 16 Herdt-size states. The finite-difference
+    check of the blocked gradients themselves: the slow `test_riccati_gradients_match_finite_differences[blocks4]`."""
+    from test_qp import _NTHETA, _perturbed
+
+    rng = np.random.default_rng(8)
+    w_cop, w_feet = jnp.asarray(rng.normal(size=(CONFIG.N, 2))), jnp.asarray(rng.normal(size=(CONFIG.M, 2)))
+    states = _states(16)
+
+    def grads(solver):
+        cfg = CONFIG.replace(solver=fj.SolverConfig(backend="riccati", **solver))
+
+        def value(theta, state):
+            s, p = _perturbed(theta, state, P64)
+            plan = _plan(s, p, cfg)
+            return jnp.sum(plan.cop * w_cop) + jnp.sum(plan.footholds * w_feet) + jnp.sum(plan.step_durations)
+
+        return np.asarray(jax.jit(jax.vmap(jax.grad(value), in_axes=(None, 0)))(jnp.zeros(_NTHETA), states))
+
+    g1, g4 = grads({}), grads(dict(block=4))
+    assert np.all(np.isfinite(g4)) and np.max(np.abs(g1)) > 0
+    rel = np.max(np.abs(g4 - g1), axis=1) / np.max(np.abs(g1), axis=1)
+    print(f"\n[block 4 gradients] max relative difference {rel.max():.1e}")
+    assert rel.max() <= 1e-7

@@ -121,21 +121,27 @@ class Recursion:
             the polish EQP's) as parallel prefix scans too, over the composition of the stages'
             conditional value functions (`_value_matrices`, ~7x the arithmetic); each stage's
             gains then follow from its P_{j+1} independently of the others.
+        block: stages merged into one before the solve (`blocked`, partial condensing; it must
+            divide N): N / block sequential steps of block nu inputs each. Not the same
+            arithmetic, the same solutions up to rounding.
     """
 
     unroll: int = 1
     parallel: bool = False
     parallel_riccati: bool = False
+    block: int = 1
 
     def __post_init__(self):
-        if not isinstance(self.unroll, numbers.Integral) or isinstance(self.unroll, bool) or self.unroll < 1:
-            raise ValueError(f"unroll must be a positive integer, got {self.unroll!r}")
+        for name in ("unroll", "block"):
+            v = getattr(self, name)
+            if not isinstance(v, numbers.Integral) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
 
     @classmethod
     def of(cls, solver) -> "Recursion":
-        """The recursion a `flexjax.SolverConfig` asks for (its `unroll` and `parallel_scan`: True
-        for every recursion in parallel, "linear" for the linear ones only)."""
-        return cls(solver.unroll, bool(solver.parallel_scan), solver.parallel_scan is True)
+        """The recursion a `flexjax.SolverConfig` asks for (its `unroll`, `block` and
+        `parallel_scan`: True for every recursion in parallel, "linear" for the linear ones only)."""
+        return cls(solver.unroll, bool(solver.parallel_scan), solver.parallel_scan is True, solver.block)
 
 
 SEQUENTIAL = Recursion()
@@ -323,6 +329,59 @@ def condense(qp: StageQP):
     return 0.5 * (H + H.T), g, jnp.concatenate([Ga, -Ga]), jnp.concatenate([hi - a0, a0 - lo])
 
 
+def blocked(qp: StageQP, block: int) -> StageQP:
+    """The same QP with every `block` consecutive stages merged into one (partial condensing):
+    N / block stages of input U_i = [u_{i b}, ..., u_{i b + b - 1}] (b nu,) and k b rows, on the
+    states X_i = x_{i b}. Its z, lam and s are the original's in the same order, so its solution
+    is the original's (`solve` of either; rounding apart).
+
+    With Phi_l = A^l and Gamma_l = [A^{l-1} B, ..., B, 0, ...] (x_{i b + l} = Phi_l X_i + Gamma_l U_i)
+    and E_l the selector of u_{i b + l} in U_i: X_{i+1} = A^b X_i + Gamma_b U_i; the stage cost is
+    the sum of the b merged stages' costs in (X_i, U_i) (Q, S, R the same at every block, as the
+    original's at every stage; q, r per block); the rows are C_{i b + l} Phi_l X_i +
+    (C_{i b + l} Gamma_l + D_{i b + l} E_l) U_i.
+
+    Why: the interior point method's stage recursions run N / b sequential steps instead of N,
+    each on b nu inputs. At the paper's size (N = 150, nu = 2, k = 4), b = 10 has ~the arithmetic of
+    b = 1 per factorisation (nu^3 grows as b^3 over N / b stages, the k nu^2 terms as b^2) and a
+    tenth of the sequential depth, which is what bounds a batch on a GPU. The data grow as
+    |A^b| ~ e^{omega b T} (omega b T ~ 0.35 at the paper's size with b = 10).
+
+    block: a static positive integer that divides N. Differentiable in every leaf of `qp`.
+    """
+    N, nx, nu, nf, k, kf = qp.dims
+    if not isinstance(block, numbers.Integral) or isinstance(block, bool) or block < 1 or N % block:
+        raise ValueError(f"blocked: block must be a positive integer that divides the {N} stages, got {block!r}")
+    if block == 1:
+        return qp
+    b, nb, dtype = block, N // block, qp.A.dtype
+    A, B = qp.A, qp.B
+    E = jnp.eye(b * nu, dtype=dtype).reshape(b, nu, b * nu)  # E_l (b, nu, b nu)
+    Phi, Gamma = [jnp.eye(nx, dtype=dtype)], [jnp.zeros((nx, b * nu), dtype)]
+    for l in range(b):
+        Phi.append(_mm(A, Phi[-1]))
+        Gamma.append(_mm(A, Gamma[-1]) + _mm(B, E[l]))
+    A_b, B_b = Phi[b], Gamma[b]
+    Phi, Gamma = jnp.stack(Phi[:b]), jnp.stack(Gamma[:b])  # (b, nx, nx), (b, nx, b nu)
+
+    def quad(Y, M, Z):  # sum_l Y_l^T M Z_l
+        return jnp.einsum("lau,ab,lbv->uv", Y, M, Z, precision=HIGHEST)
+
+    Q = quad(Phi, qp.Q, Phi)
+    S = quad(Gamma, qp.Q, Phi) + quad(E, qp.S, Phi)
+    SG = quad(E, qp.S, Gamma)
+    R = quad(Gamma, qp.Q, Gamma) + SG + SG.T + quad(E, qp.R, E)
+    q, r = qp.q.reshape(nb, b, nx), qp.r.reshape(nb, b, nu)
+    C, D = qp.C.reshape(nb, b, k, nx), qp.D.reshape(nb, b, k, nu)
+    ein = functools.partial(jnp.einsum, precision=HIGHEST)
+    return dataclasses.replace(
+        qp, A=A_b, B=B_b, Q=0.5 * (Q + Q.T), S=S, R=0.5 * (R + R.T),
+        q=ein("lax,ila->ix", Phi, q), r=ein("lau,ila->iu", Gamma, q) + ein("lau,ila->iu", E, r),
+        C=ein("ilka,lax->ilkx", C, Phi).reshape(nb, b * k, nx),
+        D=(ein("ilka,lau->ilku", C, Gamma) + ein("ilka,lau->ilku", D, E)).reshape(nb, b * k, b * nu),
+        lo=qp.lo.reshape(nb, b * k), hi=qp.hi.reshape(nb, b * k))
+
+
 def _finite(qp: StageQP):
     return functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(qp)])
 
@@ -355,11 +414,19 @@ def _factor(qp: StageQP, w, reg, rec: Recursion = SEQUENTIAL):
         Qxx = Qj + _mm(A.T, PA)
         if rec.parallel_riccati:  # every stage at once: no LAPACK call (see `small.solve`)
             Quu_inv = small.spd_inverse(Quu)
+            K = -_mm(Quu_inv, Qux)
+            Pn = Qxx + _mm(Qux.T, K)
         else:  # (the closed form measured 2x slower here in the sequential scan on the CPU)
-            Quu = 0.5 * (Quu + Quu.T)
-            Quu_inv = jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(Quu), True), jnp.eye(nu, dtype=A.dtype))
-        K = -_mm(Quu_inv, Qux)
-        Pn = Qxx + _mm(Qux.T, K)
+            # square-root form: with Quu = L L^T and Y = L^-1 Qux, P = Qxx - Y^T Y, whose rounding
+            # is eps |Qxx|. Qxx - Qux^T Quu^-1 Qux through the explicit inverse carries its error,
+            # eps cond(Quu) |Quu^-1|, times |Qux|^2: with weights ~1e13 late in the iterations
+            # that made P indefinite and the next factor NaN on 0.2-3 % of blocked Herdt-size and
+            # paper-size QPs (`blocked`; measured, session 21), where this form solved all
+            L = jnp.linalg.cholesky(0.5 * (Quu + Quu.T))
+            Y = jax.scipy.linalg.solve_triangular(L, Qux, lower=True)
+            K = -jax.scipy.linalg.solve_triangular(L.T, Y, lower=False)
+            Quu_inv = jax.scipy.linalg.cho_solve((L, True), jnp.eye(nu, dtype=A.dtype))
+            Pn = Qxx - _mm(Y.T, Y)
         return 0.5 * (Pn + Pn.T), (K, Quu_inv)
 
     if rec.parallel_riccati:  # P_j for all j at once, then every stage's K_j, Quu_j^-1 from its P_{j+1}
@@ -462,7 +529,7 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
             condensed problem's (`condense`, not formed).
         init: optional (n,) starting z (ignored unless finite; slacks then start at >= 1e-2).
         rec: static `Recursion`: how the stage recursions run (unrolled scans, parallel linear
-            recursions); the same solutions up to rounding.
+            recursions, stages merged into blocks); the same solutions up to rounding.
 
     In float32 an instance that would end MAX_ITERATIONS is solved a second time, warm-started
     from its first attempt's best point.
@@ -475,6 +542,9 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
     if init is not None and jnp.shape(init) != (qp.n_var,):  # before any work on the problem
         raise ValueError(f"riccati.solve: init must have shape ({qp.n_var},) (the QP's variables), "
                          f"got {jnp.shape(init)}")
+    if rec.block > 1:  # the same z, lam and s layout (`blocked`)
+        return solve(blocked(qp, rec.block), iterations=iterations, tol=tol, init=init,
+                     rec=dataclasses.replace(rec, block=1))
     dtype = qp.Q.dtype
     finite = _finite(qp)
     qp = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), qp, _trivial(qp))
@@ -939,5 +1009,8 @@ def solve_stage_qp(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init
     (z, lam, s, status) as `solve`."""
     init = jnp.full((qp.n_var,), jnp.nan, qp.Q.dtype) if init is None else jax.lax.stop_gradient(
         jnp.asarray(init, qp.Q.dtype))
+    # blocked before the custom VJP: the implicit gradients are the blocked QP's, pulled back
+    # through `blocked` by autodiff
+    qp, rec = blocked(qp, rec.block), dataclasses.replace(rec, block=1)
     z, lam, s, status = _solve(qp, init, iterations, tol, rec)
     return z, lam, s, jax.lax.stop_gradient(status)
