@@ -422,10 +422,11 @@ def _factor(qp: StageQP, w, reg, rec: Recursion = SEQUENTIAL):
             # eps cond(Quu) |Quu^-1|, times |Qux|^2: with weights ~1e13 late in the iterations
             # that made P indefinite and the next factor NaN on 0.2-3 % of blocked Herdt-size and
             # paper-size QPs (`blocked`; measured, session 21), where this form solved all
+            # (L^-1 of both by one forward substitution: `small.lower_solve` says why)
             L = jnp.linalg.cholesky(0.5 * (Quu + Quu.T))
-            Y = jax.scipy.linalg.solve_triangular(L, Qux, lower=True)
-            K = -jax.scipy.linalg.solve_triangular(L.T, Y, lower=False)
-            Quu_inv = jax.scipy.linalg.cho_solve((L, True), jnp.eye(nu, dtype=A.dtype))
+            X = small.lower_solve(L, jnp.concatenate([Qux, jnp.eye(nu, dtype=A.dtype)], axis=1))
+            Y, Linv = X[:, :-nu], X[:, -nu:]
+            K, Quu_inv = -_mm(Linv.T, Y), _mm(Linv.T, Linv)
             Pn = Qxx - _mm(Y.T, Y)
         return 0.5 * (Pn + Pn.T), (K, Quu_inv)
 

@@ -108,3 +108,23 @@ def solve(M, B):
         W = W - W[:, k:k + 1] * pivot_row[None, :]
         W = W.at[k].set(pivot_row)
     return W[:, n:]
+
+
+def lower_solve(L, B):
+    """L^-1 B for a lower-triangular L (n, n) with a nonzero diagonal and B (n, m), by forward
+    substitution in n unrolled steps of elementwise operations (no LAPACK / cuSOLVER call).
+
+    For the sequential Riccati factorisation's square-root form (`riccati._factor`), which needs
+    L^-1 of two right-hand sides per stage: two batched `trsm` custom calls that do not depend on
+    each other run concurrently on the CPU and, like the batched LU of `solve`, deadlocked the
+    2-core machine's thread pool (measured, session 21: every thread waiting, two of them inside
+    `lapack_dtrsm_ffi`'s `ParallelBatchMap`). On a GPU the steps fuse with the stage's arithmetic.
+    The cost is n^2 m / 2 per matrix, as trsm's, in n sequential steps."""
+    n = L.shape[-1]
+    X = []
+    for k in range(n):
+        r = B[k]
+        if k:
+            r = r - jnp.matmul(L[k, :k], jnp.stack(X), precision=jax.lax.Precision.HIGHEST)
+        X.append(r / L[k, k])
+    return jnp.stack(X)
