@@ -16,6 +16,8 @@ iteration costs O(N (nx^3 + k nx^2)) instead of O((N nu)^3): the Newton system
 or a parallel prefix scan with `Recursion(parallel_riccati=True)`), a small dense solve for f, and a
 forward rollout. At the paper's size (N = 150, nx = 12, nu = 2,
 k = 4) that is ~1 Mflop per factorisation against ~50 Mflop for the dense condensed form.
+`blocked` (`Recursion(block=b)`) merges b stages into one first (partial condensing): N / b
+sequential steps of b nu inputs, the same solution.
 
 Numerics: the Riccati recursion works on the stage-wise problem, whose data are O(1) (no
 e^{omega t} growth as in the condensed Hessian). The stopping test, the Mehrotra

@@ -5,7 +5,8 @@ nu x nu block (nu = 2 for the LIP MPC: one input per axis). Under `vmap` inside 
 LAPACK or cuSOLVER call per stage is a separate library call (on a GPU a separate kernel and,
 for `eigh`, a batched iterative Jacobi solver with its own tolerance). For nu <= 2 the closed
 forms below are a few elementwise operations that XLA fuses with the rest of the stage; larger
-blocks fall back to the library routines. All functions take a single (n, n) matrix (vmap for
+blocks (nu = 2 b with the stages merged in blocks of b, `riccati.blocked`) fall back to the library
+routines. All functions take a single (n, n) matrix (vmap for
 batches). They are not meant to be differentiated (the pseudo-inverse's square root has no
 derivative at repeated eigenvalues, e.g. M = 0 or M = I): the solver differentiates its solutions
 by the implicit function theorem instead (`riccati.solve_stage_qp`).
