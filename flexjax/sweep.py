@@ -461,7 +461,9 @@ class SweepSpec:
             raise ConfigError(f"backend must be 'ipm' or 'riccati', got {self.backend!r}")
         if self.backend != "riccati" and (self.unroll != 1 or self.parallel_scan or self.block != 1):
             raise ConfigError("unroll, parallel_scan and block apply to the riccati backend only")
-        self.config(self.methods[0])  # validates unroll, parallel_scan and block (against the size's N)
+        solver = SolverConfig(backend=self.backend, unroll=self.unroll, parallel_scan=self.parallel_scan,
+                              block=self.block)  # validates the three
+        scenarios.SIZES[self.size](solver=solver)  # and block against the size's horizon N
         trials.slot_count(1, self.slots)  # validates it
         object.__setattr__(self, "refine_width", min(_checked_refine_width(self.refine_width),
                                                      full_width(self.resolution_mps, self.v_max_mps)))  # validates both
