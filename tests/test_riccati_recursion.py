@@ -110,7 +110,7 @@ def test_recursion_settings_are_validated():
     with pytest.raises(fj.ConfigError, match="must divide the horizon N = 16"):
         fj.MPCConfig.herdt(solver=fj.SolverConfig(backend="riccati", block=5))
     with pytest.raises(ValueError, match="divides the 16 stages"):
-        riccati.blocked(_stage_qps(1, CONFIG), 3)
+        riccati.blocked(_stage_qp(CONFIG), 3)
     with pytest.raises(fj.ConfigError, match="must divide the horizon N = 150"):
         SweepSpec(size="paper", backend="riccati", block=4)
     with pytest.raises(fj.ConfigError, match="riccati backend only"):
@@ -133,23 +133,22 @@ def riccati_recursion(parallel_scan):
     return r.parallel, r.parallel_riccati
 
 
-def _stage_qps(n, config, seed=11):
-    """n random stage QPs (`flexjax.bench._stage_data`), batched, or one QP for n = 1."""
+def _stage_qp(config, seed=11):
+    """One random stage QP (`flexjax.bench._stage_data`)."""
     from flexjax.bench import _stage_data
 
-    qps = jax.tree_util.tree_map(jnp.asarray, _stage_data(random_states(np.random.default_rng(seed), P64, config, n),
-                                                          P64, config))
-    return index(qps, 0) if n == 1 else qps
+    qps = _stage_data(random_states(np.random.default_rng(seed), P64, config, 1), P64, config)
+    return index(jax.tree_util.tree_map(jnp.asarray, qps), 0)
 
 
 @pytest.mark.parametrize("size,blocks", [("herdt", (2, 4, 8, 16)), ("paper", (10,))], ids=["herdt", "paper"])
 def test_blocked_is_the_same_qp(size, blocks):
     """`riccati.blocked` merges stages, not the problem: the condensed form (`riccati.condense`: the
     QP in z with its Hessian, gradient and rows, no solver involved) of the blocked QP equals the
-    original's to rounding, in every block size that divides N, including one block (full
-    condensing)."""
+    original's to rounding: blocks of 2, 4, 8 and 16 stages at the Herdt size (16: one block, full
+    condensing), of 10 at the paper's."""
     cfg = CONFIG if size == "herdt" else fj.MPCConfig.paper()
-    qp = _stage_qps(1, cfg, seed=3)
+    qp = _stage_qp(cfg, seed=3)
     ref = riccati.condense(qp)
     for b in blocks:
         bq = riccati.blocked(qp, b)
