@@ -1,21 +1,24 @@
 #!/bin/bash
-# Issue 3 on the GPU: the Riccati QP bench, float64, sequential recursions against --parallel-scan linear.
-# SIZES (default "paper herdt"), BATCHES (default "1 1024 4096 16384"), SECS per setting (default 170):
-# ~6 min as it stands; SIZES=paper BATCHES=4096 SECS=90 for ~3 min.
+# Issue 3 on the GPU: the Riccati QP bench (flexjax bench qp), float64, once per variant.
+# VARIANTS: ';'-separated flag sets (default "--parallel-scan none;--parallel-scan linear"); SIZES (default
+# "paper herdt"), BATCHES (default "1 1024 4096 16384"), SECS per variant (default 170): ~6 min as it stands;
+# SIZES=paper BATCHES=4096 SECS=90 for ~3 min.
 source .gpurun/env.sh
-for ps in none linear; do
+IFS=';' read -ra variants <<< "${VARIANTS:---parallel-scan none;--parallel-scan linear}"
+for i in "${!variants[@]}"; do
+  v=${variants[$i]}; tag=${TAG:-qp}_$i
   timeout ${SECS:-170} python3 -m flexjax.bench --sizes ${SIZES:-paper herdt} --backends riccati --dtypes float64 \
-    --batches ${BATCHES:-1 1024 4096 16384} --repeats 3 --max-seconds 8 --parallel-scan $ps \
-    --out $OUT/bench_qp_$ps.json > $OUT/log_bench_$ps.txt 2>&1
-  echo "parallel-scan $ps rc=$?"; tail -4 $OUT/log_bench_$ps.txt
+    --batches ${BATCHES:-1 1024 4096 16384} --repeats 3 --max-seconds 8 $v \
+    --out $OUT/bench_$tag.json > $OUT/log_bench_$tag.txt 2>&1
+  echo "[$v] rc=$? (bench_$tag.json)"; tail -4 $OUT/log_bench_$tag.txt
   # the throughput rows (the bench writes its file after every size, so a run cut short keeps them)
   python3 -c "
 import json, sys
 for res in json.load(open(sys.argv[1]))['results']:
     r = res['dtypes']['float64']['riccati']
-    print(res['size'], 'single', r['single'])
+    print(res['size'], 'single', r['single'], 'proxqp', res['reference']['proxqp'].get('median_s'))
     for b in r['batched']:
         print(res['size'], {k: b.get(k) for k in ('batch', 'median_s', 'solves_per_s', 'statuses', 'accuracy', 'skipped')})
-" $OUT/bench_qp_$ps.json
+" $OUT/bench_$tag.json
 done
 date -u

@@ -1,11 +1,12 @@
 #!/bin/bash
-# The stages merged into blocks (SolverConfig.block) on the GPU, ~8 min: the Riccati QP's throughput
-# per block size (block_bench.py; paper size at batches 4096 and 1024 with blocks 1 10 5 15, Herdt size
-# at 16384 with 1 4 8; SECS, default 300, then no new row), then one closed-loop sample of 1024 sweep
-# trials per recursion (flexjax bench trials: sequential, block10, block5; TRIALS_SECS, default 200).
-source .gpurun/env.sh
-SECS=${SECS:-300} timeout -s INT $(( ${SECS:-300} + 60 )) python3 .gpurun/block_bench.py $OUT/block_bench.json 2>&1 \
-  | grep -v Warning | tail -30
-timeout -s INT ${TRIALS_SECS:-200} python3 -m flexjax.cli bench trials --recursions sequential block10 block5 \
+# The stages merged into blocks (SolverConfig.block) on the GPU, ~10 min: the Riccati QP bench (bench_qp.sh)
+# at the paper size, batches 1 1024 4096, blocks 1 10 5 (SECS per block, default 90), and at the Herdt size,
+# batches 1 16384, blocks 1 4; then one closed-loop sample of 1024 sweep trials per recursion
+# (flexjax bench trials: sequential, block10, block5; TRIALS_SECS, default 150).
+G="--grad-batch 8"
+TAG=paper SIZES=paper BATCHES="1 1024 4096" SECS=${SECS:-90} VARIANTS="--block 1 $G;--block 10 $G;--block 5 $G" \
+  bash .gpurun/bench_qp.sh
+TAG=herdt SIZES=herdt BATCHES="1 16384" SECS=${SECS:-90} VARIANTS="--block 1 $G;--block 4 $G" bash .gpurun/bench_qp.sh
+timeout -s INT ${TRIALS_SECS:-150} python3 -m flexjax.cli bench trials --recursions sequential block10 block5 \
   --slots 1024 --out $OUT/trials.json 2>&1 | tail -8
 python3 -c "import json; [print(r) for r in json.load(open('$OUT/trials.json'))['results']]"; date -u
