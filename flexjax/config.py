@@ -97,12 +97,12 @@ class SolverConfig:
             raise ConfigError(f"solver tol must lie in (0, 1), got {self.tol!r}")
         if not isinstance(self.warm_start, bool):
             raise ConfigError(f"solver warm_start must be True or False, got {self.warm_start!r}")
-        if not isinstance(self.unroll, numbers.Integral) or isinstance(self.unroll, bool) or self.unroll < 1:
-            raise ConfigError(f"solver unroll must be a positive integer, got {self.unroll!r}")
+        for name in ("unroll", "block"):
+            v = getattr(self, name)
+            if not isinstance(v, numbers.Integral) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"solver {name} must be a positive integer, got {v!r}")
         if not (isinstance(self.parallel_scan, bool) or self.parallel_scan == "linear"):
             raise ConfigError(f"solver parallel_scan must be True, False or 'linear', got {self.parallel_scan!r}")
-        if not isinstance(self.block, numbers.Integral) or isinstance(self.block, bool) or self.block < 1:
-            raise ConfigError(f"solver block must be a positive integer, got {self.block!r}")
         if self.block != 1 and self.backend != "riccati":
             raise ConfigError(f"solver block applies to the riccati backend only (backend {self.backend!r})")
 

@@ -459,12 +459,11 @@ class SweepSpec:
             raise ConfigError(f"warm_start must be True or False, got {self.warm_start!r}")
         if self.backend not in ("ipm", "riccati"):
             raise ConfigError(f"backend must be 'ipm' or 'riccati', got {self.backend!r}")
-        if self.backend != "riccati" and (self.unroll != 1 or self.parallel_scan or self.block != 1):
-            raise ConfigError("unroll, parallel_scan and block apply to the riccati backend only")
-        solver = SolverConfig(backend=self.backend, unroll=self.unroll, parallel_scan=self.parallel_scan,
-                              block=self.block)  # validates the three
+        solver = self.solver()  # validates unroll, parallel_scan and block
         scenarios.SIZES[self.size](solver=solver)  # and block against the size's horizon N
         trials.slot_count(1, self.slots)  # validates it
+        if self.backend != "riccati" and (self.unroll != 1 or self.parallel_scan):
+            raise ConfigError("unroll and parallel_scan apply to the riccati backend only")
         object.__setattr__(self, "refine_width", min(_checked_refine_width(self.refine_width),
                                                      full_width(self.resolution_mps, self.v_max_mps)))  # validates both
 
@@ -479,11 +478,13 @@ class SweepSpec:
         blob = json.dumps({"spec": spec, "algorithm": ALGORITHM_VERSION}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
+    def solver(self) -> SolverConfig:
+        return SolverConfig(backend=self.backend, warm_start=self.warm_start, unroll=self.unroll,
+                            parallel_scan=self.parallel_scan, block=self.block)
+
     def config(self, method: str) -> MPCConfig:
         return scenarios.SIZES[self.size](timing=METHODS[method], ds_form=self.ds_form, objective="walk",
-                                          solver=SolverConfig(backend=self.backend, warm_start=self.warm_start,
-                                                              unroll=self.unroll, parallel_scan=self.parallel_scan,
-                                                              block=self.block))
+                                          solver=self.solver())
 
     def params(self) -> Params:
         """The sweep's `Params` (unbatched), in its dtype."""

@@ -121,11 +121,7 @@ def lower_solve(L, B):
     2-core machine's thread pool (measured, session 21: every thread waiting, two of them inside
     `lapack_dtrsm_ffi`'s `ParallelBatchMap`). On a GPU the steps fuse with the stage's arithmetic.
     The cost is n^2 m / 2 per matrix, as trsm's, in n sequential steps."""
-    n = L.shape[-1]
-    X = []
-    for k in range(n):
-        r = B[k]
-        if k:
-            r = r - jnp.matmul(L[k, :k], jnp.stack(X), precision=jax.lax.Precision.HIGHEST)
-        X.append(r / L[k, k])
-    return jnp.stack(X)
+    X = B
+    for k in range(L.shape[-1]):  # rows k..n-1 of X still hold B's
+        X = X.at[k].set((X[k] - jnp.matmul(L[k, :k], X[:k], precision=jax.lax.Precision.HIGHEST)) / L[k, k])
+    return X
