@@ -313,14 +313,14 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
 
     in a Jacobi-scaled space (unit diagonal of H, unit inf-norm rows of G) through the regularised
     system (H + G_A^T G_A / delta) x = ... (one Cholesky) and up to `refine` + 1 steps of iterative
-    refinement on the unregularised KKT residual (stopping once a correction is at rounding level),
-    then updates A <- {i : y_i + (G x - h)_i > 0} (a primal-dual active-set step: add violated rows,
-    drop negative multipliers); a pass that leaves A unchanged is the last. In float32, once the
-    update would return to a set an earlier pass solved, each later pass changes only the row that
-    is most wrong (`flexjax.qp.active_set`: the simultaneous update can cycle). A pass whose
-    refinement does not reach rounding level (the regularised matrix too badly conditioned for
-    its Cholesky) and whose candidate is no better than the best so far is repeated on the same
-    A with delta ten times larger, up to `delta_max`.
+    refinement on the unregularised KKT residual (stopping once a correction is at rounding level,
+    or has stalled at a floor of at most 1e-10 relative), then updates A <- {i : y_i + (G x - h)_i > 0}
+    (a primal-dual active-set step: add violated rows, drop negative multipliers); a pass that leaves
+    A unchanged is the last. In float32, once the update would return to a set an earlier pass
+    solved, each later pass changes only the row that is most wrong (`flexjax.qp.active_set`: the
+    simultaneous update can cycle). A pass whose refinement does not reach rounding level (the
+    regularised matrix too badly conditioned for its Cholesky) and whose candidate is no better than
+    the best so far is repeated on the same A with delta ten times larger, up to `delta_max`.
     Candidates get s_i = 0 on the rows of A with y_i > 0 (exact complementarity) and
     lam_i = max(y_i, 0). float32 solves the exact KKT system by LU instead (no delta).
 
@@ -366,25 +366,33 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         L = jnp.linalg.cholesky(Hs + srows.gram(a) / delta)  # G_A^T G_A = G_s^T diag(a) G_s
 
         def refinement(carry):
-            i, x, y, _, _ = carry
+            i, x, y, _, _, prev = carry
             r1 = -gs - _mv(Hs, x) - srows.rmv(a * y)
             r2 = a * (hs - srows.mv(x))
             dx = jax.scipy.linalg.cho_solve((L, True), r1 + srows.rmv(a * r2) / delta)
             dy = a * (a * srows.mv(dx) - r2) / delta
             x_n, y_n = x + dx, y + dy
-            # stop once the correction is at rounding level (or stops being finite)
-            small = (jnp.max(jnp.abs(dx)) <= tiny * (1.0 + jnp.max(jnp.abs(x_n)))) & (
-                jnp.max(jnp.abs(dy)) <= tiny * (1.0 + jnp.max(jnp.abs(y_n))))
+            # the correction's size relative to the iterate; stop once it is at rounding level (or
+            # stops being finite), or once it has stalled at a floor above that: at most 1e-10 and
+            # not half the last one. Measured (64 random Herdt-size QPs, 97 EQPs): 78 of them
+            # contracted to a floor of 1e-13..1e-12 within 4-12 steps and wandered there until the
+            # cap (31 steps, 26.8 on average); the stall test ends them there (12.5 steps on
+            # average), without the last steps' noise. Slowly contracting EQPs run on as before.
+            size = jnp.maximum(jnp.max(jnp.abs(dx)) / (1.0 + jnp.max(jnp.abs(x_n))),
+                               jnp.max(jnp.abs(dy)) / (1.0 + jnp.max(jnp.abs(y_n))))
+            small = size <= tiny
+            stalled = (size <= 1e-10) & (size >= 0.5 * prev)
             ok = jnp.all(jnp.isfinite(x_n)) & jnp.all(jnp.isfinite(y_n))
-            return i + 1, jnp.where(ok, x_n, x), jnp.where(ok, y_n, y), small | ~ok, small & ok
+            return (i + 1, jnp.where(ok, x_n, x), jnp.where(ok, y_n, y), small | stalled | ~ok, small & ok,
+                    size)
 
         def more(carry):
-            i, _, _, stop, _ = carry
+            i, _, _, stop, _, _ = carry
             return (i <= refine) & ~stop
 
         zero = jnp.zeros((), jnp.int32)
-        init = (zero, jnp.zeros_like(gs), jnp.zeros_like(hs), False, False)
-        _, x, y, _, converged = jax.lax.while_loop(more, refinement, init)
+        init = (zero, jnp.zeros_like(gs), jnp.zeros_like(hs), False, False, jnp.asarray(jnp.inf, dtype))
+        _, x, y, _, converged, _ = jax.lax.while_loop(more, refinement, init)
         return x, y, converged
 
     def eqp_lu(active, delta):
