@@ -401,7 +401,7 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         # KKT system (inactive rows pinned to y_i = 0) plus iterative refinement is accurate. On
         # nearly dependent active rows (multipliers ~1e5) the refinement contracts slowly: with 2
         # steps a float32 plan's step duration was off by 1.3e-4 s, with 5 by < 1e-5 s (measured),
-        # so it runs to rounding level (at most `refine` steps), as `eqp` does.
+        # so it runs to rounding level (at most `refine` steps; no stall test, unlike `eqp`).
         # Two-sided rows (mirrored layout, G_s = [A_s; -A_s]): one KKT row per pair, signed by its
         # active side (the upper one if both are; that happens only for lo = hi, where the two rows
         # are dependent), so the system has n + m/2 rows instead of n + m: a quarter of the LU's
