@@ -318,7 +318,7 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
     (a primal-dual active-set step: add violated rows, drop negative multipliers); a pass that leaves
     A unchanged is the last. In float32, once the update would return to a set an earlier pass
     solved, each later pass changes only the row that is most wrong (`flexjax.qp.active_set`: the
-    simultaneous update can cycle). A pass whose refinement does not reach rounding level (the
+    simultaneous update can cycle). A pass whose refinement does not converge (the
     regularised matrix too badly conditioned for its Cholesky) and whose candidate is no better than
     the best so far is repeated on the same A with delta ten times larger, up to `delta_max`.
     Candidates get s_i = 0 on the rows of A with y_i > 0 (exact complementarity) and
@@ -361,7 +361,8 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
     tiny = 10.0 * eps
 
     def eqp(active, delta):
-        """(x, y, converged): the EQP on `active`; converged: the refinement reached rounding level."""
+        """(x, y, converged): the EQP on `active`; converged: the refinement reached rounding level
+        or stalled at most 1e-10 above it."""
         a = active.astype(dtype)
         L = jnp.linalg.cholesky(Hs + srows.gram(a) / delta)  # G_A^T G_A = G_s^T diag(a) G_s
 
@@ -372,19 +373,22 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
             dx = jax.scipy.linalg.cho_solve((L, True), r1 + srows.rmv(a * r2) / delta)
             dy = a * (a * srows.mv(dx) - r2) / delta
             x_n, y_n = x + dx, y + dy
-            # the correction's size relative to the iterate; stop once it is at rounding level (or
-            # stops being finite), or once it has stalled at a floor above that: at most 1e-10 and
-            # not half the last one. Measured (64 random Herdt-size QPs, 97 EQPs): 78 of them
-            # contracted to a floor of 1e-13..1e-12 within 4-12 steps and wandered there until the
-            # cap (31 steps, 26.8 on average); the stall test ends them there (12.5 steps on
-            # average), without the last steps' noise. Slowly contracting EQPs run on as before.
+            # the correction's size relative to the iterate; converged once it is at rounding level,
+            # or once it has stalled at a floor above that (at most 1e-10 and not half the last
+            # one); stop then, or when it stops being finite. Measured (64 random Herdt-size QPs,
+            # 97 EQPs), with rounding level alone: 78 of them contracted to a floor of 1e-13..1e-12
+            # within 4-12 steps and wandered there until the cap (31 steps, 26.8 on average); and
+            # 10 of the 64 polishes, whose first set lacked one row (a candidate worse than the
+            # IPM point), took such an unconverged pass for a failed Cholesky and retried the set
+            # with delta 1e-8 and 1e-7 (31 slowly contracting steps) before adding the row. With
+            # the stall test: 9.1 steps per EQP on average (max 15), 1.17 passes (max 2, was 4).
             size = jnp.maximum(jnp.max(jnp.abs(dx)) / (1.0 + jnp.max(jnp.abs(x_n))),
                                jnp.max(jnp.abs(dy)) / (1.0 + jnp.max(jnp.abs(y_n))))
             small = size <= tiny
             stalled = (size <= 1e-10) & (size >= 0.5 * prev)
             ok = jnp.all(jnp.isfinite(x_n)) & jnp.all(jnp.isfinite(y_n))
-            return (i + 1, jnp.where(ok, x_n, x), jnp.where(ok, y_n, y), small | stalled | ~ok, small & ok,
-                    size)
+            done = small | stalled
+            return i + 1, jnp.where(ok, x_n, x), jnp.where(ok, y_n, y), done | ~ok, done & ok, size
 
         def more(carry):
             i, _, _, stop, _, _ = carry
