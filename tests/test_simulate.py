@@ -279,11 +279,12 @@ def test_plan_init_is_a_start_not_a_constraint():
 
 
 def test_failed_solves_keep_the_last_plan():
-    """Solves that do not converge (two interior-point iterations: some end SOLVED, most not) do not
-    steer the feet: the swing foot lands where the last successful plan put it (not at a failed
+    """Solves that do not converge (six Riccati interior-point iterations: some end SOLVED, most not;
+    the dense IPM's polish solves nearly all samples even after one iteration since session 22) do
+    not steer the feet: the swing foot lands where the last successful plan put it (not at a failed
     iterate's foothold), within the step limits; the applied CoP stays finite."""
     p = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))
-    cfg = fj.MPCConfig.herdt(solver=fj.SolverConfig(iterations=2))
+    cfg = fj.MPCConfig.herdt(solver=fj.SolverConfig(backend="riccati", iterations=6))
     init = fj.initial_state(p, cfg)
     tr = simulate_jit(init, p, cfg, 12)
     status, steps = np.asarray(tr.status), np.asarray(tr.step_index)
