@@ -2,15 +2,15 @@
 # Issue 3 on the GPU: the Riccati QP bench (flexjax bench qp), float64, once per variant.
 # VARIANTS: ';'-separated flag sets (default "--parallel-scan none;--parallel-scan linear"); SIZES (default
 # "paper herdt"), BATCHES (default "1 1024 4096 16384"), SECS per variant (default 170): ~6 min as it stands;
-# SIZES=paper BATCHES=4096 SECS=90 for ~3 min.
+# SIZES=paper BATCHES=4096 SECS=90 for ~3 min. Only the JSON files come back ($OUT holds at most 8 files).
 source .gpurun/env.sh
 IFS=';' read -ra variants <<< "${VARIANTS:---parallel-scan none;--parallel-scan linear}"
 for i in "${!variants[@]}"; do
   v=${variants[$i]}; tag=${TAG:-qp}_$i
   timeout ${SECS:-170} python3 -m flexjax.bench --sizes ${SIZES:-paper herdt} --backends riccati --dtypes float64 \
     --batches ${BATCHES:-1 1024 4096 16384} --repeats 3 --max-seconds 8 $v \
-    --out $OUT/bench_$tag.json > $OUT/log_bench_$tag.txt 2>&1
-  echo "[$v] rc=$? (bench_$tag.json)"; tail -4 $OUT/log_bench_$tag.txt
+    --out $OUT/bench_$tag.json > /tmp/log_bench_$tag.txt 2>&1
+  echo "[$v] rc=$? (bench_$tag.json)"; tail -4 /tmp/log_bench_$tag.txt
   # the throughput rows (the bench writes its file after every size, so a run cut short keeps them)
   python3 -c "
 import json, sys
