@@ -202,11 +202,14 @@ def small_sweep_table(tmp_path_factory, cli_env):
 def test_killed_sweep_resumes_to_the_same_table(tmp_path, small_sweep_table, cli_env):
     """SIGKILL in the middle of a chunk's search (its first round stored, the chunk not), then the
     same command: the finished chunks and rounds are reused, not recomputed, and the table is that
-    of an uninterrupted run."""
+    of an uninterrupted run. The kill comes in fixed timing's chunk 0, after variable timing's
+    chunk 0 has finished: there the next round is a program new to the process, ~1.3 s on the
+    2-core machine; in chunk 1 the rest of the search took 40 ms after its first round (measured
+    with the persistent cache warm), less than the polling interval, so a kill there could miss."""
     run_dir = tmp_path / "run"
     proc = subprocess.Popen(_cli(run_dir), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=cli_env)
     chunks = run_dir / "chunks"
-    mid = chunks / "rounds" / "variable_0001_round0.json"  # chunk 0 done, chunk 1's coarse round done
+    mid = chunks / "rounds" / "fixed_0000_round0.json"  # variable's chunk 0 done, fixed's coarse round done
     t0 = time.time()
     while not mid.exists() and time.time() - t0 < 300 and proc.poll() is None:
         time.sleep(0.05)
@@ -214,9 +217,9 @@ def test_killed_sweep_resumes_to_the_same_table(tmp_path, small_sweep_table, cli
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not (run_dir / "sweep.csv").exists()
-    assert (chunks / "variable_0000.json").exists() and not (chunks / "variable_0001.json").exists()
+    assert (chunks / "variable_0000.json").exists() and not (chunks / "fixed_0000.json").exists()
     done_before = sorted(str(p.relative_to(chunks)) for p in [*chunks.rglob("*.json"), *chunks.rglob("*.npz")])
-    assert {"rounds/variable_0001_round0.json", "rounds/variable_0001_reference.npz"} <= set(done_before)
+    assert {"rounds/fixed_0000_round0.json", "rounds/fixed_0000_reference.npz"} <= set(done_before)
     mtimes = {n: (chunks / n).stat().st_mtime_ns for n in done_before}
     subprocess.run(_cli(run_dir), check=True, cwd=ROOT, capture_output=True, env=cli_env)
     for n in done_before:  # finished chunks, rounds and reference runs were kept and reused, not recomputed
