@@ -27,7 +27,6 @@ passes (max 4).
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 
@@ -35,22 +34,12 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from flexjax.bench import _now, device_info, random_states  # noqa: E402
+from flexjax.bench import _first_call, _now, _timed, device_info, random_states  # noqa: E402
 from flexjax.config import MPCConfig, Params, SolverConfig  # noqa: E402
 from flexjax.files import atomic_json  # noqa: E402
 from flexjax.mpc import build_qp, qp_layout  # noqa: E402
 from flexjax.qp import ipm, solve_qp  # noqa: E402
 from flexjax.qp.rows import Rows  # noqa: E402
-
-
-def _median_s(fn, args, repeats):
-    jax.block_until_ready(fn(*args))  # compile and one call
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t)
-    return float(np.median(times))
 
 
 def main(argv=None):
@@ -114,7 +103,9 @@ def main(argv=None):
         sol = (z, s_ + 1e-6, lam + 1e-6)  # the polished s and lam are 0 on active / inactive rows: W finite
         for name, (fn, args_of) in parts.items():
             args = args_of(q, sol)
-            s = _median_s(jax.jit(jax.vmap(fn)), args, a.repeats)
+            f = jax.jit(jax.vmap(fn))
+            _first_call(f, *args)  # compilation and one call
+            s = _timed(f, *args, repeats=a.repeats, budget_s=float("inf"))[0]
             row = dict(batch=B, part=name, median_s=s, per_instance_us=1e6 * s / B)
             result["rows"].append(row)
             atomic_json(a.out, result, indent=1)
