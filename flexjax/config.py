@@ -78,6 +78,7 @@ class SolverConfig:
             sequential stages of block x 2 inputs: ~the arithmetic of block 1 at block 5-10 on the
             paper's size, a tenth of the sequential depth (for a GPU). The same solutions up to
             rounding.
+        A non-default unroll, parallel_scan or block with another backend is a ConfigError.
     """
 
     backend: str = "ipm"
@@ -103,8 +104,11 @@ class SolverConfig:
                 raise ConfigError(f"solver {name} must be a positive integer, got {v!r}")
         if not (isinstance(self.parallel_scan, bool) or self.parallel_scan == "linear"):
             raise ConfigError(f"solver parallel_scan must be True, False or 'linear', got {self.parallel_scan!r}")
-        if self.block != 1 and self.backend != "riccati":
-            raise ConfigError(f"solver block applies to the riccati backend only (backend {self.backend!r})")
+        # the settings of the stage recursions: an error for another backend, which has none to set
+        # (rather than a setting silently ignored)
+        for name, default in (("unroll", 1), ("parallel_scan", False), ("block", 1)):
+            if getattr(self, name) != default and self.backend != "riccati":
+                raise ConfigError(f"solver {name} applies to the riccati backend only (backend {self.backend!r})")
 
 
 PARALLEL_SCAN_CHOICES = {"none": False, "linear": "linear", "all": True}

@@ -459,11 +459,9 @@ class SweepSpec:
             raise ConfigError(f"warm_start must be True or False, got {self.warm_start!r}")
         if self.backend not in ("ipm", "riccati"):
             raise ConfigError(f"backend must be 'ipm' or 'riccati', got {self.backend!r}")
-        solver = self.solver()  # validates unroll, parallel_scan and block
+        solver = self.solver()  # validates unroll, parallel_scan and block (riccati only)
         scenarios.SIZES[self.size](solver=solver)  # and block against the size's horizon N
         trials.slot_count(1, self.slots)  # validates it
-        if self.backend != "riccati" and (self.unroll != 1 or self.parallel_scan):
-            raise ConfigError("unroll and parallel_scan apply to the riccati backend only")
         object.__setattr__(self, "refine_width", min(_checked_refine_width(self.refine_width),
                                                      full_width(self.resolution_mps, self.v_max_mps)))  # validates both
 

@@ -105,16 +105,19 @@ def test_recursion_settings_are_validated():
     for bad in (0, -2, 2.0, True):
         with pytest.raises(fj.ConfigError, match="block"):
             fj.SolverConfig(backend="riccati", block=bad)
-    with pytest.raises(fj.ConfigError, match="riccati backend only"):
-        fj.SolverConfig(backend="ipm", block=2)
+    for backend in ("ipm", "osqp"):  # settings no other backend has: an error, not ignored
+        for setting in ({"block": 2}, {"unroll": 2}, {"parallel_scan": True}, {"parallel_scan": "linear"}):
+            with pytest.raises(fj.ConfigError, match=f"{next(iter(setting))} applies to the riccati backend only"):
+                fj.SolverConfig(backend=backend, **setting)
     with pytest.raises(fj.ConfigError, match="must divide the horizon N = 16"):
         fj.MPCConfig.herdt(solver=fj.SolverConfig(backend="riccati", block=5))
     with pytest.raises(ValueError, match="divides the 16 stages"):
         riccati.blocked(_stage_qp(CONFIG), 3)
     with pytest.raises(fj.ConfigError, match="must divide the horizon N = 150"):
         SweepSpec(size="paper", backend="riccati", block=4)
-    with pytest.raises(fj.ConfigError, match="riccati backend only"):
-        SweepSpec(block=2)
+    for setting in ({"block": 2}, {"unroll": 10}, {"parallel_scan": "linear"}):
+        with pytest.raises(fj.ConfigError, match="riccati backend only"):
+            SweepSpec(**setting)
     assert SweepSpec(backend="riccati", block=2).key() != SweepSpec(backend="riccati").key()
     assert Recursion.of(fj.SolverConfig(backend="riccati", block=4)).block == 4
     with pytest.raises(fj.ConfigError, match="unroll"):
