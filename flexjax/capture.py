@@ -69,11 +69,19 @@ def viable_support(e, other_rel, side, params: Params, t_elapsed=0.0):
     return h_R + first * h_steps
 
 
-def viable_box(other_rel, side, params: Params, t_elapsed=0.0):
-    """Axis-aligned bounds (lo (2,), hi (2,)) of the viable capture region relative to f_0 [m]."""
-    dirs = jnp.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
-    h = viable_support(dirs, other_rel, side, params, t_elapsed)
-    return -jnp.stack([h[2], h[3]]), jnp.stack([h[0], h[1]])
+VIABLE_DIRECTIONS = 16  # directions of the polygon that bounds the viable region in `outside_viable`
+
+
+def outside_viable(xi_rel, other_rel, side, params: Params, t_elapsed=0.0):
+    """() bool: the capture point xi_rel (2,) (relative to f_0 [m]) is outside the viable region,
+    e . xi_rel > h_C(e) in one of `VIABLE_DIRECTIONS` equally spaced unit directions e: then no
+    sequence of steps can capture it (the robot falls). The polygon of those half-planes holds the
+    region and is within 1 / cos(pi / 16) - 1 = 2 % of its support in any direction (the
+    axis-aligned box of the four axis directions, used before session 23, was up to 1.6x its support
+    on the diagonals). Arguments as `viable_support`."""
+    th = jnp.arange(VIABLE_DIRECTIONS) * (2.0 * jnp.pi / VIABLE_DIRECTIONS)
+    e = jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1).astype(jnp.result_type(xi_rel, float))
+    return jnp.any(e @ xi_rel > viable_support(e, other_rel, side, params, t_elapsed))
 
 
 def push_direction(direction_deg):
@@ -107,5 +115,5 @@ def standing_limit(params: Params):
     return omega * d_inf
 
 
-__all__ = ["capture_limit", "viable_support", "viable_box", "push_direction", "cop_reach", "standing_limit"]
+__all__ = ["capture_limit", "viable_support", "outside_viable", "push_direction", "cop_reach", "standing_limit"]
 _ = jax

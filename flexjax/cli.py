@@ -132,6 +132,26 @@ def _spec(a, **kw):
                      block=a.block, **kw)
 
 
+def _directions(a) -> tuple:
+    """The sweep's push directions [deg]: --directions (comma-separated), else --dir-start to
+    --dir-stop (inclusive) in steps of --dir-step. ConfigError for text that is not a list of
+    numbers, and for an empty list or a non-positive step."""
+    from flexjax.exceptions import ConfigError
+
+    if a.directions is not None:
+        try:
+            dirs = tuple(float(x) for x in a.directions.split(","))
+        except ValueError:
+            raise ConfigError(f"--directions must be comma-separated degrees (e.g. 0,45,90), got {a.directions!r}") from None
+    else:
+        if not (a.dir_step > 0):
+            raise ConfigError(f"--dir-step must be > 0 degrees, got {a.dir_step}")
+        dirs = tuple(float(d) for d in np.arange(a.dir_start, a.dir_stop + 1e-9, a.dir_step))
+    if not dirs:
+        raise ConfigError(f"no push directions (--dir-start {a.dir_start} is above --dir-stop {a.dir_stop})")
+    return dirs
+
+
 def cmd_sweep(a) -> int:
     from flexjax.exceptions import ConfigError
     from flexjax.sweep import check_run, run_sweep
@@ -145,10 +165,7 @@ def cmd_sweep(a) -> int:
         raise ConfigError("--coordinator needs --distributed")
     elif (a.num_processes is None) != (a.process_id is None):
         raise ConfigError("without --distributed, give both --num-processes and --process-id (or neither)")
-    if a.directions:
-        dirs = tuple(float(x) for x in a.directions.split(","))
-    else:
-        dirs = tuple(float(d) for d in np.arange(a.dir_start, a.dir_stop + 1e-9, a.dir_step))
+    dirs = _directions(a)
     spec = _spec(a, directions_deg=dirs, methods=tuple(a.methods.split(",")), resolution_mps=a.resolution,
                  v_max_mps=a.v_max, chunk_size=a.chunk_size, refine_width=_refine_width(a), slots=a.slots)
     # with --distributed, run_sweep takes the process's place from jax; without it, from the options

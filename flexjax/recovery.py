@@ -59,8 +59,14 @@ class RecoveryCriteria:
 
 
 def window_samples(config: MPCConfig, crit: RecoveryCriteria) -> int:
-    """Samples of the window after the push."""
-    return int(round(crit.window_s / config.T))
+    """Samples of the window after the push: window_s / T, which must be a whole number >= 1
+    (ConfigError otherwise: a window of no sample would test only the push sample, and one
+    rounded to samples would be tabled with a length it does not have)."""
+    ratio = crit.window_s / config.T
+    n = int(round(ratio))
+    if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
+        raise ConfigError(f"window_s {crit.window_s} s must be a whole number >= 1 of samples of T = {config.T} s")
+    return n
 
 
 def n_samples(params_t_step: float, config: MPCConfig, crit: RecoveryCriteria) -> int:

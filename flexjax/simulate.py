@@ -154,9 +154,9 @@ def loop_step(s: LoopState, i, params: Params, config: MPCConfig, push: Push, pl
     violation = jnp.sqrt(jnp.sum((cop - cop_cmd) ** 2))
     xi = com + vel / omega
     side = jnp.where(gs.other[1] >= gs.stance[1], 1.0, -1.0)
-    lo, hi = capture.viable_box(gs.other - gs.stance, side, params, gs.k * T)
     rel = xi - gs.stance
-    fallen_now = fallen | jnp.any(rel < lo) | jnp.any(rel > hi) | ~jnp.all(jnp.isfinite(rel))
+    fallen_now = (fallen | capture.outside_viable(rel, gs.other - gs.stance, side, params, gs.k * T)
+                  | ~jnp.all(jnp.isfinite(rel)))
     left = gs.stance[1] > gs.other[1]
     rec = dict(
         t=i * T, com=com, com_vel=vel, cop=cop, cop_cmd=cop_cmd, stance=gs.stance, other=gs.other,

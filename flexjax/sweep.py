@@ -20,6 +20,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import numbers
 import os
 import sys
 import threading
@@ -39,11 +40,13 @@ from flexjax.gait import GaitState, initial_state, validate_state
 from flexjax.simulate import Trajectory
 
 METHODS = {"variable": "variable", "fixed": "fixed"}
-ALGORITHM_VERSION = 6  # part of the chunk key: results of an older search or QP are never reused
+ALGORITHM_VERSION = 7  # part of the chunk key: results of an older search or QP are never reused
 # (3: the CoM acceleration term is the left limit omega^2 (c_{j+1} - p_j), see condensed._acc_and_du;
 # 4: the coarse grid ends at v_max, step-time limits round inwards to samples, runs hold the whole window;
 # 5: the plant realises a double-support CoP only inside the feet's convex hull, `support.project_cop`;
-# 6: the "hull" form's slab 0.1 mm inside the hull, `constraints.HULL_SLAB_INSET`)
+# 6: the "hull" form's slab 0.1 mm inside the hull, `constraints.HULL_SLAB_INSET`;
+# 7: a fall is a capture point outside the viable region's 16-gon, not its axis-aligned box, `capture.outside_viable`;
+# the key also holds the resolved Params, MPCConfigs and initial states, `SweepSpec._resolved`)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -242,9 +245,10 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress, roun
     def contiguous(rec):  # number of leading recovered grid points per row
         return np.argmin(np.concatenate([rec, np.zeros((rec.shape[0], 1), bool)], axis=1), axis=1)
 
+    real = np.arange(Bp) < B  # the padding rows (copies of the last direction, Bp > B on several devices): never simulated
     # 1) coarse grid over (0, v_max]: the recoverable set must be contiguous from zero
     cg = np.broadcast_to(grids[0], (Bp, grids[0].size))
-    rec_c, rt_c = trial(cg)
+    rec_c, rt_c = trial(cg, real)
     nc = contiguous(rec_c)
     saturated = nc == grids[0].size
     lo = np.where(nc > 0, cg[np.arange(Bp), np.maximum(nc - 1, 0)], 0.0)
@@ -257,7 +261,7 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress, roun
     hi = np.where(saturated, lo, lo + coarse)
     done = 0
     while done < n_halvings:
-        active = ~saturated & (hi - lo > resolution * (1 + 1e-9))
+        active = real & ~saturated & (hi - lo > resolution * (1 + 1e-9))
         if not active.any():
             break
         w = min(refine_width, n_halvings - done)
@@ -370,8 +374,8 @@ def recovery_times(directions_deg, magnitudes, params: Params, config: MPCConfig
 
 def _times_at(bt: _Batch, mags, want, slots):
     """`recovery_times` on a set-up batch, simulated where `want` (B,) (all if None)."""
-    if want is not None:  # the padding rows (copies of the last direction) are never simulated
-        want = _pad(np.asarray(want, bool), bt.Bp) & (np.arange(bt.Bp) < bt.B)
+    # the padding rows (copies of the last direction) are never simulated
+    want = _pad(np.ones(bt.B, bool) if want is None else np.asarray(want, bool), bt.Bp) & (np.arange(bt.Bp) < bt.B)
     rec, rt = _run_trials(bt, _pad(np.asarray(mags, float), bt.Bp)[:, None], want, slots)
     return rec[:bt.B, 0], rt[:bt.B, 0]
 
@@ -437,6 +441,11 @@ class SweepSpec:
     slots: int | None = None
 
     def __post_init__(self):
+        self._normalise()
+        if not self.methods:
+            raise ConfigError("no methods")
+        if len(set(self.methods)) != len(self.methods):
+            raise ConfigError(f"methods repeat: {self.methods} (each would be swept, and tabled, twice)")
         for m in self.methods:
             if m not in METHODS:
                 raise ConfigError(f"method {m!r} unknown; choose from {sorted(METHODS)}")
@@ -464,6 +473,38 @@ class SweepSpec:
         trials.slot_count(1, self.slots)  # validates it
         object.__setattr__(self, "refine_width", min(_checked_refine_width(self.refine_width),
                                                      full_width(self.resolution_mps, self.v_max_mps)))  # validates both
+        for m in self.methods:  # the values of the weights, the limits (before anything is written or compiled)
+            validate_params(self.params(), self.config(m))
+            recovery.window_samples(self.config(m), self.criteria())  # and the window against T
+
+    def _normalise(self):
+        """Numbers as the plain Python types the key hashes: 0 and 0.0, or np.float64(1) and 1.0,
+        give the same key (and JSON can store them); an integer field that is not integral, or a
+        number field that is not a number, is a ConfigError."""
+        def real(name, v):
+            if isinstance(v, bool) or not isinstance(v, numbers.Real):
+                raise ConfigError(f"{name} must be a number, got {v!r}")
+            return float(v)
+
+        def integer(name, v):
+            if isinstance(v, bool) or not isinstance(v, numbers.Integral):
+                raise ConfigError(f"{name} must be an integer, got {v!r}")
+            return int(v)
+
+        def reals(name, v):
+            if isinstance(v, (str, bytes)) or not hasattr(v, "__iter__"):
+                raise ConfigError(f"{name} must be a sequence of numbers, got {v!r}")
+            return tuple(real(name, x) for x in v)
+
+        if isinstance(self.methods, str) or not hasattr(self.methods, "__iter__"):
+            raise ConfigError(f"methods must be a sequence of names, got {self.methods!r}")
+        norm = {"methods": tuple(self.methods), "directions_deg": reals("directions_deg", self.directions_deg),
+                "weights": reals("weights", self.weights), "v_ref": reals("v_ref", self.v_ref),
+                **{n: real(n, getattr(self, n)) for n in ("resolution_mps", "v_max_mps", "window_s", "tol_mps")},
+                **{n: integer(n, getattr(self, n)) for n in ("push_step", "chunk_size")},
+                "slots": None if self.slots is None else integer("slots", self.slots)}
+        for name, value in norm.items():
+            object.__setattr__(self, name, value)
 
     def key(self) -> str:
         spec = dataclasses.asdict(self)
@@ -473,8 +514,23 @@ class SweepSpec:
                               ("slots", None)):
             if spec[name] == default:
                 del spec[name]
-        blob = json.dumps({"spec": spec, "algorithm": ALGORITHM_VERSION}, sort_keys=True)
+        blob = json.dumps({"spec": spec, "resolved": self._resolved(), "algorithm": ALGORITHM_VERSION}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    def _resolved(self) -> dict:
+        """What the spec's names stand for: the `Params`, each method's `MPCConfig` and initial state
+        (so a changed default of any of them never reuses results computed with the old one) and,
+        for float32, whether the process runs 64-bit JAX (float32 arrays, but some host-side and
+        promoted arithmetic differs: chunks of the two are not mixed)."""
+        out = {"params": self.params().to_dict()}
+        for m in self.methods:
+            config = self.config(m)
+            init = self.init(config)
+            out[m] = {"config": dataclasses.asdict(config),
+                      "init": {f.name: np.asarray(getattr(init, f.name)).tolist() for f in dataclasses.fields(init)}}
+        if self.dtype == "float32":
+            out["x64"] = bool(jax.config.jax_enable_x64)
+        return out
 
     def solver(self) -> SolverConfig:
         return SolverConfig(backend=self.backend, warm_start=self.warm_start, unroll=self.unroll,
@@ -662,7 +718,22 @@ def _foreign_sweep(out_dir: str, key: str):
         other = (_read_json(path) or {}).get("key")  # missing, partial or not ours: nothing to protect
         if isinstance(other, str) and other != key:
             return other, path
+    rounds = os.path.join(out_dir, "chunks", "rounds")
+    for name in sorted(os.listdir(rounds)) if os.path.isdir(rounds) else ():
+        if name.endswith("_reference.npz"):  # a chunk's reference runs (`_reference_store`)
+            other = _npz_key(os.path.join(rounds, name))
+            if other is not None and other != key:
+                return other, os.path.join(rounds, name)
     return None
+
+
+def _npz_key(path):
+    """The `key` stored in the .npz file at `path`, or None (missing, partial or not ours)."""
+    try:
+        with np.load(path) as f:
+            return str(f["key"])
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+        return None
 
 
 def check_run(process_index: int | None, process_count: int | None, concurrent: bool) -> tuple[int, int]:

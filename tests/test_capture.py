@@ -86,3 +86,33 @@ def test_the_loop_never_steps_faster_than_the_limit_assumes():
         assert [int(c) for c in sample_counts(p32, jnp.float32(T))][2] == n
     with pytest.raises(fj.ParamsError, match="outside t_step_min"):
         fj.config.validate_params(fj.Params(t_step_min=np.array(0.42), t_step=np.array(0.44)), fj.MPCConfig.herdt())
+
+
+def test_a_capture_point_outside_the_viable_region_is_a_fall():
+    """outside_viable, the closed loop's fall test: outside the region in each of its 16 directions by
+    1 um, a fall; inside the largest disc around the stance foot that the region holds, none; and a point that the region's axis-aligned box holds
+    but its support in the diagonal direction does not (other foot diagonal at (0.2, 0.2)), a fall,
+    as no controller can capture it."""
+    p = fj.Params()
+    n = capture.VIABLE_DIRECTIONS
+    th = np.arange(n) * 2 * np.pi / n
+    e = np.stack([np.cos(th), np.sin(th)], axis=1)
+    for other in (np.zeros(2), np.array([0.0, 0.2])):
+        h = np.asarray(capture.viable_support(e, other, 1.0, p))
+        for j in range(n):
+            assert bool(capture.outside_viable((h[j] + 1e-6) * e[j], other, 1.0, p)), (other, j)
+    # inside: the disc around the stance foot of radius min_e h_C(e) lies in the (convex) region
+    dense = np.stack([np.cos(np.linspace(0, 2 * np.pi, 3601)), np.sin(np.linspace(0, 2 * np.pi, 3601))], axis=1)
+    for other in (np.zeros(2), np.array([0.0, 0.2]), np.array([0.2, 0.2])):
+        r_in = 0.98 * float(np.min(np.asarray(capture.viable_support(dense, other, 1.0, p))))
+        assert r_in > 0.02, r_in  # (the lateral support towards the stance side is small)
+        for u in dense[::37]:
+            assert not bool(capture.outside_viable(r_in * u, other, 1.0, p)), (other, u)
+    other = np.array([0.2, 0.2])
+    axes = np.asarray(capture.viable_support(np.array([[1.0, 0.0], [0.0, 1.0]]), other, 1.0, p))
+    diag = float(capture.viable_support(np.array([1.0, 1.0]) / np.sqrt(2.0), other, 1.0, p))
+    x = 0.99 * axes  # inside the box (the old test) ...
+    assert x @ np.array([1.0, 1.0]) / np.sqrt(2.0) > diag  # ... but beyond the region's diagonal support
+    assert bool(capture.outside_viable(x, other, 1.0, p))
+    # in float32 too, and the capture point's own gradient is not needed (a boolean)
+    assert bool(capture.outside_viable(jnp.asarray(x, jnp.float32), other, 1.0, p.astype(jnp.float32)))

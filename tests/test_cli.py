@@ -65,13 +65,19 @@ def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
              ("--directions", "0,nan"): "push directions must be finite", ("--v-max", "inf"): "need finite 0 < resolution",
              ("--process-id", "1"): "give both --num-processes and --process-id",
              ("--coordinator", "localhost:1234"): "--coordinator needs --distributed",
-             ("--num-processes", "2", "--process-id", "2"): "need 0 <= process_index < process_count"}
+             ("--num-processes", "2", "--process-id", "2"): "need 0 <= process_index < process_count",
+             ("--directions", "0,,90"): "comma-separated degrees", ("--directions", ""): "comma-separated degrees",
+             ("--methods", "fixed,fixed"): "methods repeat", ("--window", "0.04"): "whole number >= 1 of samples"}
     import jax
 
     if jax.default_backend() == "cpu":  # concurrent methods are refused on the CPU (its thread pool wedged)
         cases[("--concurrent-methods",)] = "concurrent methods need a GPU"
     for bad, message in cases.items():
         assert cli.main(["sweep", "--out", str(tmp_path / "x"), "--directions", "90", *bad]) == 2
+        assert message in capsys.readouterr().err
+    for bad, message in ((("--dir-step", "0"), "--dir-step must be > 0"),
+                         (("--dir-start", "90", "--dir-stop", "0"), "no push directions")):
+        assert cli.main(["sweep", "--out", str(tmp_path / "x"), *bad]) == 2
         assert message in capsys.readouterr().err
     with pytest.raises(SystemExit):  # argparse: not a choice
         cli.main(["sweep", "--out", str(tmp_path / "x"), "--size", "huge"])

@@ -154,6 +154,73 @@ def test_sweep_refuses_a_folder_of_another_sweep(tmp_path):
     with pytest.raises(fj.ConfigError, match="another sweep"):
         run_sweep(spec, str(tmp_path), progress=False)
     assert json.loads((tmp_path / "chunks" / "variable_0000.json").read_text()) == theirs
+    # another sweep's reference runs alone (a chunk interrupted after them) are protected too
+    (tmp_path / "chunks" / "variable_0000.json").unlink()
+    ref = tmp_path / "chunks" / "rounds" / "fixed_0000_reference.npz"
+    np.savez(ref, key=np.array("0123456789abcdef"), elapsed_s=np.array(140.0))
+    with pytest.raises(fj.ConfigError, match="another sweep.*fixed_0000_reference.npz"):
+        run_sweep(spec, str(tmp_path), progress=False)
+    assert str(np.load(ref)["key"]) == "0123456789abcdef"
+
+
+def test_sweep_spec_is_checked_and_keyed_by_what_it_resolves_to(monkeypatch):
+    """SweepSpec refuses what would fail or mislead later (before any folder is made or anything
+    compiled); the same sweep typed with ints, floats or numpy numbers has one key (and JSON can
+    store it); and the key follows the resolved Params, MPCConfig and initial state, so a changed
+    default (a library upgrade, say) never resumes from results computed with the old one."""
+    import json
+
+    from flexjax import scenarios
+
+    for bad, match in ((dict(methods=()), "no methods"), (dict(methods=("fixed", "fixed")), "repeat"),
+                       (dict(chunk_size=2.5), "chunk_size must be an integer"), (dict(push_step=4.0), "push_step"),
+                       (dict(directions_deg="0,90"), "directions_deg"), (dict(window_s="6"), "window_s"),
+                       (dict(window_s=0.04), "whole number >= 1 of samples"), (dict(window_s=6.04), "whole number"),
+                       (dict(weights=(0.01, 1.0, 0.001, 0.0, 0.01, 1e-4)), "a4, a5, a6 must be positive")):
+        with pytest.raises(fj.FlexjaxError, match=match):
+            SweepSpec(**bad)
+    a = SweepSpec(directions_deg=(0, 90), weights=(0.01, 1, 0.001, 0.001, 0.01, 0.0001), push_step=np.int64(4))
+    b = SweepSpec(directions_deg=(0.0, 90.0), weights=(0.01, 1.0, 0.001, 0.001, 0.01, 0.0001))
+    assert a.key() == b.key() and a == b and type(a.push_step) is int
+    json.dumps(a.__dict__)  # plain numbers
+    assert SweepSpec(size="paper", backend="riccati", window_s=6.04).window_s == 6.04  # whole samples of 0.01 s
+    before = SweepSpec().key()
+    params = SweepSpec.params
+    monkeypatch.setattr(SweepSpec, "params", lambda self: params(self).replace(step_max=np.array([0.2, 0.3])))
+    assert SweepSpec().key() != before  # a Params default changed
+    monkeypatch.undo()
+    assert SweepSpec().key() == before
+    herdt = scenarios.SIZES["herdt"]
+    monkeypatch.setitem(scenarios.SIZES, "herdt", lambda **kw: herdt(**kw).replace(cost_scaling="sample"))
+    assert SweepSpec().key() != before  # an MPCConfig default changed
+
+
+def test_padding_rows_are_never_simulated(monkeypatch):
+    """On several devices a batch of B directions is padded to Bp rows (copies of the last one); the
+    search and the common-push times simulate only the B real rows (they had simulated the padding
+    in every round: 4x the work for one direction on 4 devices). Trials faked: recovered up to 0.5 m/s."""
+    import types
+
+    from flexjax import sweep
+
+    seen = []
+
+    def fake_trials(bt, mags, want, slots, progress=None):
+        seen.append(np.asarray(want, bool).copy())
+        rec = np.asarray(mags) <= 0.5 + 1e-12
+        return rec, np.where(rec, 1.0, np.inf)
+
+    monkeypatch.setattr(sweep, "_run_trials", fake_trials)
+    monkeypatch.setattr(sweep, "capture_limits", lambda dirs, at_push, params: np.ones(len(dirs)))
+    bt = types.SimpleNamespace(B=3, Bp=4, dirs=np.array([0.0, 90.0, 180.0]), params=None,
+                               at_push={"ok": np.ones(4, bool)})
+    r = sweep._max_push(bt, 0.01, 1.5, 1, None, None)
+    np.testing.assert_allclose(r["max_push_mps"], 0.5, atol=0.01)
+    assert len(seen) == sweep.n_rounds(0.01, 1.5) and all(w.tolist() == [True, True, True, False] for w in seen)
+    seen.clear()
+    for want in (None, np.array([True, False, True])):
+        sweep._times_at(bt, np.array([0.3, 0.3, 0.7]), want, None)
+    assert [w.tolist() for w in seen] == [[True, True, True, False], [True, False, True, False]]
 
 
 def test_chunk_files_keep_inf_and_nan(tmp_path):
