@@ -367,6 +367,10 @@ def step_samples(params: Params, T: float, xp=jnp):
             xp.ceil(ratio(params.t_step_min) - eps).astype(xp.int32), xp.floor(ratio(params.t_step_max) + eps).astype(xp.int32))
 
 
+#: Largest omega * block * T of a float32 blocked Riccati solve (`validate_params`): measured accurate.
+FLOAT32_BLOCK_SPAN = 1.26  # blocks of 4 at T = 0.1 s with g / z_c = 9.81: 1.253
+
+
 def validate_params(params: Params, config: MPCConfig, *, batch_ndim: int | None = None) -> None:
     """Check shapes and values of `params` against `config` before anything is compiled.
 
@@ -433,6 +437,19 @@ def validate_params(params: Params, config: MPCConfig, *, batch_ndim: int | None
                 f"({p['t_step_min']} s, rounded up to {n_min} samples) .. t_step_max ({p['t_step_max']} s, rounded "
                 f"down to {n_max} samples): the sampled loop cannot keep both"
             )
+    block = config.solver.block
+    if block > 1 and "omega2" in p and jnp.result_type(params.omega2) == jnp.float32:
+        # float32 with stages merged into blocks: a block's transition spans e^{omega block T}, and
+        # float32 solutions lose accuracy with it. Measured (24 Herdt-size states, float32 against
+        # float64): omega block T = 1.253 (blocks of 4 at T = 0.1 s) within 5.8e-5, the paper size's
+        # blocks of 10 (0.31) within 3.3e-6; 2.5 (blocks of 8) up to 1.7e-2 off and 5.0 up to 0.5 off,
+        # every solve SOLVED (the KKT error cannot tell). Refused above what was measured accurate.
+        span = float(np.max(np.sqrt(p["omega2"]))) * block * T
+        if span > FLOAT32_BLOCK_SPAN * (1 + 1e-9):
+            raise ConfigError(
+                f"float32 with solver block {block} at T = {T} s spans omega * block * T = {span:.3g} > "
+                f"{FLOAT32_BLOCK_SPAN} per block, where float32 solutions were measured up to 1e-2 off: use "
+                f"a block of at most {int(FLOAT32_BLOCK_SPAN / (float(np.max(np.sqrt(p['omega2']))) * T))}, or float64")
     if "t_step" in p and np.any(config.N < config.M * n_step):
         raise ConfigError(
             f"horizon too short: N*T = {config.N * T:.3g} s cannot hold M = {config.M} steps of "

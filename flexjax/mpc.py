@@ -18,7 +18,7 @@ from flexjax.config import MPCConfig, Params, validate_params
 from flexjax.exceptions import StateError
 from flexjax.gait import GaitState, axis_setup, sample_counts, validate_state
 from flexjax.phases import Schedule, schedule
-from flexjax.qp import Layout, riccati, solve_qp
+from flexjax.qp import Layout, Status, riccati, solve_qp
 
 
 @jax.tree_util.register_dataclass
@@ -166,6 +166,13 @@ def _plan_stagewise(state: GaitState, params: Params, config: MPCConfig, init=No
     z0 = None if init is None else stagewise.from_paper(jnp.asarray(init, qp.Q.dtype), config)
     z, _, _, status = riccati.solve_stage_qp(qp, iterations=config.solver.iterations, tol=config.solver.tol, init=z0,
                                               rec=riccati.Recursion.of(config.solver))
+    if config.timing == "variable":
+        # The step durations are solved in closed form (clipped to [t_step_min, t_hi]), outside the
+        # stage QP, so contradictory limits t_step_min > t_step_max (possible in traced params, which
+        # validate_params cannot see) leave the QP feasible: PRIMAL_INFEASIBLE, as the dense backend's
+        # rows t_step_min <= T <= t_hi report it.
+        status = jnp.where((params.t_step_min > params.t_step_max) & (status != Status.BAD_INPUT),
+                           Status.PRIMAL_INFEASIBLE, status).astype(status.dtype)
     tr = stagewise.trajectory(qp, z, params.omega, config)
     return Plan(z=stagewise.to_paper(tr["u"], tr["footholds"], Ts, config), cop=tr["cop"], com=tr["com"],
                 com_vel=tr["com_vel"], com_acc=tr["com_acc"], footholds=tr["footholds"], step_durations=Ts,

@@ -122,19 +122,28 @@ def test_riccati_paper_size_agrees_with_reference():
 def test_riccati_batch_with_infeasible_and_nan():
     """1024 herdt states, 5 % contradictory (traced) limits and 5 % NaN (half in the measured CoM,
     half in the weights, so in the stage costs): finite solver outputs, BAD_INPUT for NaN, never
-    SOLVED for infeasible, SOLVED and unchanged for the rest."""
+    SOLVED for infeasible, SOLVED and unchanged for the rest. Contradictory step times
+    (t_step_min > t_step_max, which the stage QP does not hold: its step durations are clipped in
+    closed form) are PRIMAL_INFEASIBLE, as the dense backend reports them."""
     config = CONFIGS[0]
+    assert config.timing == "variable"
     n = 1024
     rng = np.random.default_rng(98)
     states = random_states(rng, P64, config, n)
-    kind = rng.permutation(np.repeat([0, 1, 2], [n - 2 * (n // 20), n // 20, n // 20]))
+    kind = rng.permutation(np.repeat([0, 1, 2, 3], [n - 3 * (n // 20), n // 20, n // 20, n // 20]))
     nan = kind == 2
     in_com = nan & (np.cumsum(nan) % 2 == 0)
     states = states.replace(com=np.where(in_com[:, None], np.nan, states.com))
     weights = np.where((nan & ~in_com)[:, None], np.nan, np.broadcast_to(np.asarray(P64.weights), (n, 6)))
-    params = batch_params(P64, n, lateral_min=np.where(kind == 1, 0.35, float(P64.lateral_min)), weights=weights)
+    params = batch_params(P64, n, lateral_min=np.where(kind == 1, 0.35, float(P64.lateral_min)), weights=weights,
+                          t_step_min=np.where(kind == 3, 0.8, float(P64.t_step_min)),
+                          t_step_max=np.where(kind == 3, 0.6, float(P64.t_step_max)))
     plans, _ = ric_plan_and_qp(config)(states, params)
     status = np.asarray(plans.status)
+    assert np.all(status[kind == 3] == Status.PRIMAL_INFEASIBLE), np.bincount(status[kind == 3], minlength=4)
+    dense = jax.jit(jax.vmap(lambda s, p: _plan(s, p, config)))  # the dense backend says the same
+    pick = np.where(kind == 3)[0][:8]
+    assert np.all(np.asarray(dense(index(states, pick), index(params, pick)).status) == Status.PRIMAL_INFEASIBLE)
     for name in ("z", "footholds"):
         assert np.all(np.isfinite(np.asarray(getattr(plans, name)))), name
     assert np.all(np.isfinite(np.asarray(plans.cop)[~nan | in_com]))
@@ -396,7 +405,8 @@ def test_riccati_gradient_with_an_active_pure_state_row():
     assert solved >= 1
 
 
-def test_riccati_float32_gradients_match_float64():
+@pytest.mark.parametrize("block", [1, pytest.param(4, marks=pytest.mark.slow)], ids=["stages", "blocks4"])
+def test_riccati_float32_gradients_match_float64(block):
     """jax.grad of a scalar of float32 riccati plans (CoPs, footholds; states, params and the stage
     QP in float32) against the float64 gradient, which test_riccati_gradients_match_finite_differences
     checks against central differences: 24 states at typical speeds (the midpoint form, recover_one,
@@ -409,8 +419,12 @@ def test_riccati_float32_gradients_match_float64():
     whole 1.3e-4. Two former backward passes fail here: the one that condensed the QP and solved
     the dense KKT system by LU (until session 17; weights 8.7e-2), and session 17's, which took
     d/dx0 from the residual's vjp, a sum through the open-loop LIP (com 4.6e-2, com_vel 1.5e-2;
-    now the adjoint EQP's Riccati costate, `riccati._solve_bwd`)."""
+    now the adjoint EQP's Riccati costate, `riccati._solve_bwd`). In blocks of 4 (slow run) the
+    float32 forward solution is cruder (z within 5.8e-5 of float64, against 1.7e-6 in stages), and
+    the bounds of weights, step limits and margins are 1e-3 (measured: weights 5.3e-4 on one state);
+    the adjoint on the blocked QP, until session 23, gave com 1.1e-1 and cop_margins 2.7e-2."""
     config = _ric(CONFIGS[1])
+    config = config.replace(solver=dataclasses.replace(config.solver, block=block))
     rng = np.random.default_rng(3)
     n = 24
     states = random_states(rng, P64, config, n)
@@ -435,7 +449,7 @@ def test_riccati_float32_gradients_match_float64():
     for name, sl in _GROUPS.items():
         rel = group_errors(g32, g64, sl)
         lines.append(f"{name} {rel.max():.1e} (median {np.median(rel):.1e})")
-        bound = 5e-3 if name in ("com", "com_vel") else 5e-4
+        bound = 5e-3 if name in ("com", "com_vel") else 5e-4 * block ** 0.5  # blocks: a cruder float32 forward
         assert rel.max() <= bound, (name, int(np.argmax(rel)), rel.max())
     rel = group_errors(g32, g64, slice(None))  # the whole gradient, relative to its largest entry
     print(f"\n[riccati float32 gradients] " + ", ".join(lines) + f"; whole {rel.max():.1e}")

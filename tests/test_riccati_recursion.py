@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import flexjax as fj
+from flexjax.config import validate_params
 from flexjax.mpc import _plan
 from flexjax.qp.status import Status
 
@@ -111,6 +112,17 @@ def test_recursion_settings_are_validated():
                 fj.SolverConfig(backend=backend, **setting)
     with pytest.raises(fj.ConfigError, match="must divide the horizon N = 16"):
         fj.MPCConfig.herdt(solver=fj.SolverConfig(backend="riccati", block=5))
+    # float32 blocks spanning omega * block * T > 1.26 (Herdt size: 8 stages, 2.5) are refused before any
+    # compilation (measured up to 1.7e-2 off, every solve SOLVED); 4 stages (1.25) and float64 are not
+    p32 = fj.Params().astype(jnp.float32)
+    for block, refused in ((8, True), (4, False)):
+        cfg = fj.MPCConfig.herdt(solver=fj.SolverConfig(backend="riccati", block=block))
+        if refused:
+            with pytest.raises(fj.ConfigError, match="use a block of at most 4, or float64"):
+                validate_params(p32, cfg)
+        else:
+            validate_params(p32, cfg)
+        validate_params(fj.Params(), cfg)
     with pytest.raises(ValueError, match="divides the 16 stages"):
         riccati.blocked(_stage_qp(CONFIG), 3)
     with pytest.raises(fj.ConfigError, match="must divide the horizon N = 150"):

@@ -602,6 +602,9 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
     fac0 = _factor(qp, jnp.zeros((r,), dtype), reg, rec)
     du0, df0, _ = _newton_solve(qp, fac0, stage_lin(x_0, u_0, f_0, jnp.zeros((r,), dtype)), rec)
     z0_cold = jnp.concatenate([du0.reshape(-1), df0])
+    # a QP outside the documented class (not convex: no unconstrained minimiser) starts at zero,
+    # so that every output stays finite
+    z0_cold = jnp.where(jnp.all(jnp.isfinite(z0_cold)), z0_cold, 0.0)
     single = dtype != jnp.float64
 
     def attempt(init_z):
@@ -859,7 +862,7 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
             nxt, seen, cycling = active_set.guarded_step(i, code(up, low), code(up_n, low_n), wrong, seen, cycling)
             up_n, low_n = nxt == 1, nxt == 2
         final = jnp.all(up_n == up) & jnp.all(low_n == low)
-        better = (err <= best[3]) | (final & (err <= jnp.maximum(err_in, accept)))
+        better = jnp.isfinite(err) & ((err <= best[3]) | (final & (err <= jnp.maximum(err_in, accept))))
         best = tuple(jnp.where(better, c, b) for c, b in zip((zc, s_c, lam_c, err), best))
         return i + 1, up_n, low_n, best, final, seen, cycling
 
@@ -935,6 +938,7 @@ def _solve_bwd(iterations, tol, rec, res, cts):
     qp, (z, lam, s, status), init = res
     v_z, v_lam, v_s, _ = cts
     dtype = qp.Q.dtype
+    rec = dataclasses.replace(rec, block=1)  # the stage QP's adjoint (`solve_stage_qp`: float32 blocks only in the forward)
     up, low = _active_sides(qp, lam, s)
     act = up | low
     y = jnp.where(act, lam[:qp.n_rows] - lam[qp.n_rows:], 0.0)
@@ -1012,8 +1016,14 @@ def solve_stage_qp(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init
     (z, lam, s, status) as `solve`."""
     init = jnp.full((qp.n_var,), jnp.nan, qp.Q.dtype) if init is None else jax.lax.stop_gradient(
         jnp.asarray(init, qp.Q.dtype))
-    # blocked before the custom VJP: the implicit gradients are the blocked QP's, pulled back
-    # through `blocked` by autodiff
-    qp, rec = blocked(qp, rec.block), dataclasses.replace(rec, block=1)
+    if qp.Q.dtype == jnp.float64:
+        # blocked before the custom VJP: the implicit gradients are the blocked QP's (1 / block the
+        # sequential depth), pulled back through `blocked` by autodiff; equal to the stage QP's to
+        # 1.7e-8 at blocks of 4 and 8 (Herdt size)
+        qp, rec = blocked(qp, rec.block), dataclasses.replace(rec, block=1)
+    # float32: `solve` blocks inside the forward pass, and the adjoint runs on the stage QP
+    # (`_solve_bwd`): on the blocked QP it was off in float32 (measured, 24 Herdt-size states, blocks
+    # of 4: com 1.1e-1 and cop_margins 2.7e-2 against float64, where the stage QP's gives 5.1e-4 and
+    # 4.5e-6)
     z, lam, s, status = _solve(qp, init, iterations, tol, rec)
     return z, lam, s, jax.lax.stop_gradient(status)
