@@ -554,22 +554,30 @@ class SweepSpec:
 
 
 class _Progress:
-    """Progress bar with an ETA on stderr: the sum of named parts' progress (`set`), thread-safe."""
+    """Progress bar with an ETA on stderr: the sum of named parts' progress (`set`), thread-safe.
+    Work found stored (`skip`: a resumed sweep's finished rounds) fills the bar but not the rate
+    the ETA extrapolates, which only the work computed in this run sets."""
 
     def __init__(self, total: int, stream=sys.stderr):
         self.total, self.t0, self.stream = max(total, 1), time.time(), stream
-        self.parts, self.lock = {}, threading.Lock()
+        self.parts, self.skipped, self.lock = {}, 0.0, threading.Lock()
 
     @property
     def done(self) -> float:
         return sum(self.parts.values())
+
+    def skip(self, amount: float = 1.0):
+        """`amount` of the progress set next was loaded, not computed."""
+        with self.lock:
+            self.skipped += amount
 
     def set(self, part, value):
         with self.lock:
             self.parts[part] = value
             done = self.done
             el = time.time() - self.t0
-            eta = el / done * (self.total - done) if done else float("nan")
+            computed = done - self.skipped
+            eta = el / computed * (self.total - done) if computed > 0 else float("nan")
             w = 30
             f = int(w * min(done / self.total, 1.0))
             shown = f"{done:.1f}" if done % 1 else f"{int(done)}"
@@ -629,6 +637,19 @@ def _round_store(out_dir, key, name, c):
         atomic_json(path, {"key": key, "pushes": tag, "recovered": _jsonable(rec.reshape(-1)),
                            "recovery_time_s": _jsonable(rt.reshape(-1)), "elapsed_s": time.time() - t0})
         return rec, rt
+
+    return cached
+
+
+def _skipping(rounds, bar):
+    """The rounds memo `rounds` (`_round_store`), telling the progress bar (if any) of each round it
+    loads instead of computing (one unit of progress, `_Progress.skip`)."""
+    def cached(i, mags, want, compute):
+        ran = []
+        out = rounds(i, mags, want, lambda: ran.append(True) or compute())
+        if bar is not None and not ran:
+            bar.skip()
+        return out
 
     return cached
 
@@ -819,7 +840,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
             def compute():
                 cb = (lambda i, tot: bar.set((c, m), i)) if bar else None
                 r = _max_push(batch(m), spec.resolution_mps, spec.v_max_mps, spec.refine_width, spec.slots, cb,
-                              rounds=_round_store(out_dir, key, m, c))
+                              rounds=_skipping(_round_store(out_dir, key, m, c), bar))
                 if bar:
                     bar.set((c, m), n_iter)
                 return {"method": m, "chunk": c, "directions_deg": d.tolist(), "process": index,
@@ -843,8 +864,11 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                     rec[~own], rt[~own] = r[~own], t[~own]
                 return {"recovered": _jsonable(rec), "recovery_time_s": _jsonable(rt)}
 
-            got = _cached_chunk(path(f"common_{m}", c), key, compute)
+            ran = []
+            got = _cached_chunk(path(f"common_{m}", c), key, lambda: ran.append(True) or compute())
             if bar and c in mine:
+                if not ran:
+                    bar.skip()
                 bar.set((c, "common", m), 1)
             return got
 

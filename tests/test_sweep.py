@@ -223,6 +223,28 @@ def test_padding_rows_are_never_simulated(monkeypatch):
     assert [w.tolist() for w in seen] == [[True, True, True, False], [True, False, True, False]]
 
 
+def test_progress_eta_counts_only_the_work_computed(monkeypatch):
+    """A resumed sweep loads its finished rounds at once: they fill the bar but do not set the rate
+    that the ETA extrapolates (it had shown a resumed sweep nearly done)."""
+    import io
+
+    from flexjax import sweep
+
+    now = [100.0]
+    monkeypatch.setattr(sweep.time, "time", lambda: now[0])
+    out = io.StringIO()
+    bar = sweep._Progress(10, out)
+    bar.skip()
+    bar.skip()
+    now[0] = 100.5
+    bar.set(("chunk", "m"), 2)  # two stored rounds, loaded in 0.5 s
+    assert out.getvalue().split("\r")[-1].endswith("ETA    nans")
+    now[0] = 110.5
+    bar.set(("chunk", "m"), 3)  # one round computed, 10.5 s elapsed: 7 to go at 10.5 s each (not 3.5 s each: 24.5 s)
+    line = out.getvalue().split("\r")[-1]
+    assert "3/10" in line and line.endswith("ETA   73.5s"), line
+
+
 def test_chunk_files_keep_inf_and_nan(tmp_path):
     """Stored results read back as they were written, inf and NaN included (JSON has neither), and a
     damaged or foreign file reads as missing (computed again), not as an error."""
