@@ -45,6 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from flexjax.config import MPCConfig, Params, SolverConfig, add_recursion_arguments
+from flexjax.exceptions import ConfigError
 from flexjax.files import atomic_json
 from flexjax.gait import GaitState, nominal_feet_plan, sample_counts
 from flexjax.mpc import _plan, build_qp, qp_layout
@@ -128,8 +129,8 @@ def _timed(fn, *args, repeats: int, budget_s: float):
 
 
 def _require_positive_int(name: str, value) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ConfigError(f"{name} must be a positive integer, got {value!r}")
 
 
 def _first_call(fn, *args):
@@ -584,11 +585,16 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         grad_batch = min(grad_batch, 4)
     unknown = set(sizes) - set(SIZES)
     if unknown:
-        raise ValueError(f"unknown size(s) {sorted(unknown)}; choose from {sorted(SIZES)}")
+        raise ConfigError(f"unknown size(s) {sorted(unknown)}; choose from {sorted(SIZES)}")
     unknown = set(backends) - set(BACKENDS)
     if unknown:
-        raise ValueError(f"unknown backend(s) {sorted(unknown)}; choose from {BACKENDS}")
+        raise ConfigError(f"unknown backend(s) {sorted(unknown)}; choose from {BACKENDS}")
     _require_positive_int("grad_batch", grad_batch)  # before any work (the gradients run last)
+    _require_positive_int("repeats", repeats)
+    if not batches:
+        raise ConfigError("batches: need at least one batch size")
+    for b in batches:
+        _require_positive_int("every batch", b)
     configs = {k: SOLVER_CONFIGS[k] for k in backends}  # in the order asked
     if "riccati" in configs:
         configs["riccati"] = dataclasses.replace(configs["riccati"], unroll=unroll,  # validated there

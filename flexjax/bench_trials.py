@@ -11,6 +11,7 @@ slot walking unpushed from the initial state, and writes one JSON row per (recur
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 
@@ -43,7 +44,8 @@ def bench_trials(out_path: str, *, size: str = "paper", recursions=("sequential"
     """Time `segment` closed-loop samples of B trial slots, per recursion setting and B.
 
     Args:
-        out_path: JSON file, rewritten after every row (an interrupted run keeps what it measured).
+        out_path: JSON file (parent folders are created), rewritten after every row (an interrupted
+            run keeps what it measured).
         size: problem size (`scenarios.SIZES`). recursions: names in `RECURSIONS` (riccati backend).
         slots: slot counts B. segment: samples per timed call. repeats: timed calls (the minimum
             is reported) after the first, which includes compilation.
@@ -65,6 +67,7 @@ def bench_trials(out_path: str, *, size: str = "paper", recursions=("sequential"
         raise ConfigError(f"segment and repeats must be positive integers, got {segment}, {repeats}")
     if dtype == "float64" and not jax.config.jax_enable_x64:
         raise ConfigError("float64 needs jax_enable_x64 (the CLI enables it)")
+    os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
     spec0 = SweepSpec(size=size, backend="riccati", dtype=dtype)
     params = spec0.params()  # in spec0's dtype
     result = {"benchmark": "trials", "started": _now(), "device": device_info(),

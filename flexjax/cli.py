@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import sys
 
@@ -68,17 +69,33 @@ def _refine_width(a) -> int:
         raise ConfigError(f"--refine-width must be an integer, 'full' or 'auto', got {a.refine_width!r}") from None
 
 
+def _make_out(out: str) -> None:
+    """The --out folder, made (with its parents) before any simulation; a path that cannot be one
+    (a file there, no permission) is a ConfigError."""
+    from flexjax.exceptions import ConfigError
+
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"--out {out!r} cannot be made a folder: {e}") from None
+
+
 def cmd_walk(a) -> int:
     _enable_x64(a.dtype)
     import jax.numpy as jnp
 
     from flexjax import plots, recovery, scenarios
+    from flexjax.exceptions import ConfigError
     from flexjax.files import atomic_json, atomic_write
     from flexjax.simulate import simulate_jit
 
+    if a.duration is not None and not (math.isfinite(a.duration) and a.duration > 0):
+        raise ConfigError(f"--duration must be a finite number of seconds > 0, got {a.duration}")
     sc = scenarios.make(a.scenario, size=a.size, weights=a.weights)
-    os.makedirs(a.out, exist_ok=True)
-    K = int(round((a.duration or sc.duration_s) / sc.config.T))
+    K = int(round((sc.duration_s if a.duration is None else a.duration) / sc.config.T))
+    if K < 1:
+        raise ConfigError(f"--duration {a.duration} s is shorter than one sample ({sc.config.T} s)")
+    _make_out(a.out)
     config = sc.config.replace(solver=dataclasses.replace(sc.config.solver, warm_start=a.warm_start,
                                                           backend=_backend(a)))
     tr = simulate_jit(sc.init, sc.params, config, K, sc.push)
@@ -113,6 +130,8 @@ def _weights(a) -> tuple:
         with open(a.weights) as f:
             w = json.load(f)
         weights = w["weights"] if isinstance(w, dict) else w
+        if not isinstance(weights, list) or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in weights):
+            raise TypeError(f"the weights must be a JSON list of numbers, got {weights!r}")
         weights = tuple(float(x) for x in weights)
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise ConfigError(f"--weights {a.weights!r}: neither {sorted(WEIGHT_SETS)} nor a readable JSON file with 6 "
@@ -144,8 +163,9 @@ def _directions(a) -> tuple:
         except ValueError:
             raise ConfigError(f"--directions must be comma-separated degrees (e.g. 0,45,90), got {a.directions!r}") from None
     else:
-        if not (a.dir_step > 0):
-            raise ConfigError(f"--dir-step must be > 0 degrees, got {a.dir_step}")
+        if not all(math.isfinite(x) for x in (a.dir_start, a.dir_stop, a.dir_step)) or not a.dir_step > 0:
+            raise ConfigError(f"--dir-start, --dir-stop and --dir-step must be finite degrees, the step > 0, "
+                              f"got {a.dir_start}, {a.dir_stop}, {a.dir_step}")
         dirs = tuple(float(d) for d in np.arange(a.dir_start, a.dir_stop + 1e-9, a.dir_step))
     if not dirs:
         raise ConfigError(f"no push directions (--dir-start {a.dir_start} is above --dir-stop {a.dir_stop})")
@@ -183,9 +203,9 @@ def cmd_sweep(a) -> int:
         rs = [r for r in rows if r["method"] == m]
         print(f"{m:>9}: mean max push {np.mean([r['max_push_mps'] for r in rs]):.3f} m/s, "
               f"mean fraction of capture limit {np.nanmean([r['fraction_of_limit'] for r in rs]):.2f}, "
-              f"region area {meta['recoverable_area_m2ps2'][m]:.3f} m^2/s^2")
+              f"region area {float(meta['recoverable_area_m2ps2'][m]):.3f} m^2/s^2")
     if "area_ratio_variable_over_fixed" in meta:
-        print(f"area ratio variable / fixed = {meta['area_ratio_variable_over_fixed']:.2f}")
+        print(f"area ratio variable / fixed = {float(meta['area_ratio_variable_over_fixed']):.2f}")
     print(f"wall time {meta['wall_time_s']:.1f} s; wrote {a.out}/sweep.csv, sweep.json, sweep_polar.png, sweep_recovery_time.png")
     return 0
 
@@ -201,9 +221,9 @@ def cmd_replay(a) -> int:
     from flexjax.files import atomic_json, atomic_write
     from flexjax.replay import replay
 
+    _make_out(a.out)  # before the simulation, so an unusable folder costs nothing
     rp = replay(spec, a.method, a.direction, a.push)
     T = rp.T_s
-    os.makedirs(a.out, exist_ok=True)
     arrs = trajectory_arrays(rp.trajectory, T, rp.push_index if rp.push_index < len(rp.trajectory.t) else -1)
     arrs["deviation_mps"] = rp.deviation_mps
     ref = trajectory_arrays(rp.reference, T)

@@ -5,6 +5,7 @@ reader never sees a partial one."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import uuid
 
@@ -51,6 +52,21 @@ def _sync_directory(directory):
         os.close(fd)
 
 
+def json_safe(obj):
+    """`obj` with every non-finite float (inf, -inf, NaN; numpy float64 included) replaced by the
+    string "inf", "-inf" or "nan", inside dicts, lists and tuples (tuples become lists): JSON has no
+    such numbers, and Python's `json` would write the non-standard `Infinity` / `NaN`. `float(s)`
+    reads each string back as the number it was."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else str(obj)
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
+
+
 def atomic_json(path, obj, indent=None, default=None):
-    """Write `obj` as JSON to `path` atomically (`atomic_write`); `default` as for `json.dump`."""
-    atomic_write(path, lambda f: json.dump(obj, f, indent=indent, default=default))
+    """Write `obj` as standard JSON to `path` atomically (`atomic_write`), non-finite floats as
+    strings (`json_safe`); `default` as for `json.dump`."""
+    atomic_write(path, lambda f: json.dump(json_safe(obj), f, indent=indent, default=default, allow_nan=False))

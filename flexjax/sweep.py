@@ -35,7 +35,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from flexjax import capture, recovery, scenarios, trials
 from flexjax.config import WEIGHT_SETS, MPCConfig, Params, SolverConfig, broadcast_params, params_batch_shape, validate_params
 from flexjax.exceptions import ConfigError
-from flexjax.files import atomic_json, atomic_write
+from flexjax.files import atomic_json, atomic_write, json_safe
 from flexjax.gait import GaitState, initial_state, validate_state
 from flexjax.simulate import Trajectory
 
@@ -688,9 +688,7 @@ def _jsonable(a):
     """A 1-D array as a JSON list: bools, or floats with inf, -inf and NaN as the strings "inf",
     "-inf" and "nan" (JSON has no such numbers), which `_floats` reads back as they were."""
     a = np.asarray(a)
-    if a.dtype == bool:
-        return a.tolist()
-    return [float(x) if np.isfinite(x) else str(float(x)) for x in a.astype(float)]
+    return a.tolist() if a.dtype == bool else json_safe(a.astype(float).tolist())
 
 
 def _floats(lst):

@@ -7,6 +7,7 @@ import json
 import pytest
 
 from flexjax import bench
+from flexjax.files import json_safe
 
 
 @pytest.mark.slow  # ~100-170 s on the 2-core CPU; the CLI tests below run in the default suite
@@ -14,7 +15,7 @@ def test_bench_qp_quick_writes_json(tmp_path):
     out = tmp_path / "sub" / "bench.json"
     result = bench.bench_qp(str(out), quick=True, repeats=2, verbose=False)
     data = json.loads(out.read_text())
-    assert data == json.loads(json.dumps(result))
+    assert data == json.loads(json.dumps(json_safe(result)))
     for key in ("benchmark", "started", "finished", "wall_time_s", "device", "settings", "results"):
         assert key in data, key
     dev = data["device"]
@@ -68,6 +69,23 @@ def test_bench_refuses_a_bad_gradient_batch(tmp_path):
     assert not (tmp_path / "b.json").exists()
 
 
+def test_bench_refuses_bad_batches_and_repeats_through_the_cli(tmp_path, capsys):
+    """A batch or repeat count below 1, a bad gradient batch: a clean `flexjax: error:` (exit 2) before
+    any work, not a traceback (batch 0 had divided by zero after the single solves, repeats 0 wrote NaN)."""
+    from flexjax import cli
+
+    out = tmp_path / "b.json"
+    base = ["bench", "qp", "--out", str(out), "--sizes", "herdt", "--backends", "ipm", "--dtypes", "float64"]
+    for bad, message in ((("--batches", "1", "0"), "every batch must be a positive integer"),
+                         (("--batches", "-2"), "every batch must be a positive integer"),
+                         (("--repeats", "0"), "repeats must be a positive integer"),
+                         (("--grad-batch", "0"), "grad_batch must be a positive integer")):
+        assert cli.main([*base, *bad]) == 2
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, err
+    assert not out.exists()
+
+
 def test_bench_main_bench_cli(tmp_path, monkeypatch):
     """`main_bench` parses the CLI arguments and writes the file (bench_qp itself is stubbed)."""
     seen = {}
@@ -110,7 +128,7 @@ def test_bench_trials_writes_json(tmp_path):
     one row per recursion and slot count; the unpushed walks never fail."""
     from flexjax import cli
 
-    out = tmp_path / "t.json"
+    out = tmp_path / "new" / "t.json"  # its folder is made
     argv = ["bench", "trials", "--out", str(out), "--size", "herdt", "--recursions", "sequential",
             "--slots", "3", "--segment", "2", "--repeats", "1"]
     assert cli.main(argv) == 0

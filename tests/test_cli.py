@@ -75,7 +75,8 @@ def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
     for bad, message in cases.items():
         assert cli.main(["sweep", "--out", str(tmp_path / "x"), "--directions", "90", *bad]) == 2
         assert message in capsys.readouterr().err
-    for bad, message in ((("--dir-step", "0"), "--dir-step must be > 0"),
+    for bad, message in ((("--dir-step", "0"), "the step > 0"), (("--dir-start", "nan"), "must be finite degrees"),
+                         (("--dir-stop", "inf"), "must be finite degrees"),
                          (("--dir-start", "90", "--dir-stop", "0"), "no push directions")):
         assert cli.main(["sweep", "--out", str(tmp_path / "x"), *bad]) == 2
         assert message in capsys.readouterr().err
@@ -92,6 +93,28 @@ def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
                      "--num-processes", "2", "--process-id", "-1"]) == 2  # refused by the sweep's own check
     assert "process_index" in capsys.readouterr().err
     assert jax.config.jax_enable_x64
+
+
+def test_malformed_weights_files_and_durations_are_refused(tmp_path, capsys):
+    """A weights file that is not a list of numbers (a string was swept one weight per character, true
+    read as 1), a walk duration that is not a positive finite time and an --out that cannot be a folder
+    are refused with a message, before anything is simulated or any folder made."""
+    for i, text in enumerate(('"123456"', "[true, 1, 1, 1, 1, 1]", '{"weights": "abcdef"}', '[1, 2, 3, 4, 5, "6"]')):
+        w = tmp_path / f"w{i}.json"
+        w.write_text(text)
+        assert cli.main(["sweep", "--out", str(tmp_path / "x"), "--directions", "90", "--weights", str(w)]) == 2
+        assert "a JSON list of numbers" in capsys.readouterr().err
+    for bad in ("nan", "inf", "0", "-1"):
+        assert cli.main(["walk", "--duration", bad, "--out", str(tmp_path / "walk")]) == 2
+        assert "--duration must be a finite number of seconds > 0" in capsys.readouterr().err
+    assert cli.main(["walk", "--duration", "0.04", "--out", str(tmp_path / "walk")]) == 2
+    assert "shorter than one sample" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists() and not (tmp_path / "walk").exists()
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    for cmd in (["walk"], ["replay", "--direction", "90", "--push", "0.3"]):  # replay: before its 30 s simulation
+        assert cli.main([*cmd, "--out", str(afile)]) == 2
+        assert "cannot be made a folder" in capsys.readouterr().err
 
 
 def test_backend_auto_picks_riccati_for_the_paper_size():

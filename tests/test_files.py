@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from flexjax.files import atomic_json, atomic_write
+from flexjax.files import atomic_json, atomic_write, json_safe
 
 
 def test_interrupted_write_keeps_the_old_file_and_no_temporary(tmp_path):
@@ -54,3 +54,19 @@ def test_binary_write_and_permissions_follow_the_umask(tmp_path):
 def test_other_modes_are_refused(tmp_path):
     with pytest.raises(ValueError, match="mode"):
         atomic_write(tmp_path / "x", lambda f: None, "a")
+
+
+def test_json_is_standard_with_non_finite_numbers_as_strings(tmp_path):
+    """inf, -inf and NaN (numpy's too, nested in dicts, lists and tuples) are written as strings that
+    float() reads back, never as the non-standard Infinity / NaN that Python's json writes by default."""
+    import math
+
+    import numpy as np
+
+    path = tmp_path / "r.json"
+    obj = {"a": math.inf, "b": [1.5, -math.inf, (np.float64("nan"), 2)], "c": {"d": np.float64(3.0)}, "e": None}
+    atomic_json(path, obj, indent=1)
+    text = path.read_text()
+    got = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
+    assert got == {"a": "inf", "b": [1.5, "-inf", ["nan", 2]], "c": {"d": 3.0}, "e": None} == json_safe(obj)
+    assert float(got["a"]) == math.inf and math.isnan(float(got["b"][2][0]))

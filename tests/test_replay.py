@@ -90,7 +90,9 @@ def test_replay_of_a_failing_reference_recovers_nothing_and_says_why(tmp_path, c
     assert cli.main(["replay", "--method", "fixed", "--direction", "90", "--push", "0.2", "--window", "3",
                      "--ds-form", "coincide", "--out", str(tmp_path / "c")]) == 0
     assert "never reached the push step" in capsys.readouterr().out
-    assert json.loads((tmp_path / "c" / "replay.json").read_text())["push_index"] is None
+    meta = json.loads((tmp_path / "c" / "replay.json").read_text(),
+                      parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
+    assert meta["push_index"] is None and meta["recovery_time_s"] == "inf"  # was the non-standard Infinity
 
 
 @pytest.mark.slow
