@@ -20,7 +20,7 @@ try:
 except (OSError, ValueError, KeyError):
     rows = []
 if rows:  # no row: nothing measured, the sweep's own flags stay
-    d = RECURSIONS[min(rows, key=lambda r: r["step_ms"])["recursion"]]
+    d = RECURSIONS[min(rows, key=lambda r: float(r["step_ms"]))["recursion"]]  # float: "nan" strings
     ps = d.get("parallel_scan", False)
     print(f"--unroll {d.get('unroll', 1)} --block {d.get('block', 1)}"
           + ("" if ps is False else " --parallel-scan" + ("" if ps is True else f" {ps}")))
