@@ -1,10 +1,15 @@
-"""Shared test set-up: float64 on, random gait states, and a CPU reference QP solver.
+"""Shared test set-up: float64 on, one compilation cache per test run, random gait states, and a CPU
+reference QP solver.
 
 float64 is enabled at import (before any test module builds arrays); tests that need float32 cast
 explicitly (`cast_tree`).
 """
 
 from __future__ import annotations
+
+import os
+import shutil
+import tempfile
 
 import jax
 
@@ -16,6 +21,32 @@ import pytest  # noqa: E402
 
 
 from flexjax.bench import random_states  # noqa: E402,F401  (random legal gait states)
+
+
+# JAX's persistent compilation cache, one fresh directory per test run, shared by the xdist workers
+# and every subprocess they start (the CLI tests), and removed at the end of the run. Many tests
+# compile the same closed-loop and solver programs through their own jit wrappers (and
+# `_free_compiled_programs` drops compiled programs), which the in-memory caches do not share; the
+# persistent cache keys on the program itself. Measured on the 2-core machine (session 26, the
+# default run, back to back): 1052 s of tests without it, 781 s with it. A cache the user set up
+# (JAX_COMPILATION_CACHE_DIR) is not used: a test run starts from nothing.
+_CACHE_ENV = {"JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0", "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
+_OWNED_CACHE = "FLEXJAX_TEST_OWNS_JAX_CACHE"
+
+
+def pytest_configure(config):
+    if not hasattr(config, "workerinput"):  # the xdist controller, or a run without xdist
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="flexjax-test-jax-cache-")
+        os.environ[_OWNED_CACHE] = os.environ["JAX_COMPILATION_CACHE_DIR"]
+        os.environ.update(_CACHE_ENV)  # inherited by the workers, which start after this hook
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def pytest_unconfigure(config):
+    if not hasattr(config, "workerinput") and os.environ.get(_OWNED_CACHE):
+        shutil.rmtree(os.environ.pop(_OWNED_CACHE), ignore_errors=True)
 
 
 def _memory_mappings() -> int:

@@ -271,13 +271,12 @@ def _cli(out, extra=()):
 
 
 @pytest.fixture(scope="module")
-def cli_env(tmp_path_factory):
-    """Environment of the CLI subprocesses: one JAX persistent compilation cache (in a temporary
-    directory of this module) shared by all of them, so each program compiles once, not once per
-    process (measured: 62 s -> 19 s for the second run of `_cli`, the same table)."""
-    cache = tmp_path_factory.mktemp("jax_cache")
-    return dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-                JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+def cli_env():
+    """Environment of the CLI subprocesses: the test run's JAX persistent compilation cache
+    (conftest.py), so each program compiles once, not once per process (measured: 62 s -> 19 s for
+    the second run of `_cli`, the same table)."""
+    assert os.environ.get("JAX_COMPILATION_CACHE_DIR"), "conftest.py sets up the run's compilation cache"
+    return dict(os.environ)
 
 
 @pytest.fixture(scope="module")
