@@ -5,6 +5,9 @@ source .gpurun/env.sh
 SECS=$1; shift
 mkdir -p .gpurun/pf
 FLAGS=$(cat .gpurun/pf/flags.txt 2>/dev/null)  # the recursion probe_sweep.sh chose, if it ran
+# The sweep's compiled programs travel with its folder (.gpurun/pf/jaxcache, keyed by program and GPU), so a
+# later call, on a fresh machine, loads them instead of compiling them again.
+export JAX_COMPILATION_CACHE_DIR=$PWD/.gpurun/pf/jaxcache
 python3 -c "import jax; print(jax.__version__, jax.devices())"
 start=$(date +%s)
 timeout -s INT -k 20 $SECS python3 -m flexjax.cli sweep --size paper --backend riccati --dir-step 1 \
@@ -12,5 +15,10 @@ timeout -s INT -k 20 $SECS python3 -m flexjax.cli sweep --size paper --backend r
 rc=$?
 echo rc=$rc wall=$(( $(date +%s)-start ))
 tr '\r' '\n' < $OUT/log.txt | grep -v '^\s*$' | tail -40
-find .gpurun/pf -type f | head -50; du -sh .gpurun/pf
-tar czf $OUT/pf.tgz -C .gpurun pf; ls -la $OUT; date -u
+find .gpurun/pf -type f -not -path '*/jaxcache/*' | head -50; du -sh .gpurun/pf; du -sh .gpurun/pf/jaxcache
+tar czf $OUT/pf.tgz -C .gpurun pf
+if [ $(stat -c %s $OUT/pf.tgz) -gt 15000000 ]; then  # over what comes back (16 MiB a file): results only
+  echo "pf.tgz over 15 MB with the compilation cache: sent without it"
+  tar czf $OUT/pf.tgz -C .gpurun --exclude pf/jaxcache pf
+fi
+ls -la $OUT; date -u
