@@ -5,19 +5,30 @@ T_min, a LIP is N-step capturable iff its capture point xi = c + c_dot / omega l
 d_N = r + L sum_{i=1..N} exp(-i omega T_min) of the stance ankle, and d_inf = r + L / (exp(omega T_min) - 1).
 
 Here in 2-D with the project's limits, as a support function h_C(e) of the infinite-step viable set
-C of capture points relative to the stance foot, in a unit direction e:
+C of capture points relative to the stance foot, in a unit direction e. With the CoP held in R for a
+step of duration tau >= T_min (xi' - p = exp(omega tau) (xi - p)), one step maps the next foot's set
+back by C_0 = U_tau [(1 - q_tau) R + q_tau (S_1 + C_1)] U R, q_tau = exp(-omega tau) (the last R:
+no more steps). Its support is the best schedule per direction, V_i = h_{C_i} - h_R:
 
-    h_C(e) = h_R(e) + sum_{i>=1} q^i h_{S_i}(e),   q = exp(-omega T_min),
+    V_i(e) = max(0, q (h_{S_i}(e) + V_{i+1}(e))),   q = exp(-omega T_min),
 
-where R is the CoP region (the hull of both feet, widened by the largest CoP margin of any form,
-so it bounds every double-support form) and S_i the reachable displacement of step i: |dx| <= Delta_dx,
-and laterally s_i dy in [Delta_min, Delta_dy], the side s_i alternating (no crossing, eq. 24). A
-capture point with e . (xi - f_0) > h_C(e) for some e cannot be brought back by any sequence of
+each step either as early as it may be, or never if it only pulls the capture point back (a step
+forced towards -e, such as the first lateral step when pushed towards the stance side, is put off:
+no maximum step time is assumed). R is the CoP region (the hull of both feet, widened by the largest
+CoP margin of any form, so it bounds every double-support form) and S_i the reachable displacement
+of step i: |dx| <= Delta_dx, and laterally s_i dy in [Delta_min, Delta_dy], the side s_i alternating
+(no crossing, eq. 24), so V takes two stationary values, one per side (`_alternating_values`). Where
+every step helps (h_{S_i} > 0), V_1 = sum_{i>=1} q^i h_{S_i}: Koolen's d_inf along x. Until session 26
+the code summed q^i h_{S_i} over all steps, also those that pull back, which made the region too small
+towards the stance side (the default sweep's 0 and 10 deg rows ended in false falls).
+
+A capture point with e . (xi - f_0) > h_C(e) for some e cannot be brought back by any sequence of
 steps: the robot falls. A push dv along e moves xi by dv / omega, so the largest push any controller
 can recover from is omega (h_C(e) - e . (xi_0 - f_0)).
 
 These bounds are necessary conditions (upper bounds): they relax the swing foot's position during
-single support and allow the first step after T_min.
+single support, allow the first step after T_min and every later one T_min after the previous,
+allow any step to be put off for ever, and take the first stance's double-support hull for R.
 """
 
 from __future__ import annotations
@@ -61,12 +72,29 @@ def viable_support(e, other_rel, side, params: Params, t_elapsed=0.0):
     h_R = feet + cop_reach(e, params)
     L = params.step_max
     s_odd = side * ey  # lateral component towards the side of odd steps
-    lat_odd = jnp.maximum(s_odd * params.lateral_min, s_odd * L[1])
-    lat_even = jnp.maximum(-s_odd * params.lateral_min, -s_odd * L[1])
-    sum_odd = q / (1.0 - q**2)
-    sum_even = q**2 / (1.0 - q**2)
-    h_steps = L[0] * jnp.abs(ex) * (sum_odd + sum_even) + lat_odd * sum_odd + lat_even * sum_even
-    return h_R + first * h_steps
+    h_odd = L[0] * jnp.abs(ex) + jnp.maximum(s_odd * params.lateral_min, s_odd * L[1])  # h_{S_i}, i odd
+    h_even = L[0] * jnp.abs(ex) + jnp.maximum(-s_odd * params.lateral_min, -s_odd * L[1])
+    _, v_even = _alternating_values(h_odd, h_even, q)  # the steps after the first (V_2)
+    return h_R + jnp.maximum(0.0, first * q * (h_odd + v_even))  # V_1, the first step after T_min - t_elapsed
+
+
+def _alternating_values(a, b, q):
+    """The fixed point (V_a, V_b) of V_a = max(0, q (a + V_b)), V_b = max(0, q (b + V_a)) [m].
+
+    The values of an endless alternation of steps whose supports are a and b (any shape), q in (0, 1):
+    the map is a contraction, so the fixed point is unique. Either both are positive, the geometric
+    sums q (a + q b) / (1 - q^2) and q (b + q a) / (1 - q^2), or one is 0 and the other max(0, q a)
+    (resp. q b); the case that satisfies its own conditions is the one.
+    """
+    both_a = q * (a + q * b) / (1.0 - q**2)
+    both_b = q * (b + q * a) / (1.0 - q**2)
+    only_a = jnp.maximum(0.0, q * a)  # V_b = 0: valid where b + V_a <= 0
+    only_b = jnp.maximum(0.0, q * b)  # V_a = 0: valid where a + V_b <= 0
+    both = (both_a > 0) & (both_b > 0)
+    b_zero = b + only_a <= 0
+    v_a = jnp.where(both, both_a, jnp.where(b_zero, only_a, 0.0))
+    v_b = jnp.where(both, both_b, jnp.where(b_zero, 0.0, only_b))
+    return v_a, v_b
 
 
 VIABLE_DIRECTIONS = 16  # directions of the polygon that bounds the viable region in `outside_viable`

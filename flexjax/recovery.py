@@ -136,7 +136,8 @@ def verdict(com_vel, failed, ref_com_vel, i0, params: Params, config: MPCConfig,
         i0: () int, sample of the push (K: never pushed).
 
     Returns:
-        (recovered () bool, recovery_time_s () float, inf when not recovered).
+        (recovered () bool, recovery_time_s () float, inf when not recovered; never recovered where
+        the K samples do not hold the whole window, `window_complete`).
     """
     T = config.T
     K = com_vel.shape[0]
@@ -146,7 +147,9 @@ def verdict(com_vel, failed, ref_com_vel, i0, params: Params, config: MPCConfig,
     dev = velocity_deviation(com_vel, ref_com_vel, n_avg)
     ok_dev = (dev <= crit.tol_mps) | ~after
     end_ok = dev[i_end] <= crit.tol_mps
-    recovered = ~failed & end_ok & (i0 < K)
+    # only a window the K samples hold (a push too late in the record has none: its i_end would lie
+    # before i0, and the test at i_end would read a sample before the push)
+    recovered = ~failed & end_ok & window_complete(i0, K, params, config, crit)
     # first sample after which every later sample (to i_end) is within tolerance
     bad_after = jnp.flip(jnp.cumsum(jnp.flip(~ok_dev))) > 0  # some violation at or after idx
     first_ok = jnp.argmax(~bad_after & after)

@@ -40,12 +40,13 @@ from flexjax.gait import GaitState, initial_state, validate_state
 from flexjax.simulate import Trajectory
 
 METHODS = {"variable": "variable", "fixed": "fixed"}
-ALGORITHM_VERSION = 7  # part of the chunk key: results of an older search or QP are never reused
+ALGORITHM_VERSION = 8  # part of the chunk key: results of an older search or QP are never reused
 # (3: the CoM acceleration term is the left limit omega^2 (c_{j+1} - p_j), see condensed._acc_and_du;
 # 4: the coarse grid ends at v_max, step-time limits round inwards to samples, runs hold the whole window;
 # 5: the plant realises a double-support CoP only inside the feet's convex hull, `support.project_cop`;
 # 6: the "hull" form's slab 0.1 mm inside the hull, `constraints.HULL_SLAB_INSET`;
 # 7: a fall is a capture point outside the viable region's 16-gon, not its axis-aligned box, `capture.outside_viable`;
+# 8: the viable region counts a step only where it helps (`capture.viable_support`; it had summed every step);
 # the key also holds the resolved Params, MPCConfigs and initial states, `SweepSpec._resolved`)
 
 

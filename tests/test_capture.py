@@ -25,23 +25,78 @@ def test_capture_limit_is_the_hand_derived_support_function():
     """capture_limit against the support function worked out by hand for the default limits, the
     other foot 0.2 m to +y (the next step goes there) and a capture point off the stance foot: along
     +x the steps reach 0.3 m each (sum_i q^i); along -y the first step must go +y (at least 0.2 m, so
-    it pulls back) and only every second one can go -y (0.3 m); along +y the reverse, plus the other
-    foot's 0.2 m. Reach of the CoP: the rotated box's corner, hypot(0.06, 0.04), in every direction
-    here. A limit is omega (h - e . xi)."""
+    it pulls back) and is put off for ever: the later -y steps (0.3 m q^2) cannot make up for it, so
+    the CoP alone reaches; along +y the other foot's 0.2 m, then one step +y (0.3 m q), and no more:
+    the second must go -y (>= 0.2 m), and the third gains less (0.3 m q) than it loses. Reach of the CoP:
+    the rotated box's corner, hypot(0.06, 0.04), in every direction here. A limit is omega (h - e . xi).
+    The code's sum over every step until session 26 gave r - 0.2 odd + 0.3 even along -y (38 mm less)."""
     p = fj.Params()
     w = np.sqrt(9.81)
     q = np.exp(-w * 0.3)
-    odd, even = q / (1 - q**2), q**2 / (1 - q**2)  # sum over odd i of q^i, over even i
     r = np.hypot(0.06, 0.04)
-    h = {90.0: r + 0.3 * (odd + even),  # e = +x
-         0.0: r - 0.2 * odd + 0.3 * even,  # e = -y: odd steps go +y (>= 0.2 m), even ones -y (<= 0.3 m)
-         180.0: 0.2 + r + 0.3 * odd - 0.2 * even}  # e = +y: the other foot, then odd steps +y, even -y
+    assert 0.3 * q < 0.2 and -0.2 + 0.3 * q < 0  # the cases above
+    h = {90.0: r + 0.3 * q / (1 - q),  # e = +x
+         0.0: r,  # e = -y
+         180.0: 0.2 + r + 0.3 * q}  # e = +y
     e = {90.0: np.array([1.0, 0.0]), 0.0: np.array([0.0, -1.0]), 180.0: np.array([0.0, 1.0])}
     xi = np.array([0.03, -0.02])
     dirs = np.array(list(h))
     got = np.asarray(capture.capture_limit(dirs, xi, np.array([0.0, 0.2]), 1.0, p))
     want = np.array([w * (h[d] - e[d] @ xi) for d in dirs])
     np.testing.assert_allclose(got, want, rtol=1e-12)
+
+
+def _best_schedule_support(e, other, side, p, t_elapsed, waits=np.linspace(0.0, 8.0, 4001)):
+    """Independent numpy reference of viable_support: the support of the capturable set as the best
+    step schedule in direction e, by value iteration over each step's duration on a grid (every
+    duration >= t_step_min, or never stepping again), with each step's support the largest e . d
+    over the corners of its displacement box (|dx| <= step_max_x, side * dy in [lateral_min,
+    step_max_y]), and the code's own CoP region (cop_reach, plus the other foot's hull)."""
+    w, t_min = float(p.omega), float(p.t_step_min)
+    L, lmin = np.asarray(p.step_max), float(p.lateral_min)
+
+    def h_step(s):
+        return max(e[0] * dx + e[1] * dy for dx in (-L[0], L[0]) for dy in (s * lmin, s * L[1]))
+
+    later = np.exp(-w * (t_min + waits))  # a step's duration: t_min and any wait on the grid
+    v_odd = v_even = 0.0  # the steps' value, beyond the CoP's own reach (0: never step again)
+    for _ in range(60):  # a contraction by exp(-w t_min) < 0.4 per step
+        v_odd = max(0.0, float(np.max(later * (h_step(side) + v_even))))
+        v_even = max(0.0, float(np.max(later * (h_step(-side) + v_odd))))
+    first = np.exp(-w * (max(t_min - t_elapsed, 0.0) + waits))  # the first step: what is left of t_min
+    v1 = max(0.0, float(np.max(first * (h_step(side) + v_even))))
+    h_r = max(0.0, float(e @ other)) + float(capture.cop_reach(e, p))
+    return h_r + v1
+
+
+def test_viable_support_is_the_best_step_schedule():
+    """viable_support against the best step schedule found by brute force (`_best_schedule_support`)
+    over 48 directions, both sides, feet apart or together, and times into the step from 0 to past
+    t_step_min, for the default limits and for shorter minimum steps with a wider lateral minimum
+    (where more steps pull back)."""
+    th = np.linspace(0.0, 2.0 * np.pi, 48, endpoint=False)
+    for p in (fj.Params(), fj.Params(t_step_min=np.array(0.2), lateral_min=np.array(0.25))):
+        t_min = float(p.t_step_min)
+        for side, other in ((1.0, np.array([0.0, 0.2])), (-1.0, np.array([0.1, -0.25])), (1.0, np.zeros(2))):
+            for t_el in (0.0, 0.1, t_min, 0.5):
+                got = np.asarray(capture.viable_support(np.stack([np.cos(th), np.sin(th)], 1), other, side, p, t_el))
+                want = [_best_schedule_support(np.array([np.cos(t), np.sin(t)]), other, side, p, t_el) for t in th]
+                np.testing.assert_allclose(got, want, rtol=0, atol=1e-12, err_msg=f"{side} {other} {t_el}")
+
+
+def test_a_capture_point_over_the_foot_is_never_a_fall():
+    """Holding the CoP on the capture point keeps it there for ever, so a capture point over the
+    stance foot's CoP box is viable at every time into the step, whatever the steps could do; the
+    region summed every step until session 26, also those that pull back, and it lost the stance
+    foot itself 0.3 s into a step towards +y (a false fall that cut the default sweep at 0 and 10 deg)."""
+    p = fj.Params()
+    lo, hi = (np.asarray(a) for a in fj.support.foot_box(p))
+    rng = np.random.default_rng(0)
+    points = np.concatenate([rng.uniform(lo, hi, (64, 2)), np.stack(np.meshgrid(*zip(lo, hi)), -1).reshape(-1, 2)])
+    for side, other in ((1.0, np.array([0.0, 0.2])), (-1.0, np.array([0.0, -0.2])), (1.0, np.array([0.3, 0.3]))):
+        for t_el in np.linspace(0.0, 1.0, 11):
+            for x in points:
+                assert not bool(capture.outside_viable(0.999 * x, other, side, p, t_el)), (side, other, t_el, x)
 
 
 def test_lateral_limit_is_asymmetric_and_directional():
