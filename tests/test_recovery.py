@@ -45,6 +45,11 @@ def test_verdict_on_made_up_velocities():
     assert _verdict(dev3, i0) == (False, np.inf)
     assert _verdict(dev, i0, failed=True) == (False, np.inf)
     assert _verdict(dev, i0=K) == (False, np.inf)  # the push step was never reached
+    for late in (54, 57, K - 1):  # pushed too late for the record to hold the window: never recovered
+        off = np.zeros(K)
+        off[late:] = 1.0  # (until session 26 the test at the window's end read a sample before the push)
+        assert not bool(recovery.window_complete(np.asarray(late), K, P, CFG, CRIT))
+        assert _verdict(off, late) == (False, np.inf), late
 
 
 def test_runs_hold_the_whole_window():
