@@ -23,8 +23,11 @@ the code summed q^i h_{S_i} over all steps, also those that pull back, which mad
 towards the stance side (the default sweep's 0 and 10 deg rows ended in false falls).
 
 A capture point with e . (xi - f_0) > h_C(e) for some e cannot be brought back by any sequence of
-steps: the robot falls. A push dv along e moves xi by dv / omega, so the largest push any controller
-can recover from is omega (h_C(e) - e . (xi_0 - f_0)).
+steps: the robot falls. A push dv along e moves xi by dv / omega along the ray xi_0 + s e, which leaves
+the (convex hull of the) region at s* = min over u with u . e > 0 of (h_C(u) - u . (xi_0 - f_0)) / (u . e),
+so the largest push any controller can recover from is omega s* (`capture_limit`). s* <= h_C(e) -
+e . (xi_0 - f_0), the distance to the region's supporting line along e, which the limit was until
+session 26 (up to 1.3x the exit, at 30-45 deg in the default sweep).
 
 These bounds are necessary conditions (upper bounds): they relax the swing foot's position during
 single support, allow the first step after T_min and every later one T_min after the previous,
@@ -118,8 +121,15 @@ def push_direction(direction_deg):
     return jnp.stack([jnp.sin(th), -jnp.cos(th)], axis=-1)
 
 
+LIMIT_DIRECTIONS = 3600  # directions of the polygon whose exit `capture_limit` takes (measured: 3e-5 m/s above
+# the exit through 100,000 directions in the default sweep's state at 15 deg; 720 gave 4e-4 m/s)
+
+
 def capture_limit(direction_deg, xi_rel, other_rel, side, params: Params):
-    """Largest push velocity [m/s] from which any controller can recover, per direction.
+    """Largest push velocity [m/s] from which any controller can recover, per direction: omega times
+    the distance along the push from the capture point to where it leaves the viable region, taken
+    over the polygon of the region's support in `LIMIT_DIRECTIONS` directions and the push's own
+    direction (a polygon that holds the region, so the limit stays an upper bound).
 
     Args:
         direction_deg: (D,) push directions [deg] (90 = +x, 0 = -y).
@@ -129,11 +139,18 @@ def capture_limit(direction_deg, xi_rel, other_rel, side, params: Params):
         params: `Params`.
 
     Returns:
-        (D,) limits >= 0. Differentiable in params and xi_rel.
+        (D,) limits >= 0 (0 where the ray leaves the region before the capture point). Differentiable
+        in params and xi_rel (almost everywhere: the exit's side of the polygon is chosen by a min).
     """
-    e = push_direction(jnp.asarray(direction_deg))
-    h = viable_support(e, other_rel, side, params)
-    return jnp.maximum(params.omega * (h - e @ xi_rel), 0.0)
+    e = push_direction(jnp.asarray(direction_deg))  # (D, 2)
+    th = jnp.arange(LIMIT_DIRECTIONS) * (2.0 * jnp.pi / LIMIT_DIRECTIONS)
+    ring = jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1).astype(e.dtype)
+    u = jnp.concatenate([jnp.broadcast_to(ring, e.shape[:-1] + ring.shape), e[..., None, :]], axis=-2)  # (D, U, 2)
+    slack = viable_support(u, other_rel, side, params) - u @ xi_rel  # (D, U) [m]: < 0 outside already
+    ue = jnp.sum(u * e[..., None, :], axis=-1)
+    ahead = ue > 1e-9  # the sides the ray can leave through (e itself among them)
+    exit_s = jnp.min(jnp.where(ahead, slack / jnp.where(ahead, ue, 1.0), jnp.inf), axis=-1)
+    return params.omega * jnp.maximum(exit_s, 0.0)  # (from outside, a push may still bring xi in: no larger one)
 
 
 def standing_limit(params: Params):
@@ -143,5 +160,5 @@ def standing_limit(params: Params):
     return omega * d_inf
 
 
-__all__ = ["capture_limit", "viable_support", "outside_viable", "push_direction", "cop_reach", "standing_limit"]
+__all__ = ["capture_limit", "LIMIT_DIRECTIONS", "viable_support", "outside_viable", "push_direction", "cop_reach", "standing_limit"]
 _ = jax

@@ -28,8 +28,8 @@ def test_capture_limit_is_the_hand_derived_support_function():
     it pulls back) and is put off for ever: the later -y steps (0.3 m q^2) cannot make up for it, so
     the CoP alone reaches; along +y the other foot's 0.2 m, then one step +y (0.3 m q), and no more:
     the second must go -y (>= 0.2 m), and the third gains less (0.3 m q) than it loses. Reach of the CoP:
-    the rotated box's corner, hypot(0.06, 0.04), in every direction here. A limit is omega (h - e . xi).
-    The code's sum over every step until session 26 gave r - 0.2 odd + 0.3 even along -y (38 mm less)."""
+    the rotated box's corner, hypot(0.06, 0.04), in every direction here. The code's sum over every step
+    until session 26 gave r - 0.2 odd + 0.3 even along -y (38 mm less)."""
     p = fj.Params()
     w = np.sqrt(9.81)
     q = np.exp(-w * 0.3)
@@ -39,11 +39,34 @@ def test_capture_limit_is_the_hand_derived_support_function():
          0.0: r,  # e = -y
          180.0: 0.2 + r + 0.3 * q}  # e = +y
     e = {90.0: np.array([1.0, 0.0]), 0.0: np.array([0.0, -1.0]), 180.0: np.array([0.0, 1.0])}
-    xi = np.array([0.03, -0.02])
     dirs = np.array(list(h))
-    got = np.asarray(capture.capture_limit(dirs, xi, np.array([0.0, 0.2]), 1.0, p))
-    want = np.array([w * (h[d] - e[d] @ xi) for d in dirs])
-    np.testing.assert_allclose(got, want, rtol=1e-12)
+    other = np.array([0.0, 0.2])
+    got = np.asarray(capture.viable_support(np.stack([e[d] for d in dirs]), other, 1.0, p))
+    np.testing.assert_allclose(got, [h[d] for d in dirs], rtol=1e-12)
+
+
+def test_capture_limit_is_where_the_push_leaves_the_region():
+    """The limit is the push that takes the capture point to the edge of the viable region along its
+    direction: 0.3 mm short of it (1 mm/s of push) the point is inside the region (its support in 7919 directions, not
+    those of the limit's polygon), 0.3 mm beyond it outside; and never above the distance to the
+    supporting line along the push (the limit until session 26, up to 1.3x this one)."""
+    p = fj.Params()
+    w = float(p.omega)
+    dense = np.linspace(0.0, 2.0 * np.pi, 7920)[:-1] + 1e-3
+    dense = np.stack([np.cos(dense), np.sin(dense)], axis=1)
+    dirs = np.arange(0.0, 360.0, 15.0)
+    for xi, other, side in ((np.array([0.0085, 0.0785]), np.array([-0.198, 0.2]), 1.0),
+                            (np.array([0.03, -0.02]), np.array([0.0, -0.2]), -1.0), (np.zeros(2), np.zeros(2), 1.0)):
+        h = np.asarray(capture.viable_support(dense, other, side, p))
+        assert np.all(h - dense @ xi > 0)  # inside to start with
+        lim = np.asarray(capture.capture_limit(dirs, xi, other, side, p))
+        e = np.asarray(capture.push_direction(dirs))
+        h_e = np.asarray(capture.viable_support(e, other, side, p))
+        assert np.all(lim <= w * (h_e - np.sum(e * xi, 1)) + 1e-12)
+        for j in range(dirs.size):
+            edge = xi + lim[j] / w * e[j]
+            assert np.min(h - dense @ (edge - 3e-4 * e[j])) > 0, (dirs[j], xi)
+            assert np.min(h - dense @ (edge + 3e-4 * e[j])) < 0, (dirs[j], xi)
 
 
 def _best_schedule_support(e, other, side, p, t_elapsed, waits=np.linspace(0.0, 8.0, 4001)):
