@@ -107,7 +107,8 @@ def outside_viable(xi_rel, other_rel, side, params: Params, t_elapsed=0.0):
     """() bool: the capture point xi_rel (2,) (relative to f_0 [m]) is outside the viable region,
     e . xi_rel > h_C(e) in one of `VIABLE_DIRECTIONS` equally spaced unit directions e: then no
     sequence of steps can capture it (the robot falls). The polygon of those half-planes holds the
-    region and is within 1 / cos(pi / 16) - 1 = 2 % of its support in any direction (the
+    region; where the region's boundary is smooth it is within 1 / cos(pi / 16) - 1 = 2 % of its
+    support, near its corners up to 3.5 % (2.2 mm, measured in session 26 0.2 s into a step) (the
     axis-aligned box of the four axis directions, used before session 23, was up to 1.6x its support
     on the diagonals). Arguments as `viable_support`."""
     th = jnp.arange(VIABLE_DIRECTIONS) * (2.0 * jnp.pi / VIABLE_DIRECTIONS)
