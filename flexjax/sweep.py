@@ -46,7 +46,8 @@ ALGORITHM_VERSION = 8  # part of the chunk key: results of an older search or QP
 # 5: the plant realises a double-support CoP only inside the feet's convex hull, `support.project_cop`;
 # 6: the "hull" form's slab 0.1 mm inside the hull, `constraints.HULL_SLAB_INSET`;
 # 7: a fall is a capture point outside the viable region's 16-gon, not its axis-aligned box, `capture.outside_viable`;
-# 8: the viable region counts a step only where it helps (`capture.viable_support`; it had summed every step);
+# 8: the viable region counts a step only where it helps (`capture.viable_support`; it had summed every step), and the
+#    capture limit is where the push leaves that region (`capture.capture_limit`; it was the supporting line's distance);
 # the key also holds the resolved Params, MPCConfigs and initial states, `SweepSpec._resolved`)
 
 

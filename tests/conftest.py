@@ -30,23 +30,25 @@ from flexjax.bench import random_states  # noqa: E402,F401  (random legal gait s
 # persistent cache keys on the program itself. Measured on the 2-core machine (session 26, the
 # default run, back to back): 1052 s of tests without it, 781 s with it. A cache the user set up
 # (JAX_COMPILATION_CACHE_DIR) is not used: a test run starts from nothing.
-_CACHE_ENV = {"JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0", "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
-_OWNED_CACHE = "FLEXJAX_TEST_OWNS_JAX_CACHE"
+_CACHE_SETTINGS = {"jax_persistent_cache_min_compile_time_secs": 0.0, "jax_persistent_cache_min_entry_size_bytes": 0}
+_OWNED_CACHE = pytest.StashKey[str]()  # the directory the controller made, removed at the end
 
 
 def pytest_configure(config):
     if not hasattr(config, "workerinput"):  # the xdist controller, or a run without xdist
-        os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="flexjax-test-jax-cache-")
-        os.environ[_OWNED_CACHE] = os.environ["JAX_COMPILATION_CACHE_DIR"]
-        os.environ.update(_CACHE_ENV)  # inherited by the workers, which start after this hook
+        config.stash[_OWNED_CACHE] = tempfile.mkdtemp(prefix="flexjax-test-jax-cache-")
+        # JAX reads these names (the settings' names in capitals) at import: the workers, which start
+        # after this hook, and the CLI subprocesses inherit them
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = config.stash[_OWNED_CACHE]
+        os.environ.update({k.upper(): str(v) for k, v in _CACHE_SETTINGS.items()})
     jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    for k, v in _CACHE_SETTINGS.items():  # this process imported JAX before the variables were set
+        jax.config.update(k, v)
 
 
 def pytest_unconfigure(config):
-    if not hasattr(config, "workerinput") and os.environ.get(_OWNED_CACHE):
-        shutil.rmtree(os.environ.pop(_OWNED_CACHE), ignore_errors=True)
+    if _OWNED_CACHE in config.stash:
+        shutil.rmtree(config.stash[_OWNED_CACHE], ignore_errors=True)
 
 
 def _memory_mappings() -> int:
