@@ -5,22 +5,34 @@ T_min, a LIP is N-step capturable iff its capture point xi = c + c_dot / omega l
 d_N = r + L sum_{i=1..N} exp(-i omega T_min) of the stance ankle, and d_inf = r + L / (exp(omega T_min) - 1).
 
 Here in 2-D with the project's limits, as a support function h_C(e) of the infinite-step viable set
-C of capture points relative to the stance foot, in a unit direction e. With the CoP held in R for a
-step of duration tau >= T_min (xi' - p = exp(omega tau) (xi - p)), one step maps the next foot's set
-back by C_0 = U_tau [(1 - q_tau) R + q_tau (S_1 + C_1)] U R, q_tau = exp(-omega tau) (the last R:
-no more steps). Its support is the best schedule per direction, V_i = h_{C_i} - h_R:
+C of capture points relative to the stance foot, in a unit direction e. A capture point is capturable
+iff xi_0 = integral_0^inf omega exp(-omega t) p(t) dt for a CoP path p(t) the feet allow (then xi stays
+bounded), so h_C(e) is the largest e . xi_0 over CoP paths and step schedules. The CoP lies in R, the
+stance foot's box (eq. 14: the plant realises no other CoP, `support.project_cop`, whatever the
+planner's double-support form), and in each double support (the first t_double of every step, the
+one under way included) anywhere in the hull of the two feet's boxes, R + conv{0, f_prev - f}. Step i
+moves the foot by s_i in S_i: |dx| <= Delta_dx, and laterally s_i dy in [Delta_min, Delta_dy], the side
+alternating (no crossing, eq. 24). A step landing at t_i weighs exp(-omega t_i): it adds
+exp(-omega t_i) e . s_i, less (1 - q_ds) exp(-omega t_i) e . s_i if its double support keeps the CoP
+on the foot it left, q_ds = exp(-omega t_double); so the best s_i adds g_i = max(h_{S_i}, q_ds h_{S_i})
+(a step that pulls the capture point back, h_{S_i} < 0, costs only q_ds of it). With the steps'
+value V_i = h_{C_i} - h_R (relative to the time the previous foot landed),
 
-    V_i(e) = max(0, q (h_{S_i}(e) + V_{i+1}(e))),   q = exp(-omega T_min),
+    V_i(e) = max(0, q (g_i(e) + V_{i+1}(e))),   q = exp(-omega T_min),
 
 each step either as early as it may be, or never if it only pulls the capture point back (a step
 forced towards -e, such as the first lateral step when pushed towards the stance side, is put off:
-no maximum step time is assumed). R is the CoP region (the hull of both feet, widened by the largest
-CoP margin of any form, so it bounds every double-support form) and S_i the reachable displacement
-of step i: |dx| <= Delta_dx, and laterally s_i dy in [Delta_min, Delta_dy], the side s_i alternating
-(no crossing, eq. 24), so V takes two stationary values, one per side (`_alternating_values`). Where
-every step helps (h_{S_i} > 0), V_1 = sum_{i>=1} q^i h_{S_i}: Koolen's d_inf along x. Until session 26
-the code summed q^i h_{S_i} over all steps, also those that pull back, which made the region too small
-towards the stance side (the default sweep's 0 and 10 deg rows ended in false falls).
+no maximum step time is assumed). V takes two stationary values, one per side
+(`_alternating_values`). Where every step helps (h_{S_i} > 0), V_1 = sum_{i>=1} q^i h_{S_i}: Koolen's
+d_inf along x. The double support under way adds (1 - exp(-omega t_left)) max(0, e . (f_other - f_0))
+for the t_left of it that remains (0 in single support).
+
+Until session 26 the code summed q^i h_{S_i} over all steps, also those that pull back, which made the
+region too small towards the stance side (the default sweep's 0 and 10 deg rows ended in false falls).
+Until session 27 it left out the later double supports (too small again where steps pull back), gave
+the double support under way the whole future (max(0, e . (f_other - f_0)) with weight 1, also in
+single support, when the other foot is in the air), and took for R the largest CoP region of any
+planner form (the rotated box's disc of radius 0.072 m, beyond the feet): too large.
 
 A capture point with e . (xi - f_0) > h_C(e) for some e cannot be brought back by any sequence of
 steps: the robot falls. A push dv along e moves xi by dv / omega along the ray xi_0 + s e, which leaves
@@ -31,29 +43,33 @@ session 26 (up to 1.3x the exit, at 30-45 deg in the default sweep).
 
 These bounds are necessary conditions (upper bounds): they relax the swing foot's position during
 single support, allow the first step after T_min and every later one T_min after the previous,
-allow any step to be put off for ever, and take the first stance's double-support hull for R.
+and allow any step to be put off for ever. A sampled loop's double support lasts its whole number of
+samples (`sampled`), which the bound must use.
 """
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from flexjax import support
-from flexjax.config import Params
+from flexjax.config import Params, step_samples
 
 
 def cop_reach(e, params: Params):
-    """Support function of the CoP region around one foot, in direction e (..., 2) [m].
+    """Support function of the CoP region around one foot, in direction e (..., 2) [m]: the foot's
+    box of eq. (14), the only CoP the plant realises (`support.project_cop`; in double support the
+    hull of both boxes, which `viable_support` adds). The planner's rotated double-support box
+    (eq. 17) reaches beyond the feet (up to its disc of radius 0.072 m with the default margins,
+    which this took until session 27); the plant cuts such a CoP back to the feet."""
+    return support.box_support(e, *support.foot_box(params))
 
-    The largest of the single-support box (eq. 14) and the double-support margins (eqs. 17, 22;
-    the rotated box bounded by the disc of radius sqrt(perp^2 + along^2) around its foot line).
-    """
-    ex, ey = e[..., 0], e[..., 1]
-    h_ss = support.box_support(e, *support.foot_box(params))
-    h_rot = jnp.sqrt(jnp.sum(params.ds_rotated**2)) * jnp.sqrt(ex**2 + ey**2)
-    h_mid = params.ds_midpoint[0] * jnp.abs(ex) + params.ds_midpoint[1] * jnp.abs(ey)
-    return jnp.maximum(h_ss, jnp.maximum(h_rot, h_mid))
+
+def sampled(params: Params, T: float) -> Params:
+    """`params` with the double support a closed loop of period T [s] keeps: its whole number of
+    samples (`flexjax.config.step_samples`: t_double rounds to the nearest sample, so it can last
+    longer than t_double; the minimum step rounds up, which only tightens the bound, and is left)."""
+    _, n_ds, _, _ = step_samples(params, T)
+    return params.replace(t_double=n_ds * jnp.asarray(T, jnp.result_type(params.t_double, float)))
 
 
 def viable_support(e, other_rel, side, params: Params, t_elapsed=0.0):
@@ -61,24 +77,32 @@ def viable_support(e, other_rel, side, params: Params, t_elapsed=0.0):
 
     Args:
         e: (..., 2) unit directions.
-        other_rel: (2,) the other foot relative to the stance foot [m] (in double support).
+        other_rel: (2,) the other foot relative to the stance foot [m] (the foot the stance foot's
+            double support shares the CoP with; unused once that double support is over).
         side: +1 if the next step goes to +y (the other foot is on the +y side), else -1.
-        params: limits (cop_margins, ds margins, step_max, lateral_min, t_step_min, omega2).
-        t_elapsed: time since the current step started [s]; the next foot can land after
-            max(t_step_min - t_elapsed, 0), the later ones t_step_min apart.
+        params: limits (cop_margins, step_max, lateral_min, t_step_min, t_double, omega2); for a
+            sampled loop `sampled(params, T)`.
+        t_elapsed: time since the current step started [s]; the double support under way lasts
+            max(t_double - t_elapsed, 0) more, the next foot can land after max(t_step_min -
+            t_elapsed, 0), the later ones t_step_min apart.
+
+    Differentiable in e, other_rel and params (almost everywhere).
     """
     omega = params.omega
     q = jnp.exp(-omega * params.t_step_min)
+    q_ds = jnp.exp(-omega * params.t_double)
     first = jnp.exp(omega * jnp.minimum(t_elapsed, params.t_step_min))  # e^{-w tau_1} / q
+    ds_left = jnp.maximum(params.t_double - t_elapsed, 0.0)
     ex, ey = e[..., 0], e[..., 1]
-    feet = jnp.maximum(0.0, ex * other_rel[0] + ey * other_rel[1])
+    feet = -jnp.expm1(-omega * ds_left) * jnp.maximum(0.0, ex * other_rel[0] + ey * other_rel[1])
     h_R = feet + cop_reach(e, params)
     L = params.step_max
     s_odd = side * ey  # lateral component towards the side of odd steps
     h_odd = L[0] * jnp.abs(ex) + jnp.maximum(s_odd * params.lateral_min, s_odd * L[1])  # h_{S_i}, i odd
     h_even = L[0] * jnp.abs(ex) + jnp.maximum(-s_odd * params.lateral_min, -s_odd * L[1])
-    _, v_even = _alternating_values(h_odd, h_even, q)  # the steps after the first (V_2)
-    return h_R + jnp.maximum(0.0, first * q * (h_odd + v_even))  # V_1, the first step after T_min - t_elapsed
+    g_odd, g_even = (jnp.maximum(h, q_ds * h) for h in (h_odd, h_even))  # a step's gain, its double support's included
+    _, v_even = _alternating_values(g_odd, g_even, q)  # the steps after the first (V_2)
+    return h_R + jnp.maximum(0.0, first * q * (g_odd + v_even))  # V_1, the first step after T_min - t_elapsed
 
 
 def _alternating_values(a, b, q):
@@ -110,10 +134,12 @@ def outside_viable(xi_rel, other_rel, side, params: Params, t_elapsed=0.0):
     region; where the region's boundary is smooth it is within 1 / cos(pi / 16) - 1 = 2 % of its
     support, near its corners up to 3.5 % (2.2 mm, measured in session 26 0.2 s into a step) (the
     axis-aligned box of the four axis directions, used before session 23, was up to 1.6x its support
-    on the diagonals). Arguments as `viable_support`."""
+    on the diagonals). A capture point that is not finite (NaN, inf) is outside too. Arguments as
+    `viable_support`."""
     th = jnp.arange(VIABLE_DIRECTIONS) * (2.0 * jnp.pi / VIABLE_DIRECTIONS)
     e = jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1).astype(jnp.result_type(xi_rel, float))
-    return jnp.any(e @ xi_rel > viable_support(e, other_rel, side, params, t_elapsed))
+    return (jnp.any(e @ xi_rel > viable_support(e, other_rel, side, params, t_elapsed))
+            | ~jnp.all(jnp.isfinite(xi_rel)))
 
 
 def push_direction(direction_deg):
@@ -126,7 +152,7 @@ LIMIT_DIRECTIONS = 3600  # directions of the polygon whose exit `capture_limit` 
 # the exit through 100,000 directions in the default sweep's state at 15 deg; 720 gave 4e-4 m/s)
 
 
-def capture_limit(direction_deg, xi_rel, other_rel, side, params: Params):
+def capture_limit(direction_deg, xi_rel, other_rel, side, params: Params, t_elapsed=0.0):
     """Largest push velocity [m/s] from which any controller can recover, per direction: omega times
     the distance along the push from the capture point to where it leaves the viable region, taken
     over the polygon of the region's support in `LIMIT_DIRECTIONS` directions and the push's own
@@ -137,7 +163,9 @@ def capture_limit(direction_deg, xi_rel, other_rel, side, params: Params):
         xi_rel: (2,) capture point relative to the stance foot just before the push [m].
         other_rel: (2,) other foot relative to the stance foot [m].
         side: +1 / -1, side of the next step.
-        params: `Params`.
+        params: `Params` (for a sampled loop `sampled(params, T)`).
+        t_elapsed: time since the current step started when the push comes [s] (0: at its start,
+            the whole double support ahead, as in the sweep).
 
     Returns:
         (D,) limits >= 0 (0 where the ray leaves the region before the capture point). Differentiable
@@ -147,7 +175,7 @@ def capture_limit(direction_deg, xi_rel, other_rel, side, params: Params):
     th = jnp.arange(LIMIT_DIRECTIONS) * (2.0 * jnp.pi / LIMIT_DIRECTIONS)
     ring = jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1).astype(e.dtype)
     u = jnp.concatenate([jnp.broadcast_to(ring, e.shape[:-1] + ring.shape), e[..., None, :]], axis=-2)  # (D, U, 2)
-    slack = viable_support(u, other_rel, side, params) - u @ xi_rel  # (D, U) [m]: < 0 outside already
+    slack = viable_support(u, other_rel, side, params, t_elapsed) - u @ xi_rel  # (D, U) [m]: < 0 outside already
     ue = jnp.sum(u * e[..., None, :], axis=-1)
     ahead = ue > 1e-9  # the sides the ray can leave through (e itself among them)
     exit_s = jnp.min(jnp.where(ahead, slack / jnp.where(ahead, ue, 1.0), jnp.inf), axis=-1)
@@ -161,5 +189,5 @@ def standing_limit(params: Params):
     return omega * d_inf
 
 
-__all__ = ["capture_limit", "LIMIT_DIRECTIONS", "viable_support", "outside_viable", "push_direction", "cop_reach", "standing_limit"]
-_ = jax
+__all__ = ["capture_limit", "LIMIT_DIRECTIONS", "viable_support", "outside_viable", "push_direction", "cop_reach",
+           "sampled", "standing_limit"]

@@ -138,7 +138,7 @@ def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) 
     i0 = int(np.asarray(bt.pool.i0)[0])
     i_end, n_avg = recovery.window_end(i0, K, row, config, crit, np)
     ref_ok = bool(bt.at_push["ok"][0])
-    limit = float(capture_limits(_pad(bt.dirs, bt.Bp), bt.at_push, bt.params)[0]) if i0 < K else math.nan
+    limit = float(capture_limits(_pad(bt.dirs, bt.Bp), bt.at_push, bt.params, bt.spec.config.T)[0]) if i0 < K else math.nan
     recovered = bool(rec) and ref_ok
     return Replay(trajectory=tr, reference=ref, dv_mps=np.asarray(dv), T_s=config.T, push_index=i0,
                   window_end_index=int(i_end), recovered=recovered,

@@ -155,8 +155,7 @@ def loop_step(s: LoopState, i, params: Params, config: MPCConfig, push: Push, pl
     xi = com + vel / omega
     side = jnp.where(gs.other[1] >= gs.stance[1], 1.0, -1.0)
     rel = xi - gs.stance
-    fallen_now = (fallen | capture.outside_viable(rel, gs.other - gs.stance, side, params, gs.k * T)
-                  | ~jnp.all(jnp.isfinite(rel)))
+    fallen_now = fallen | capture.outside_viable(rel, gs.other - gs.stance, side, capture.sampled(params, T), gs.k * T)
     left = gs.stance[1] > gs.other[1]
     rec = dict(
         t=i * T, com=com, com_vel=vel, cop=cop, cop_cmd=cop_cmd, stance=gs.stance, other=gs.other,

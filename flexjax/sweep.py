@@ -40,7 +40,7 @@ from flexjax.gait import GaitState, initial_state, validate_state
 from flexjax.simulate import Trajectory
 
 METHODS = {"variable": "variable", "fixed": "fixed"}
-ALGORITHM_VERSION = 8  # part of the chunk key: results of an older search or QP are never reused
+ALGORITHM_VERSION = 9  # part of the chunk key: results of an older search or QP are never reused
 # (3: the CoM acceleration term is the left limit omega^2 (c_{j+1} - p_j), see condensed._acc_and_du;
 # 4: the coarse grid ends at v_max, step-time limits round inwards to samples, runs hold the whole window;
 # 5: the plant realises a double-support CoP only inside the feet's convex hull, `support.project_cop`;
@@ -48,6 +48,8 @@ ALGORITHM_VERSION = 8  # part of the chunk key: results of an older search or QP
 # 7: a fall is a capture point outside the viable region's 16-gon, not its axis-aligned box, `capture.outside_viable`;
 # 8: the viable region counts a step only where it helps (`capture.viable_support`; it had summed every step), and the
 #    capture limit is where the push leaves that region (`capture.capture_limit`; it was the supporting line's distance);
+# 9: the viable region counts each step's double support, gives the one under way only what is left of it, and takes
+#    the CoP reach of the feet's boxes (`capture.viable_support`, `capture.cop_reach`; it took the rotated box's disc);
 # the key also holds the resolved Params, MPCConfigs and initial states, `SweepSpec._resolved`)
 
 
@@ -123,14 +125,15 @@ def _at_push(refs, i0, params: Params, spec: trials.TrialSpec) -> dict:
             "ok": ~failed.any(axis=1) & whole}
 
 
-def capture_limits(directions_deg, at_push: dict, params: Params) -> np.ndarray:
+def capture_limits(directions_deg, at_push: dict, params: Params, T: float) -> np.ndarray:
     """(R,) capturability limit [m/s] (`flexjax.capture.capture_limit`) of R pushes along
-    directions_deg (R,) [deg], each from its reference run's state at the push sample (`_at_push`'s
-    capture point, stance and other foot, (R, 2) each [m]) with params rows (R, ...)."""
+    directions_deg (R,) [deg], each at the start of a step (the trials' push) from its reference run's
+    state at the push sample (`_at_push`'s capture point, stance and other foot, (R, 2) each [m]) with
+    params rows (R, ...), for the loop's period T [s] (`capture.sampled`: its double support)."""
     xi, stance, other = (np.asarray(at_push[k]) for k in _AT_PUSH_KEYS[:3])
     p = jax.tree_util.tree_map(np.asarray, params)
     return np.asarray(jax.vmap(lambda d, x, s, o, pr: capture.capture_limit(
-        d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), pr)[0])(
+        d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), capture.sampled(pr, T))[0])(
         np.asarray(directions_deg, float), xi, stance, other, p))
 
 
@@ -234,7 +237,7 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress, roun
     B, Bp = bt.B, bt.Bp
     # capture limit from the unpushed state at the push
     ref_ok = bt.at_push["ok"]
-    limit = capture_limits(_pad(bt.dirs, Bp), bt.at_push, bt.params)
+    limit = capture_limits(_pad(bt.dirs, Bp), bt.at_push, bt.params, bt.spec.config.T)
     grids = [coarse_grid(resolution, v_max)]
     coarse = grids[0][0]
     total = n_rounds(resolution, v_max, refine_width)

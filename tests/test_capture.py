@@ -11,38 +11,49 @@ from flexjax import capture
 
 
 def test_forward_reach_is_koolen_d_inf():
+    """Along +x at the start of a step, the other foot level with the stance foot or behind it (so its
+    double support adds nothing ahead), every step helps: Koolen's d_inf with the foot box's reach
+    ahead, Delta_2 = 0.06 m."""
     p = fj.Params()
     w = np.sqrt(9.81)
-    # standing on one foot, other foot at the stance foot (no double-support extension)
-    h = capture.viable_support(np.array([1.0, 0.0]), np.zeros(2), 1.0, p)
-    r = max(0.06, np.hypot(0.06, 0.04), 0.06)  # largest CoP reach forward over the forms
-    d_inf = r + 0.3 / (np.exp(w * 0.3) - 1.0)
-    np.testing.assert_allclose(float(h), d_inf, rtol=1e-12)
-    np.testing.assert_allclose(float(capture.standing_limit(p)), w * (0.06 + 0.3 / (np.exp(w * 0.3) - 1.0)), rtol=1e-12)
+    for other in (np.zeros(2), np.array([-0.1, 0.2])):
+        h = capture.viable_support(np.array([1.0, 0.0]), other, 1.0, p)
+        d_inf = 0.06 + 0.3 / (np.exp(w * 0.3) - 1.0)
+        np.testing.assert_allclose(float(h), d_inf, rtol=1e-12)
+    np.testing.assert_allclose(float(capture.standing_limit(p)), w * d_inf, rtol=1e-12)
 
 
 def test_capture_limit_is_the_hand_derived_support_function():
-    """capture_limit against the support function worked out by hand for the default limits, the
-    other foot 0.2 m to +y (the next step goes there) and a capture point off the stance foot: along
-    +x the steps reach 0.3 m each (sum_i q^i); along -y the first step must go +y (at least 0.2 m, so
-    it pulls back) and is put off for ever: the later -y steps (0.3 m q^2) cannot make up for it, so
-    the CoP alone reaches; along +y the other foot's 0.2 m, then one step +y (0.3 m q), and no more:
-    the second must go -y (>= 0.2 m), and the third gains less (0.3 m q) than it loses. Reach of the CoP:
-    the rotated box's corner, hypot(0.06, 0.04), in every direction here. The code's sum over every step
-    until session 26 gave r - 0.2 odd + 0.3 even along -y (38 mm less)."""
-    p = fj.Params()
+    """viable_support against the support function worked out by hand for the default limits at the
+    start of a step, the other foot 0.2 m to +y (the next step goes there) and a capture point off
+    the stance foot; q = exp(-omega t_step_min), q_ds = exp(-omega t_double). Along +x the steps reach
+    0.3 m each (sum_i q^i). Along -y the first step must go +y (at least 0.2 m, so it pulls back),
+    which costs 0.2 q_ds (in its double support the CoP may stay on the stance foot), and the second
+    gains only 0.3 q: the first is put off for ever and the CoP alone reaches (0.04 m). Along +y the
+    double support under way lets the CoP onto the other foot for its 0.1 s, (1 - q_ds) 0.2 m, then
+    one step +y (0.3 m q), and no more: the second must go -y (0.2 q_ds lost) and the third gains
+    less (0.3 q). With t_double = 0.2 s, 0.2 q_ds < 0.3 q, so both ways the alternation pays: the
+    fixed point of every step taken. Until session 27 the double supports were left out, the one
+    under way counted with weight 1 (0.2 m along +y) and the reach was the rotated box's 0.072 m."""
     w = np.sqrt(9.81)
     q = np.exp(-w * 0.3)
-    r = np.hypot(0.06, 0.04)
-    assert 0.3 * q < 0.2 and -0.2 + 0.3 * q < 0  # the cases above
-    h = {90.0: r + 0.3 * q / (1 - q),  # e = +x
-         0.0: r,  # e = -y
-         180.0: 0.2 + r + 0.3 * q}  # e = +y
     e = {90.0: np.array([1.0, 0.0]), 0.0: np.array([0.0, -1.0]), 180.0: np.array([0.0, 1.0])}
-    dirs = np.array(list(h))
     other = np.array([0.0, 0.2])
-    got = np.asarray(capture.viable_support(np.stack([e[d] for d in dirs]), other, 1.0, p))
-    np.testing.assert_allclose(got, [h[d] for d in dirs], rtol=1e-12)
+    for t_ds in (0.1, 0.2):
+        p = fj.Params(t_double=np.array(t_ds))
+        q_ds = np.exp(-w * t_ds)
+        a, b = -0.2 * q_ds, 0.3  # the odd (+y) and even (-y) steps' gains along -y (along +y: b, then a)
+        if t_ds == 0.1:
+            assert 0.3 * q < 0.2 * q_ds < 0.2  # the cases above
+            along_minus_y, along_plus_y = 0.0, 0.3 * q
+        else:  # both steps pay: the alternation's fixed point, started by the odd step
+            assert 0.2 * q_ds < 0.3 * q
+            along_minus_y, along_plus_y = q * (a + q * b) / (1 - q**2), q * (b + q * a) / (1 - q**2)
+            assert along_minus_y > 0 and along_plus_y > 0.3 * q
+        h = {90.0: 0.06 + 0.3 * q / (1 - q), 0.0: 0.04 + along_minus_y, 180.0: (1 - q_ds) * 0.2 + 0.04 + along_plus_y}
+        dirs = np.array(list(h))
+        got = np.asarray(capture.viable_support(np.stack([e[d] for d in dirs]), other, 1.0, p))
+        np.testing.assert_allclose(got, [h[d] for d in dirs], rtol=1e-12, err_msg=str(t_ds))
 
 
 def test_capture_limit_is_where_the_push_leaves_the_region():
@@ -70,41 +81,59 @@ def test_capture_limit_is_where_the_push_leaves_the_region():
 
 
 def _best_schedule_support(e, other, side, p, t_elapsed, waits=np.linspace(0.0, 8.0, 4001)):
-    """Independent numpy reference of viable_support: the support of the capturable set as the best
-    step schedule in direction e, by value iteration over each step's duration on a grid (every
-    duration >= t_step_min, or never stepping again), with each step's support the largest e . d
-    over the corners of its displacement box (|dx| <= step_max_x, side * dy in [lateral_min,
-    step_max_y]), and the code's own CoP region (cop_reach, plus the other foot's hull)."""
-    w, t_min = float(p.omega), float(p.t_step_min)
-    L, lmin = np.asarray(p.step_max), float(p.lateral_min)
+    """Independent numpy reference of viable_support: the largest e . xi_0 = integral omega exp(-omega t)
+    e . p(t) dt (xi_0 relative to the stance foot) over CoP paths p(t) and step schedules. Each step's
+    duration (landing to landing) is searched on a grid (every duration >= t_step_min, or never
+    stepping again) by value iteration; a step's displacement over the corners of its box (|dx| <=
+    step_max_x, side * dy in [lateral_min, step_max_y]); in each double support the CoP's foot (the one
+    left or the one landed on, the hull's extreme points) by enumeration; the CoP's offset from its
+    foot over the corners of the foot's box (the margins of eq. 14). The phases' weights are integrals
+    of omega exp(-omega t) taken numerically (Simpson's rule), and a later step's value scales with
+    exp(-omega t_landing) by the LIP's time invariance."""
+    w, t_min, t_ds = float(p.omega), float(p.t_step_min), float(p.t_double)
+    L, lmin, m = np.asarray(p.step_max), float(p.lateral_min), np.asarray(p.cop_margins)
 
-    def h_step(s):
-        return max(e[0] * dx + e[1] * dy for dx in (-L[0], L[0]) for dy in (s * lmin, s * L[1]))
+    def weight(t0, t1):  # integral over [t0, t1] of omega exp(-omega t) dt, Simpson's rule
+        t, dt = np.linspace(t0, t1, 20001, retstep=True)
+        f = w * np.exp(-w * t)
+        return float(dt / 3.0 * (f[0] + f[-1] + 4.0 * np.sum(f[1:-1:2]) + 2.0 * np.sum(f[2:-1:2])))
 
-    later = np.exp(-w * (t_min + waits))  # a step's duration: t_min and any wait on the grid
+    reach = max(e[0] * cx + e[1] * cy for cx in (-m[0], m[1]) for cy in (-m[2], m[3]))
+    w_ds, w_after = weight(0.0, t_ds), weight(t_ds, t_ds + 60.0 / w)  # a step's own phases, from its landing
+
+    def gain(s):  # the best displacement's e . d, counted from the step's landing: the CoP on the new foot
+        # after the double support, and during it on whichever foot is better
+        return max((e[0] * dx + e[1] * dy) * (w_after + on_new * w_ds)
+                   for dx in (-L[0], L[0]) for dy in (s * lmin, s * L[1]) for on_new in (0.0, 1.0))
+
+    later = np.exp(-w * (t_min + waits))  # a step's landing weight: t_min and any wait on the grid
+    g_odd, g_even = gain(side), gain(-side)
     v_odd = v_even = 0.0  # the steps' value, beyond the CoP's own reach (0: never step again)
     for _ in range(60):  # a contraction by exp(-w t_min) < 0.4 per step
-        v_odd = max(0.0, float(np.max(later * (h_step(side) + v_even))))
-        v_even = max(0.0, float(np.max(later * (h_step(-side) + v_odd))))
+        v_odd = max(0.0, float(np.max(later * (g_odd + v_even))))
+        v_even = max(0.0, float(np.max(later * (g_even + v_odd))))
     first = np.exp(-w * (max(t_min - t_elapsed, 0.0) + waits))  # the first step: what is left of t_min
-    v1 = max(0.0, float(np.max(first * (h_step(side) + v_even))))
-    h_r = max(0.0, float(e @ other)) + float(capture.cop_reach(e, p))
-    return h_r + v1
+    v1 = max(0.0, float(np.max(first * (g_odd + v_even))))
+    ds_left = max(t_ds - t_elapsed, 0.0)  # the double support under way: the CoP on either foot
+    feet = max(0.0, float(e @ other)) * weight(0.0, ds_left)
+    return reach + feet + v1
 
 
 def test_viable_support_is_the_best_step_schedule():
-    """viable_support against the best step schedule found by brute force (`_best_schedule_support`)
-    over 48 directions, both sides, feet apart or together, and times into the step from 0 to past
-    t_step_min, for the default limits and for shorter minimum steps with a wider lateral minimum
-    (where more steps pull back)."""
+    """viable_support against the best CoP path and step schedule found by brute force
+    (`_best_schedule_support`) over 48 directions, both sides, feet apart or together, and times into
+    the step from 0 through the double support to past t_step_min, for the default limits, for
+    shorter minimum steps with a wider lateral minimum (where more steps pull back), and for a longer
+    double support (where a step that pulls back can pay)."""
     th = np.linspace(0.0, 2.0 * np.pi, 48, endpoint=False)
-    for p in (fj.Params(), fj.Params(t_step_min=np.array(0.2), lateral_min=np.array(0.25))):
+    for p in (fj.Params(), fj.Params(t_step_min=np.array(0.2), lateral_min=np.array(0.25)),
+              fj.Params(t_double=np.array(0.2))):
         t_min = float(p.t_step_min)
         for side, other in ((1.0, np.array([0.0, 0.2])), (-1.0, np.array([0.1, -0.25])), (1.0, np.zeros(2))):
-            for t_el in (0.0, 0.1, t_min, 0.5):
+            for t_el in (0.0, 0.05, 0.1, t_min, 0.5):
                 got = np.asarray(capture.viable_support(np.stack([np.cos(th), np.sin(th)], 1), other, side, p, t_el))
                 want = [_best_schedule_support(np.array([np.cos(t), np.sin(t)]), other, side, p, t_el) for t in th]
-                np.testing.assert_allclose(got, want, rtol=0, atol=1e-12, err_msg=f"{side} {other} {t_el}")
+                np.testing.assert_allclose(got, want, rtol=0, atol=1e-9, err_msg=f"{side} {other} {t_el}")
 
 
 def test_a_capture_point_over_the_foot_is_never_a_fall():
@@ -166,6 +195,20 @@ def test_the_loop_never_steps_faster_than_the_limit_assumes():
         fj.config.validate_params(fj.Params(t_step_min=np.array(0.42), t_step=np.array(0.44)), fj.MPCConfig.herdt())
 
 
+def test_the_bound_takes_the_double_support_the_loop_keeps():
+    """A sampled loop's double support lasts a whole number of samples, t_double rounded to the nearest
+    (0.12 s at T = 0.06 s), and the bound must allow for all of it: `capture.sampled` gives those
+    params (the project's sizes keep 0.1 s), and a longer double support enlarges the region towards
+    the other foot, where the double support under way adds."""
+    p = fj.Params()
+    for T in (0.1, 0.05, 0.01):
+        np.testing.assert_allclose(float(capture.sampled(p, T).t_double), 0.1, rtol=1e-12)
+    long = capture.sampled(p, 0.06)
+    np.testing.assert_allclose(float(long.t_double), 0.12, rtol=1e-12)
+    e, other = np.array([0.0, 1.0]), np.array([0.0, 0.2])
+    assert float(capture.viable_support(e, other, 1.0, long)) > float(capture.viable_support(e, other, 1.0, p)) + 1e-3
+
+
 def test_a_capture_point_outside_the_viable_region_is_a_fall():
     """outside_viable, the closed loop's fall test: outside the region in each of its 16 directions by
     1 um, a fall; inside the largest disc around the stance foot that the region holds, none; and a point that the region's axis-aligned box holds
@@ -192,5 +235,7 @@ def test_a_capture_point_outside_the_viable_region_is_a_fall():
     x = 0.99 * axes  # inside the box (the old test) ...
     assert x @ np.array([1.0, 1.0]) / np.sqrt(2.0) > diag  # ... but beyond the region's diagonal support
     assert bool(capture.outside_viable(x, other, 1.0, p))
+    for bad in (np.array([np.nan, 0.0]), np.array([0.0, np.inf])):  # a state that is not finite is never capturable
+        assert bool(capture.outside_viable(bad, other, 1.0, p))
     # in float32 too, and the capture point's own gradient is not needed (a boolean)
     assert bool(capture.outside_viable(jnp.asarray(x, jnp.float32), other, 1.0, p.astype(jnp.float32)))
