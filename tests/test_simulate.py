@@ -67,7 +67,7 @@ def test_coincide_form_falls_sideways_from_standing(walks):
     cfg, p, tr = walks["coincide"]
     assert np.asarray(tr.fallen).any()
     i = int(np.argmax(np.asarray(tr.fallen)))
-    assert i <= 3 * 5  # by the start of the fourth step (at it, 1.5 s, since session 26's viable region)
+    assert i <= 3 * 5  # by the start of the fourth step (in the third, 1.1 s, with session 27's viable region; 1.5 s with 26's)
 
 
 @pytest.mark.parametrize("form", ["rotated", "midpoint", "hull"])
@@ -170,10 +170,10 @@ def test_warm_start_is_used_in_the_closed_loop(backend):
     the warm-started closed loop solves most samples and walks through the push, the cold one
     solves few (measured, 2-core CPU: 94 % against 15 %). The dense IPM's polish reaches the active
     set even from crude IPM points since session 22 (6 iterations: 96 % cold, 98 % warm), so there
-    the start shows at 2 iterations as a different closed loop (measured in session 26, with its viable
-    region: 85 % cold, 86 % warm, the statuses differ at 19 % of the samples, and the warm run falls at
-    sample 33 while the cold one walks on; with the old region, 85 % and 26 %). Fails if the previous
-    plan never reaches the solver (the two runs would be identical)."""
+    the start shows at 2 iterations as a different closed loop (measured in session 27, with its viable
+    region: 85 % cold, 26 % warm, the statuses differ at 66 % of the samples, and the warm run falls at
+    sample 25 while the cold one walks on; with session 26's region 85 % and 86 %, differing at 19 %).
+    Fails if the previous plan never reaches the solver (the two runs would be identical)."""
     sc = scenarios.make("walk_push_variable")
     iterations = {"ipm": 2, "riccati": 6}[backend]
     runs = {warm: simulate_jit(sc.init, sc.params, sc.config.replace(
