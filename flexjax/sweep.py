@@ -929,7 +929,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
         "versions": {k: v for k, v in env.items() if k.endswith("_version") or k == "python"},
         "host": {k: env[k] for k in ("host_platform", "host_cpu_count", "host_node")},
         "devices": [str(d) for d in jax.devices()], "platform": jax.default_backend(),
-        "recoverable_area_m2ps2": area, "plots": png,
+        "recoverable_area_m2ps2": area, "plots": [os.path.basename(p) for p in png],  # in out_dir (it may move)
     }
     if "variable" in area and "fixed" in area and area["fixed"] > 0:
         meta["area_ratio_variable_over_fixed"] = area["variable"] / area["fixed"]
