@@ -67,6 +67,7 @@ def _fake_search(v_star, resolution, v_max, width, ok=None, also=None):
     ok = np.ones(B, bool) if ok is None else np.asarray(ok, bool)
     bt = types.SimpleNamespace(
         B=B, Bp=B, dirs=np.full(B, 90.0), params=jax.tree_util.tree_map(np.asarray, broadcast_params(fj.Params(), (B,))),
+        spec=types.SimpleNamespace(config=fj.MPCConfig.herdt()),
         at_push={"capture_point": np.zeros((B, 2)), "stance": np.zeros((B, 2)),
                  "other": np.tile([0.0, 0.2], (B, 1)), "ok": ok})
     calls = []
@@ -213,7 +214,7 @@ def test_padding_rows_are_never_simulated(monkeypatch):
     monkeypatch.setattr(sweep, "_run_trials", fake_trials)
     monkeypatch.setattr(sweep, "capture_limits", lambda dirs, at_push, params, T: np.ones(len(dirs)))
     bt = types.SimpleNamespace(B=3, Bp=4, dirs=np.array([0.0, 90.0, 180.0]), params=None,
-                               at_push={"ok": np.ones(4, bool)})
+                               spec=types.SimpleNamespace(config=fj.MPCConfig.herdt()), at_push={"ok": np.ones(4, bool)})
     r = sweep._max_push(bt, 0.01, 1.5, 1, None, None)
     np.testing.assert_allclose(r["max_push_mps"], 0.5, atol=0.01)
     assert len(seen) == sweep.n_rounds(0.01, 1.5) and all(w.tolist() == [True, True, True, False] for w in seen)
