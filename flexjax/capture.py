@@ -43,7 +43,8 @@ session 26 (up to 1.3x the exit, at 30-45 deg in the default sweep).
 
 These bounds are necessary conditions (upper bounds): they relax the swing foot's position during
 single support, allow the first step after T_min and every later one T_min after the previous,
-and allow any step to be put off for ever. A sampled loop's double support lasts its whole number of
+and allow any step to be put off for ever (no t_step_max). They assume the footholds keep the step sets S_i, as every
+solved plan does; after failed solves the closed loop may land on its nominal plan, which need not. A sampled loop's double support lasts its whole number of
 samples (`sampled`), which the bound must use.
 """
 
@@ -131,11 +132,13 @@ def outside_viable(xi_rel, other_rel, side, params: Params, t_elapsed=0.0):
     """() bool: the capture point xi_rel (2,) (relative to f_0 [m]) is outside the viable region,
     e . xi_rel > h_C(e) in one of `VIABLE_DIRECTIONS` equally spaced unit directions e: then no
     sequence of steps can capture it (the robot falls). The polygon of those half-planes holds the
-    region; where the region's boundary is smooth it is within 1 / cos(pi / 16) - 1 = 2 % of its
-    support, near its corners up to 3.5 % (2.2 mm, measured in session 26 0.2 s into a step) (the
-    axis-aligned box of the four axis directions, used before session 23, was up to 1.6x its support
-    on the diagonals). A capture point that is not finite (NaN, inf) is outside too. Arguments as
-    `viable_support`."""
+    region, so a fall is never declared too early, but it may be declared late: with session 27's
+    region (default limits, the next step to +y) the polygon reaches up to 10.5 mm beyond the region
+    at a step's start and 26.9 mm (59 % of the region's support there) 0.3 s into it, towards the
+    stance side, where the region is a narrow corner (64 directions would give 1.5 and 3.9 mm;
+    measured by linear programming over 720 directions). (Session 26's region, smoother, was within
+    3.5 %; the axis-aligned box used before session 23 was up to 1.6x its support on the diagonals.)
+    A capture point that is not finite (NaN, inf) is outside too. Arguments as `viable_support`."""
     th = jnp.arange(VIABLE_DIRECTIONS) * (2.0 * jnp.pi / VIABLE_DIRECTIONS)
     e = jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1).astype(jnp.result_type(xi_rel, float))
     return (jnp.any(e @ xi_rel > viable_support(e, other_rel, side, params, t_elapsed))

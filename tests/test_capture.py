@@ -23,7 +23,7 @@ def test_forward_reach_is_koolen_d_inf():
     np.testing.assert_allclose(float(capture.standing_limit(p)), w * d_inf, rtol=1e-12)
 
 
-def test_capture_limit_is_the_hand_derived_support_function():
+def test_viable_support_is_the_hand_derived_support_function():
     """viable_support against the support function worked out by hand for the default limits at the
     start of a step, the other foot 0.2 m to +y (the next step goes there) and a capture point off
     the stance foot; q = exp(-omega t_step_min), q_ds = exp(-omega t_double). Along +x the steps reach
