@@ -42,10 +42,11 @@ e . (xi_0 - f_0), the distance to the region's supporting line along e, which th
 session 26 (up to 1.3x the exit, at 30-45 deg in the default sweep).
 
 These bounds are necessary conditions (upper bounds): they relax the swing foot's position during
-single support, allow the first step after T_min and every later one T_min after the previous,
-and allow any step to be put off for ever (no t_step_max). They assume the footholds keep the step sets S_i, as every
-solved plan does; after failed solves the closed loop may land on its nominal plan, which need not. A sampled loop's double support lasts its whole number of
-samples (`sampled`), which the bound must use.
+single support, allow the first step after T_min and every later one T_min after the previous, and
+allow any step to be put off for ever (no t_step_max). They assume the footholds keep the step sets
+S_i, as every solved plan does; after failed solves the closed loop may land on its nominal plan,
+which need not. A sampled loop's double support lasts its whole number of samples (`sampled`), which
+the bound must use.
 """
 
 from __future__ import annotations
