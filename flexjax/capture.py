@@ -47,6 +47,11 @@ allow any step to be put off for ever (no t_step_max). They assume the footholds
 S_i, as every solved plan does; after failed solves the closed loop may land on its nominal plan,
 which need not. A sampled loop's double support lasts its whole number of samples (`sampled`), which
 the bound must use.
+
+A controller that keeps every step at t_step (fixed timing, Herdt et al.) has a tighter limit of its
+own: the same bound with t_step as the minimum step time (`sampled(params, T, "fixed")`), since it can
+never step sooner. The sweep reports both (session 28): a fixed-timing result that reached its own
+limit could not be bettered by any placement of its steps, only by stepping sooner.
 """
 
 from __future__ import annotations
@@ -54,7 +59,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from flexjax import support
-from flexjax.config import Params, step_samples
+from flexjax.config import TIMINGS, Params, step_samples
+from flexjax.exceptions import ConfigError
 
 
 def cop_reach(e, params: Params):
@@ -66,12 +72,22 @@ def cop_reach(e, params: Params):
     return support.box_support(e, *support.foot_box(params))
 
 
-def sampled(params: Params, T: float) -> Params:
+def sampled(params: Params, T: float, timing: str = "variable") -> Params:
     """`params` with the double support a closed loop of period T [s] keeps: its whole number of
     samples (`flexjax.config.step_samples`: t_double rounds to the nearest sample, so it can last
-    longer than t_double; the minimum step rounds up, which only tightens the bound, and is left)."""
-    _, n_ds, _, _ = step_samples(params, T)
-    return params.replace(t_double=n_ds * jnp.asarray(T, jnp.result_type(params.t_double, float)))
+    longer than t_double; the minimum step rounds up, which only tightens the bound, and is left).
+
+    timing: the loop's step timing (`MPCConfig.timing`). "variable" may step as soon as t_step_min
+    allows: the limit any controller with these step limits has. "fixed" steps exactly every
+    t_step (rounded to its samples, as the loop does), so its own limit takes that duration as the
+    minimum step time: the bound no controller that keeps its steps at t_step can beat, however it
+    places them (the bound still allows any step to be put off, so it holds a fortiori)."""
+    if timing not in TIMINGS:
+        raise ConfigError(f"timing must be one of {TIMINGS}, got {timing!r}")
+    n_step, n_ds, _, _ = step_samples(params, T)
+    dt = jnp.asarray(T, jnp.result_type(params.t_double, float))
+    out = params.replace(t_double=n_ds * dt)
+    return out.replace(t_step_min=n_step * dt) if timing == "fixed" else out
 
 
 def viable_support(e, other_rel, side, params: Params, t_elapsed=0.0):
@@ -126,7 +142,7 @@ def _alternating_values(a, b, q):
     return v_a, v_b
 
 
-VIABLE_DIRECTIONS = 16  # directions of the polygon that bounds the viable region in `outside_viable`
+VIABLE_DIRECTIONS = 64  # directions of the polygon that bounds the viable region in `outside_viable`
 
 
 def outside_viable(xi_rel, other_rel, side, params: Params, t_elapsed=0.0):
@@ -134,12 +150,14 @@ def outside_viable(xi_rel, other_rel, side, params: Params, t_elapsed=0.0):
     e . xi_rel > h_C(e) in one of `VIABLE_DIRECTIONS` equally spaced unit directions e: then no
     sequence of steps can capture it (the robot falls). The polygon of those half-planes holds the
     region, so a fall is never declared too early, but it may be declared late: with session 27's
-    region (default limits, the next step to +y) the polygon reaches up to 10.5 mm beyond the region
-    at a step's start and 26.9 mm (59 % of the region's support there) 0.3 s into it, towards the
-    stance side, where the region is a narrow corner (64 directions would give 1.5 and 3.9 mm;
-    measured by linear programming over 720 directions). (Session 26's region, smoother, was within
-    3.5 %; the axis-aligned box used before session 23 was up to 1.6x its support on the diagonals.)
-    A capture point that is not finite (NaN, inf) is outside too. Arguments as `viable_support`."""
+    region (default limits, the next step to +y, the other foot at (0.2, 0.2) m) the 64-gon reaches
+    up to 1.7 mm beyond the region at a step's start and 4.3 mm 0.3 s into it, towards the stance
+    side, where the region is a narrow corner (session 28: each polygon vertex against the region's
+    support in 7,200 directions). The 16-gon used until session 28 reached 10.5 and 27.0 mm
+    (measured the same way, and by linear programming in session 27); session 26's region,
+    smoother, was within 3.5 % of its 16-gon; the axis-aligned box used before session 23 was up
+    to 1.6x its support on the diagonals. A capture point that is not finite (NaN, inf) is
+    outside too. Arguments as `viable_support`."""
     th = jnp.arange(VIABLE_DIRECTIONS) * (2.0 * jnp.pi / VIABLE_DIRECTIONS)
     e = jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1).astype(jnp.result_type(xi_rel, float))
     return (jnp.any(e @ xi_rel > viable_support(e, other_rel, side, params, t_elapsed))

@@ -202,7 +202,8 @@ def cmd_sweep(a) -> int:
     for m in spec.methods:
         rs = [r for r in rows if r["method"] == m]
         print(f"{m:>9}: mean max push {np.mean([r['max_push_mps'] for r in rs]):.3f} m/s, "
-              f"mean fraction of capture limit {np.nanmean([r['fraction_of_limit'] for r in rs]):.2f}, "
+              f"mean fraction of capture limit {np.nanmean([r['fraction_of_limit'] for r in rs]):.2f} "
+              f"(of its own timing's {np.nanmean([r['fraction_of_timing_limit'] for r in rs]):.2f}), "
               f"region area {float(meta['recoverable_area_m2ps2'][m]):.3f} m^2/s^2")
     if "area_ratio_variable_over_fixed" in meta:
         print(f"area ratio variable / fixed = {float(meta['area_ratio_variable_over_fixed']):.2f}")

@@ -50,7 +50,8 @@ def plot_walk(tr: dict, out_dir, title: str, cop_margins=(0.06, 0.06, 0.04, 0.04
 
 
 def plot_sweep(rows: list, out_dir) -> list:
-    """sweep_polar.png (max recoverable push per direction with the capture limit, Fig. 12b) and
+    """sweep_polar.png (max recoverable push per direction with the capture limit, and each method's
+    own step-timing limit where it is tighter, Fig. 12b) and
     sweep_recovery_time.png (Fig. 12c)."""
     methods = sorted({r["method"] for r in rows})
     paths = []
@@ -60,11 +61,15 @@ def plot_sweep(rows: list, out_dir) -> list:
     for m in methods:
         rs = sorted([r for r in rows if r["method"] == m], key=lambda r: r["direction_deg"])
         th = np.deg2rad([r["direction_deg"] for r in rs])
-        ax.plot(th, [r["max_push_mps"] for r in rs], "o-", ms=3, label=m)
+        (line,) = ax.plot(th, [r["max_push_mps"] for r in rs], "o-", ms=3, label=m)
         if not limit_drawn:
             ax.plot(th, [r["capture_limit_mps"] for r in rs], "k--", lw=1, label="capturability limit")
             limit_drawn = True
+        own = [r.get("timing_limit_mps", r["capture_limit_mps"]) for r in rs]
+        if not np.allclose(own, [r["capture_limit_mps"] for r in rs]):  # fixed timing: steps no sooner than t_step
+            ax.plot(th, own, ":", color=line.get_color(), lw=1.2, label=f"limit with {m} timing")
     ax.set_thetamin(0); ax.set_thetamax(180)
+    ax.yaxis.set_major_locator(plt.MaxNLocator(4))  # fewer radial labels: they share the 0 deg baseline
     ax.set_title("max recoverable push [m/s] (90 deg = +x, 0 deg = -y)")
     ax.legend(loc="lower left", bbox_to_anchor=(-0.1, -0.25), ncol=3, fontsize=8)
     p = f"{out_dir}/sweep_polar.png"; fig.tight_layout(); _save(fig, p); plt.close(fig); paths.append(p)

@@ -50,6 +50,8 @@ class Replay:
         capture_limit_mps: the capturability limit along this direction from the reference's state
             at the push (`flexjax.capture`; the sweep's own `capture_limits`), the bound no
             controller can beat; NaN if the reference never reached the push.
+        timing_limit_mps: the same for the method's own step timing (`capture_limits` with
+            config.timing: for fixed timing every step t_step; for variable timing the same number).
     """
 
     trajectory: Trajectory
@@ -66,6 +68,7 @@ class Replay:
     failure: dict | None
     reference_failure: dict | None
     capture_limit_mps: float
+    timing_limit_mps: float
 
     def summary(self) -> dict:
         """The verdict as plain JSON-able values (None where the run never reached the push)."""
@@ -80,6 +83,7 @@ class Replay:
                 "window_end_time_s": self.window_end_index * self.T_s if pushed else None,
                 "deviation_at_window_end_mps": float(self.deviation_mps[self.window_end_index]) if pushed else None,
                 "capture_limit_mps": limit if pushed else None,
+                "timing_limit_mps": self.timing_limit_mps if pushed else None,
                 "push_over_capture_limit": (float(np.linalg.norm(self.dv_mps)) / limit if limit > 0 else math.inf)
                 if pushed else None}
 
@@ -138,7 +142,8 @@ def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) 
     i0 = int(np.asarray(bt.pool.i0)[0])
     i_end, n_avg = recovery.window_end(i0, K, row, config, crit, np)
     ref_ok = bool(bt.at_push["ok"][0])
-    limit = float(capture_limits(_pad(bt.dirs, bt.Bp), bt.at_push, bt.params, bt.spec.config.T)[0]) if i0 < K else math.nan
+    limit, own = ((float(capture_limits(_pad(bt.dirs, bt.Bp), bt.at_push, bt.params, config.T, t)[0])
+                   for t in ("variable", config.timing)) if i0 < K else (math.nan, math.nan))
     recovered = bool(rec) and ref_ok
     return Replay(trajectory=tr, reference=ref, dv_mps=np.asarray(dv), T_s=config.T, push_index=i0,
                   window_end_index=int(i_end), recovered=recovered,
@@ -146,4 +151,4 @@ def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) 
                   window_complete=bool(recovery.window_complete(i0, K, row, config, crit, np)),
                   deviation_mps=np.asarray(recovery.velocity_deviation(tr.com_vel, ref.com_vel, n_avg)),
                   failure=_first_failure(tr, recovery.window_mask(i0, K, row, config, crit, np)),
-                  reference_failure=_first_failure(ref, np.arange(K) <= int(i_end)), capture_limit_mps=limit)
+                  reference_failure=_first_failure(ref, np.arange(K) <= int(i_end)), capture_limit_mps=limit, timing_limit_mps=own)

@@ -40,7 +40,7 @@ from flexjax.gait import GaitState, initial_state, validate_state
 from flexjax.simulate import Trajectory
 
 METHODS = {"variable": "variable", "fixed": "fixed"}
-ALGORITHM_VERSION = 9  # part of the chunk key: results of an older search or QP are never reused
+ALGORITHM_VERSION = 10  # part of the chunk key: results of an older search or QP are never reused
 # (3: the CoM acceleration term is the left limit omega^2 (c_{j+1} - p_j), see condensed._acc_and_du;
 # 4: the coarse grid ends at v_max, step-time limits round inwards to samples, runs hold the whole window;
 # 5: the plant realises a double-support CoP only inside the feet's convex hull, `support.project_cop`;
@@ -50,6 +50,8 @@ ALGORITHM_VERSION = 9  # part of the chunk key: results of an older search or QP
 #    capture limit is where the push leaves that region (`capture.capture_limit`; it was the supporting line's distance);
 # 9: the viable region counts each step's double support, gives the one under way only what is left of it, and takes
 #    the CoP reach of the feet's boxes (`capture.viable_support`, `capture.cop_reach`; it took the rotated box's disc);
+# 10: the fall test's polygon has 64 directions (`capture.VIABLE_DIRECTIONS`; 16), and each chunk holds the limit of the
+#     method's own step timing, `timing_limit_mps`;
 # the key also holds the resolved Params, MPCConfigs and initial states, `SweepSpec._resolved`)
 
 
@@ -125,15 +127,17 @@ def _at_push(refs, i0, params: Params, spec: trials.TrialSpec) -> dict:
             "ok": ~failed.any(axis=1) & whole}
 
 
-def capture_limits(directions_deg, at_push: dict, params: Params, T: float) -> np.ndarray:
+def capture_limits(directions_deg, at_push: dict, params: Params, T: float, timing: str = "variable") -> np.ndarray:
     """(R,) capturability limit [m/s] (`flexjax.capture.capture_limit`) of R pushes along
     directions_deg (R,) [deg], each at the start of a step (the trials' push) from its reference run's
     state at the push sample (`_at_push`'s capture point, stance and other foot, (R, 2) each [m]) with
-    params rows (R, ...), for the loop's period T [s] (`capture.sampled`: its double support)."""
+    params rows (R, ...), for the loop's period T [s] (`capture.sampled`: its double support) and step
+    timing ("variable": steps as soon as t_step_min, the limit of any controller; "fixed": every step
+    t_step, the limit of a controller that keeps its step times)."""
     xi, stance, other = (np.asarray(at_push[k]) for k in _AT_PUSH_KEYS[:3])
     p = jax.tree_util.tree_map(np.asarray, params)
     return np.asarray(jax.vmap(lambda d, x, s, o, pr: capture.capture_limit(
-        d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), capture.sampled(pr, T))[0])(
+        d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), capture.sampled(pr, T, timing))[0])(
         np.asarray(directions_deg, float), xi, stance, other, p))
 
 
@@ -217,7 +221,10 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
 
     Returns:
         dict of numpy arrays (B,): max_push_mps, recovery_time_s (at max_push; inf if none),
-        capture_limit_mps (`flexjax.capture`), saturated (recovered even at v_max),
+        capture_limit_mps (`flexjax.capture`: any controller with these step limits),
+        timing_limit_mps (the same for config.timing: for "fixed" every step t_step, the bound no
+        controller that keeps its step times can beat; for "variable" capture_limit_mps),
+        saturated (recovered even at v_max),
         reference_ok (the unpushed run itself passed the tests of recovery up to the window's end,
         and its samples held the window; where false, nothing is recovered), recovers_above_max
         (some larger coarse-grid push was recovered again: the recoverable set is not an interval).
@@ -238,6 +245,7 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress, roun
     # capture limit from the unpushed state at the push
     ref_ok = bt.at_push["ok"]
     limit = capture_limits(_pad(bt.dirs, Bp), bt.at_push, bt.params, bt.spec.config.T)
+    timing_limit = capture_limits(_pad(bt.dirs, Bp), bt.at_push, bt.params, bt.spec.config.T, bt.spec.config.timing)
     grids = [coarse_grid(resolution, v_max)]
     coarse = grids[0][0]
     total = n_rounds(resolution, v_max, refine_width)
@@ -291,6 +299,7 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress, roun
         "max_push_mps": np.round(lo[:B], 12),
         "recovery_time_s": rt_lo[:B],
         "capture_limit_mps": limit[:B],
+        "timing_limit_mps": timing_limit[:B],
         "saturated": saturated[:B],
         "reference_ok": ref_ok[:B],
         "recovers_above_max": above[:B],
@@ -701,7 +710,7 @@ def _floats(lst):
 
 
 _BOOL_KEYS = ("saturated", "reference_ok", "recovers_above_max")
-_RESULT_KEYS = ("max_push_mps", "recovery_time_s", "capture_limit_mps") + _BOOL_KEYS
+_RESULT_KEYS = ("max_push_mps", "recovery_time_s", "capture_limit_mps", "timing_limit_mps") + _BOOL_KEYS
 
 
 def stored_compute_s(out_dir: str, key: str) -> float:
@@ -900,7 +909,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     for m in spec.methods:
         r = results[m]
         for i, d in enumerate(dirs):
-            lim = float(r["capture_limit_mps"][i])
+            lim, own = float(r["capture_limit_mps"][i]), float(r["timing_limit_mps"][i])
             rows.append({
                 "method": m, "direction_deg": float(d), "max_push_mps": float(r["max_push_mps"][i]),
                 "recovery_time_s": float(r["recovery_time_s"][i]),
@@ -908,6 +917,8 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                 "common_push_mps": float(common[i]), "recovered_at_common": bool(r["recovered_common"][i]),
                 "capture_limit_mps": lim,
                 "fraction_of_limit": float(r["max_push_mps"][i]) / lim if lim > 0 else float("nan"),
+                "timing_limit_mps": own,
+                "fraction_of_timing_limit": float(r["max_push_mps"][i]) / own if own > 0 else float("nan"),
                 "saturated": bool(r["saturated"][i]), "reference_ok": bool(r["reference_ok"][i]),
                 "recovers_above_max": bool(r["recovers_above_max"][i]),
                 "size": spec.size, "T_s": spec.config(m).T, "N": spec.config(m).N, "M": spec.config(m).M,

@@ -1,3 +1,5 @@
+import math
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -166,6 +168,32 @@ def test_capture_limit_decreases_with_minimum_step_time():
     b = capture.capture_limit(np.array([90.0]), np.zeros(2), np.array([0.0, 0.2]), 1.0,
                               p.replace(t_step_min=np.array(0.45)))
     assert float(b[0]) < float(a[0])
+
+
+def test_fixed_timing_limit_takes_its_step_time_as_the_minimum():
+    """A loop that steps exactly every t_step (fixed timing) can never step sooner: its own limit is
+    the bound with T_min = t_step (as the loop rounds it to samples). Standing, along x, that is
+    Koolen's d_inf with T_min = 0.5 s, derived by hand; it is below the variable timing's limit
+    forward and equal where no step helps sooner; a timing the loop does not know is refused."""
+    p = fj.Params()
+    for T in (0.1, 0.05, 0.01):
+        fixed, variable = capture.sampled(p, T, "fixed"), capture.sampled(p, T, "variable")
+        np.testing.assert_allclose(float(fixed.t_step_min), 0.5, rtol=1e-12)
+        np.testing.assert_allclose(float(variable.t_step_min), float(p.t_step_min), rtol=0)
+        np.testing.assert_allclose(float(fixed.t_double), float(variable.t_double), rtol=0)
+    # t_step = 0.46 s at T = 0.1 s: the loop's steps last 5 samples (it rounds to the nearest)
+    np.testing.assert_allclose(float(capture.sampled(p.replace(t_step=np.array(0.46)), 0.1, "fixed").t_step_min), 0.5)
+    omega = math.sqrt(float(p.omega2))
+    d_inf = float(p.cop_margins[1]) + float(p.step_max[0]) / (math.exp(omega * 0.5) - 1.0)
+    np.testing.assert_allclose(float(capture.standing_limit(capture.sampled(p, 0.1, "fixed"))), omega * d_inf, rtol=1e-12)
+    dirs = np.arange(0.0, 181.0, 15.0)
+    other = np.array([0.0, 0.2])
+    lim_v = np.asarray(capture.capture_limit(dirs, np.zeros(2), other, 1.0, capture.sampled(p, 0.1)))
+    lim_f = np.asarray(capture.capture_limit(dirs, np.zeros(2), other, 1.0, capture.sampled(p, 0.1, "fixed")))
+    assert np.all(lim_f <= lim_v + 1e-12) and np.all(lim_f > 0)
+    assert lim_f[dirs == 90.0][0] < 0.7 * lim_v[dirs == 90.0][0]
+    with pytest.raises(fj.ConfigError, match="timing"):
+        capture.sampled(p, 0.1, "slow")
 
 
 def test_push_direction_convention():

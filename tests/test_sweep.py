@@ -212,7 +212,7 @@ def test_padding_rows_are_never_simulated(monkeypatch):
         return rec, np.where(rec, 1.0, np.inf)
 
     monkeypatch.setattr(sweep, "_run_trials", fake_trials)
-    monkeypatch.setattr(sweep, "capture_limits", lambda dirs, at_push, params, T: np.ones(len(dirs)))
+    monkeypatch.setattr(sweep, "capture_limits", lambda dirs, at_push, params, T, timing="variable": np.ones(len(dirs)))
     bt = types.SimpleNamespace(B=3, Bp=4, dirs=np.array([0.0, 90.0, 180.0]), params=None,
                                spec=types.SimpleNamespace(config=fj.MPCConfig.herdt()), at_push={"ok": np.ones(4, bool)})
     r = sweep._max_push(bt, 0.01, 1.5, 1, None, None)

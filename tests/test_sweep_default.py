@@ -33,10 +33,19 @@ def default_sweep(tmp_path_factory):
 def test_default_sweep_never_beats_the_capturability_limit(default_sweep):
     rows, _ = default_sweep
     assert len(rows) == 2 * 19
+    fixed = {r["direction_deg"]: r for r in rows if r["method"] == "fixed"}
+    assert fixed[90.0]["timing_limit_mps"] < 0.7 * fixed[90.0]["capture_limit_mps"]  # forward, where step time matters
     for r in rows:
         assert r["reference_ok"]
         assert not r["saturated"]
         assert r["max_push_mps"] <= r["capture_limit_mps"] + 1e-9, r
+        # and no method beats the limit of its own step timing: fixed timing steps every t_step, never sooner
+        assert r["max_push_mps"] <= r["timing_limit_mps"] + 1e-9, r
+        assert r["fraction_of_timing_limit"] == pytest.approx(r["max_push_mps"] / r["timing_limit_mps"]), r
+        if r["method"] == "variable":
+            assert r["timing_limit_mps"] == r["capture_limit_mps"], r
+        else:
+            assert r["timing_limit_mps"] <= r["capture_limit_mps"] + 1e-12, r
         assert r["max_push_mps"] > 0.0, r
         assert r["recovered_at_common"] and r["common_push_mps"] <= r["max_push_mps"], r  # Fig. 12c's push
 
@@ -80,6 +89,7 @@ def test_replay_gives_the_sweeps_verdicts(default_sweep):
         assert at.recovered and at.failure is None and at.reference_ok, r
         assert at.recovery_time_s == pytest.approx(r["recovery_time_s"], abs=1e-9), r
         assert at.capture_limit_mps == pytest.approx(r["capture_limit_mps"], rel=1e-9), r
+        assert at.timing_limit_mps == pytest.approx(r["timing_limit_mps"], rel=1e-9), r
         assert at.deviation_mps[at.window_end_index] <= spec.tol_mps
         above = replay(spec, r["method"], r["direction_deg"], r["max_push_mps"] + 0.009375)
         assert not above.recovered and math.isinf(above.recovery_time_s) and above.reference_ok, r
