@@ -1,0 +1,65 @@
+"""Each method's own step-timing limit for a sweep table written before session 28's column.
+
+    python docs/experiments/timing_limits.py TABLE.csv [--block 10]
+
+Re-simulates the unpushed reference run of the table's scenario (size, weights, v_ref, ds_form, window,
+tolerance and push step from its rows; every direction shares that run), takes the capture point and feet
+at the push, and prints per method how its maxima compare with `flexjax.sweep.capture_limits` for
+variable timing (the table's `capture_limit_mps`, checked) and for fixed timing (every step t_step):
+the `timing_limit_mps` column that sweeps write since session 28. Writes TABLE's folder/timing_limits.csv.
+"""
+
+import argparse
+import csv
+import os
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+from flexjax.sweep import SweepSpec, _batch_setup, capture_limits  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("table")
+    ap.add_argument("--block", type=int, default=1, help="the riccati backend's block (the same states up to rounding)")
+    a = ap.parse_args()
+    rows = list(csv.DictReader(open(a.table)))
+    r0 = rows[0]
+    spec = SweepSpec(directions_deg=(90.0,), size=r0["size"], ds_form=r0["ds_form"],
+                     weights=tuple(float(w) for w in r0["weights"].split()),
+                     v_ref=(float(r0["v_ref_x_mps"]), float(r0["v_ref_y_mps"])), window_s=float(r0["window_s"]),
+                     tol_mps=float(r0["tol_mps"]), push_step=int(r0["push_step"]), backend="riccati", block=a.block)
+    out = []
+    for method in sorted({r["method"] for r in rows}):
+        mine = [r for r in rows if r["method"] == method]
+        dirs = np.array([float(r["direction_deg"]) for r in mine])
+        config, params, crit = spec.config(method), spec.params(), spec.criteria()
+        bt = _batch_setup([90.0], params, config, spec.init(config), crit)
+        at = {k: np.repeat(np.asarray(v)[:1], len(dirs), 0) for k, v in bt.at_push.items()}
+        pr = jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x)[:1], len(dirs), 0), bt.params)
+        lim = {t: capture_limits(dirs, at, pr, config.T, t) for t in ("variable", "fixed")}
+        table_lim = np.array([float(r["capture_limit_mps"]) for r in mine])
+        mx = np.array([float(r["max_push_mps"]) for r in mine])
+        print(f"{method}: capture limit as in the table to {np.max(np.abs(lim['variable'] - table_lim)):.1e} m/s")
+        frac = mx / lim["fixed"]
+        above = dirs[mx > lim["fixed"] + 1e-9]
+        print(f"  max push / fixed timing's limit: max {frac.max():.4f} (at {dirs[frac.argmax()]:g} deg); "
+              f"{above.size} directions above it" + (f", {above.min():g}-{above.max():g} deg" if above.size else ""))
+        for i, d in enumerate(dirs):
+            out.append({"method": method, "direction_deg": d, "max_push_mps": mx[i],
+                        "capture_limit_mps": lim["variable"][i], "fixed_timing_limit_mps": lim["fixed"][i],
+                        "fraction_of_fixed_timing_limit": frac[i]})
+    path = os.path.join(os.path.dirname(a.table), "timing_limits.csv")
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(out[0]))
+        w.writeheader()
+        w.writerows(out)
+    print("wrote", path)
+
+
+if __name__ == "__main__":
+    main()
