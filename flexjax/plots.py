@@ -65,7 +65,7 @@ def plot_sweep(rows: list, out_dir) -> list:
         if not limit_drawn:
             ax.plot(th, [r["capture_limit_mps"] for r in rs], "k--", lw=1, label="capturability limit")
             limit_drawn = True
-        own = [r.get("timing_limit_mps", r["capture_limit_mps"]) for r in rs]
+        own = [r["timing_limit_mps"] for r in rs]
         if not np.allclose(own, [r["capture_limit_mps"] for r in rs]):  # fixed timing: steps no sooner than t_step
             ax.plot(th, own, ":", color=line.get_color(), lw=1.2, label=f"limit with {m} timing")
     ax.set_thetamin(0); ax.set_thetamax(180)

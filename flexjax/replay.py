@@ -24,7 +24,7 @@ from flexjax import recovery
 from flexjax.exceptions import ConfigError
 from flexjax.qp import Status
 from flexjax.simulate import Push, Trajectory, simulate_jit
-from flexjax.sweep import METHODS, SweepSpec, _batch_setup, _pad, capture_limits, push_velocities
+from flexjax.sweep import METHODS, SweepSpec, _batch_setup, _limits, push_velocities
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,8 +142,7 @@ def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) 
     i0 = int(np.asarray(bt.pool.i0)[0])
     i_end, n_avg = recovery.window_end(i0, K, row, config, crit, np)
     ref_ok = bool(bt.at_push["ok"][0])
-    limit, own = ((float(capture_limits(_pad(bt.dirs, bt.Bp), bt.at_push, bt.params, config.T, t)[0])
-                   for t in ("variable", config.timing)) if i0 < K else (math.nan, math.nan))
+    limit, own = (float(x[0]) for x in _limits(bt)) if i0 < K else (math.nan, math.nan)
     recovered = bool(rec) and ref_ok
     return Replay(trajectory=tr, reference=ref, dv_mps=np.asarray(dv), T_s=config.T, push_index=i0,
                   window_end_index=int(i_end), recovered=recovered,

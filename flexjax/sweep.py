@@ -141,6 +141,15 @@ def capture_limits(directions_deg, at_push: dict, params: Params, T: float, timi
         np.asarray(directions_deg, float), xi, stance, other, p))
 
 
+def _limits(bt: _Batch) -> tuple[np.ndarray, np.ndarray]:
+    """(Bp,) capture limit and (Bp,) limit of the batch's own step timing (`capture_limits`) of a
+    set-up batch; for variable timing they are the same, computed once."""
+    args = (_pad(bt.dirs, bt.Bp), bt.at_push, bt.params, bt.spec.config.T)
+    limit = capture_limits(*args)
+    timing = bt.spec.config.timing
+    return limit, (limit if timing == "variable" else capture_limits(*args, timing))
+
+
 def _batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,
                  criteria: recovery.RecoveryCriteria, references=None, keep_reference_runs: bool = False) -> _Batch:
     """Validated, sharded batch of one instance per direction, and its unpushed reference runs
@@ -244,8 +253,7 @@ def _max_push(bt: _Batch, resolution, v_max, refine_width, slots, progress, roun
     B, Bp = bt.B, bt.Bp
     # capture limit from the unpushed state at the push
     ref_ok = bt.at_push["ok"]
-    limit = capture_limits(_pad(bt.dirs, Bp), bt.at_push, bt.params, bt.spec.config.T)
-    timing_limit = capture_limits(_pad(bt.dirs, Bp), bt.at_push, bt.params, bt.spec.config.T, bt.spec.config.timing)
+    limit, timing_limit = _limits(bt)
     grids = [coarse_grid(resolution, v_max)]
     coarse = grids[0][0]
     total = n_rounds(resolution, v_max, refine_width)

@@ -1,16 +1,18 @@
 """Each method's own step-timing limit for a sweep table written before session 28's column.
 
-    python docs/experiments/timing_limits.py TABLE.csv [--block 10]
+    python docs/experiments/timing_limits.py DIR      (a sweep's folder: sweep.csv and sweep.json)
 
-Re-simulates the unpushed reference run of the table's scenario (size, weights, v_ref, ds_form, window,
-tolerance and push step from its rows; every direction shares that run), takes the capture point and feet
+Re-simulates the unpushed reference run of the sweep's spec (from its sweep.json; every direction shares
+that run), takes the capture point and feet
 at the push, and prints per method how its maxima compare with `flexjax.sweep.capture_limits` for
 variable timing (the table's `capture_limit_mps`, checked) and for fixed timing (every step t_step):
-the `timing_limit_mps` column that sweeps write since session 28. Writes TABLE's folder/timing_limits.csv.
+the `timing_limit_mps` column that sweeps write since session 28. Writes DIR/timing_limits.csv.
 """
 
 import argparse
 import csv
+import dataclasses
+import json
 import os
 
 import jax
@@ -24,15 +26,13 @@ from flexjax.sweep import SweepSpec, _batch_setup, capture_limits  # noqa: E402
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("table")
-    ap.add_argument("--block", type=int, default=1, help="the riccati backend's block (the same states up to rounding)")
+    ap.add_argument("dir")
     a = ap.parse_args()
-    rows = list(csv.DictReader(open(a.table)))
-    r0 = rows[0]
-    spec = SweepSpec(directions_deg=(90.0,), size=r0["size"], ds_form=r0["ds_form"],
-                     weights=tuple(float(w) for w in r0["weights"].split()),
-                     v_ref=(float(r0["v_ref_x_mps"]), float(r0["v_ref_y_mps"])), window_s=float(r0["window_s"]),
-                     tol_mps=float(r0["tol_mps"]), push_step=int(r0["push_step"]), backend="riccati", block=a.block)
+    rows = list(csv.DictReader(open(os.path.join(a.dir, "sweep.csv"))))
+    with open(os.path.join(a.dir, "sweep.json")) as f:
+        fields = json.load(f)["spec"]
+    spec = SweepSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
+    spec = dataclasses.replace(spec, directions_deg=(90.0,))
     out = []
     for method in sorted({r["method"] for r in rows}):
         mine = [r for r in rows if r["method"] == method]
@@ -53,7 +53,7 @@ def main():
             out.append({"method": method, "direction_deg": d, "max_push_mps": mx[i],
                         "capture_limit_mps": lim["variable"][i], "fixed_timing_limit_mps": lim["fixed"][i],
                         "fraction_of_fixed_timing_limit": frac[i]})
-    path = os.path.join(os.path.dirname(a.table), "timing_limits.csv")
+    path = os.path.join(a.dir, "timing_limits.csv")
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(out[0]))
         w.writeheader()
