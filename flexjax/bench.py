@@ -106,7 +106,7 @@ def random_states(rng: np.random.Generator, params: Params, config: MPCConfig, n
 
 
 # ----------------------------------------------------------------------------------------------
-# Helpers
+# Timing, reference solves, limits and device information
 # ----------------------------------------------------------------------------------------------
 
 

@@ -27,19 +27,19 @@ no maximum step time is assumed). V takes two stationary values, one per side
 d_inf along x. The double support under way adds (1 - exp(-omega t_left)) max(0, e . (f_other - f_0))
 for the t_left of it that remains (0 in single support).
 
-Until session 26 the code summed q^i h_{S_i} over all steps, also those that pull back, which made the
-region too small towards the stance side (the default sweep's 0 and 10 deg rows ended in false falls).
-Until session 27 it left out the later double supports (too small again where steps pull back), gave
-the double support under way the whole future (max(0, e . (f_other - f_0)) with weight 1, also in
-single support, when the other foot is in the air), and took for R the largest CoP region of any
-planner form (the rotated box's disc of radius 0.072 m, beyond the feet): too large.
+Each of these terms matters. Summing q^i h_{S_i} over all steps, also those that pull back, makes
+the region too small towards the stance side (false falls in the default sweep's 0 and 10 deg rows);
+leaving out the later double supports makes it too small where steps pull back. Giving the double
+support under way the whole future (max(0, e . (f_other - f_0)) with weight 1, also in single
+support, when the other foot is in the air), or taking for R the largest CoP region of any planner
+form (the rotated box's disc of radius 0.072 m, beyond the feet), makes it too large.
 
 A capture point with e . (xi - f_0) > h_C(e) for some e cannot be brought back by any sequence of
 steps: the robot falls. A push dv along e moves xi by dv / omega along the ray xi_0 + s e, which leaves
 the (convex hull of the) region at s* = min over u with u . e > 0 of (h_C(u) - u . (xi_0 - f_0)) / (u . e),
 so the largest push any controller can recover from is omega s* (`capture_limit`). s* <= h_C(e) -
-e . (xi_0 - f_0), the distance to the region's supporting line along e, which the limit was until
-session 26 (up to 1.3x the exit, at 30-45 deg in the default sweep).
+e . (xi_0 - f_0), the distance to the region's supporting line along e, which can be up to 1.3x the
+exit (at 30-45 deg in the default sweep), so the limit takes the exit.
 
 These bounds are necessary conditions (upper bounds): they relax the swing foot's position during
 single support, allow the first step after T_min and every later one T_min after the previous, and
@@ -50,7 +50,7 @@ the bound must use.
 
 A controller that keeps every step at t_step (fixed timing, Herdt et al.) has a tighter limit of its
 own: the same bound with t_step as the minimum step time (`sampled(params, T, "fixed")`), since it can
-never step sooner. The sweep reports both (session 28): a fixed-timing result that reached its own
+never step sooner. The sweep reports both: a fixed-timing result that reached its own
 limit could not be bettered by any placement of its steps, only by stepping sooner.
 """
 
@@ -67,8 +67,8 @@ def cop_reach(e, params: Params):
     """Support function of the CoP region around one foot, in direction e (..., 2) [m]: the foot's
     box of eq. (14), the only CoP the plant realises (`support.project_cop`; in double support the
     hull of both boxes, which `viable_support` adds). The planner's rotated double-support box
-    (eq. 17) reaches beyond the feet (up to its disc of radius 0.072 m with the default margins,
-    which this took until session 27); the plant cuts such a CoP back to the feet."""
+    (eq. 17) reaches beyond the feet (up to its disc of radius 0.072 m with the default margins);
+    the plant cuts such a CoP back to the feet, so that region would make the bound too large."""
     return support.box_support(e, *support.foot_box(params))
 
 
@@ -149,15 +149,13 @@ def outside_viable(xi_rel, other_rel, side, params: Params, t_elapsed=0.0):
     """() bool: the capture point xi_rel (2,) (relative to f_0 [m]) is outside the viable region,
     e . xi_rel > h_C(e) in one of `VIABLE_DIRECTIONS` equally spaced unit directions e: then no
     sequence of steps can capture it (the robot falls). The polygon of those half-planes holds the
-    region, so a fall is never declared too early, but it may be declared late: with session 27's
-    region (default limits, the next step to +y, the other foot at (0.2, 0.2) m) the 64-gon reaches
-    up to 1.7 mm beyond the region at a step's start and 4.3 mm 0.3 s into it, towards the stance
-    side, where the region is a narrow corner (session 28: each polygon vertex against the region's
-    support in 7,200 directions). The 16-gon used until session 28 reached 10.5 and 27.0 mm
-    (measured the same way, and by linear programming in session 27); session 26's region,
-    smoother, was within 3.5 % of its 16-gon; the axis-aligned box used before session 23 was up
-    to 1.6x its support on the diagonals. A capture point that is not finite (NaN, inf) is
-    outside too. Arguments as `viable_support`."""
+    region, so a fall is never declared too early, but it may be declared late: with the default
+    limits, the next step to +y and the other foot at (0.2, 0.2) m, the 64-gon reaches up to
+    1.7 mm beyond the region at a step's start and 4.3 mm 0.3 s into it, towards the stance side,
+    where the region is a narrow corner (measured: each polygon vertex against the region's
+    support in 7,200 directions); a 16-gon reaches 10.5 and 27.0 mm (measured the same way, and
+    by linear programming). A capture point that is not finite (NaN, inf) is outside too.
+    Arguments as `viable_support`."""
     th = jnp.arange(VIABLE_DIRECTIONS) * (2.0 * jnp.pi / VIABLE_DIRECTIONS)
     e = jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1).astype(jnp.result_type(xi_rel, float))
     return (jnp.any(e @ xi_rel > viable_support(e, other_rel, side, params, t_elapsed))

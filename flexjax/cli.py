@@ -38,10 +38,10 @@ def trajectory_arrays(tr, T: float, push_index: int = -1) -> dict:
     }
 
 
-BACKEND_HELP = ("QP solver: ipm (condensed), riccati (stage-wise) or auto (default: riccati for --size paper, "
-                "where it is 4x faster per solve on a 2-core CPU, and for --dtype float32, where it solved every "
-                "benchmark QP to < 3e-5 on the CPU and the condensed IPM did not; else ipm. On a GPU use "
-                "float64: float32 was slower there, and less accurate at the Herdt size)")
+BACKEND_HELP = ("QP solver: ipm (interior point on the condensed QP), riccati (the same method stage-wise, "
+                "O(N) per iteration) or auto (default: riccati for --size paper, whose long horizon favours the "
+                "stage-wise form, and for --dtype float32, whose stage-wise data round better than the condensed "
+                "QP's; else ipm). On a GPU prefer --dtype float64")
 
 
 def _backend(a) -> str:
@@ -297,8 +297,8 @@ def _add_scenario_arguments(s):
     s.add_argument("--backend", default="auto", choices=["auto", "ipm", "riccati"], help=BACKEND_HELP)
     add_recursion_arguments(s)
     s.add_argument("--warm-start", action="store_true",
-                   help="start each closed-loop solve from the previous plan (same table; 0.7-1.04x "
-                        "the cold time in the closed-loop bench)")
+                   help="start each closed-loop solve from the previous plan (the same table, usually in "
+                        "fewer iterations; `flexjax bench qp` times the closed loop with and without it)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -41,7 +41,7 @@ PAPER_SAMPLE_PERIOD = 0.01
 
 #: Named weight sets a1..a6. "paper" is Table 2 read literally; with it the CoM acceleration term
 #: (a3 = 0.3) dominates and nominal walking barely moves (measured: 0.01 m/s after 8 s for a 0.4 m/s
-#: reference, Herdt size, README). "tracking" raises the velocity weight and lowers the acceleration
+#: reference, Herdt size). "tracking" raises the velocity weight and lowers the acceleration
 #: weight so that nominal walking reaches the reference (0.398 m/s, 90 % within 0.3 s).
 WEIGHT_SETS = {
     "paper": (1e-2, 1e-2, 0.3, 1e-3, 1e-2, 1e-4),
@@ -70,8 +70,8 @@ class SolverConfig:
             which costs a kernel launch and a host sync on a GPU, for a longer compile.
         parallel_scan: backend "riccati" only: True runs every stage recursion as a parallel
             prefix scan, the Riccati factorisations included; "linear" only the linear ones
-            (rollouts, adjoint, the Newton solve's affine pass, the EQP's costate), as before
-            session 9 (`flexjax.qp.riccati.Recursion`). O(log N) sequential depth for ~nx times
+            (rollouts, adjoint, the Newton solve's affine pass, the EQP's costate)
+            (`flexjax.qp.riccati.Recursion`). O(log N) sequential depth for ~nx times
             the arithmetic; the same solutions up to rounding; for a GPU, slower on a CPU.
         block: backend "riccati" only: stages merged into one before each solve (partial
             condensing, `flexjax.qp.riccati.blocked`); it must divide the horizon N. N / block
@@ -361,7 +361,7 @@ def step_samples(params: Params, T: float, xp=jnp):
     ratio = lambda x: xp.asarray(x) / T
     nearest = lambda x: xp.round(ratio(x)).astype(xp.int32)
     # a duration within 1e-3 samples of a whole number is that number: 0.3 / 0.1 = 2.9999999999999996 in
-    # float64, and in float32 0.3 / 0.01 comes out about 1e-6 above 30 (1e-9 was below float32's resolution)
+    # float64, and in float32 0.3 / 0.01 comes out about 1e-6 above 30 (1e-9 is below float32's resolution)
     eps = 1e-3
     return (nearest(params.t_step), nearest(params.t_double),
             xp.ceil(ratio(params.t_step_min) - eps).astype(xp.int32), xp.floor(ratio(params.t_step_max) + eps).astype(xp.int32))

@@ -13,7 +13,7 @@ import uuid
 def atomic_write(path, write, mode="w", **open_kw):
     """Write `path` atomically: `write(f)` into a fresh temporary file beside it (`open(tmp, mode,
     **open_kw)`), synced, then renamed over `path`, and the directory synced. A failed or
-    interrupted write removes its temporary file and leaves the old `path` as it was. The
+    interrupted write removes its temporary file and leaves `path` as it was. The
     temporary name is random (a UUID) and created exclusively, so concurrent writers of one path
     (threads, processes, hosts sharing a directory) never mix their bytes: the last rename wins
     whole. The file gets the usual permissions (the umask's), as with a plain `open`. `mode`:

@@ -186,7 +186,7 @@ def _plan(state: GaitState, params: Params, config: MPCConfig, init=None) -> Pla
     with jax.default_matmul_precision("highest"):
         # float32 solves in DCM coordinates: the same optimum as eq. (13), but a QP that float32
         # can represent (see build_qp). float64 keeps the paper's coordinates: on 1 of 64 midpoint
-        # recover_one states the float64 IPM stopped 3e-5 off in the foothold of the DCM QP.
+        # recover_one states the float64 IPM stops 3e-5 off in the foothold of the DCM QP.
         single = jnp.result_type(state.com, state.com_vel, params.weights) == jnp.float32
         H, g, G, h, sched, (mx, my) = build_qp(state, params, config,
                                                 coordinates="dcm" if single else "paper")

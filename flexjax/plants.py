@@ -1,6 +1,6 @@
 """Plants the closed loop drives. A plant maps (state, CoP held for one sample) -> next state.
 
-The exact LIP is built in; the MJX biped of `sims/` implements the same three methods:
+The exact LIP is built in; any other plant (such as a MuJoCo MJX biped) implements the same three methods:
 
     init(com, com_vel) -> plant_state
     step(plant_state, cop (2,), params, T) -> plant_state

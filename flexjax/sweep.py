@@ -40,19 +40,9 @@ from flexjax.gait import GaitState, initial_state, validate_state
 from flexjax.simulate import Trajectory
 
 METHODS = {"variable": "variable", "fixed": "fixed"}
-ALGORITHM_VERSION = 10  # part of the chunk key: results of an older search or QP are never reused
-# (3: the CoM acceleration term is the left limit omega^2 (c_{j+1} - p_j), see condensed._acc_and_du;
-# 4: the coarse grid ends at v_max, step-time limits round inwards to samples, runs hold the whole window;
-# 5: the plant realises a double-support CoP only inside the feet's convex hull, `support.project_cop`;
-# 6: the "hull" form's slab 0.1 mm inside the hull, `constraints.HULL_SLAB_INSET`;
-# 7: a fall is a capture point outside the viable region's 16-gon, not its axis-aligned box, `capture.outside_viable`;
-# 8: the viable region counts a step only where it helps (`capture.viable_support`; it had summed every step), and the
-#    capture limit is where the push leaves that region (`capture.capture_limit`; it was the supporting line's distance);
-# 9: the viable region counts each step's double support, gives the one under way only what is left of it, and takes
-#    the CoP reach of the feet's boxes (`capture.viable_support`, `capture.cop_reach`; it took the rotated box's disc);
-# 10: the fall test's polygon has 64 directions (`capture.VIABLE_DIRECTIONS`; 16), and each chunk holds the limit of the
-#     method's own step timing, `timing_limit_mps`;
-# the key also holds the resolved Params, MPCConfigs and initial states, `SweepSpec._resolved`)
+ALGORITHM_VERSION = 10  # part of the chunk key: a new version whenever the search, the QP, the plant, the fall
+# test or the limits compute something else, so chunks computed by another version are never reused (the key also
+# holds the resolved Params, MPCConfigs and initial states, `SweepSpec._resolved`)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -425,8 +415,7 @@ class SweepSpec:
         warm_start: `SolverConfig.warm_start` in every closed loop (same table, fewer iterations;
             part of the key all the same, so chunks are never mixed across the two).
         backend: `SolverConfig.backend`, "ipm" (condensed) or "riccati" (stage-wise, float64
-            or float32; the same QPs, much faster at the paper's size). Part of the key unless "ipm" (so the keys
-            of sweeps made before the option existed still resume).
+            or float32; the same QPs, much faster at the paper's size). Part of the key unless "ipm".
         refine_width: halvings per refinement round of `max_recoverable_push` (1: bisection, the
             cheapest on a CPU; `full_width`: one round, for a GPU). Widths beyond `full_width` are
             stored as it (the same search). Part of the key unless 1.
@@ -541,7 +530,7 @@ class SweepSpec:
 
     def _resolved(self) -> dict:
         """What the spec's names stand for: the `Params`, each method's `MPCConfig` and initial state
-        (so a changed default of any of them never reuses results computed with the old one) and,
+        (so results computed under other defaults are never reused) and,
         for float32, whether the process runs 64-bit JAX (float32 arrays, but some host-side and
         promoted arithmetic differs: chunks of the two are not mixed)."""
         out = {"params": self.params().to_dict()}
@@ -811,11 +800,12 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
             (default `jax.process_index()`, `jax.process_count()`: 0 and 1 unless JAX's distributed
             runtime is initialised).
         concurrent: run the methods of a chunk at once, one thread each, on the same devices. The
-            same table (each method's computation is unchanged); for a GPU, where a paper-size closed
+            same table (each method computes what it would alone); for a GPU, where a paper-size closed
             loop is bound by the latency of its sequential stage recursions and leaves the device
             mostly idle, so two methods' kernels can share it. Not part of the key. Refused on the
-            CPU: there two executions at once wedged XLA's CPU thread pool (twice of three tries,
-            both threads waiting on their results forever), and they would share its cores anyway.
+            CPU: there two executions at once can wedge XLA's CPU thread pool (measured: twice in
+            three tries, both threads waiting on their results forever), and they would share its
+            cores anyway.
 
     Returns:
         The table rows (list of dicts), one per method and direction, on process 0; None elsewhere.

@@ -1,1 +1,1 @@
-"""MJX models and simulations for flexjax (the 12-DoF biped plant); filled by the MJX issue."""
+"""MJX models and simulations for flexjax (a 12-DoF biped plant); the package holds no models yet."""

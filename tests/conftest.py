@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import struct
 import tempfile
 
 import jax
@@ -27,8 +28,8 @@ from flexjax.bench import random_states  # noqa: E402,F401  (random legal gait s
 # and every subprocess they start (the CLI tests), and removed at the end of the run. Many tests
 # compile the same closed-loop and solver programs through their own jit wrappers (and
 # `_free_compiled_programs` drops compiled programs), which the in-memory caches do not share; the
-# persistent cache keys on the program itself. Measured on the 2-core machine (session 26, the
-# default run, back to back): 1052 s of tests without it, 781 s with it. A cache the user set up
+# persistent cache keys on the program itself. Measured on the 2-core machine (the default run, back
+# to back): 1052 s of tests without it, 781 s with it. A cache the user set up
 # (JAX_COMPILATION_CACHE_DIR) is not used: a test run starts from nothing.
 _CACHE_SETTINGS = {"jax_persistent_cache_min_compile_time_secs": 0.0, "jax_persistent_cache_min_entry_size_bytes": 0}
 _OWNED_CACHE = pytest.StashKey[str]()  # the directory the controller made, removed at the end
@@ -128,3 +129,33 @@ def assert_plan_obeys_lip(plans, states, params, config, tol=1e-9):
     worst = max(worst, float(np.max(np.abs(acc - omega**2 * (com - cop)))))
     assert worst < tol, worst
     return worst
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def assert_png(path, size, colours=None, min_pixels=200, min_ink=0.01):
+    """`path` is a whole PNG image of size = (width, height) pixels (its IHDR, and the decoded
+    image), not blank (at least `min_ink` of its pixels differ from the most common colour, the
+    background), that shows each of `colours` ({name: (r, g, b)} in 0..255, e.g. a plotted line's
+    colour) in at least `min_pixels` pixels: the colour itself or, at a line's antialiased edge, a
+    blend of it with the white background at least half of it. Returns the image (H, W, 4)."""
+    import matplotlib.image
+
+    data = open(path, "rb").read()
+    assert data[:8] == PNG_SIGNATURE, (path, data[:8])
+    assert data[12:16] == b"IHDR" and struct.unpack(">II", data[16:24]) == tuple(size), (path, data[12:24])
+    assert data[-12:-4] == b"\x00\x00\x00\x00IEND", (path, "no IEND chunk at the end: a truncated file")
+    img = matplotlib.image.imread(path)
+    assert img.shape[:2] == (size[1], size[0]), (path, img.shape)
+    rgb = np.round(np.asarray(img)[..., :3] * 255).reshape(-1, 3)
+    values, counts = np.unique(rgb, axis=0, return_counts=True)
+    ink = 1.0 - counts.max() / len(rgb)
+    assert ink >= min_ink, (path, f"{ink:.4f} of the pixels differ from the background")
+    for name, c in (colours or {}).items():
+        d = np.asarray(c, float) - 255.0  # white + a d: the colour c blended with white, a in [0, 1]
+        a = (rgb - 255.0) @ d / (d @ d)
+        off = np.max(np.abs(rgb - 255.0 - a[:, None] * d), axis=1)
+        n = int(np.sum((a >= 0.5) & (a <= 1.03) & (off <= 8.0)))
+        assert n >= min_pixels, (path, name, c, n)
+    return img

@@ -1,8 +1,9 @@
 """flexjax.qp.active_set: the cycle guard of the polishes' active-set step.
 
 The step it guards is tested through the solvers (test_qp.py and test_riccati.py solve bench states
-whose float32 polish cycled); here the guard's own contract: it leaves the step alone until a set
-repeats, then changes only the most wrong row, for good, and it works per instance under vmap.
+whose float32 polish cycles without the guard); here the guard's own contract: it leaves the step
+alone until a set repeats, then changes only the most wrong row, for good, and it works per instance
+under vmap.
 """
 
 from __future__ import annotations

@@ -1,7 +1,10 @@
-"""Smoke test of the QP benchmark: a tiny run writes JSON with every field the report needs."""
+"""The benchmarks (`flexjax bench qp`, `flexjax bench trials`): a tiny run writes JSON with every
+field the report needs, values of the documented types that agree with each other and with the
+reference solvers, and the command lines refuse bad settings before any work."""
 
 from __future__ import annotations
 
+import datetime
 import json
 
 import pytest
@@ -10,10 +13,28 @@ from flexjax import bench
 from flexjax.files import json_safe
 
 
+def assert_run_record(data, before, after):
+    """The run's record of a benchmark's JSON: started and finished ISO-8601 UTC times within
+    [before, after] (finished not before started), a positive wall time no longer than that span,
+    and the device description with its devices, versions and the x64 flag."""
+    t0, t1 = (datetime.datetime.fromisoformat(data[k]) for k in ("started", "finished"))
+    assert t0.utcoffset() == datetime.timedelta(0) == t1.utcoffset(), (t0, t1)
+    span = (after - before).total_seconds()
+    assert before.replace(microsecond=0) <= t0 <= t1 <= after, (before, t0, t1, after)
+    assert isinstance(data["wall_time_s"], float) and 0 < data["wall_time_s"] <= span + 1.0, (data["wall_time_s"], span)
+    dev = data["device"]
+    assert dev["devices"] and all(isinstance(d, str) and d for d in dev["devices"]), dev
+    assert dev["device_count"] == len(dev["devices"]) and dev["x64_enabled"] is True, dev
+    for key in ("platform", "default_backend", "jax_version", "numpy_version", "python"):
+        assert isinstance(dev[key], str) and dev[key], (key, dev)
+
+
 @pytest.mark.slow  # ~100-170 s on the 2-core CPU; the CLI tests below run in the default suite
 def test_bench_qp_quick_writes_json(tmp_path):
     out = tmp_path / "sub" / "bench.json"
+    before = datetime.datetime.now(datetime.timezone.utc)
     result = bench.bench_qp(str(out), quick=True, repeats=2, verbose=False)
+    after = datetime.datetime.now(datetime.timezone.utc)
     data = json.loads(out.read_text())
     assert data == json.loads(json.dumps(json_safe(result)))
     for key in ("benchmark", "started", "finished", "wall_time_s", "device", "settings", "results"):
@@ -22,6 +43,12 @@ def test_bench_qp_quick_writes_json(tmp_path):
     for key in ("devices", "platform", "default_backend", "jax_version", "x64_enabled"):
         assert key in dev, key
     assert dev["devices"] and dev["x64_enabled"]
+    assert data["benchmark"] == "flexjax qp"
+    assert_run_record(data, before, after)
+    s = data["settings"]  # quick: herdt only, batches (1, 8), 3 repeats, float64 (overriding repeats=2)
+    assert (s["sizes"], s["batches"], s["repeats"], s["dtypes"], s["quick"]) == (["herdt"], [1, 8], 3, ["float64"],
+                                                                                 True), s
+    assert list(s["solver_configs"]) == s["backends"] and {"ipm", "riccati", "osqp"} <= set(s["backends"]), s
     (res,) = data["results"]
     assert res["size"] == "herdt" and (res["n"], res["m"]) == (40, 144)
     for name in ("proxqp", "osqp", "daqp", "quadprog"):
@@ -71,7 +98,7 @@ def test_bench_refuses_a_bad_gradient_batch(tmp_path):
 
 def test_bench_refuses_bad_batches_and_repeats_through_the_cli(tmp_path, capsys):
     """A batch or repeat count below 1, a bad gradient batch: a clean `flexjax: error:` (exit 2) before
-    any work, not a traceback (batch 0 had divided by zero after the single solves, repeats 0 wrote NaN)."""
+    any work, not a traceback, a division by zero after the single solves (batch 0) or NaN in the file (repeats 0)."""
     from flexjax import cli
 
     out = tmp_path / "b.json"
@@ -87,17 +114,13 @@ def test_bench_refuses_bad_batches_and_repeats_through_the_cli(tmp_path, capsys)
 
 
 def test_bench_main_bench_cli(tmp_path, monkeypatch):
-    """`main_bench` parses the CLI arguments and writes the file (bench_qp itself is stubbed)."""
+    """`main_bench` (`python -m flexjax.bench`) passes the parsed command line to bench_qp (stubbed
+    here): the output path, the quick flag, sizes and batches as tuples."""
     seen = {}
-
-    def fake(out, **kw):
-        seen.update(kw, out=out)
-        (tmp_path / "x.json").write_text("{}")
-        return {}
-
-    monkeypatch.setattr(bench, "bench_qp", fake)
+    monkeypatch.setattr(bench, "bench_qp", lambda out, **kw: seen.update(kw, out=out) or {})
     assert bench.main_bench(["--out", str(tmp_path / "x.json"), "--quick", "--sizes", "herdt", "--batches", "1", "2"]) == 0
     assert seen["quick"] and seen["sizes"] == ("herdt",) and seen["batches"] == (1, 2)
+    assert seen["out"] == str(tmp_path / "x.json")
 
 
 def test_flexjax_bench_qp_takes_the_bench_options(tmp_path, monkeypatch):
@@ -125,17 +148,30 @@ def test_time_skip_extrapolates_only_from_a_call_that_did_work():
 
 def test_bench_trials_writes_json(tmp_path):
     """`flexjax bench trials` (the command line) times closed-loop samples of a slot batch and writes
-    one row per recursion and slot count; the unpushed walks never fail."""
+    one row per recursion and slot count, with the settings it ran and its run record; each row's
+    rates follow from its segment time; the unpushed walks never fail."""
     from flexjax import cli
 
     out = tmp_path / "new" / "t.json"  # its folder is made
     argv = ["bench", "trials", "--out", str(out), "--size", "herdt", "--recursions", "sequential",
             "--slots", "3", "--segment", "2", "--repeats", "1"]
+    before = datetime.datetime.now(datetime.timezone.utc)
     assert cli.main(argv) == 0
+    after = datetime.datetime.now(datetime.timezone.utc)
     data = json.loads(out.read_text())
     assert data["benchmark"] == "trials" and data["device"]["devices"] and "finished" in data
+    assert set(data) == {"benchmark", "started", "finished", "wall_time_s", "device", "settings",
+                         "results"}, sorted(data)
+    assert_run_record(data, before, after)
+    assert data["settings"] == {"size": "herdt", "recursions": ["sequential"], "slots": [3], "segment": 2, "repeats": 1,
+                                "timing": "variable", "dtype": "float64"}, data["settings"]
     rows = data["results"]
     assert [(r["recursion"], r["slots"]) for r in rows] == [("sequential", 3)]
     for r in rows:
         assert r["step_ms"] > 0 and r["first_call_s"] >= r["segment_s"] > 0 and r["n_failed"] == 0, r
+        assert set(r) == {"recursion", "slots", "first_call_s", "segment_s", "step_ms", "slot_steps_per_s",
+                          "n_failed"}, r
+        assert r["step_ms"] == pytest.approx(1e3 * r["segment_s"] / 2, rel=1e-12), r
+        assert r["slot_steps_per_s"] == pytest.approx(r["slots"] * 2 / r["segment_s"], rel=1e-12), r
+        assert r["first_call_s"] + r["segment_s"] <= data["wall_time_s"], (r, data["wall_time_s"])
     assert cli.main(["bench", "trials", "--out", str(out), "--size", "herdt", "--slots", "0"]) == 2

@@ -35,15 +35,19 @@ def test_viable_support_is_the_hand_derived_support_function():
     double support under way lets the CoP onto the other foot for its 0.1 s, (1 - q_ds) 0.2 m, then
     one step +y (0.3 m q), and no more: the second must go -y (0.2 q_ds lost) and the third gains
     less (0.3 q). With t_double = 0.2 s, 0.2 q_ds < 0.3 q, so both ways the alternation pays: the
-    fixed point of every step taken. Until session 27 the double supports were left out, the one
-    under way counted with weight 1 (0.2 m along +y) and the reach was the rotated box's 0.072 m."""
-    w = np.sqrt(9.81)
-    q = np.exp(-w * 0.3)
+    fixed point of every step taken. A region that leaves the double supports out, counts the one
+    under way with weight 1 (0.2 m along +y) or takes the rotated box's reach (0.072 m) fails this.
+    The lengths above are the default Params' (checked first), and q, q_ds are computed from the
+    Params under test, so the case checks (which step pays) follow their omega and step times."""
+    p0 = fj.Params()
+    np.testing.assert_allclose([*p0.step_max, p0.lateral_min, *p0.cop_margins], [0.3, 0.3, 0.2, 0.06, 0.06, 0.04, 0.04])
+    w = float(p0.omega)
+    q = np.exp(-w * float(p0.t_step_min))
     e = {90.0: np.array([1.0, 0.0]), 0.0: np.array([0.0, -1.0]), 180.0: np.array([0.0, 1.0])}
     other = np.array([0.0, 0.2])
     for t_ds in (0.1, 0.2):
         p = fj.Params(t_double=np.array(t_ds))
-        q_ds = np.exp(-w * t_ds)
+        q_ds = np.exp(-w * float(p.t_double))
         a, b = -0.2 * q_ds, 0.3  # the odd (+y) and even (-y) steps' gains along -y (along +y: b, then a)
         if t_ds == 0.1:
             assert 0.3 * q < 0.2 * q_ds < 0.2  # the cases above
@@ -62,7 +66,7 @@ def test_capture_limit_is_where_the_push_leaves_the_region():
     """The limit is the push that takes the capture point to the edge of the viable region along its
     direction: 0.3 mm short of it (1 mm/s of push) the point is inside the region (its support in 7919 directions, not
     those of the limit's polygon), 0.3 mm beyond it outside; and never above the distance to the
-    supporting line along the push (the limit until session 26, up to 1.3x this one)."""
+    supporting line along the push (which overestimates the limit by up to 1.3x)."""
     p = fj.Params()
     w = float(p.omega)
     dense = np.linspace(0.0, 2.0 * np.pi, 7920)[:-1] + 1e-3
@@ -140,9 +144,9 @@ def test_viable_support_is_the_best_step_schedule():
 
 def test_a_capture_point_over_the_foot_is_never_a_fall():
     """Holding the CoP on the capture point keeps it there for ever, so a capture point over the
-    stance foot's CoP box is viable at every time into the step, whatever the steps could do; the
-    region summed every step until session 26, also those that pull back, and it lost the stance
-    foot itself 0.3 s into a step towards +y (a false fall that cut the default sweep at 0 and 10 deg)."""
+    stance foot's CoP box is viable at every time into the step, whatever the steps could do. A
+    region that sums every step, also those that pull back, loses the stance foot itself 0.3 s into
+    a step towards +y: a false fall, which would cut the default sweep at 0 and 10 deg."""
     p = fj.Params()
     lo, hi = (np.asarray(a) for a in fj.support.foot_box(p))
     rng = np.random.default_rng(0)
@@ -260,7 +264,7 @@ def test_a_capture_point_outside_the_viable_region_is_a_fall():
     other = np.array([0.2, 0.2])
     axes = np.asarray(capture.viable_support(np.array([[1.0, 0.0], [0.0, 1.0]]), other, 1.0, p))
     diag = float(capture.viable_support(np.array([1.0, 1.0]) / np.sqrt(2.0), other, 1.0, p))
-    x = 0.99 * axes  # inside the box (the old test) ...
+    x = 0.99 * axes  # inside the region's axis-aligned box ...
     assert x @ np.array([1.0, 1.0]) / np.sqrt(2.0) > diag  # ... but beyond the region's diagonal support
     assert bool(capture.outside_viable(x, other, 1.0, p))
     for bad in (np.array([np.nan, 0.0]), np.array([0.0, np.inf])):  # a state that is not finite is never capturable

@@ -1,10 +1,17 @@
-"""`flexjax walk`: the files it writes and what they say (issue: trajectory.npz layout, scenario.json, plots)."""
+"""The command line (`flexjax walk`, `sweep`, `replay`): the files `walk` writes and what they say
+(trajectory.npz, scenario.json, plots), the options refused before anything is simulated, and how
+the backend and parallel-scan options parse."""
 
+import dataclasses
 import json
 
 import numpy as np
 
 from flexjax import cli
+from conftest import assert_png
+
+# matplotlib's default colour cycle (C0, C1, C2): the lines of walk_time.png
+C0, C1, C2 = (0x1F, 0x77, 0xB4), (0xFF, 0x7F, 0x0E), (0x2C, 0xA0, 0x2C)
 
 
 def assert_obeys_lip(d, omega, T, dv):
@@ -27,6 +34,14 @@ def assert_obeys_lip(d, omega, T, dv):
 
 
 def test_walk_writes_the_documented_trajectory(tmp_path):
+    """trajectory.npz: the documented arrays and shapes, the steps tiling the run, the exact LIP under
+    the written CoP with the push's jump; scenario.json: the scenario's config, params and push as
+    the run used them (every key, and values that rebuild the Params); the two plots: whole PNGs of
+    the figures' size (in inches at 110 dpi) that show their lines (CoM blue and CoP red in
+    walk_xy.png, the colour cycle's first three in walk_time.png)."""
+    from flexjax import scenarios
+    import flexjax as fj
+
     out = tmp_path / "walk"
     assert cli.main(["walk", "--scenario", "walk_push_fixed", "--duration", "4.0", "--out", str(out)]) == 0
     d = np.load(out / "trajectory.npz")
@@ -52,8 +67,19 @@ def test_walk_writes_the_documented_trajectory(tmp_path):
     assert int(d["push_index"]) > 0
     assert_obeys_lip(d, np.sqrt(meta["params"]["omega2"]), 0.1, meta["push"]["dv_mps"])
     assert len(meta["params"]["weights"]) == 6
+    sc = scenarios.make("walk_push_fixed")
+    plain = lambda x: json.loads(json.dumps(x))
+    assert meta == {"scenario": "walk_push_fixed", "description": sc.description,
+                    "config": plain(dataclasses.asdict(sc.config)), "params": plain(sc.params.to_dict()),
+                    "push": {"dv_mps": [0.3, 0.1], "step": 4, "k": 0}, "duration_s": 4.0,
+                    "weights_name": "tracking", "dtype": "float64"}, meta
+    back = fj.Params.from_dict(meta["params"])
+    for name, value in sc.params.to_dict().items():
+        np.testing.assert_array_equal(np.asarray(getattr(back, name)), value, err_msg=name)
     for png in ("walk_xy.png", "walk_time.png"):
         assert (out / png).stat().st_size > 10_000
+    assert_png(out / "walk_xy.png", (1100, 440), {"CoM": (0, 0, 255), "CoP": (255, 0, 0)})  # 10 x 4 in
+    assert_png(out / "walk_time.png", (990, 880), {"C0": C0, "C1": C1, "C2": C2})  # 9 x 8 in
 
 
 def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
@@ -96,8 +122,8 @@ def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
 
 
 def test_malformed_weights_files_and_durations_are_refused(tmp_path, capsys):
-    """A weights file that is not a list of numbers (a string was swept one weight per character, true
-    read as 1), a walk duration that is not a positive finite time and an --out that cannot be a folder
+    """A weights file that is not a list of numbers (a string would be swept one weight per character,
+    true read as 1), a walk duration that is not a positive finite time and an --out that cannot be a folder
     are refused with a message, before anything is simulated or any folder made."""
     for i, text in enumerate(('"123456"', "[true, 1, 1, 1, 1, 1]", '{"weights": "abcdef"}', '[1, 2, 3, 4, 5, "6"]')):
         w = tmp_path / f"w{i}.json"

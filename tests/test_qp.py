@@ -469,10 +469,10 @@ def test_plan_vmap_float32_1024(float32_run):
     assert plans.z.shape == (1024, config.n_var)
     for leaf in jax.tree_util.tree_leaves(plans):
         assert np.all(np.isfinite(np.asarray(leaf)))
-    # legal states: never BAD_INPUT or PRIMAL_INFEASIBLE. The dense float32 IPM ended MAX_ITERATIONS on
-    # 2 of these 1024 (0.151 and 0.018 off) while its active-set polish cycled; with the cycles broken
-    # (flexjax.qp.active_set) all 1024 are SOLVED (measured, 2-core CPU). The bound leaves room for
-    # other machines' rounding.
+    # legal states: never BAD_INPUT or PRIMAL_INFEASIBLE. Without the cycle guard of the active-set
+    # polish (flexjax.qp.active_set) the dense float32 IPM ends MAX_ITERATIONS on 2 of these 1024
+    # (0.151 and 0.018 off); with it all 1024 are SOLVED (measured, 2-core CPU). The bound leaves room
+    # for other machines' rounding.
     status = np.asarray(plans.status)
     assert set(np.unique(status)) <= {int(Status.SOLVED), int(Status.MAX_ITERATIONS)}
     assert np.mean(status == Status.SOLVED) >= 0.99, np.bincount(status, minlength=len(Status))
@@ -489,8 +489,8 @@ def test_plan_float32_against_the_paper_coordinate_reference(float32_run):
     state alone moves the optimum by 3.5e-7. On the 5 worst states the largest error is in the
     last foothold x_f3 (entry 18 of z). The bound 2e-4 catches a wrong transform (errors of order 1), not that
     miss. The riccati backend (`--backend auto` picks it for float32) meets the target on the same 64 states,
-    against the same reference: 64 of 64 SOLVED, max 1.8e-5, median 4.5e-7, state 61 3.9e-6 (session 17); that
-    is asserted at 1e-4."""
+    against the same reference: 64 of 64 SOLVED, max 1.8e-5, median 4.5e-7, state 61 3.9e-6 (measured, 2-core
+    CPU); that is asserted at 1e-4."""
     config, states, params, plans = float32_run
     n = 64
     first = lambda tree: index(tree, slice(0, n))
@@ -528,9 +528,10 @@ def rel_to_reference(z, qp):
 
 def test_ipm_float32_polish_breaks_its_cycles():
     """The three bench states (Herdt size, full random velocities, float32 in DCM coordinates as
-    `flexjax.plan` solves them) on which the dense float32 IPM's polish cycled through 4 sets and
-    ended MAX_ITERATIONS, 7.6e-3, 5.5e-4 and 1.5e-2 off: now SOLVED within 1e-4 of quadprog on the
-    float64 QP (measured 1.2e-7 to 4.6e-7; `flexjax.qp.active_set`)."""
+    `flexjax.plan` solves them) on which the dense float32 IPM's polish cycles through 4 sets unless
+    the cycle guard (`flexjax.qp.active_set`) breaks the cycle (without it: MAX_ITERATIONS, 7.6e-3,
+    5.5e-4 and 1.5e-2 off) are SOLVED within 1e-4 of quadprog on the float64 QP (measured 1.2e-7 to
+    4.6e-7)."""
     from flexjax.bench import _single_solver
     solve = _single_solver(fj.SolverConfig(backend="ipm"), qp_layout(HERDT))
     for seed, i in ((0, 17), (2, 31), (11, 7)):
@@ -543,9 +544,10 @@ def test_ipm_float32_polish_breaks_its_cycles():
 def test_ipm_float32_batched_solved_means_accurate():
     """A batch of the bench's 32 Herdt-size states (seed 26, full random velocities) in float32, DCM
     coordinates: every SOLVED instance within 1e-4 of quadprog on the float64 QP, and all SOLVED.
-    In this batch state 31's polish found its fixed point in pass 2 but returned pass 1's candidate
-    (one row wrongly active, a smaller float32 KKT error: 5.5e-8 against 6.3e-8), 5.4e-4 off and
-    reported SOLVED; the float32 polish now takes the fixed point (measured 2.0e-5 for the batch)."""
+    In this batch state 31's polish reaches its fixed point in pass 2, while pass 1's candidate (one
+    row wrongly active) has the smaller float32 KKT error (5.5e-8 against 6.3e-8) and is 5.4e-4 off:
+    a polish that returns the candidate with the smallest KKT error reports it SOLVED and fails this.
+    The float32 polish takes the fixed point (measured 2.0e-5 for the batch)."""
     from flexjax.bench import _batched_solver
     qps = bench_dcm_qps(26)
     z, status = _batched_solver(fj.SolverConfig(backend="ipm"), qp_layout(HERDT))(
@@ -562,9 +564,8 @@ def test_float32_accuracy_typical_states():
 
     float32 solves in DCM coordinates (rounding the QP to float32 moves its optimum by 3e-6
     median, 1e-5 max, measured with a float64 solve of the rounded QP). Measured on 2 CPU cores:
-    median 4.3e-6, max 2.2e-5, 64 of 64 SOLVED (median 4.8e-6, max 1.8e-5 before the polish's LU
-    took one row per two-sided pair; max 2.5 and 11 MAX_ITERATIONS before it netted two-sided
-    multipliers and refined to rounding level).
+    median 4.3e-6, max 2.2e-5, 64 of 64 SOLVED. A polish that does not net the multipliers of
+    two-sided rows and refine to rounding level fails this (measured: max 2.5, 11 MAX_ITERATIONS).
     """
     config = CONFIGS[0]
     rng = np.random.default_rng(8)
@@ -625,7 +626,7 @@ def test_osqp_backend_matches_reference():
     step durations); polishing lands on the exact solution of the active set ADMM found. Checked
     for every SOLVED instance, one by one: the objective gap, feasibility, and z within 1e-6 of
     quadprog (a SOLVED status at tol 1e-5 alone would allow far more: the tolerance is relative to
-    1 + |g|_inf, ~2e5 here). Measured (2-core CPU, session 17): 48 of 48 SOLVED, max |dz| 4.4e-11.
+    1 + |g|_inf, ~2e5 here). Measured (2-core CPU): 48 of 48 SOLVED, max |dz| 4.4e-11.
     """
     rng = np.random.default_rng(21)
     errs, gaps, viols, statuses = [], [], [], []

@@ -47,7 +47,8 @@ def test_verdict_on_made_up_velocities():
     assert _verdict(dev, i0=K) == (False, np.inf)  # the push step was never reached
     for late in (54, 57, K - 1):  # pushed too late for the record to hold the window: never recovered
         off = np.zeros(K)
-        off[late:] = 1.0  # (until session 26 the test at the window's end read a sample before the push)
+        off[late:] = 1.0  # deviating from the push on: a window-end check that read a sample before the push
+        # would see no deviation there and call the run recovered
         assert not bool(recovery.window_complete(np.asarray(late), K, P, CFG, CRIT))
         assert _verdict(off, late) == (False, np.inf), late
 

@@ -92,19 +92,25 @@ def test_replay_of_a_failing_reference_recovers_nothing_and_says_why(tmp_path, c
     assert "never reached the push step" in capsys.readouterr().out
     meta = json.loads((tmp_path / "c" / "replay.json").read_text(),
                       parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
-    assert meta["push_index"] is None and meta["recovery_time_s"] == "inf"  # was the non-standard Infinity
+    assert meta["push_index"] is None and meta["recovery_time_s"] == "inf"  # a string, not the non-standard Infinity
 
 
 @pytest.mark.slow
 def test_replay_float32_gives_the_sweep_trials_verdict():
-    """A float32 sweep's trial (params cast as the sweep casts them) in a 64-bit process."""
+    """A float32 sweep's trial (params cast as the sweep casts them) in a 64-bit process: a float32
+    trajectory with the sweep's trials' verdict and recovery time, for a push it recovers from and
+    one beyond the capture limit that it does not (recovery time inf in both)."""
     spec = sweep.SweepSpec(window_s=3.0, dtype="float32")
     pushes = (0.2, 1.2)
     rec, rt = _trials_verdicts(spec, "variable", DIRECTION, pushes)
+    assert list(rec) == [True, False], rec
     for v, ok, t in zip(pushes, rec, rt):
         r = replay(spec, "variable", DIRECTION, v)
         assert r.trajectory.com.dtype == np.float32 and r.recovered == bool(ok)
-        assert r.recovery_time_s == pytest.approx(float(t), abs=1e-6) if ok else not r.recovered
+        if ok:
+            assert r.recovery_time_s == pytest.approx(float(t), abs=1e-6)
+        else:
+            assert math.isinf(r.recovery_time_s) and math.isinf(float(t)), (r.recovery_time_s, t)
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -167,7 +167,7 @@ def test_riccati_gradients_match_finite_differences(block):
     """jax.grad through a riccati plan vs central differences of the riccati plan (step 1e-6) on
     50+ problems with a stable active set, per parameter group (weights in log space, step_max,
     cop_margins, com, com_vel) relative 1e-4, as test_qp's dense test; the scalar includes the
-    step durations. Measured with the stage-wise backward (session 17): 56 problems, max 1.5e-6
+    step durations. Measured (2-core CPU, the stage-wise backward): 56 problems, max 1.5e-6
     (weights). Slow; the default run compares the same backward with the dense IPM, whose gradients
     the default run checks against finite differences (test_riccati_gradients_through_lam_and_s).
     `blocks4`: the stages merged in blocks of 4 (`SolverConfig.block`, `riccati.blocked`), whose
@@ -241,8 +241,8 @@ def test_riccati_float32_plans_match_float64(size, n):
     Measured on 2 CPU cores: herdt median 3.1e-7, max 2.5e-6; paper median 9.0e-7, max 1.5e-6.
     Solver level (float64-built QPs rounded, 256 herdt / 96 paper states at the full random
     velocities): max 3.3e-5 / 1.7e-5.
-    Before the polish preferred its fixed point and refined each EQP, 25 of 256 herdt states were
-    1e-4 to 0.34 off, most of them reported SOLVED."""
+    A polish that does not prefer its fixed point and refine each EQP fails this: measured, 25 of
+    256 herdt states 1e-4 to 0.34 off, most of them reported SOLVED."""
     config = fj.MPCConfig.herdt() if size == "herdt" else fj.MPCConfig.paper()
     states = random_states(np.random.default_rng(31), P64, config, n)
     states = states.replace(com_vel=0.3 * states.com_vel)  # typical walking speeds, as test_qp's float32 test
@@ -264,15 +264,14 @@ def test_riccati_float32_unbatched_solved_means_accurate():
     random velocities, up to 0.8 m/s per axis; float64 QPs rounded to float32), against quadprog on
     the float64 QP, and seed 2's state 1: all 33 SOLVED, within 1e-4 (relative, max |dz| / max |z|).
 
-    State 1 is the float32 failure of sessions 7-12: its first attempt breaks down (the IPM's
-    weights lam / s span ~1e17 when a Cholesky factor fails, which stops it at mu ~ 1e-4 with one
-    row of the active set wrong; the polish's active-set steps then cycle) and ends MAX_ITERATIONS,
-    8.5e-2 off. `riccati.solve` now solves such a float32 instance once more, warm-started from its
-    best point (fresh slacks and multipliers), which gave 1.5e-7 for this state (measured, 2-core
-    CPU). So this checks the retry too. An accurate-looking wrong answer is what the 1e-4 bound
-    guards against: seed 2's state 1, also solved here, was one (SOLVED, 7.9e-2 off, a float32 KKT
-    error of 1.0e-7) until the polish broke the cycle of its active-set steps (`polish`'s
-    `break_cycles`); now 1.9e-6."""
+    Seed 0's state 1 checks the retry: its first float32 attempt breaks down (the IPM's weights
+    lam / s span ~1e17 when a Cholesky factor fails, which stops it at mu ~ 1e-4 with one row of the
+    active set wrong; the polish's active-set steps then cycle) and ends MAX_ITERATIONS, 8.5e-2 off.
+    `riccati.solve` solves such a float32 instance once more, warm-started from its best point
+    (fresh slacks and multipliers): 1.5e-7 for this state (measured, 2-core CPU). Seed 2's state 1
+    checks the cycle guard: without `polish`'s `break_cycles` it comes back as an accurate-looking
+    wrong answer (SOLVED, 7.9e-2 off, a float32 KKT error of 1.0e-7), which the 1e-4 bound catches;
+    with it 1.9e-6."""
     from flexjax import bench
     config = fj.MPCConfig.herdt()
     one = jax.jit(lambda qp: riccati.solve(qp)[::3])
@@ -357,7 +356,7 @@ def test_riccati_gradients_through_lam_and_s():
     """Cotangents on the multipliers and slacks (not only z; `flexjax.plan` passes z alone): the
     StageQP gradient of c_z.z + c_lam.lam + c_s.s through `solve_stage_qp` against the dense IPM's on
     the condensed QP, 8 Herdt-size stage QPs (hull form), all SOLVED. Measured: within 3.1e-12 relative
-    (2-core CPU, session 17)."""
+    (2-core CPU)."""
     rng = np.random.default_rng(12)
     worst = 0.0
     for config in (fj.MPCConfig.herdt(ds_form="hull"),):
@@ -378,7 +377,7 @@ def test_riccati_gradient_with_an_active_pure_state_row():
     below where the plan puts it), active at the solution: the stage-wise EQP can meet it only in
     the least-squares sense, so the adjoint's residual exceeds riccati.ADJOINT_TOL and the backward
     pass takes the dense cotangents. The gradient then equals the dense IPM's (measured 1.6e-10 and
-    1.0e-9 on the SOLVED ones of 4 such QPs; without the fallback it was 8-30 % off). Instances not
+    1.0e-9 on the SOLVED ones of 4 such QPs; without the fallback it is 8-30 % off). Instances not
     SOLVED get zero gradients."""
     rng = np.random.default_rng(1)
     config = fj.MPCConfig.herdt()
@@ -414,15 +413,15 @@ def test_riccati_float32_gradients_match_float64(block):
 
     Per group (relative to the group's largest derivative, floored at 1 % of the whole gradient's,
     as check_gradient_groups): weights, step limits and CoP margins within 5e-4, the initial CoM
-    state within 5e-3, the whole gradient within 1e-3 of its largest entry. Measured (2-core CPU,
-    session 18): weights 1.7e-5, step_max 1.3e-7, cop_margins 5.0e-6, com 5.1e-4, com_vel 1.3e-4,
-    whole 1.3e-4. Two former backward passes fail here: the one that condensed the QP and solved
-    the dense KKT system by LU (until session 17; weights 8.7e-2), and session 17's, which took
-    d/dx0 from the residual's vjp, a sum through the open-loop LIP (com 4.6e-2, com_vel 1.5e-2;
-    now the adjoint EQP's Riccati costate, `riccati._solve_bwd`). In blocks of 4 (slow run) the
-    float32 forward solution is cruder (z within 5.8e-5 of float64, against 1.7e-6 in stages), and
-    the bounds of weights, step limits and margins are 1e-3 (measured: weights 5.3e-4 on one state);
-    the adjoint on the blocked QP, until session 23, gave com 1.1e-1 and cop_margins 2.7e-2."""
+    state within 5e-3, the whole gradient within 1e-3 of its largest entry. Measured (2-core CPU):
+    weights 1.7e-5, step_max 1.3e-7, cop_margins 5.0e-6, com 5.1e-4, com_vel 1.3e-4, whole 1.3e-4.
+    The bounds catch a backward pass that condenses the QP and solves the dense KKT system by LU
+    (weights 8.7e-2), and one that takes d/dx0 from the residual's vjp, a sum through the
+    open-loop LIP (com 4.6e-2, com_vel 1.5e-2), instead of the adjoint EQP's Riccati costate
+    (`riccati._solve_bwd`). In blocks of 4 (slow run) the float32 forward solution is cruder (z
+    within 5.8e-5 of float64, against 1.7e-6 in stages), and the bounds of weights, step limits and
+    margins are 1e-3 (measured: weights 5.3e-4 on one state); the float32 adjoint runs on the stage
+    QP, and one run on the blocked QP instead (com 1.1e-1, cop_margins 2.7e-2) fails them."""
     config = _ric(CONFIGS[1])
     config = config.replace(solver=dataclasses.replace(config.solver, block=block))
     rng = np.random.default_rng(3)

@@ -176,8 +176,8 @@ def test_blocked_is_the_same_qp(size, blocks):
 def test_blocked_plans_agree_with_reference():
     """Plans with the stages merged in blocks of 4 (SolverConfig.block) on 512 random Herdt-size
     states against quadprog on build_qp's QP (1e-8), all SOLVED. With the Riccati recursion's P
-    formed through the explicit inverse of the block input Hessian (before session 21) the IPM broke
-    down on 7 of these states (MAX_ITERATIONS; P indefinite at row weights ~1e13; 2 in blocks of 2);
+    formed through the explicit inverse of the block input Hessian the IPM breaks down on 7 of these
+    states (MAX_ITERATIONS; P indefinite at row weights ~1e13; 2 in blocks of 2), which this catches;
     the square-root form solves all (measured: 1.3e-10 from quadprog in blocks of 2 and 4, 7e-12
     and 3e-12 from the stage-wise plans)."""
     n = 512

@@ -63,11 +63,30 @@ def test_com_follows_exact_lip_for_realised_cop(walks, name):
 
 
 def test_coincide_form_falls_sideways_from_standing(walks):
-    """Fig. 6c from a standing start: the CoP cannot move between the feet, the robot falls (DESIGN.md)."""
+    """Fig. 6c from a standing start (DESIGN.md): with the "coincide" double support the CoP cannot
+    move between the feet, so the planner, solving every sample, keeps the realised CoP in the stance
+    foot's box also in double support, the CoM drifts sideways and the capture point
+    leaves the viable region sideways (its lateral offset from the stance foot more than twice its
+    forward one; measured at the fall, sample 11: 0.23 m against 0.065 m, the CoM 0.19 m to the side).
+    The rotated form from the same start, weights and reference walks, its CoM within 5 cm of the
+    walking line (measured: 2 cm), so the fall is the form's, not the start's or the controller's."""
     cfg, p, tr = walks["coincide"]
     assert np.asarray(tr.fallen).any()
     i = int(np.argmax(np.asarray(tr.fallen)))
-    assert i <= 3 * 5  # by the start of the fourth step (in the third, 1.1 s, with session 27's viable region; 1.5 s with 26's)
+    assert i <= 3 * 5  # by the start of the fourth step (measured: sample 11, 1.1 s, in the third)
+    assert np.all(np.asarray(tr.status)[:i + 1] == fj.Status.SOLVED)  # not a failed solve
+    cop, st, com, xi = (np.asarray(a)[:i + 1] for a in (tr.cop, tr.stance, tr.com, tr.capture_point))
+    m = np.asarray(p.cop_margins)
+    rel = cop - st  # double support included: the CoP stays on the stance foot
+    assert np.all(rel[:, 0] >= -m[0] - 1e-9) and np.all(rel[:, 0] <= m[1] + 1e-9)
+    assert np.all(rel[:, 1] >= -m[2] - 1e-9) and np.all(rel[:, 1] <= m[3] + 1e-9)
+    off = np.abs(xi[i] - st[i])
+    assert off[1] > 2.0 * off[0], off  # sideways
+    assert abs(com[i, 1]) > 0.1, com[i]
+    cfg_r, p_r, tr_r = walks["rotated"]
+    np.testing.assert_array_equal(np.asarray(p_r.weights), np.asarray(p.weights))
+    assert not np.asarray(tr_r.fallen).any()
+    assert np.max(np.abs(np.asarray(tr_r.com)[:, 1])) < 0.05
 
 
 @pytest.mark.parametrize("form", ["rotated", "midpoint", "hull"])
@@ -127,12 +146,41 @@ def test_nominal_walking_reaches_reference(walks):
     assert abs(v[-20:, 1].mean()) < 0.01
 
 
-def test_paper_weights_walk_slowly():
-    """Table 2's weights read literally barely track the velocity reference (documented finding)."""
+def test_paper_weights_walk_slowly(walks):
+    """Table 2's weights read literally (the CoM-acceleration term dominates; the README's reading of the weights) walk,
+    but accelerate from rest towards the 0.4 m/s reference slowly and level off far below it: the
+    forward velocity rises at every sample, its rise over the last step is under a quarter of that
+    over the first, and it ends between 0.04 and 0.1 m/s (measured: 0.053 m/s after 6 s; the rise
+    0.0123 then 0.0007 m/s per step). It is a working closed loop nonetheless: every solve SOLVED, no
+    fall, a step every nominal 0.5 s on alternating sides, the first plan and the realised CoM the
+    exact LIP's response to their CoPs. The tracking weights on the same configuration, start and
+    reference reach 0.4 m/s within 0.01. A controller that does nothing (the CoM at rest) fails the
+    rise, one that tracks the reference fails the bound."""
+    from conftest import assert_plan_obeys_lip
+
     p = fj.Params(v_ref=np.array([0.4, 0.0]))
+    np.testing.assert_array_equal(np.asarray(p.weights), fj.config.WEIGHT_SETS["paper"])
     cfg = fj.MPCConfig.herdt()
-    tr = simulate_jit(fj.initial_state(p, cfg), p, cfg, 60, None)
+    init = fj.initial_state(p, cfg)
+    tr = simulate_jit(init, p, cfg, 60, None)
+    assert np.all(np.asarray(tr.status) == fj.Status.SOLVED) and not np.asarray(tr.fallen).any()
+    cs, vs = _lip_rollout(tr.com[0], tr.com_vel[0], np.asarray(tr.cop), float(p.omega), cfg.T)
+    np.testing.assert_allclose(np.asarray(tr.com), cs, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(tr.com_vel), vs, atol=1e-9)
+    batched = lambda tree: jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], tree)
+    assert_plan_obeys_lip(batched(fj.plan(init, p, cfg)), batched(init), p, cfg)
+    vx = np.asarray(tr.com_vel)[:, 0]
+    assert vx[0] == 0.0 and np.all(np.diff(vx) > 0), vx  # from rest, rising at every sample
+    assert vx[-1] - vx[-6] < 0.25 * (vx[5] - vx[0]), vx  # levelling off
+    assert 0.04 < vx[-1] < 0.1, vx[-1]
     assert np.asarray(tr.com_vel)[-20:, 0].mean() < 0.1
+    steps = np.asarray(tr.step_index)
+    np.testing.assert_array_equal(np.flatnonzero(np.diff(steps)) + 1, np.arange(5, 60, 5))
+    dy = np.diff(np.asarray(tr.stance)[np.arange(0, 60, 5), 1])
+    assert np.all(np.sign(dy[1:]) == -np.sign(dy[:-1])) and np.all(np.abs(dy) >= float(p.lateral_min) - 1e-9), dy
+    cfg_t, p_t, tr_t = walks["rotated"]
+    assert cfg_t == cfg and np.array_equal(np.asarray(p_t.v_ref), np.asarray(p.v_ref))
+    assert abs(np.asarray(tr_t.com_vel)[-20:, 0].mean() - 0.4) < 0.01
 
 
 def test_variable_timing_shortens_steps_after_forward_push():
@@ -169,10 +217,10 @@ def test_warm_start_is_used_in_the_closed_loop(backend):
     """The start matters where the solver is short of iterations. Riccati, 6 iterations per solve:
     the warm-started closed loop solves most samples and walks through the push, the cold one
     solves few (measured, 2-core CPU: 94 % against 15 %). The dense IPM's polish reaches the active
-    set even from crude IPM points since session 22 (6 iterations: 96 % cold, 98 % warm), so there
-    the start shows at 2 iterations as a different closed loop (measured in session 27, with its viable
-    region: 85 % cold, 26 % warm, the statuses differ at 66 % of the samples, and the warm run falls at
-    sample 25 while the cold one walks on; with session 26's region 85 % and 86 %, differing at 19 %).
+    set even from crude IPM points (6 iterations: 96 % cold, 98 % warm), so there the start shows at
+    2 iterations as a different closed loop (measured: 85 % cold, 26 % warm, the statuses differ at
+    66 % of the samples, and the warm run falls at sample 25 while the cold one walks on; with a fall
+    test whose viable region leaves the double supports out, 85 % and 86 %, differing at 19 %).
     Fails if the previous plan never reaches the solver (the two runs would be identical)."""
     sc = scenarios.make("walk_push_variable")
     iterations = {"ipm": 2, "riccati": 6}[backend]
@@ -241,10 +289,10 @@ def test_closed_loop_float32_gradient_matches_float64():
     30 samples, pushed) with the Riccati backend, every input in float32: its jax.grad of the same
     scalar against the float64 gradient (which that test checks against central differences, with
     the IPM; the two backends solve the same QPs). Within 5e-5 of the largest derivative. Measured
-    (2-core CPU, session 18): 2.0e-6 (fixed timing 2.5e-6; the dense IPM 1.1e-5). The closed loop
-    chains every solve's initial-state derivative through the next, so this fails with session
-    17's backward pass, whose d/dx0 was summed through the open-loop LIP (2.5e-3). Slow (~40 s
-    alone, ~80 s beside another module); the default run's guard of the same backward pass is
+    (2-core CPU): 2.0e-6 (fixed timing 2.5e-6; the dense IPM 1.1e-5). The closed loop chains every
+    solve's initial-state derivative through the next, so a backward pass that sums d/dx0 through
+    the open-loop LIP fails this (measured: 2.5e-3). Slow (~40 s alone, ~80 s beside another
+    module); the default run's guard of the same backward pass is
     test_riccati.py::test_riccati_float32_gradients_match_float64."""
     sc = scenarios.make("walk_push_variable")
     _, loss = _pushed_loop(sc.config.replace(ds_form="hull", solver=fj.SolverConfig(backend="riccati")))
@@ -283,7 +331,7 @@ def test_plan_init_is_a_start_not_a_constraint():
 
 def test_failed_solves_keep_the_last_plan():
     """Solves that do not converge (six Riccati interior-point iterations: some end SOLVED, most not;
-    the dense IPM's polish solves nearly all samples even after one iteration since session 22) do
+    the dense IPM's polish solves nearly all samples even after one iteration) do
     not steer the feet: the swing foot lands where the last successful plan put it (not at a failed
     iterate's foothold), within the step limits; the applied CoP stays finite."""
     p = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))

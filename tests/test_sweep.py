@@ -198,8 +198,8 @@ def test_sweep_spec_is_checked_and_keyed_by_what_it_resolves_to(monkeypatch):
 
 def test_padding_rows_are_never_simulated(monkeypatch):
     """On several devices a batch of B directions is padded to Bp rows (copies of the last one); the
-    search and the common-push times simulate only the B real rows (they had simulated the padding
-    in every round: 4x the work for one direction on 4 devices). Trials faked: recovered up to 0.5 m/s."""
+    search and the common-push times simulate only the B real rows (simulating the padding in every
+    round would be 4x the work for one direction on 4 devices). Trials faked: recovered up to 0.5 m/s."""
     import types
 
     from flexjax import sweep
@@ -226,7 +226,7 @@ def test_padding_rows_are_never_simulated(monkeypatch):
 
 def test_progress_eta_counts_only_the_work_computed(monkeypatch):
     """A resumed sweep loads its finished rounds at once: they fill the bar but do not set the rate
-    that the ETA extrapolates (it had shown a resumed sweep nearly done)."""
+    that the ETA extrapolates (counting them would show a resumed sweep as nearly done)."""
     import io
 
     from flexjax import sweep

@@ -1,1 +1,1 @@
-"""Weight tuning for flexjax (gradient-based and black-box); filled by the tuning issue."""
+"""Weight tuning for flexjax (gradient-based and black-box); the package holds no tuners yet."""

@@ -1,5 +1,5 @@
-"""Exploratory timing, not part of the library: what one interior-point iteration's linear algebra would cost at
-the paper size (T = 0.01 s, N = 150) in the stage-wise (Riccati) form, against the dense form flexjax uses.
+"""Exploratory timing, not part of the library: the cost of one interior-point iteration's linear algebra at the
+paper size (T = 0.01 s, N = 150) in a stage-wise (Riccati) form, against the dense form of `flexjax.qp.ipm`.
 
 Riccati: a backward recursion over N stages with state nx = 14 (per axis CoM position, velocity and last CoP,
 plus the footholds and step durations carried as constant states) and nu = 2 inputs, 4 inequality rows per stage

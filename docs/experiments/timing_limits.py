@@ -1,4 +1,4 @@
-"""Each method's own step-timing limit for a sweep table written before session 28's column.
+"""Each method's own step-timing limit for a sweep table, recomputed from the sweep's spec.
 
     python docs/experiments/timing_limits.py DIR      (a sweep's folder: sweep.csv and sweep.json)
 
@@ -6,7 +6,8 @@ Re-simulates the unpushed reference run of the sweep's spec (from its sweep.json
 that run), takes the capture point and feet
 at the push, and prints per method how its maxima compare with `flexjax.sweep.capture_limits` for
 variable timing (the table's `capture_limit_mps`, checked) and for fixed timing (every step t_step):
-the `timing_limit_mps` column that sweeps write since session 28. Writes DIR/timing_limits.csv.
+the numbers of the sweep's `timing_limit_mps` column, for a table that lacks it or to check one that
+has it. Writes DIR/timing_limits.csv.
 """
 
 import argparse

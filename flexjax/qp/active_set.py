@@ -4,17 +4,18 @@
 The step (add every violated row, drop every row whose multiplier has the wrong sign, at once)
 reaches the optimum's active set in a few passes from a nearby start, but from a start several
 rows off it can cycle. In float32, where the interior point methods stop early and leave the
-active set further off, that was measured on both backends' bench states (Herdt size, float32):
+active set further off, it does, measured on both backends' bench states (Herdt size, float32)
+with the simultaneous step alone:
 
-  * dense IPM, 512 states: 3 ended MAX_ITERATIONS (7.6e-3, 5.5e-4 and 1.5e-2 off), their passes
+  * dense IPM, 512 states: 3 end MAX_ITERATIONS (7.6e-3, 5.5e-4 and 1.5e-2 off), their passes
     going round 4 sets; with the cycles broken all 3 reach the exact fixed point (within 4.6e-7);
-  * Riccati, 2048 states: 1 was reported SOLVED 7.9e-2 off after 16 passes round 7 sets (the
+  * Riccati, 2048 states: 1 is reported SOLVED 7.9e-2 off after 16 passes round 7 sets (the
     candidate of smallest float32 KKT error); with the cycles broken, 1.9e-6.
 
 Once the step would return to a set that an earlier pass solved, every later pass changes only
-the one row that is most wrong. (Switching to one-row steps at a fixed pass instead, the fifth,
-was measured worse: 2 of 1536 Riccati states reported SOLVED 4.7e-3 and 1.3e-2 off, which the
-simultaneous step had solved.)
+the one row that is most wrong. (One-row steps from a fixed pass on, the fifth, measure worse:
+2 of 1536 Riccati states reported SOLVED 4.7e-3 and 1.3e-2 off, which the simultaneous step
+solves.)
 """
 
 from __future__ import annotations

@@ -124,7 +124,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
             then start at max(h - G z, 1e-2) instead of max(h - G z, 1): measured in the
             closed loop (walking push, Herdt size), a floor of 1 gave no fewer iterations than a
             cold start, 1e-2 about 11 % fewer, 1e-4 fewer on walking but more on recovery (with
-            multipliers starting at 1; with the dual-scale start below, 1e-2 and 1e-3 were still
+            multipliers starting at 1; with the dual-scale start below, 1e-2 and 1e-3 remain
             the fastest floors, by 0-15 % over cold, 1 and 1e-1 no faster than cold).
         layout: static `flexjax.qp.rows.Layout` of G (two-sided rows, column blocks) that the
             products with G exploit; an instance whose G does not have it is reported BAD_INPUT.
@@ -143,7 +143,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
     # unscaled, the float32 IPM stalls on MAX_ITERATIONS (measured on the DCM-coordinate QPs: 29 of
     # 64, median rel err 8e-3; scaled: 2.9e-6). The loop stops only when both the original and the
     # scaled problem pass, and the status is judged on the original. float64 iterates unscaled
-    # (unchanged results and latency).
+    # (it does not stall without the scaling).
     H0, g0, G0, h0 = H, g, G, h
     if single:
         (H, g, G, h), (dvar, drow) = equilibrated(H, g, G, h)
@@ -336,20 +336,19 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
     if passes is None:
         # float32 starts from a cruder IPM point (it stalls at mu ~ 1e-5..1e-3 with 1-5 rows of
         # the active set wrong). Measured on the 64 states of the float32 accuracy test: 3 passes
-        # leave 1 state at 1.6e-4 relative error, 4 or more none above 1.4e-5. With the corrected
-        # acceleration term (c_{j+1} - p_j) one of them needs 7-12 passes: 6 leave it
-        # MAX_ITERATIONS at 1.7e-3, 12 give SOLVED at 3.0e-5. The loop ends at the first fixed
+        # leave 1 state at 1.6e-4 relative error, 4 or more none above 1.4e-5; one of them needs
+        # 7-12 passes: 6 leave it MAX_ITERATIONS at 1.7e-3, 12 give SOLVED at 3.0e-5. The loop ends at the first fixed
         # point, so the cap costs only where it is needed.
         # float64: the loop ends at the first fixed point (2-3 passes on most QPs); a start from
         # a wrong active set whose refinement fails can spend 2 retries with a larger delta
         # first (measured: a herdt QP then needed 8 passes to its fixed point).
-        # float32 breaks the step's cycles (below); of the 3 states that cycled in 12 passes
-        # (bench states, Herdt size) one then reached its fixed point only in the 12th: 16 leave room.
+        # float32 breaks the step's cycles (below); of the 3 bench states (Herdt size) whose step
+        # cycles without that, one reaches its fixed point only in the 12th pass: 16 leave room.
         passes = 8 if dtype == jnp.float64 else 16
     if delta is None:
         # float64: small enough that refinement contracts (rate ~ delta / (delta + sigma) with
         # sigma the smallest eigenvalue of the scaled G_A H^-1 G_A^T, down to ~1e-8 on the flexjax
-        # QPs), large enough for a stable Cholesky (1e-10 broke down now and then under vmap).
+        # QPs), large enough for a stable Cholesky (1e-10 breaks down now and then under vmap).
         # On one paper-size QP (240 active rows, sigma 2.9e-7) 1e-9 leaves the Cholesky too
         # inexact for refinement to converge and 1e-8 or 1e-7 solve it: the retries above.
         delta = 1e-9
@@ -381,7 +380,7 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
             # 10 of the 64 polishes, whose first set lacked one row (a candidate worse than the
             # IPM point), took such an unconverged pass for a failed Cholesky and retried the set
             # with delta 1e-8 and 1e-7 (31 slowly contracting steps) before adding the row. With
-            # the stall test: 9.1 steps per EQP on average (max 15), 1.17 passes (max 2, was 4).
+            # the stall test: 9.1 steps per EQP on average (max 15), 1.17 passes (max 2, against 4).
             size = jnp.maximum(jnp.max(jnp.abs(dx)) / (1.0 + jnp.max(jnp.abs(x_n))),
                                jnp.max(jnp.abs(dy)) / (1.0 + jnp.max(jnp.abs(y_n))))
             small = size <= tiny
@@ -409,7 +408,8 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         # Two-sided rows (mirrored layout, G_s = [A_s; -A_s]): one KKT row per pair, signed by its
         # active side (the upper one if both are; that happens only for lo = hi, where the two rows
         # are dependent), so the system has n + m/2 rows instead of n + m: a quarter of the LU's
-        # work (measured at the Herdt size under vmap: the polish was 10.5 of 11.9 ms per instance).
+        # work (measured at the Herdt size under vmap: with n + m rows the polish took 10.5 of 11.9 ms
+        # per instance).
         if layout.mirrored:
             k = srows.k
             up, low = active[:k], active[k:] & ~active[:k]

@@ -37,12 +37,11 @@ equality-constrained QP on that set, solved by the polish's exact O(N) EQP, and 
 pulled back to the stage data through one `jax.vjp` of the stage-wise KKT residual, except for x0,
 whose cotangent is the adjoint EQP's costate at stage 0 from its Riccati recursion (the vjp's
 open-loop sum amplifies float32 rounding as e^{omega t}). No condensed matrix is formed. Against
-the former backward pass (condense, then an LU of the dense KKT system): the same float64
-gradients to 3e-11 (relative), 4.8x faster at the paper size (value and gradient of a batch of 4
-plans, 2-core CPU: 0.085 against 0.407 s), and float32 gradients in the weights, step limits and
-CoP margins within 1.1e-4 of float64 where the former were up to 8.7e-2 off, and in the initial
-CoM state within 7.9e-4 of the group's size (were up to 4.6e-2 with the vjp's sum; README,
-"float32 gradients"; sessions 17-18).
+a dense backward pass (condense, then an LU of the dense KKT system): the same float64 gradients
+to 3e-11 (relative), 4.8x faster at the paper size (value and gradient of a batch of 4 plans,
+2-core CPU: 0.085 against 0.407 s), and float32 gradients in the weights, step limits and CoP
+margins within 1.1e-4 of float64 where the dense pass's are up to 8.7e-2 off, and in the initial
+CoM state within 7.9e-4 of the group's size (up to 4.6e-2 with the vjp's sum).
 """
 
 from __future__ import annotations
@@ -422,8 +421,8 @@ def _factor(qp: StageQP, w, reg, rec: Recursion = SEQUENTIAL):
             # square-root form: with Quu = L L^T and Y = L^-1 Qux, P = Qxx - Y^T Y, whose rounding
             # is eps |Qxx|. Qxx - Qux^T Quu^-1 Qux through the explicit inverse carries its error,
             # eps cond(Quu) |Quu^-1|, times |Qux|^2: with weights ~1e13 late in the iterations
-            # that made P indefinite and the next factor NaN on 0.2-3 % of blocked Herdt-size and
-            # paper-size QPs (`blocked`; measured, session 21), where this form solved all
+            # that makes P indefinite and the next factor NaN on 0.2-3 % of blocked Herdt-size and
+            # paper-size QPs (`blocked`; measured), where this form solves all
             # (L^-1 of both by one forward substitution: `small.lower_solve` says why)
             L = jnp.linalg.cholesky(0.5 * (Quu + Quu.T))
             X = small.lower_solve(L, jnp.concatenate([Qux, jnp.eye(nu, dtype=A.dtype)], axis=1))
@@ -650,8 +649,8 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
         # refinement per EQP (measured on 256 Herdt-size and 96 paper-size states: without it the EQP
         # on the exact active set is up to 1.4e-3 off, with it 3.3e-5), and the active-set steps
         # broken out of cycles (`polish`; measured on 2048 Herdt-size and 96 paper-size bench states,
-        # each solved batched and unbatched: all SOLVED within 4.5e-5, where one had been reported
-        # SOLVED 7.9e-2 off).
+        # each solved batched and unbatched: all SOLVED within 4.5e-5; without the cycle breaking
+        # one is reported SOLVED 7.9e-2 off).
         z, s, lam, err = polish(qp, *best[:3], lambda z, s, lam, x=None: judge(*residuals(z, s, lam, x)[:3])[1],
                                 passes=16 if single else 4, refine=1 if single else 0, accept=tol,
                                 break_cycles=single, rec=rec)
@@ -673,8 +672,8 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
         # lam / s ~ 1e17, one row of the active set wrong, then the polish's active-set steps
         # cycled) is solved once more, warm-started from its best point (fresh slacks and
         # multipliers). Measured on the bench's Herdt-size states (16 seeds x 32, each solved
-        # batched and unbatched, 2-core CPU): the one such failure (seed 0, state 1, 8.5e-2 off)
-        # became SOLVED within 1.5e-7, and all 1024 solves ended SOLVED. A while_loop, so the
+        # batched and unbatched, 2-core CPU): the second attempt solves the one such failure
+        # (seed 0, state 1, 8.5e-2 off) within 1.5e-7, and all 1024 solves end SOLVED. A while_loop, so the
         # second attempt runs only for an instance that failed (in a batch: when any did).
         def again(carry):
             return (carry[0] < 2) & (carry[1][3] == Status.MAX_ITERATIONS)
@@ -703,7 +702,7 @@ def _refined_eqp(qp: StageQP, up, low, steps: int, rec: Recursion = SEQUENTIAL):
     psi0 is the first EQP's, without the corrections' (exact in exact arithmetic, where they are
     zero): the residual a round corrects is computed by the open-loop adjoint recursion (A^T over
     the horizon), whose float32 rounding grows as e^{omega t} along it; its correction improves z
-    and y but spoils the costate (measured, session 18: d/dx0 of float32 gradients 9.7e-3 off with
+    and y but spoils the costate (measured: d/dx0 of float32 gradients 9.7e-3 off with
     the correction's psi0 added, 5.1e-4 without)."""
     z, y, x, psi0 = _eqp(qp, up, low, rec)
     act = up | low
@@ -744,7 +743,7 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
 
     def stage_proj(Cj, Dj, aj, bj):
         DA, CA = aj[:, None] * Dj, aj[:, None] * Cj
-        # rank cut at 1e-10 in float64, 1e3 eps in float32 (1e-10 kept rounding noise as rank there)
+        # rank cut at 1e-10 in float64, 1e3 eps in float32 (1e-10 keeps rounding noise as rank there)
         Mp, Pn = small.pinv_and_null_projector(_mm(DA.T, DA), max(1e-10, 1e3 * float(jnp.finfo(dtype).eps)))
         return DA, CA, Mp, Pn, -_mm(Mp, _mm(DA.T, CA)), _mm(Mp, _mm(DA.T, bj))
 
@@ -761,7 +760,7 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
         qu, qx = rj + _mm(B.T, p), qj + _mm(A.T, p)
         # Pn Quu Pn on Pn's range, a multiple of the identity on its complement: Hv^-1 maps Pn's
         # range as (Pn Quu Pn)^+ whatever the multiple; tr(Quu) / nu keeps Hv as well conditioned
-        # as Quu (the identity made cond(Hv) ~ |Quu|, which costs accuracy in float32)
+        # as Quu (the identity would make cond(Hv) ~ |Quu|, which costs accuracy in float32)
         Hv = _mm(Pn, _mm(Quu, Pn)) + (jnp.trace(Quu) / nu) * (eye - Pn)
         Hv_inv = small.spd_inverse(Hv)
         Kv = -_mm(Hv_inv, _mm(Pn, _mm(Quu, Fx) + Qux))
@@ -828,9 +827,9 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
     primal-dual active-set step (add violated rows, drop negative multipliers); a pass that leaves
     the set unchanged is the last. With `break_cycles` (static), once the step would return to a
     set an earlier pass solved, every later pass changes only the row that is most wrong
-    (`flexjax.qp.active_set`): in float32 the simultaneous step cycled on a Herdt-size state
-    through 7 sets, none the optimum's, and the solve ended on one 7.9e-2 off with a float32 KKT
-    error of 1.0e-7 (measured; with the cycles broken, 1.9e-6).
+    (`flexjax.qp.active_set`): in float32 the simultaneous step can cycle (measured on a
+    Herdt-size state: through 7 sets, none the optimum's, the solve ending on one 7.9e-2 off with
+    a float32 KKT error of 1.0e-7; with the cycles broken, 1.9e-6).
 
     `error_of(z, s, lam, x=None)`: the KKT error of a point; x (N + 1, nx) its states where known
     (each candidate's come from its EQP's forward pass: no rollout beyond the EQP solves).
@@ -931,7 +930,7 @@ def _solve_bwd(iterations, tol, rec, res, cts):
     (dF/dqp)^T w is one `jax.vjp` of the stage-wise residual, except in x0, where it is the adjoint
     EQP's Riccati costate at stage 0 (the same number, through the closed loop): no condensed matrix
     is formed, and float32 keeps the stage data's conditioning (see the module docstring for what
-    was measured). x0's direct part (through s) is still the vjp's open-loop sum.
+    was measured). x0's direct part (through s) is the vjp's open-loop sum.
     Where complementarity is not strict (a row active with a zero multiplier) the derivative is
     that of the active set (net multiplier > slack), one of the one-sided derivatives.
     Zero for instances that are not SOLVED (or whose adjoint is not finite)."""
@@ -966,8 +965,8 @@ def _solve_bwd(iterations, tol, rec, res, cts):
     # x0 enters F only through the rollout, so its part is the adjoint's costate at stage 0: the
     # vjp sums it through the open-loop LIP (sum_j (A^T)^j g_j, float32 rounding amplified as
     # e^{omega t}); the adjoint EQP's Riccati value gradient is the same number through the closed
-    # loop (float64: equal to 6.6e-13; float32 gradients in the initial CoM state 5.1e-4 off instead of
-    # 4.6e-2, README "float32 gradients")
+    # loop (float64: equal to 6.6e-13; float32 gradients in the initial CoM state 5.1e-4 off, against
+    # 4.6e-2 through the vjp's sum)
     ct_implicit = dataclasses.replace(ct_implicit, x0=wpsi0)
     ct = jax.tree_util.tree_map(lambda d, i: jnp.where(ok, d - i, 0.0), ct_direct, ct_implicit)
 
@@ -987,7 +986,7 @@ def _solve_bwd(iterations, tol, rec, res, cts):
 
 
 #: Relative residual of the adjoint EQP (to its right-hand side) above which `_solve_bwd` takes the
-#: dense cotangents, indexed by dtype == float64: (float32, float64). Measured (session 17) on 63
+#: dense cotangents, indexed by dtype == float64: (float32, float64). Measured on 63
 #: solved MPC stage QPs (every test config, the hull form, the paper size): float64 at most 3.3e-10,
 #: float32 at most 1.9e-2; with an active pure-state row (D_j = 0; 4 Herdt-size QPs) 2.1e-4 to 2.3e-3
 #: in float64 and 2e-5 to 3e-4 in float32. So float64 detects such rows; float32 cannot tell them
@@ -1022,7 +1021,7 @@ def solve_stage_qp(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init
         # 1.7e-8 at blocks of 4 and 8 (Herdt size)
         qp, rec = blocked(qp, rec.block), dataclasses.replace(rec, block=1)
     # float32: `solve` blocks inside the forward pass, and the adjoint runs on the stage QP
-    # (`_solve_bwd`): on the blocked QP it was off in float32 (measured, 24 Herdt-size states, blocks
+    # (`_solve_bwd`): on the blocked QP it is off in float32 (measured, 24 Herdt-size states, blocks
     # of 4: com 1.1e-1 and cop_margins 2.7e-2 against float64, where the stage QP's gives 5.1e-4 and
     # 4.5e-6)
     z, lam, s, status = _solve(qp, init, iterations, tol, rec)

@@ -93,8 +93,8 @@ def solve(M, B):
     For the parallel Riccati recursion's (I + C J)^-1 (n = nx = 12 at the paper's size, thousands
     of matrices per level of its prefix scan) and the EQP's parameter KKT system: on the CPU,
     jaxlib's batched LU custom call splits its batch over the same thread pool that runs the
-    program's independent operations concurrently, and two such calls at once deadlocked the
-    2-core machine (measured: batches of 64 and 256 float32 Herdt-size solves with the parallel
+    program's independent operations concurrently, and two such calls at once can deadlock it
+    (measured on a 2-core machine: batches of 64 and 256 float32 Herdt-size solves with the parallel
     recursions hung at 0 % CPU, every pool thread waiting inside `LuDecomposition::Kernel`); on a
     GPU the elimination fuses with the surrounding stage arithmetic instead of being a library
     call. Meant for small n: the cost is n^2 (n + m) per matrix, as LU's, in n sequential steps."""
@@ -117,8 +117,8 @@ def lower_solve(L, B):
 
     For the sequential Riccati factorisation's square-root form (`riccati._factor`), which needs
     L^-1 of two right-hand sides per stage: two batched `trsm` custom calls that do not depend on
-    each other run concurrently on the CPU and, like the batched LU of `solve`, deadlocked the
-    2-core machine's thread pool (measured, session 21: every thread waiting, two of them inside
+    each other run concurrently on the CPU and, like the batched LU of `solve`, can deadlock the
+    thread pool (measured on a 2-core machine: every thread waiting, two of them inside
     `lapack_dtrsm_ffi`'s `ParallelBatchMap`). On a GPU the steps fuse with the stage's arithmetic.
     The cost is n^2 m / 2 per matrix, as trsm's, in n sequential steps."""
     X = B

@@ -1,8 +1,8 @@
 #!/bin/bash
-# Issue 3 on the GPU: the Riccati QP bench (flexjax bench qp), float64, once per variant.
+# The Riccati QP bench (flexjax bench qp) on a GPU, float64, once per variant.
 # VARIANTS: ';'-separated flag sets (default "--parallel-scan none;--parallel-scan linear"); SIZES (default
-# "paper herdt"), BATCHES (default "1 1024 4096 16384"), SECS per variant (default 170): ~6 min as it stands;
-# SIZES=paper BATCHES=4096 SECS=90 for ~3 min. Only the JSON files come back ($OUT holds at most 8 files).
+# "paper herdt"), BATCHES (default "1 1024 4096 16384"), SECS per variant (default 170): ~6 min with the defaults;
+# SIZES=paper BATCHES=4096 SECS=90 for ~3 min. Writes $OUT/bench_${TAG:-qp}_<i>.json per variant (logs in /tmp).
 source .gpurun/env.sh
 IFS=';' read -ra variants <<< "${VARIANTS:---parallel-scan none;--parallel-scan linear}"
 for i in "${!variants[@]}"; do

@@ -1,6 +1,6 @@
-"""Where a batched dense IPM solve spends its time at the Herdt size (issue 3's 1,000,000 solves/s target).
+"""Where a batched dense IPM solve spends its time at the Herdt size.
 
-The H100 reached 70,000 solves/s at batch 16384 (session 7): 0.23 s per batch, about 15 IPM
+At batch 16384 on an H100 a batched solve takes about 0.23 s (70,000 solves/s) for about 15 IPM
 iterations and the polish, so ~10 ms per iteration if the IPM loop dominates, far above kernel-launch
 latency. This times, at each batch B, jit(vmap) of:
 
@@ -19,9 +19,8 @@ and writes one JSON row per (B, part): median seconds of `repeats` calls after t
     python docs/experiments/gpu/breakdown.py --out breakdown.json [--batches 1 4096 16384]
 
 On a GPU, compare `solve` with ~15 x `iteration` + `polish`, and `iteration` with its primitives.
-Under vmap a while loop runs until its slowest instance stops: measured on the CPU (session 22), the
-IPM took 13.9 iterations on average over 1024 random Herdt-size states (max 18) and the polish 1.5
-passes (max 4).
+Under vmap a while loop runs until its slowest instance stops: measured on a CPU, the IPM takes 13.9
+iterations on average over 1024 random Herdt-size states (max 18) and the polish 1.5 passes (max 4).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 #!/bin/bash
-# Issue 3's GPU targets with today's code, ~9 min, for a call with too little device time left for the sweep:
-# the QP bench at the Herdt size (dense IPM and Riccati, batches 1 4096 16384; HERDT_SECS, default 200), at the
-# paper size (Riccati, stages in blocks of 1 and 10, batches 1 4096: bench_qp.sh, PAPER_SECS per block, default
-# 110), then breakdown.sh at batches 1 16384 (BREAKDOWN_SECS, default 120). JSON files only come back.
+# The headline GPU benchmarks, ~9 min: the QP bench at the Herdt size (dense IPM and Riccati, batches 1 4096 16384;
+# HERDT_SECS, default 200) to $OUT/bench_herdt.json, at the paper size (Riccati, stages in blocks of 1 and 10,
+# batches 1 4096: bench_qp.sh with TAG=paper, PAPER_SECS per block, default 110), then breakdown.sh at batches
+# 1 16384 (BREAKDOWN_SECS, default 120) to $OUT/breakdown.json. Logs go to /tmp.
 source .gpurun/env.sh
 G="--grad-batch 8"
 timeout ${HERDT_SECS:-200} python3 -m flexjax.bench --sizes herdt --backends ipm riccati --dtypes float64 \

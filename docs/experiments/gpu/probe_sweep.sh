@@ -1,8 +1,9 @@
 #!/bin/bash
-# The full paper-size sweep's first call, which also chooses its recursion: one closed-loop sample of 1024
+# The full paper-size sweep (sweep.sh) with its recursion chosen first: one closed-loop sample of 1024
 # sweep trials per candidate (flexjax bench trials; PROBE, default unroll10 against block10_unroll5), the
-# fastest one's solver flags saved in .gpurun/pf/flags.txt (sweep.sh adds them on every later call, so the
+# fastest one's solver flags saved in .gpurun/pf/flags.txt (sweep.sh adds them on every later run, so the
 # chunk key stays the same), then sweep.sh for the rest of SECS. Once flags.txt exists it only runs sweep.sh.
+# Writes $OUT/trials_probe.json and what sweep.sh writes.
 #   bash .gpurun/probe_sweep.sh SECS [extra sweep flags]
 source .gpurun/env.sh
 SECS=$1; shift

@@ -1,5 +1,6 @@
 #!/bin/bash
-# Prepare a checkout for device runs: wheels for the GPU image's Python 3.12, and the run scripts.
+# Prepare a checkout for runs on a GPU machine: wheels of flexjax's dependencies for its Python 3.12 into .whl/,
+# and the run scripts into .gpurun/ (both kept out of git through .git/info/exclude).
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 mkdir -p .git/info
@@ -14,5 +15,5 @@ for w in jaxopt==0.8.5 matplotlib==3.11.2 contourpy==1.3.3 cycler==0.12.1 fontto
   python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp $plat -d .whl "$w"
 done
 mkdir -p .gpurun
-cp docs/experiments/gpu/{env,sweep,probe_sweep,bench_qp,bench_flags,combo,block,breakdown,headline}.sh .gpurun/
+cp docs/experiments/gpu/{env,sweep,probe_sweep,bench_qp,breakdown,headline}.sh .gpurun/
 du -sh .whl

@@ -1,12 +1,13 @@
 #!/bin/bash
-# Full paper-size sweep on the GPU, resumable across calls: bash .gpurun/sweep.sh SECS [extra sweep flags]
-# (with the solver flags in .gpurun/pf/flags.txt, which probe_sweep.sh writes, before the extra ones)
+# The full paper-size sweep on a GPU, stopped after SECS seconds and resumable: bash .gpurun/sweep.sh SECS [extra sweep flags]
+# (with the solver flags in .gpurun/pf/flags.txt, which probe_sweep.sh writes, before the extra ones). Results in
+# .gpurun/pf; writes $OUT/log.txt and the results folder as $OUT/pf.tgz (unpack it into .gpurun/ to resume elsewhere).
 source .gpurun/env.sh
 SECS=$1; shift
 mkdir -p .gpurun/pf
 FLAGS=$(cat .gpurun/pf/flags.txt 2>/dev/null)  # the recursion probe_sweep.sh chose, if it ran
 # The sweep's compiled programs travel with its folder (.gpurun/pf/jaxcache, keyed by program and GPU), so a
-# later call, on a fresh machine, loads them instead of compiling them again.
+# resumed run, also on a fresh machine, loads them instead of compiling them again.
 export JAX_COMPILATION_CACHE_DIR=$PWD/.gpurun/pf/jaxcache
 python3 -c "import jax; print(jax.__version__, jax.devices())"
 start=$(date +%s)
@@ -17,7 +18,7 @@ echo rc=$rc wall=$(( $(date +%s)-start ))
 tr '\r' '\n' < $OUT/log.txt | grep -v '^\s*$' | tail -40
 find .gpurun/pf -type f -not -path '*/jaxcache/*' | head -50; du -sh .gpurun/pf; du -sh .gpurun/pf/jaxcache
 tar czf $OUT/pf.tgz -C .gpurun pf
-if [ $(stat -c %s $OUT/pf.tgz) -gt 15000000 ]; then  # over what comes back (16 MiB a file): results only
+if [ $(stat -c %s $OUT/pf.tgz) -gt 15000000 ]; then  # archives over 15 MB go without the compilation cache
   echo "pf.tgz over 15 MB with the compilation cache: sent without it"
   tar czf $OUT/pf.tgz -C .gpurun --exclude pf/jaxcache pf
 fi

@@ -1,0 +1,88 @@
+"""Summary tables and plots of experiments made of several runs (used by docs/reproduce.sh).
+
+    python docs/experiments/summarise.py walks DIR             # DIR/<run>/trajectory.npz -> DIR/walks.csv
+    python docs/experiments/summarise.py window-tolerance DIR  # DIR/w<W>_t<TOL>/sweep.csv -> DIR/table.csv, DIR/table.png
+"""
+
+from __future__ import annotations
+
+import csv
+import pathlib
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def walks(root: pathlib.Path) -> None:
+    """One row per walk: fall time, mean velocity over the last second, shortest completed and planned step."""
+    rows = []
+    for run in sorted(p.parent for p in root.glob("*/trajectory.npz")):
+        tr = np.load(run / "trajectory.npz")
+        t, v = tr["t_s"], tr["com_vel_mps"]
+        fall = float(tr["fall_time_s"])
+        last = t >= t[-1] - 1.0
+        whole = tr["step_durations_s"][:-1]  # the last step ends with the run (or the fall), not a landing
+        rows.append({"run": run.name, "duration_s": round(float(t[-1] + t[1] - t[0]), 3),
+                     "fall_time_s": round(fall, 3) if fall >= 0 else "none",
+                     # the state is frozen from a fall on: a velocity then says nothing
+                     "mean_vx_last_1s_mps": round(float(v[last, 0].mean()), 3) if fall < 0 else "",
+                     "mean_vy_last_1s_mps": round(float(v[last, 1].mean()), 3) if fall < 0 else "",
+                     "landings": len(whole),
+                     "shortest_step_s": round(float(np.min(whole)), 3) if len(whole) else "",
+                     "shortest_planned_step_s": round(float(np.min(tr["planned_step_duration_s"])), 3)})
+    _write(root / "walks.csv", rows)
+
+
+def window_tolerance(root: pathlib.Path) -> None:
+    """Max recoverable push per (window, tolerance, method, direction), one column per direction."""
+    rows = []
+    for run in sorted(root.glob("w*_t*/sweep.csv")):
+        with open(run) as f:
+            for r in csv.DictReader(f):
+                rows.append(r)
+    if not rows:
+        raise SystemExit(f"no w*_t*/sweep.csv under {root}")
+    dirs = sorted({float(r["direction_deg"]) for r in rows})
+    settings = sorted({(float(r["window_s"]), float(r["tol_mps"])) for r in rows})
+    methods = sorted({r["method"] for r in rows}, reverse=True)
+    table = []
+    for w, tol in settings:
+        for m in methods:
+            sel = {float(r["direction_deg"]): r for r in rows
+                   if r["method"] == m and float(r["window_s"]) == w and float(r["tol_mps"]) == tol}
+            row = {"window_s": w, "tol_mps": tol, "method": m}
+            for d in dirs:
+                row[f"max_push_{d:g}deg_mps"] = round(float(sel[d]["max_push_mps"]), 4)
+            for d in dirs:
+                row[f"recovery_time_{d:g}deg_s"] = sel[d]["recovery_time_s"]
+            row["max_fraction_of_limit"] = round(max(float(sel[d]["fraction_of_limit"]) for d in dirs), 4)
+            table.append(row)
+    _write(root / "table.csv", table)
+
+    fig, axs = plt.subplots(1, len(methods), figsize=(5 * len(methods), 4), sharey=True, squeeze=False)
+    for ax, m in zip(axs[0], methods):
+        for row in (r for r in table if r["method"] == m):
+            ax.plot(dirs, [row[f"max_push_{d:g}deg_mps"] for d in dirs], "o-",
+                    label=f"window {row['window_s']:g} s, tol {row['tol_mps']:g} m/s")
+        lim = {float(r["direction_deg"]): float(r["capture_limit_mps"]) for r in rows if r["method"] == m}
+        ax.plot(dirs, [lim[d] for d in dirs], "k:", label="capture limit")
+        ax.set_title(f"{m} timing"); ax.set_xlabel("push direction [deg]")
+    axs[0][0].set_ylabel("max recoverable push [m/s]"); axs[0][-1].legend(fontsize=7)
+    fig.tight_layout(); fig.savefig(root / "table.png", dpi=100); plt.close(fig)
+
+
+def _write(path: pathlib.Path, rows: list) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader(); w.writerows(rows)
+    print(path)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 3 or sys.argv[1] not in ("walks", "window-tolerance"):
+        raise SystemExit(__doc__)
+    {"walks": walks, "window-tolerance": window_tolerance}[sys.argv[1]](pathlib.Path(sys.argv[2]))

@@ -1,0 +1,90 @@
+#!/usr/bin/env bash
+# Re-create one experiment of docs/results/ from scratch:
+#
+#     bash docs/reproduce.sh EXPERIMENT [OUT]      # OUT defaults to docs/results/EXPERIMENT
+#     bash docs/reproduce.sh --list
+#
+# Each experiment runs into a fresh scratch folder, then copies its table, metadata and plots (not the
+# resumable chunk files) into OUT, replacing what was there, and writes OUT/command.txt with the commands.
+# Times are for a 2-core CPU unless marked GPU. Needs `pip install .` (the `flexjax` command).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+declare -A ABOUT=(
+  [default]="the default sweep: 19 directions, Herdt size (T = 0.1 s), both timings (1-3 min)"
+  [fine]="the sweep at T = 0.05 s, N = 32 (~3-4 min)"
+  [herdt181]="181 directions at 1 deg, Herdt size (~5 min)"
+  [rotated]="the default sweep with the paper's rotated double-support box (~1-2 min)"
+  [window_tolerance]="5 directions, Herdt size, 5 settings of the recovery window and tolerance (~5 min)"
+  [window_tolerance_fine]="7 directions, T = 0.05 s, 5 settings of the recovery window and tolerance (~17 min)"
+  [paper]="the full paper-size sweep: 181 directions, T = 0.01 s, N = 150 (GPU: ~18 min on one H100)"
+  [walks]="the paper's walking-push and push-recovery scenarios at the Herdt and paper sizes (~5 min)"
+  [replay]="one fine-size sweep trial in full, 80 deg at 0.759 m/s, both timings (~3 min)"
+  [bench_cpu]="flexjax bench qp on the CPU: latency, throughput and accuracy against the reference solvers (~10 min)"
+)
+
+if [ "${1:-}" = "--list" ] || [ $# -lt 1 ]; then
+  for k in "${!ABOUT[@]}"; do printf '%-22s %s\n' "$k" "${ABOUT[$k]}"; done | sort
+  [ $# -ge 1 ] || exit 2
+  exit 0
+fi
+exp=$1
+[ -n "${ABOUT[$exp]:-}" ] || { echo "unknown experiment '$exp' (bash docs/reproduce.sh --list)" >&2; exit 2; }
+out=${2:-docs/results/$exp}
+scratch=$(mktemp -d "${TMPDIR:-/tmp}/flexjax-$exp.XXXXXX")
+trap 'rm -rf "$scratch"' EXIT
+cmds=()
+
+run() {  # run and record one command; $S stands for the scratch folder in the record
+  cmds+=("${*//$scratch/\$S}")
+  echo "+ ${*//$scratch/\$S}" >&2
+  "$@"
+}
+sweep() {  # a sweep into $scratch/$1, its table, metadata and plots kept
+  local d=$scratch/$1; shift
+  run flexjax sweep "$@" --out "$d"
+}
+
+case $exp in
+  default) sweep . ;;
+  fine) sweep . --size fine --backend riccati --chunk-size 64 ;;
+  herdt181) sweep . --dir-step 1 --backend riccati --chunk-size 362 ;;
+  rotated) sweep . --ds-form rotated ;;
+  window_tolerance|window_tolerance_fine)
+    if [ "$exp" = window_tolerance ]; then opts=(--directions 0,45,90,135,180)
+    else opts=(--size fine --backend riccati --directions 0,45,80,90,100,135,180); fi
+    for wt in "4 0.05" "6 0.05" "10 0.05" "6 0.02" "6 0.1"; do
+      set -- $wt
+      sweep "w$1_t$2" "${opts[@]}" --window "$1" --tol "$2"
+    done
+    run python docs/experiments/summarise.py window-tolerance "$scratch" ;;
+  paper)
+    sweep . --size paper --backend riccati --dir-step 1 --chunk-size 181 --slots 1024 --unroll 5 --block 10 \
+      --refine-width full --concurrent-methods ;;
+  walks)
+    for sc in walk_push_variable walk_push_fixed recover_one recover_multi; do
+      for size in herdt paper; do run flexjax walk --scenario "$sc" --size "$size" --out "$scratch/${sc}_$size"; done
+    done
+    run python docs/experiments/summarise.py walks "$scratch" ;;
+  replay)
+    for m in variable fixed; do
+      run flexjax replay --size fine --backend riccati --method "$m" --direction 80 --push 0.759375 --out "$scratch/$m"
+    done ;;
+  bench_cpu)
+    run flexjax bench qp --sizes herdt --backends ipm riccati --dtypes float64 --batches 1 256 --out "$scratch/bench_herdt.json"
+    run flexjax bench qp --sizes paper --backends ipm riccati --block 10 --dtypes float64 --batches 1 16 \
+      --out "$scratch/bench_paper.json" ;;
+esac
+
+rm -rf "$out"; mkdir -p "$out"
+# keep tables, metadata and plots; drop resumable chunks and raw trajectories
+(cd "$scratch" && find . -path '*/chunks' -prune -o -type f \( -name '*.csv' -o -name '*.json' -o -name '*.png' \) -print) |
+  while read -r f; do mkdir -p "$out/$(dirname "$f")"; cp "$scratch/$f" "$out/$f"; done
+case $exp in  # keep the docs small: table.png summarises the settings, the paper-size walks show the scenarios
+  window_tolerance*) rm -f "$out"/w*_t*/*.png ;;
+  walks) rm -f "$out"/*_herdt/*.png ;;
+  replay) rm -f "$out"/*/walk_xy.png ;;
+esac
+{ echo "# bash docs/reproduce.sh $exp   (\$S: a scratch folder; its tables, metadata and plots are copied here)"
+  printf '%s\n' "${cmds[@]}"; } > "$out/command.txt"
+echo "wrote $out" >&2

@@ -1,0 +1,121 @@
+"""The README's Python examples run as written, and its shell examples name real commands and options."""
+
+import pathlib
+import re
+import shlex
+
+import pytest
+
+README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
+
+
+def _blocks(lang: str) -> list[str]:
+    return re.findall(rf"```{lang}\n(.*?)```", README.read_text(), flags=re.S)
+
+
+def test_python_example_runs_as_written(capsys):
+    (code,) = _blocks("python")
+    namespace: dict = {}
+    exec(compile(code, str(README), "exec"), namespace)
+    r = namespace["r"]
+    # the example's sweep: three directions, each below the capturability limit and above zero
+    assert (r["max_push_mps"] > 0).all()
+    assert (r["max_push_mps"] <= r["capture_limit_mps"]).all()
+    assert not namespace["traj"].fallen.any()
+    assert capsys.readouterr().out.count("\n") >= 4  # every print ran
+
+
+def test_shell_examples_parse():
+    """Every `flexjax ...` line of the README's shell blocks is accepted by the CLI's parser."""
+    from flexjax.cli import build_parser
+
+    parser = build_parser()
+    lines = [ln for block in _blocks("bash") for ln in block.splitlines()]
+    commands = []
+    for ln in lines:
+        for part in ln.split("#")[0].split("&&"):
+            words = shlex.split(part)
+            while words and "=" in words[0]:  # environment assignments before the command
+                words = words[1:]
+            if words and words[0] == "flexjax":
+                commands.append(words[1:])
+    assert ["sweep", "--out", "runs/sweep"] in commands  # the quick start's main job
+    for argv in commands:
+        try:
+            parser.parse_args(argv)
+        except SystemExit as e:  # argparse exits on an unknown option
+            pytest.fail(f"flexjax {' '.join(argv)}: rejected by the parser ({e})")
+
+
+ROOT = README.parent
+RESULTS = ROOT / "docs" / "results"
+
+
+def _sweep_rows(experiment: str) -> dict:
+    """(method, direction) -> row of docs/results/<experiment>/sweep.csv, with the paper-size table's
+    own-timing limits (timing_limits.csv) merged in where the sweep predates that column."""
+    import csv
+
+    rows = {(r["method"], float(r["direction_deg"])): r for r in csv.DictReader(open(RESULTS / experiment / "sweep.csv"))}
+    extra = RESULTS / experiment / "timing_limits.csv"
+    if extra.exists():
+        for r in csv.DictReader(open(extra)):
+            rows[(r["method"], float(r["direction_deg"]))]["timing_limit_mps"] = r["fixed_timing_limit_mps"]
+    return rows
+
+
+def _same(text: str, value: str) -> bool:
+    if text == "inf" or value == "inf":
+        return text == value
+    decimals = len(text.split(".")[1]) if "." in text else 0
+    return abs(float(text) - float(value)) <= 0.5 * 10 ** -decimals + 1e-12
+
+
+def test_readme_headline_table_matches_the_result_files():
+    """Every cell of the README's table of maximum pushes is its sweep file's value, rounded."""
+    sizes = [_sweep_rows(e) for e in ("default", "fine", "paper")]
+    rows = [ln for ln in README.read_text().splitlines() if re.match(r"\| \d+ \| 0\.\d{3} \|", ln)]
+    assert len(rows) >= 10
+    for ln in rows:
+        cells = [c.strip().strip("*") for c in ln.strip("|").split("|")]
+        d = float(cells[0])
+        for i, rows_of in enumerate(sizes):
+            var, fix, lim = cells[1 + 3 * i: 4 + 3 * i]
+            assert _same(var, rows_of[("variable", d)]["max_push_mps"]), (d, i, var)
+            assert _same(fix, rows_of[("fixed", d)]["max_push_mps"]), (d, i, fix)
+            assert _same(lim, rows_of[("variable", d)]["capture_limit_mps"]), (d, i, lim)
+
+
+LABELS = {  # docs/results.md row label -> (methods, sweep.csv column)
+    "variable [m/s]": (("variable",), "max_push_mps"),
+    "fixed [m/s]": (("fixed",), "max_push_mps"),
+    "max push, both methods [m/s]": (("variable", "fixed"), "max_push_mps"),
+    "capture limit [m/s]": (("variable", "fixed"), "capture_limit_mps"),
+    "fixed timing's own limit [m/s]": (("fixed",), "timing_limit_mps"),
+    "recovery at the common push [s]": (("variable", "fixed"), "recovery_time_common_s"),
+    "recovery at the common push, variable [s]": (("variable",), "recovery_time_common_s"),
+    "recovery at the common push, fixed [s]": (("fixed",), "recovery_time_common_s"),
+}
+
+
+def test_results_page_tables_match_the_result_files():
+    """Every table of docs/results.md is its experiment's files, rounded: no stale figure survives a re-run."""
+    experiment, directions, checked = None, None, 0
+    for ln in (ROOT / "docs" / "results.md").read_text().splitlines():
+        if ln.startswith("## "):
+            found = re.findall(r"\(`(\w+)`", ln)
+            experiment = found[0] if found else None
+        elif ln.startswith("| direction [deg] |"):
+            directions = [float(c) for c in ln.strip("|").split("|")[1:]]
+        elif ln.startswith("| ") and not ln.startswith("|---") and directions is not None:
+            label, *cells = [c.strip() for c in ln.strip("|").split("|")]
+            assert label in LABELS, f"unknown row label {label!r} in docs/results.md"
+            methods, column = LABELS[label]
+            rows = _sweep_rows(experiment)
+            for d, cell in zip(directions, cells, strict=True):
+                for m in methods:
+                    assert _same(cell, rows[(m, d)][column]), (experiment, label, d, cell, rows[(m, d)][column])
+            checked += 1
+        elif not ln.startswith("|"):
+            directions = None
+    assert checked >= 15
