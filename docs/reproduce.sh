@@ -83,7 +83,7 @@ rm -rf "$out"; mkdir -p "$out"
 case $exp in  # keep the docs small: table.png summarises the settings, the paper-size walks show the scenarios
   window_tolerance*) rm -f "$out"/w*_t*/*.png ;;
   walks) rm -f "$out"/*_herdt/*.png ;;
-  replay) rm -f "$out"/*/walk_xy.png ;;
+  replay) rm -f "$out"/*/walk_xy.png "$out"/*/walk_time.png ;;
 esac
 { echo "# bash docs/reproduce.sh $exp   (\$S: a scratch folder; its tables, metadata and plots are copied here)"
   printf '%s\n' "${cmds[@]}"; } > "$out/command.txt"
