@@ -1,4 +1,5 @@
-"""Command line: `flexjax walk`, `flexjax sweep`, `flexjax replay`, `flexjax bench qp`, `flexjax bench trials`."""
+"""Command line: `flexjax walk`, `flexjax sweep`, `flexjax replay`, and `flexjax bench qp|trials` (the
+benchmarks package's own command lines)."""
 
 from __future__ import annotations
 
@@ -44,6 +45,15 @@ BACKEND_HELP = ("QP solver: ipm (interior point on the condensed QP), riccati (t
                 "QP's; else ipm). On a GPU prefer --dtype float64")
 
 
+def add_recursion_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """`--unroll` and `--block` (the riccati backend's `SolverConfig.unroll` and `block`), shared by
+    the sweep and bench command lines."""
+    ap.add_argument("--unroll", type=int, default=1, help="riccati backend: stages per scan iteration")
+    ap.add_argument("--block", type=int, default=1,
+                    help="riccati backend: stages merged into one (partial condensing; must divide the horizon N)")
+    return ap
+
+
 def _backend(a) -> str:
     """The solver backend the CLI options choose (`BACKEND_HELP`)."""
     if a.backend != "auto":
@@ -54,7 +64,7 @@ def _backend(a) -> str:
 def _refine_width(a) -> int:
     """The sweep's `refine_width` from --refine-width (an integer, 'full' or 'auto')."""
     from flexjax.exceptions import ConfigError
-    from flexjax.sweep import full_width
+    from flexjax.search import full_width
 
     if a.refine_width in ("auto", "full"):
         if a.refine_width == "auto":
@@ -82,12 +92,11 @@ def _make_out(out: str) -> None:
 
 def cmd_walk(a) -> int:
     _enable_x64(a.dtype)
-    import jax.numpy as jnp
 
     from flexjax import plots, recovery, scenarios
     from flexjax.exceptions import ConfigError
     from flexjax.files import atomic_json, atomic_write
-    from flexjax.simulate import simulate_jit
+    from flexjax.closed_loop import simulate
 
     if a.duration is not None and not (math.isfinite(a.duration) and a.duration > 0):
         raise ConfigError(f"--duration must be a finite number of seconds > 0, got {a.duration}")
@@ -98,7 +107,7 @@ def cmd_walk(a) -> int:
     _make_out(a.out)
     config = sc.config.replace(solver=dataclasses.replace(sc.config.solver, warm_start=a.warm_start,
                                                           backend=_backend(a)))
-    tr = simulate_jit(sc.init, sc.params, config, K, sc.push)
+    tr = simulate(sc.init, sc.params, config, K, sc.push)
     pi = int(recovery.push_index(tr, int(sc.push.step))) if int(sc.push.step) >= 0 else -1
     arrs = trajectory_arrays(tr, sc.config.T, pi if pi < K else -1)
     atomic_write(os.path.join(a.out, "trajectory.npz"), lambda f: np.savez(f, **arrs), "wb")
@@ -147,7 +156,7 @@ def _spec(a, **kw):
 
     return SweepSpec(size=a.size, weights=_weights(a), v_ref=(a.v_ref, a.v_ref_y), ds_form=a.ds_form,
                      window_s=a.window, tol_mps=a.tol, push_step=a.push_step, dtype=a.dtype,
-                     warm_start=a.warm_start, backend=_backend(a), unroll=a.unroll, parallel_scan=a.parallel_scan,
+                     warm_start=a.warm_start, backend=_backend(a), unroll=a.unroll,
                      block=a.block, **kw)
 
 
@@ -261,24 +270,18 @@ def cmd_replay(a) -> int:
 
 
 def cmd_bench(a) -> int:
-    _enable_x64("float64")  # float64 references and float64 rows; float32 rows cast explicitly
-    from flexjax import bench
+    """`flexjax bench qp|trials ...`: the benchmarks live outside the library (the top-level
+    `benchmarks` package, installed with it); their own command lines parse the rest."""
+    import importlib
 
-    return bench.run_from_args(a)
-
-
-def cmd_bench_trials(a) -> int:
-    _enable_x64(a.dtype)
-    from flexjax import bench_trials
-
-    return bench_trials.run_from_args(a)
+    return importlib.import_module(f"benchmarks.{a.what}").main(a.args)
 
 
 def _add_scenario_arguments(s):
     """The options that define a sweep's trials (its `SweepSpec` apart from the directions, methods
     and the search): shared by `flexjax sweep` and `flexjax replay`, so a replay takes a sweep's
     scenario options as they are."""
-    from flexjax.config import DS_FORMS, add_recursion_arguments
+    from flexjax.config import DS_FORMS
     from flexjax.scenarios import SIZES
 
     s.add_argument("--size", default="herdt", choices=sorted(SIZES))
@@ -360,17 +363,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="runs/replay")
     _add_scenario_arguments(r)
     r.set_defaults(func=cmd_replay)
-    b = sub.add_parser("bench", help="benchmarks (writes JSON)")
-    bsub = b.add_subparsers(dest="what", required=True)
-    from flexjax.bench import add_arguments
-
-    bq = bsub.add_parser("qp", help="QP solver latency, throughput and accuracy")
-    add_arguments(bq).set_defaults(func=cmd_bench)
-    from flexjax import bench_trials
-
-    bt = bsub.add_parser("trials", help="time of one closed-loop sample of a batch of sweep trials, per "
-                                        "recursion setting and slot count")
-    bench_trials.add_arguments(bt).set_defaults(func=cmd_bench_trials)
+    b = sub.add_parser("bench", help="benchmarks (write JSON): qp (solver latency, throughput, accuracy) or trials "
+                                     "(one closed-loop sample of a batch of sweep trials); "
+                                     "`flexjax bench qp --help` lists a benchmark's options")
+    b.add_argument("what", choices=["qp", "trials"])
+    b.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's options")
+    b.set_defaults(func=cmd_bench)
     return p
 
 

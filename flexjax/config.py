@@ -11,7 +11,6 @@ differentiated with `grad`.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import numbers
@@ -60,7 +59,7 @@ class SolverConfig:
             horizons and large batches) or "osqp" (jaxopt's OSQP).
         iterations: cap on the interior-point iterations (the loop stops earlier at convergence).
         tol: convergence tolerance on scaled residuals and complementarity.
-        warm_start: in the closed loop (`flexjax.simulate`), start each solve from the previous
+        warm_start: in the closed loop (`flexjax.closed_loop`), start each solve from the previous
             plan advanced by one sample (`flexjax.mpc.advance_solution`) instead of the
             unconstrained minimiser. The same solutions (the polish makes them exact); fewer
             iterations. With backend "ipm", float64 plans only (its float32 plans solve in DCM
@@ -68,17 +67,12 @@ class SolverConfig:
         unroll: backend "riccati" only: stages per iteration of its stage recursions (`lax.scan`'s
             unroll). The same arithmetic and the same solutions; fewer loop iterations, each of
             which costs a kernel launch and a host sync on a GPU, for a longer compile.
-        parallel_scan: backend "riccati" only: True runs every stage recursion as a parallel
-            prefix scan, the Riccati factorisations included; "linear" only the linear ones
-            (rollouts, adjoint, the Newton solve's affine pass, the EQP's costate)
-            (`flexjax.qp.riccati.Recursion`). O(log N) sequential depth for ~nx times
-            the arithmetic; the same solutions up to rounding; for a GPU, slower on a CPU.
         block: backend "riccati" only: stages merged into one before each solve (partial
             condensing, `flexjax.qp.riccati.blocked`); it must divide the horizon N. N / block
             sequential stages of block x 2 inputs: ~the arithmetic of block 1 at block 5-10 on the
             paper's size, a tenth of the sequential depth (for a GPU). The same solutions up to
             rounding.
-        A non-default unroll, parallel_scan or block with another backend is a ConfigError.
+        A non-default unroll or block with another backend is a ConfigError.
     """
 
     backend: str = "ipm"
@@ -86,12 +80,16 @@ class SolverConfig:
     tol: float = 1e-9
     warm_start: bool = False
     unroll: int = 1
-    parallel_scan: bool | str = False
     block: int = 1
 
     def __post_init__(self):
         if self.backend not in SOLVERS:
             raise ConfigError(f"solver backend {self.backend!r} unknown; choose one of {SOLVERS}")
+        if self.backend == "osqp":
+            import importlib.util
+
+            if importlib.util.find_spec("jaxopt") is None:
+                raise ConfigError("solver backend 'osqp' (a reference backend) needs jaxopt: pip install 'flexjax[osqp]'")
         if int(self.iterations) != self.iterations or self.iterations < 1:
             raise ConfigError(f"solver iterations must be a positive integer, got {self.iterations!r}")
         if not (0.0 < self.tol < 1.0):
@@ -102,37 +100,11 @@ class SolverConfig:
             v = getattr(self, name)
             if not isinstance(v, numbers.Integral) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"solver {name} must be a positive integer, got {v!r}")
-        if not (isinstance(self.parallel_scan, bool) or self.parallel_scan == "linear"):
-            raise ConfigError(f"solver parallel_scan must be True, False or 'linear', got {self.parallel_scan!r}")
         # the settings of the stage recursions: an error for another backend, which has none to set
         # (rather than a setting silently ignored)
-        for name, default in (("unroll", 1), ("parallel_scan", False), ("block", 1)):
+        for name, default in (("unroll", 1), ("block", 1)):
             if getattr(self, name) != default and self.backend != "riccati":
                 raise ConfigError(f"solver {name} applies to the riccati backend only (backend {self.backend!r})")
-
-
-PARALLEL_SCAN_CHOICES = {"none": False, "linear": "linear", "all": True}
-
-
-def parallel_scan_option(text: str) -> bool | str:
-    """`SolverConfig.parallel_scan` from a command line's `--parallel-scan` value: "all" (the
-    bare flag) -> True, "linear" -> "linear", "none" -> False."""
-    try:
-        return PARALLEL_SCAN_CHOICES[text]
-    except KeyError:
-        raise argparse.ArgumentTypeError(f"--parallel-scan takes one of {sorted(PARALLEL_SCAN_CHOICES)}, got {text!r}") from None
-
-
-def add_recursion_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """`--unroll`, `--block` and `--parallel-scan` (the riccati backend's `SolverConfig.unroll`,
-    `block` and `parallel_scan`), shared by the sweep and bench command lines."""
-    ap.add_argument("--unroll", type=int, default=1, help="riccati backend: stages per scan iteration")
-    ap.add_argument("--block", type=int, default=1,
-                    help="riccati backend: stages merged into one (partial condensing; must divide the horizon N)")
-    ap.add_argument("--parallel-scan", nargs="?", const=True, default=False, type=parallel_scan_option,
-                    help="riccati backend: every stage recursion as a parallel prefix scan (bare flag or 'all'), "
-                         "the linear ones only ('linear'), or none ('none', the default); for a GPU")
-    return ap
 
 
 @jax.tree_util.register_static

@@ -107,28 +107,48 @@ def validate_state(state: GaitState, config: MPCConfig, *, batched: bool = True)
             raise StateError(f"state.{name} must be >= {least} samples, got {np.asarray(a)}")
 
 
-def axis_setup(state: GaitState, params: Params, config: MPCConfig, a: int) -> dict:
-    """The references and limits of axis `a` (0: x, 1: y) that both QP forms (`build_qp`,
-    `flexjax.stagewise.build`) use: foothold offsets (M,) and the recovery offset (eqs. 12, 26),
-    step bounds lo_step, hi_step (M,) (eqs. 23, 24), the single-support CoP box (ss_lo, ss_hi),
-    the midpoint half-width ds_half (eq. 22) and the step-duration bound t_hi (eq. 25, with
-    t_min <= T_step <= t_max). Lengths [m], times [s]."""
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class AxisLimits:
+    """The references and limits of one axis that both QP forms (`flexjax.build_qp`,
+    `flexjax.stagewise.build`) use. Lengths [m], times [s].
+
+    Attributes:
+        offsets: (M,) foothold reference offsets f_i - f_{i-1} (eq. 12).
+        rec_off: () the recovery foothold offset (eq. 26).
+        lo_step, hi_step: (M,) step bounds on f_i - f_{i-1} (eqs. 23, 24).
+        ss_lo, ss_hi: () the single-support CoP box around the stance foot (eqs. 14-16).
+        ds_half: () the midpoint double-support half-width (eq. 22).
+        t_hi: () the step-duration bound of eq. (25), |c_dot_0| T_step <= Delta_d, within
+            [t_step_min, t_step_max].
+    """
+
+    offsets: jax.Array
+    rec_off: jax.Array
+    lo_step: jax.Array
+    hi_step: jax.Array
+    ss_lo: jax.Array
+    ss_hi: jax.Array
+    ds_half: jax.Array
+    t_hi: jax.Array
+
+
+def axis_setup(state: GaitState, params: Params, config: MPCConfig, a: int) -> AxisLimits:
+    """The `AxisLimits` of axis `a` (0: x, 1: y) in `state`."""
     M = config.M
     m = params.cop_margins
     side = jnp.where(state.other[1] >= state.stance[1], 1.0, -1.0)  # sign(y_s0 - y_f0)
     steps = jnp.arange(1, M + 1)
     step_side = side * jnp.where(steps % 2 == 1, 1.0, -1.0)  # side of f_i relative to f_{i-1}
-    if a == 0:
-        out = dict(offsets=jnp.full((M,), params.v_ref[0] * params.t_step), rec_off=0.0,
-                   lo_step=jnp.full((M,), -params.step_max[0]), hi_step=jnp.full((M,), params.step_max[0]),
-                   ss_lo=-m[0], ss_hi=m[1], ds_half=params.ds_midpoint[0])
-    else:
-        out = dict(offsets=params.v_ref[1] * params.t_step + params.step_width * step_side,
-                   rec_off=params.step_width * side,
-                   lo_step=jnp.where(step_side > 0, params.lateral_min, -params.step_max[1]),
-                   hi_step=jnp.where(step_side > 0, params.step_max[1], -params.lateral_min),
-                   ss_lo=-m[2], ss_hi=m[3], ds_half=params.ds_midpoint[1])
     # eq. (25): |c_dot_0| T_step <= Delta_d, with t_min <= T_step <= t_max
-    out["t_hi"] = jnp.clip(params.step_max[a] / jnp.maximum(jnp.abs(state.com_vel[a]), 1e-9),
-                           params.t_step_min, params.t_step_max)
-    return out
+    t_hi = jnp.clip(params.step_max[a] / jnp.maximum(jnp.abs(state.com_vel[a]), 1e-9),
+                    params.t_step_min, params.t_step_max)
+    if a == 0:
+        return AxisLimits(offsets=jnp.full((M,), params.v_ref[0] * params.t_step), rec_off=0.0,
+                          lo_step=jnp.full((M,), -params.step_max[0]), hi_step=jnp.full((M,), params.step_max[0]),
+                          ss_lo=-m[0], ss_hi=m[1], ds_half=params.ds_midpoint[0], t_hi=t_hi)
+    return AxisLimits(offsets=params.v_ref[1] * params.t_step + params.step_width * step_side,
+                      rec_off=params.step_width * side,
+                      lo_step=jnp.where(step_side > 0, params.lateral_min, -params.step_max[1]),
+                      hi_step=jnp.where(step_side > 0, params.step_max[1], -params.lateral_min),
+                      ss_lo=-m[2], ss_hi=m[3], ds_half=params.ds_midpoint[1], t_hi=t_hi)

@@ -80,8 +80,8 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
             state.stance[a], omega, T, N, M, config.discretisation,
         )
         lim = axis_setup(state, params, config, a)
-        offsets, rec_off, lo_step, hi_step = lim["offsets"], lim["rec_off"], lim["lo_step"], lim["hi_step"]
-        ss_lo, ss_hi, ds_half, t_hi = lim["ss_lo"], lim["ss_hi"], lim["ds_half"], lim["t_hi"]
+        offsets, rec_off, lo_step, hi_step = lim.offsets, lim.rec_off, lim.lo_step, lim.hi_step
+        ss_lo, ss_hi, ds_half, t_hi = lim.ss_lo, lim.ss_hi, lim.ds_half, lim.t_hi
         H, g = objectives.axis_cost(
             maps, weights=params.weights, v_ref=params.v_ref[a], foot_offsets=offsets,
             recovery_offset=rec_off, t_step=params.t_step, T=T, N=N, M=M,
@@ -148,7 +148,7 @@ def advance_solution(z, state: GaitState, config: MPCConfig):
     sample to the next solve's `state`, as its starting guess (`SolverConfig.warm_start`): per axis
     the CoP changes shift by one (the last repeats 0), the footholds are `state.feet_plan` (the
     previous plan's footholds as the next solve sees them: after a landing f_1 dropped and the
-    nominal next foothold appended, see `flexjax.simulate`), the step duration is kept."""
+    nominal next foothold appended, see `flexjax.closed_loop`), the step duration is kept."""
     N, M, n_a = config.N, config.M, config.n_axis
     feet = jnp.asarray(state.feet_plan, z.dtype)
 
@@ -160,7 +160,7 @@ def advance_solution(z, state: GaitState, config: MPCConfig):
 
 
 def _plan_stagewise(state: GaitState, params: Params, config: MPCConfig, init=None) -> Plan:
-    """`_plan` with the Riccati backend: the stage-wise form of the same QP (`flexjax.stagewise`),
+    """`plan_unchecked` with the Riccati backend: the stage-wise form of the same QP (`flexjax.stagewise`),
     solved in O(N) per iteration (`flexjax.qp.riccati`)."""
     qp, sched, Ts = stagewise.build(state, params, config)
     z0 = None if init is None else stagewise.from_paper(jnp.asarray(init, qp.Q.dtype), config)
@@ -179,7 +179,10 @@ def _plan_stagewise(state: GaitState, params: Params, config: MPCConfig, init=No
                 step_duration=jnp.min(Ts), status=status, schedule=sched)
 
 
-def _plan(state: GaitState, params: Params, config: MPCConfig, init=None) -> Plan:
+def plan_unchecked(state: GaitState, params: Params, config: MPCConfig, init=None) -> Plan:
+    """`plan` without its Python-side validation, for callers that validated once and call it
+    inside their own `jit`, `vmap` or `lax.scan` (the closed loop, the sweep's trials). Arguments
+    and result as `plan`."""
     if config.solver.backend == "riccati":
         with jax.default_matmul_precision("highest"):
             return _plan_stagewise(state, params, config, init)
@@ -229,8 +232,7 @@ def plan(state: GaitState, params: Params, config: MPCConfig, init=None) -> Plan
     validate_state(state, config, batched=False)
     if init is not None and jnp.shape(init) != (config.n_var,):
         raise StateError(f"init must have shape ({config.n_var},) (the layout of Plan.z), got {jnp.shape(init)}")
-    return _plan_jit(state, params, config, init)
+    return _plan_compiled(state, params, config, init)
 
 
-_plan_jit = jax.jit(_plan, static_argnums=2)
-_plan_jit.__doc__ = "plan() without the Python-side validation (for use inside jit/vmap/scan)."
+_plan_compiled = jax.jit(plan_unchecked, static_argnums=2)

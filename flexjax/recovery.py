@@ -1,5 +1,5 @@
 """Recovered or not, and the recovery time, of a pushed run against its unpushed reference (the
-search for the maximum recoverable push that uses them is `flexjax.sweep.max_recoverable_push`).
+search for the maximum recoverable push that uses them is `flexjax.search.max_recoverable_push`).
 
 Definitions (documented in the README):
 
@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from flexjax.config import MPCConfig, Params
 from flexjax.exceptions import ConfigError
 from flexjax.qp import Status
-from flexjax.simulate import Trajectory
+from flexjax.closed_loop import Trajectory
 
 COP_TOL = 1e-6  # [m] commanded minus realised CoP beyond which the CoP counts as saturated
 

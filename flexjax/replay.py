@@ -3,7 +3,7 @@
 A sweep (`flexjax.sweep`) keeps only verdicts: its trials stop at their first failed sample and
 hand their slot on (`flexjax.trials`). `replay` runs one trial of the same sweep (the same
 `SweepSpec`: size, weights, v_ref, double-support form, recovery criteria, solver) from the initial
-state to the end of its window with `flexjax.simulate`, next to the unpushed reference run, and
+state to the end of its window with `flexjax.closed_loop`, next to the unpushed reference run, and
 says why it is or is not recovered: the first sample of the window that rules recovery out and the
 test it failed (`recovery.sample_failed`: a solve not SOLVED, a saturated CoP, a fall), or the
 averaged velocity's distance from the reference's at the window's end. Its verdict and recovery
@@ -23,8 +23,9 @@ import numpy as np
 from flexjax import recovery
 from flexjax.exceptions import ConfigError
 from flexjax.qp import Status
-from flexjax.simulate import Push, Trajectory, simulate_jit
-from flexjax.sweep import METHODS, SweepSpec, _batch_setup, _limits, push_velocities
+from flexjax.closed_loop import Push, Trajectory, simulate
+from flexjax.search import batch_setup, limits, push_velocities
+from flexjax.sweep import METHODS, SweepSpec
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,10 +108,10 @@ def _first_failure(tr: Trajectory, mask) -> dict | None:
 def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) -> Replay:
     """Simulate one push trial of the sweep `spec` in full, with its reference, and explain its verdict.
 
-    The trial is set up by the sweep's own code (`sweep._batch_setup`: validation, params in the
+    The trial is set up by the sweep's own code (`search.batch_setup`: validation, params in the
     sweep's dtype, the reference's push sample, `reference_ok` and capture limit; the push vector
-    rounded as the sweep rounds it, `sweep.push_velocities`), then simulated from the initial state
-    with `flexjax.simulate.simulate_jit` and the sweep's plant; the reference is the unpushed run that the
+    rounded as the sweep rounds it, `search.push_velocities`), then simulated from the initial state
+    with `flexjax.simulate` and the sweep's plant; the reference is the unpushed run that the
     set-up simulated, the one the sweep's trials compare with.
 
     Args:
@@ -119,7 +120,7 @@ def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) 
         direction_deg: push direction [deg] (90 = +x, 0 = -y). push_mps: push size [m/s], >= 0.
 
     Returns:
-        `Replay`. Not differentiable (numpy results); differentiate `flexjax.simulate` itself.
+        `Replay`. Not differentiable (numpy results); differentiate `flexjax.closed_loop` itself.
     """
     if method not in METHODS:
         raise ConfigError(f"method {method!r} unknown; choose from {sorted(METHODS)}")
@@ -129,20 +130,20 @@ def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) 
         raise ConfigError("a float64 replay needs 64-bit JAX (jax.config.update('jax_enable_x64', True))")
     config, params, crit = spec.config(method), spec.params(), spec.criteria()
     init = spec.init(config)
-    bt = _batch_setup([direction_deg], params, config, init, crit,  # validates params and state
+    bt = batch_setup([direction_deg], params, config, init, crit,  # validates params and state
                       keep_reference_runs=True)
     K = bt.spec.K
     dv = push_velocities(bt, np.full((bt.Bp, 1), push_mps))[0, 0]
     first = lambda tree: jax.tree_util.tree_map(lambda a: np.asarray(a)[0], tree)  # the batch's one direction
     row = first(bt.params)
     push = Push(dv=jnp.asarray(dv), step=jnp.asarray(crit.push_step), k=jnp.asarray(0))
-    tr = jax.tree_util.tree_map(np.asarray, simulate_jit(init, row, config, K, push, bt.spec.plant))
+    tr = jax.tree_util.tree_map(np.asarray, simulate(init, row, config, K, push, bt.spec.plant))
     ref = first(bt.reference_runs)  # the sweep's own reference run
     rec, rt = recovery.assess(tr, ref, row, config, crit)
     i0 = int(np.asarray(bt.pool.i0)[0])
     i_end, n_avg = recovery.window_end(i0, K, row, config, crit, np)
     ref_ok = bool(bt.at_push["ok"][0])
-    limit, own = (float(x[0]) for x in _limits(bt)) if i0 < K else (math.nan, math.nan)
+    limit, own = (float(x[0]) for x in limits(bt)) if i0 < K else (math.nan, math.nan)
     recovered = bool(rec) and ref_ok
     return Replay(trajectory=tr, reference=ref, dv_mps=np.asarray(dv), T_s=config.T, push_index=i0,
                   window_end_index=int(i_end), recovered=recovered,

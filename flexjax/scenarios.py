@@ -9,7 +9,7 @@ import numpy as np
 from flexjax.config import MPCConfig, Params
 from flexjax.exceptions import ConfigError
 from flexjax.gait import GaitState, initial_state
-from flexjax.simulate import Push
+from flexjax.closed_loop import Push
 
 SIZES = {"herdt": MPCConfig.herdt, "fine": MPCConfig.fine, "paper": MPCConfig.paper}
 

@@ -91,8 +91,8 @@ def build(state, params: Params, config: MPCConfig):
         o = a * na
         lim = axis_setup(state, params, config, a)
         tm = objectives.axis_terms(
-            weights=params.weights, v_ref=params.v_ref[a], foot_offsets=lim["offsets"],
-            recovery_offset=lim["rec_off"], t_step=params.t_step, T=T, N=N, M=M,
+            weights=params.weights, v_ref=params.v_ref[a], foot_offsets=lim.offsets,
+            recovery_offset=lim.rec_off, t_step=params.t_step, T=T, N=N, M=M,
             objective=config.objective, cost_scaling=config.cost_scaling, dtype=dtype)
         # residuals rho_x . x_j + rho_u . u_j - target_j (objectives.AxisTerms)
         terms = [
@@ -114,10 +114,10 @@ def build(state, params: Params, config: MPCConfig):
         Hf = Hf + tm.w_feet * Rf.T @ Rf
         gf = gf + tm.w_feet * Rf.T @ cf
         # step duration: min w_T (T - t_step)^2 on [t_min, t_hi] (variable timing)
-        step_T.append(tm.t_target if fixed else jnp.clip(tm.t_target, params.t_step_min, lim["t_hi"]))
+        step_T.append(tm.t_target if fixed else jnp.clip(tm.t_target, params.t_step_min, lim.t_hi))
         # CoP rows (eqs. 16, 22): p_j - ref_j . F in [lo_j, hi_j]; p_j = x_j[p] + u_j
         ref, lo, hi, active = constraints.cop_reference(
-            sched, ss_lo=lim["ss_lo"], ss_hi=lim["ss_hi"], ds_half=lim["ds_half"], ds_form=config.ds_form,
+            sched, ss_lo=lim.ss_lo, ss_hi=lim.ss_hi, ds_half=lim.ds_half, ds_form=config.ds_form,
             M=M, dtype=dtype, feet_axis=feet_fixed[:, a])
         act = active.astype(dtype)[:, None]
         c0 = ref[:, :2] @ known[a]
@@ -130,8 +130,8 @@ def build(state, params: Params, config: MPCConfig):
         D_f = jnp.zeros((M, nf), dtype).at[i, a * M + i].set(1.0).at[i[1:], a * M + i[:-1]].set(-1.0)
         shift = jnp.zeros((M,), dtype).at[0].set(known[a][1])
         Cf_rows.append(D_f)
-        lof.append(lim["lo_step"] + shift)
-        hif.append(lim["hi_step"] + shift)
+        lof.append(lim.lo_step + shift)
+        hif.append(lim.hi_step + shift)
     if constraints.coupled_directions(config.ds_form):
         # eqs. (17)-(20) or the hull's slab: u_hat . (p_j - mid_j . F) in [lo, hi] at double-support samples
         dirs, mid, active = constraints.coupled_geometry(sched, feet_fixed, params, config.ds_form, M)

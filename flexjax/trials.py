@@ -1,6 +1,6 @@
 """Batched push trials that stop as soon as they fail, and hand their batch slot to the next trial.
 
-A robustness search (`flexjax.sweep.max_recoverable_push`) simulates many pushed closed loops that
+A robustness search (`flexjax.search.max_recoverable_push`) simulates many pushed closed loops that
 share their unpushed reference runs: every trial of a reference row walks the same way until the
 push. So
 
@@ -34,7 +34,7 @@ from flexjax.config import MPCConfig, Params
 from flexjax.exceptions import ConfigError
 from flexjax.gait import GaitState
 from flexjax.plants import LIPPlant
-from flexjax.simulate import LoopState, Push, Trajectory, loop_init, loop_step, push_due
+from flexjax.closed_loop import LoopState, Push, Trajectory, loop_init, loop_step, push_due
 
 
 @jax.tree_util.register_static
@@ -74,7 +74,7 @@ class Pool:
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class _Slots:
+class Slots:
     """B trials in flight: loop state, their row's data, push dv (B, 2), next sample i (B,),
     push sample i0 (B,), reference row (B,), CoM velocity record vel (B, K, 2), failed (B,)."""
 
@@ -87,7 +87,7 @@ class _Slots:
     vel: jax.Array
     failed: jax.Array
 
-    def replace(self, **kw) -> "_Slots":
+    def replace(self, **kw) -> "Slots":
         return dataclasses.replace(self, **kw)
 
 
@@ -128,27 +128,29 @@ def _take(tree, rows):
 
 
 @jax.jit
-def _fresh(pool: Pool, rows, dv, spec: TrialSpec) -> _Slots:
+def fresh_slots(pool: Pool, rows, dv, spec: TrialSpec) -> Slots:
+    """Slots (B,) that start the trials of `pool` rows `rows` (B,) with pushes dv (B, 2) [m/s] at
+    their rows' push samples."""
     i0 = pool.i0[rows]
-    return _Slots(loop=_take(pool.start, rows), params=_take(pool.params, rows), dv=dv,
+    return Slots(loop=_take(pool.start, rows), params=_take(pool.params, rows), dv=dv,
                   i=jnp.minimum(i0, spec.K).astype(jnp.int32), i0=i0, row=rows, vel=pool.ref_vel[rows],
                   failed=i0 >= spec.K)
 
 
 @jax.jit
-def _refill(slots: _Slots, mask, pool: Pool, rows, dv, spec: TrialSpec) -> _Slots:
-    new = _fresh(pool, rows, dv, spec)
+def _refill(slots: Slots, mask, pool: Pool, rows, dv, spec: TrialSpec) -> Slots:
+    new = fresh_slots(pool, rows, dv, spec)
     return jax.tree_util.tree_map(
         lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), b, a), slots, new)
 
 
-def _advance(sl: _Slots, ref_vel, spec: TrialSpec):
+def _advance(sl: Slots, ref_vel, spec: TrialSpec):
     """`spec.segment` samples of one trial, then its verdict so far."""
     K, config, crit = spec.K, spec.config, spec.crit
     push = Push(dv=sl.dv, step=jnp.asarray(crit.push_step), k=jnp.asarray(0))
     i_end, _ = recovery.window_end(sl.i0, K, sl.params, config, crit)
 
-    def body(s: _Slots, _):
+    def body(s: Slots, _):
         live = (s.i < K) & ~s.failed
         loop, rec = loop_step(s.loop, s.i, s.params, config, push, spec.plant)
         after = (s.i >= s.i0) & (s.i <= i_end)
@@ -164,7 +166,10 @@ def _advance(sl: _Slots, ref_vel, spec: TrialSpec):
 
 
 @jax.jit
-def _segment(slots: _Slots, pool: Pool, spec: TrialSpec):
+def run_segment(slots: Slots, pool: Pool, spec: TrialSpec):
+    """Advance every slot by `spec.segment` closed-loop samples (a slot that has failed or ended
+    its run stays). Returns (slots, done (B,): failed or at the end, recovered (B,), recovery time
+    (B,) [s], both as decided so far)."""
     return jax.vmap(_advance, in_axes=(0, 0, None))(slots, pool.ref_vel[slots.row], spec)
 
 
@@ -223,10 +228,10 @@ def run(pool: Pool, rows, dv, spec: TrialSpec, *, slots: int | None = None, shar
         t = np.maximum(trial, 0)
         return put(rows[t]), put(np.where((trial >= 0)[:, None], dv[t], 0).astype(dv.dtype))
 
-    sl = _fresh(pool, *inputs(), spec)
+    sl = fresh_slots(pool, *inputs(), spec)
     finished = 0
     while (trial >= 0).any():
-        sl, done, rec, tr = _segment(sl, pool, spec)
+        sl, done, rec, tr = run_segment(sl, pool, spec)
         done = np.asarray(done) & (trial >= 0)
         if done.any():
             idx = trial[done]

@@ -21,7 +21,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 
-from flexjax.bench import random_states  # noqa: E402,F401  (random legal gait states)
+from flexjax.samples import random_states  # noqa: E402,F401  (random legal gait states)
 
 
 # JAX's persistent compilation cache, one fresh directory per test run, shared by the xdist workers

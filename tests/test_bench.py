@@ -1,6 +1,7 @@
-"""The benchmarks (`flexjax bench qp`, `flexjax bench trials`): a tiny run writes JSON with every
-field the report needs, values of the documented types that agree with each other and with the
-reference solvers, and the command lines refuse bad settings before any work."""
+"""The benchmarks as a user runs them (`flexjax bench qp`, `flexjax bench trials`, the command line
+only: the tests do not import the benchmarks package): a tiny run writes JSON with every field the
+report needs, values of the documented types that agree with each other and with the reference
+solvers, and the command lines refuse bad settings before any work."""
 
 from __future__ import annotations
 
@@ -9,8 +10,7 @@ import json
 
 import pytest
 
-from flexjax import bench
-from flexjax.files import json_safe
+from flexjax import cli
 
 
 def assert_run_record(data, before, after):
@@ -33,10 +33,9 @@ def assert_run_record(data, before, after):
 def test_bench_qp_quick_writes_json(tmp_path):
     out = tmp_path / "sub" / "bench.json"
     before = datetime.datetime.now(datetime.timezone.utc)
-    result = bench.bench_qp(str(out), quick=True, repeats=2, verbose=False)
+    assert cli.main(["bench", "qp", "--quick", "--repeats", "2", "--backends", "ipm", "riccati", "osqp", "--out", str(out)]) == 0
     after = datetime.datetime.now(datetime.timezone.utc)
     data = json.loads(out.read_text())
-    assert data == json.loads(json.dumps(json_safe(result)))
     for key in ("benchmark", "started", "finished", "wall_time_s", "device", "settings", "results"):
         assert key in data, key
     dev = data["device"]
@@ -86,20 +85,9 @@ def test_bench_qp_quick_writes_json(tmp_path):
     assert grads["backends"]["riccati"]["max_rel_dgrad_vs_ipm"] < 1e-6, grads
 
 
-def test_bench_refuses_a_bad_gradient_batch(tmp_path):
-    """A gradient batch that is not a positive integer is refused before anything runs."""
-    for bad in (0, -3, 2.5, True):
-        with pytest.raises(ValueError, match="grad_batch must be a positive integer"):
-            bench.bench_qp(str(tmp_path / "b.json"), grad_batch=bad, verbose=False)
-        with pytest.raises(ValueError, match="batch must be a positive integer"):
-            bench.bench_gradients("herdt", batch=bad)
-    assert not (tmp_path / "b.json").exists()
-
-
 def test_bench_refuses_bad_batches_and_repeats_through_the_cli(tmp_path, capsys):
     """A batch or repeat count below 1, a bad gradient batch: a clean `flexjax: error:` (exit 2) before
     any work, not a traceback, a division by zero after the single solves (batch 0) or NaN in the file (repeats 0)."""
-    from flexjax import cli
 
     out = tmp_path / "b.json"
     base = ["bench", "qp", "--out", str(out), "--sizes", "herdt", "--backends", "ipm", "--dtypes", "float64"]
@@ -113,44 +101,28 @@ def test_bench_refuses_bad_batches_and_repeats_through_the_cli(tmp_path, capsys)
     assert not out.exists()
 
 
-def test_bench_main_bench_cli(tmp_path, monkeypatch):
-    """`main_bench` (`python -m flexjax.bench`) passes the parsed command line to bench_qp (stubbed
-    here): the output path, the quick flag, sizes and batches as tuples."""
-    seen = {}
-    monkeypatch.setattr(bench, "bench_qp", lambda out, **kw: seen.update(kw, out=out) or {})
-    assert bench.main_bench(["--out", str(tmp_path / "x.json"), "--quick", "--sizes", "herdt", "--batches", "1", "2"]) == 0
-    assert seen["quick"] and seen["sizes"] == ("herdt",) and seen["batches"] == (1, 2)
-    assert seen["out"] == str(tmp_path / "x.json")
-
-
-def test_flexjax_bench_qp_takes_the_bench_options(tmp_path, monkeypatch):
-    """`flexjax bench qp` (the README's commands) accepts every option of `python -m flexjax.bench`."""
-    from flexjax import cli
-
-    seen = {}
-    monkeypatch.setattr(bench, "bench_qp", lambda out, **kw: seen.update(kw, out=out) or {})
-    argv = ["bench", "qp", "--out", str(tmp_path / "b.json"), "--sizes", "paper", "--dtypes", "float32",
-            "--backends", "ipm", "riccati", "--batches", "1", "1024", "--max-seconds", "5", "--repeats", "3"]
-    assert cli.main(argv) == 0
-    assert seen["sizes"] == ("paper",) and seen["dtypes"] == ("float32",) and seen["backends"] == ("ipm", "riccati")
-    assert seen["batches"] == (1, 1024) and seen["max_seconds"] == 5.0 and seen["repeats"] == 3
-
-
-def test_time_skip_extrapolates_only_from_a_call_that_did_work():
-    """A GPU's batch-1 call (6 ms, latency-bound) says nothing about batch 1024: not skipped. A CPU's
-    batch-4096 call of 8 s at 500 solves/s predicts 33 s for 16384: two such calls exceed 60 s."""
-    assert bench.time_skip_reason(1, None, 0.0, 5.0) is None
-    assert bench.time_skip_reason(1024, 171.0, 0.0058, 5.0) is None
-    reason = bench.time_skip_reason(16384, 500.0, 8.2, 60.0)
-    assert reason and reason.startswith("time: ~33 s per call")
-    assert bench.time_skip_reason(16384, 500.0, 8.2, 120.0) is None
+def test_flexjax_bench_lists_each_benchmarks_options(capsys):
+    """`flexjax bench qp --help` and `flexjax bench trials --help` print the benchmarks' own options
+    (the README's commands use them), and an unknown benchmark is refused."""
+    for what, options in (("qp", ("--sizes", "--dtypes", "--backends", "--batches", "--max-seconds", "--repeats",
+                                  "--grad-batch", "--block", "--unroll", "--quick", "--out")),
+                          ("trials", ("--size", "--recursions", "--slots", "--segment", "--repeats", "--out"))):
+        with pytest.raises(SystemExit) as e:
+            cli.main(["bench", what, "--help"])
+        assert e.value.code == 0
+        out = capsys.readouterr().out
+        assert out.startswith(f"usage: flexjax bench {what}"), out[:80]
+        for opt in options:
+            assert opt in out, (what, opt)
+    with pytest.raises(SystemExit) as e:
+        cli.main(["bench", "solvers"])
+    assert e.value.code == 2
 
 
 def test_bench_trials_writes_json(tmp_path):
     """`flexjax bench trials` (the command line) times closed-loop samples of a slot batch and writes
     one row per recursion and slot count, with the settings it ran and its run record; each row's
     rates follow from its segment time; the unpushed walks never fail."""
-    from flexjax import cli
 
     out = tmp_path / "new" / "t.json"  # its folder is made
     argv = ["bench", "trials", "--out", str(out), "--size", "herdt", "--recursions", "sequential",

@@ -1,6 +1,6 @@
 """The command line (`flexjax walk`, `sweep`, `replay`): the files `walk` writes and what they say
 (trajectory.npz, scenario.json, plots), the options refused before anything is simulated, and how
-the backend and parallel-scan options parse."""
+the backend options parse."""
 
 import dataclasses
 import json
@@ -150,17 +150,3 @@ def test_backend_auto_picks_riccati_for_the_paper_size():
     assert parse("--size", "paper", "--dtype", "float32") == "riccati"
     assert parse("--dtype", "float32") == "riccati" and parse("--dtype", "float32", "--backend", "ipm") == "ipm"
     assert parse("--size", "paper", "--backend", "ipm") == "ipm" and parse("--backend", "riccati") == "riccati"
-
-
-def test_parallel_scan_option_values():
-    """`--parallel-scan` (sweep and bench): bare flag or 'all' -> every recursion in parallel (True),
-    'linear' -> the linear ones, 'none' or absent -> False; other values are argparse errors."""
-    import pytest
-
-    for argv in (["sweep"], ["bench", "qp"]):
-        parse = lambda *a: cli.build_parser().parse_args([*argv, *a]).parallel_scan
-        assert parse() is False and parse("--parallel-scan", "none") is False
-        assert parse("--parallel-scan") is True and parse("--parallel-scan", "all") is True
-        assert parse("--parallel-scan", "linear") == "linear"
-        with pytest.raises(SystemExit):
-            parse("--parallel-scan", "yes")

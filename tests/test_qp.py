@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import flexjax as fj
-from flexjax.mpc import _plan, build_qp, qp_layout
+from flexjax.mpc import plan_unchecked, build_qp, qp_layout
 from flexjax.qp import ipm, osqp, solve_qp
 from flexjax.qp.status import Status
 
@@ -46,7 +46,7 @@ def plan_and_qp(config: fj.MPCConfig):
     """jit(vmap) of (plan, (H, g, G, h)) over states and params (one compilation per config)."""
 
     def one(state, params):
-        return _plan(state, params, config), build_qp(state, params, config)[:4]
+        return plan_unchecked(state, params, config), build_qp(state, params, config)[:4]
 
     return jax.jit(jax.vmap(one))
 
@@ -170,7 +170,7 @@ def test_infeasible_traced_params(backend):
     state = fj.initial_state(P64, config, com_vel=(0.2, 0.0))
     cases = list(_infeasible_params().values()) + [P64]  # the last one is feasible
     params = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *cases)
-    plans = jax.jit(jax.vmap(lambda p: _plan(state, p, config)))(params)
+    plans = jax.jit(jax.vmap(lambda p: plan_unchecked(state, p, config)))(params)
     assert np.asarray(plans.status).tolist() == [Status.PRIMAL_INFEASIBLE] * (len(cases) - 1) + [Status.SOLVED]
     for leaf in jax.tree_util.tree_leaves(plans):
         assert np.all(np.isfinite(np.asarray(leaf)))
@@ -206,7 +206,7 @@ def test_batch_with_infeasible_and_nan(n):
     assert np.mean(bad == Status.PRIMAL_INFEASIBLE) >= 0.9, np.bincount(bad, minlength=4)
     assert np.all(status[kind == 0] == Status.SOLVED), np.bincount(status[kind == 0], minlength=4)
     # The good instances do not feel the bad ones: compare a sample with unbatched solves.
-    single = jax.jit(lambda s, p: _plan(s, p, config))
+    single = jax.jit(lambda s, p: plan_unchecked(s, p, config))
     worst = 0.0
     for i in rng.choice(np.where(kind == 0)[0], 16, replace=False):
         ref = single(index(states, i), index(params, i))
@@ -348,7 +348,7 @@ def test_gradients_match_finite_differences():
 
         def value(theta, state):
             s, p = _perturbed(theta, state, P64)
-            return _scalar(_plan(s, p, config), w_cop, w_feet, w_T)
+            return _scalar(plan_unchecked(s, p, config), w_cop, w_feet, w_T)
 
         def value_and_pattern(theta, state):
             # The same scalar from one solve, with its active set. (Calling plan() and a second
@@ -400,7 +400,7 @@ def test_osqp_gradients_equal_the_checked_ipm_gradients():
     out = {}
     for backend, tol in (("ipm", 1e-9), ("osqp", 1e-5)):
         cfg = base.replace(solver=fj.SolverConfig(backend=backend, tol=tol))
-        plan_of = lambda th, s, p: fj.mpc._plan_jit(*_perturbed(th, s, p), cfg)
+        plan_of = lambda th, s, p: jax.jit(fj.mpc.plan_unchecked, static_argnums=2)(*_perturbed(th, s, p), cfg)
         grad = jax.vmap(jax.grad(lambda th, s, p, wc, wf: _scalar(plan_of(th, s, p), wc, wf)))
         status = jax.vmap(lambda th, s, p: plan_of(th, s, p).status)
         out[backend] = (np.asarray(jax.jit(grad)(theta, states, params, w_cop, w_feet)),
@@ -532,8 +532,8 @@ def test_ipm_float32_polish_breaks_its_cycles():
     the cycle guard (`flexjax.qp.active_set`) breaks the cycle (without it: MAX_ITERATIONS, 7.6e-3,
     5.5e-4 and 1.5e-2 off) are SOLVED within 1e-4 of quadprog on the float64 QP (measured 1.2e-7 to
     4.6e-7)."""
-    from flexjax.bench import _single_solver
-    solve = _single_solver(fj.SolverConfig(backend="ipm"), qp_layout(HERDT))
+    layout = qp_layout(HERDT)
+    solve = jax.jit(lambda qp: (lambda sol: (sol.z, sol.status))(solve_qp(*qp, fj.SolverConfig(), layout=layout)))
     for seed, i in ((0, 17), (2, 31), (11, 7)):
         qp = [a[i] for a in bench_dcm_qps(seed)]
         z, status = solve(tuple(jnp.asarray(a, jnp.float32) for a in qp))
@@ -548,10 +548,10 @@ def test_ipm_float32_batched_solved_means_accurate():
     row wrongly active) has the smaller float32 KKT error (5.5e-8 against 6.3e-8) and is 5.4e-4 off:
     a polish that returns the candidate with the smallest KKT error reports it SOLVED and fails this.
     The float32 polish takes the fixed point (measured 2.0e-5 for the batch)."""
-    from flexjax.bench import _batched_solver
+    layout = qp_layout(HERDT)
     qps = bench_dcm_qps(26)
-    z, status = _batched_solver(fj.SolverConfig(backend="ipm"), qp_layout(HERDT))(
-        tuple(jnp.asarray(a, jnp.float32) for a in qps))
+    solve = jax.jit(jax.vmap(lambda *qp: (lambda sol: (sol.z, sol.status))(solve_qp(*qp, fj.SolverConfig(), layout=layout))))
+    z, status = solve(*(jnp.asarray(a, jnp.float32) for a in qps))
     rels = [rel_to_reference(z[i], [a[i] for a in qps]) for i in range(32)]
     assert np.all(np.asarray(status) == Status.SOLVED), np.bincount(np.asarray(status), minlength=4)
     assert max(rels) < 1e-4, (int(np.argmax(rels)), max(rels))

@@ -13,7 +13,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np
 import pytest
 
-from flexjax import cli, recovery, sweep
+from flexjax import cli, recovery, search, sweep
 from flexjax.exceptions import ConfigError
 from flexjax.replay import replay
 
@@ -50,9 +50,9 @@ def assert_pushed_once(r, push_mps):
 
 
 def _trials_verdicts(spec, method, direction, pushes):
-    """The sweep's own trials (`sweep.recovery_times`: early exit, slots) for the same pushes."""
+    """The sweep's own trials (`search.recovery_times`: early exit, slots) for the same pushes."""
     cfg = spec.config(method)
-    return sweep.recovery_times([direction] * len(pushes), pushes, spec.params(), cfg, spec.init(cfg),
+    return search.recovery_times([direction] * len(pushes), pushes, spec.params(), cfg, spec.init(cfg),
                                 criteria=spec.criteria())
 
 

@@ -16,7 +16,7 @@ import pytest
 
 import flexjax as fj
 from flexjax import stagewise
-from flexjax.mpc import _plan, build_qp
+from flexjax.mpc import plan_unchecked, build_qp
 from flexjax.qp import riccati
 from flexjax.qp.status import Status
 
@@ -35,7 +35,7 @@ def _ric(config):
 def ric_plan_and_qp(config):
     """jit(vmap) of (riccati plan, build_qp's (H, g, G, h)) over states and params."""
     def one(state, params):
-        return _plan(state, params, _ric(config)), build_qp(state, params, config)[:4]
+        return plan_unchecked(state, params, _ric(config)), build_qp(state, params, config)[:4]
 
     return jax.jit(jax.vmap(one))
 
@@ -109,7 +109,7 @@ def test_riccati_paper_size_agrees_with_reference():
     all SOLVED, every output finite."""
     config = fj.MPCConfig.paper()
     states = random_states(np.random.default_rng(22), P64, config, 6)
-    ric = jax.jit(jax.vmap(lambda s: _plan(s, P64, _ric(config))))(states)
+    ric = jax.jit(jax.vmap(lambda s: plan_unchecked(s, P64, _ric(config))))(states)
     assert np.all(np.asarray(ric.status) == Status.SOLVED)
     for i in range(6):
         ref, _ = reference_solve(*build_qp(index(states, i), P64, config)[:4])
@@ -141,7 +141,7 @@ def test_riccati_batch_with_infeasible_and_nan():
     plans, _ = ric_plan_and_qp(config)(states, params)
     status = np.asarray(plans.status)
     assert np.all(status[kind == 3] == Status.PRIMAL_INFEASIBLE), np.bincount(status[kind == 3], minlength=4)
-    dense = jax.jit(jax.vmap(lambda s, p: _plan(s, p, config)))  # the dense backend says the same
+    dense = jax.jit(jax.vmap(lambda s, p: plan_unchecked(s, p, config)))  # the dense backend says the same
     pick = np.where(kind == 3)[0][:8]
     assert np.all(np.asarray(dense(index(states, pick), index(params, pick)).status) == Status.PRIMAL_INFEASIBLE)
     for name in ("z", "footholds"):
@@ -154,7 +154,7 @@ def test_riccati_batch_with_infeasible_and_nan():
     assert np.all(status[kind == 0] == Status.SOLVED), np.bincount(status[kind == 0], minlength=4)
     for leaf in jax.tree_util.tree_leaves(plans):
         assert np.all(np.isfinite(np.asarray(leaf)[~nan])), "non-finite output of a finite instance"
-    single = jax.jit(lambda s, p: _plan(s, p, _ric(config)))
+    single = jax.jit(lambda s, p: plan_unchecked(s, p, _ric(config)))
     for i in rng.choice(np.where(kind == 0)[0], 8, replace=False):
         ref = single(index(states, i), index(params, i))
         assert np.max(np.abs(np.asarray(ref.z) - np.asarray(plans.z[i]))) <= 1e-8
@@ -184,7 +184,7 @@ def test_riccati_gradients_match_finite_differences(block):
 
         def value(theta, state):
             s, p = _perturbed(theta, state, P64)
-            plan = _plan(s, p, cfg)
+            plan = plan_unchecked(s, p, cfg)
             return jnp.sum(plan.cop * w_cop) + jnp.sum(plan.footholds * w_feet) + jnp.sum(plan.step_durations * w_T)
 
         def value_and_pattern(theta, state):
@@ -217,13 +217,13 @@ def test_riccati_closed_loop_equals_ipm():
     """The walking-push scenario (Herdt size, 8 s) with the riccati backend, cold and warm
     started, gives the dense IPM's trajectory."""
     from flexjax import scenarios
-    from flexjax.simulate import simulate_jit
+    from flexjax.closed_loop import simulate
 
     sc = scenarios.make("walk_push_variable")
     runs = {}
     for name, solver in [("ipm", sc.config.solver), ("riccati", RICCATI),
                          ("riccati warm", fj.SolverConfig(backend="riccati", warm_start=True))]:
-        tr = simulate_jit(sc.init, sc.params, sc.config.replace(solver=solver), sc.n_samples, sc.push)
+        tr = simulate(sc.init, sc.params, sc.config.replace(solver=solver), sc.n_samples, sc.push)
         assert np.all(np.asarray(tr.status) == Status.SOLVED), name
         runs[name] = np.asarray(tr.com)
     assert np.max(np.abs(runs["riccati"] - runs["ipm"])) < 1e-8
@@ -272,12 +272,12 @@ def test_riccati_float32_unbatched_solved_means_accurate():
     checks the cycle guard: without `polish`'s `break_cycles` it comes back as an accurate-looking
     wrong answer (SOLVED, 7.9e-2 off, a float32 KKT error of 1.0e-7), which the 1e-4 bound catches;
     with it 1.9e-6."""
-    from flexjax import bench
+    from flexjax import samples
     config = fj.MPCConfig.herdt()
     one = jax.jit(lambda qp: riccati.solve(qp)[::3])
     statuses, rels = [], []
     for seed, states in ((0, range(32)), (2, [1])):
-        qps = bench._stage_data(bench.random_states(np.random.default_rng(seed), P64, config, 32), P64, config)
+        qps = samples.stage_qps(samples.random_states(np.random.default_rng(seed), P64, config, 32), P64, config)
         dense = [np.asarray(a) for a in jax.jit(jax.vmap(riccati.condense))(qps)]
         for i in states:
             z, status = one(cast_tree(index(qps, i), jnp.float32))
@@ -309,7 +309,7 @@ def test_riccati_gradients_of_a_batch_with_infeasible_and_nan():
     w_cop, w_feet = rng.standard_normal((n, config.N, 2)), rng.standard_normal((n, config.M, 2))
 
     def value(theta, s, p, wc, wf):
-        plan = _plan(*_perturbed(theta, s, p), config)
+        plan = plan_unchecked(*_perturbed(theta, s, p), config)
         return jnp.sum(plan.cop * wc) + jnp.sum(plan.footholds * wf), plan.status
 
     grad = jax.grad(value, has_aux=True)
@@ -432,7 +432,7 @@ def test_riccati_float32_gradients_match_float64(block):
     w_cop, w_feet = rng.standard_normal((n, config.N, 2)), rng.standard_normal((n, config.M, 2))
 
     def value(theta, s, p, wc, wf):
-        plan = _plan(*_perturbed(theta, s, p), config)
+        plan = plan_unchecked(*_perturbed(theta, s, p), config)
         return jnp.sum(plan.cop * wc) + jnp.sum(plan.footholds * wf), plan.status
 
     grad = jax.jit(jax.vmap(jax.grad(value, has_aux=True)))

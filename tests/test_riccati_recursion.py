@@ -1,4 +1,4 @@
-"""flexjax.qp.riccati.Recursion (SolverConfig.unroll, SolverConfig.parallel_scan, SolverConfig.block):
+"""flexjax.qp.riccati.Recursion (SolverConfig.unroll, SolverConfig.block):
 how the stage recursions run changes, what they compute does not; stages merged into blocks
 (`riccati.blocked`) are the same QP. (Its own module so that the test runner can schedule it beside
 test_riccati.)"""
@@ -14,7 +14,7 @@ import pytest
 
 import flexjax as fj
 from flexjax.config import validate_params
-from flexjax.mpc import _plan
+from flexjax.mpc import plan_unchecked
 from flexjax.qp.status import Status
 
 from flexjax.mpc import build_qp
@@ -36,7 +36,7 @@ def _states(n):
 def _plans(solver, n, dtype=jnp.float64, states=None):
     cfg = CONFIG.replace(solver=fj.SolverConfig(backend="riccati", **solver))
     params = P64.astype(dtype)
-    return jax.jit(jax.vmap(lambda s: _plan(s, params, cfg)))(cast_tree(_states(n) if states is None else states, dtype))
+    return jax.jit(jax.vmap(lambda s: plan_unchecked(s, params, cfg)))(cast_tree(_states(n) if states is None else states, dtype))
 
 
 @functools.lru_cache(maxsize=None)
@@ -46,60 +46,13 @@ def _sequential(n):
     return np.asarray(p.z)
 
 
-@pytest.mark.parametrize("solver,dtypes", [pytest.param(dict(unroll=7), ("float64",), marks=pytest.mark.slow),
-                                           pytest.param(dict(parallel_scan=True), ("float64",), marks=pytest.mark.slow),
-                                           pytest.param(dict(parallel_scan=True), ("float32",), marks=pytest.mark.slow),
-                                           pytest.param(dict(parallel_scan="linear"), ("float64", "float32"),
-                                                        marks=pytest.mark.slow)],
-                         ids=["unroll7", "parallel", "parallel_f32", "parallel_linear"])
-def test_recursion_modes_give_the_same_plans(solver, dtypes):
-    """unroll 7 (does not divide N = 16; slow: lax.scan's own unrolling, ~22 s of compiling) and the
-    parallel prefix scans (of every recursion; of the linear ones only; all slow, ~90-130 s each on the
-    2-core machine; the factorisations themselves: the slow test below) give the sequential plans to
-    rounding at the Herdt size (8 states), float64; parallel float32 plans (slow, ~50 s of
-    compiling) are within the float32 accuracy (1e-4 relative) of the float64 sequential ones."""
-    za = _sequential(8)
-    for dtype in dtypes:
-        p = _plans(solver, 8, jnp.dtype(dtype))
-        assert np.all(np.asarray(p.status) == Status.SOLVED)
-        z = np.asarray(p.z, float)
-        if dtype == "float64":
-            np.testing.assert_allclose(z, za, rtol=0, atol=1e-10)
-        else:
-            rel = np.max(np.abs(z - za), axis=1) / (1 + np.max(np.abs(za), axis=1))
-            assert rel.max() < 1e-4, rel.max()
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("size", ["herdt", "paper"])
-def test_parallel_riccati_factorisations_match_the_sequential_ones(size):
-    """The value-function prefix scans (`_value_matrices`) against the sequential Riccati scans,
-    float64: the Newton factorisation at row weights spread over 1e-6..1e6 (as late IPM
-    iterations have), and the polish EQP on random active sets, including stages with two active
-    rows (no free input left) and parameter rows."""
-    from flexjax.bench import _stage_data
-    from flexjax.qp import riccati
-
-    cfg = fj.MPCConfig.herdt() if size == "herdt" else fj.MPCConfig.paper()
-    qps = jax.tree_util.tree_map(jnp.asarray, _stage_data(random_states(np.random.default_rng(11), P64, cfg, 3), P64, cfg))
-    r = qps.C.shape[1] * qps.C.shape[2] + qps.Cf.shape[1]
-    rng = np.random.default_rng(12)
-    w = jnp.asarray(rng.exponential(size=(3, r)) * 10.0 ** rng.uniform(-6, 6, size=(3, r)))
-    up = rng.uniform(size=(3, r)) < 0.1
-    low = (rng.uniform(size=(3, r)) < 0.1) & ~up
-    par = riccati.Recursion(parallel=True, parallel_riccati=True)
-    for rec_ in (riccati.SEQUENTIAL, par):
-        out = jax.jit(jax.vmap(lambda q, w, u, l: (riccati._factor(q, w, 1e-12, rec_), riccati._eqp(q, u, l, rec_))))(
-            qps, w, jnp.asarray(up), jnp.asarray(low))
-        if rec_ is riccati.SEQUENTIAL:
-            ref = out
-    names = ["K", "Quu_inv", "Lf", "z", "y", "x", "psi0"]
-    assert len(jax.tree_util.tree_leaves(ref)) == len(names)
-    for name, a, b in zip(names, jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(out)):
-        a, b = np.asarray(a), np.asarray(b)
-        assert np.all(np.isfinite(b)), name
-        scale = np.max(np.abs(a), axis=tuple(range(1, a.ndim)), keepdims=True)
-        assert np.max(np.abs(a - b) / (1e-300 + scale)) < 1e-8, (name, np.max(np.abs(a - b) / (1e-300 + scale)))
+def test_unrolled_recursions_give_the_same_plans():
+    """unroll 7 (does not divide N = 16; slow: lax.scan's own unrolling, ~22 s of compiling) gives the
+    sequential plans to rounding at the Herdt size (8 states), float64."""
+    p = _plans(dict(unroll=7), 8)
+    assert np.all(np.asarray(p.status) == Status.SOLVED)
+    np.testing.assert_allclose(np.asarray(p.z), _sequential(8), rtol=0, atol=1e-10)
 
 
 def test_recursion_settings_are_validated():
@@ -107,7 +60,7 @@ def test_recursion_settings_are_validated():
         with pytest.raises(fj.ConfigError, match="block"):
             fj.SolverConfig(backend="riccati", block=bad)
     for backend in ("ipm", "osqp"):  # settings no other backend has: an error, not ignored
-        for setting in ({"block": 2}, {"unroll": 2}, {"parallel_scan": True}, {"parallel_scan": "linear"}):
+        for setting in ({"block": 2}, {"unroll": 2}):
             with pytest.raises(fj.ConfigError, match=f"{next(iter(setting))} applies to the riccati backend only"):
                 fj.SolverConfig(backend=backend, **setting)
     with pytest.raises(fj.ConfigError, match="must divide the horizon N = 16"):
@@ -127,7 +80,7 @@ def test_recursion_settings_are_validated():
         riccati.blocked(_stage_qp(CONFIG), 3)
     with pytest.raises(fj.ConfigError, match="must divide the horizon N = 150"):
         SweepSpec(size="paper", backend="riccati", block=4)
-    for setting in ({"block": 2}, {"unroll": 10}, {"parallel_scan": "linear"}):
+    for setting in ({"block": 2}, {"unroll": 10}):
         with pytest.raises(fj.ConfigError, match="riccati backend only"):
             SweepSpec(**setting)
     assert SweepSpec(backend="riccati", block=2).key() != SweepSpec(backend="riccati").key()
@@ -136,23 +89,13 @@ def test_recursion_settings_are_validated():
         fj.SolverConfig(backend="riccati", unroll=0)
     with pytest.raises(fj.ConfigError, match="unroll"):
         fj.SolverConfig(backend="riccati", unroll=2.0)
-    for bad in (1, "all", None):
-        with pytest.raises(fj.ConfigError, match="parallel_scan"):
-            fj.SolverConfig(backend="riccati", parallel_scan=bad)
-    assert riccati_recursion("linear") == (True, False) and riccati_recursion(True) == (True, True)
-    assert riccati_recursion(False) == (False, False)
-
-
-def riccati_recursion(parallel_scan):
-    r = Recursion.of(fj.SolverConfig(backend="riccati", parallel_scan=parallel_scan))
-    return r.parallel, r.parallel_riccati
 
 
 def _stage_qp(config, seed=11):
-    """One random stage QP (`flexjax.bench._stage_data`)."""
-    from flexjax.bench import _stage_data
+    """One random stage QP (`flexjax.samples.stage_qps`)."""
+    from flexjax.samples import stage_qps
 
-    qps = _stage_data(random_states(np.random.default_rng(seed), P64, config, 1), P64, config)
+    qps = stage_qps(random_states(np.random.default_rng(seed), P64, config, 1), P64, config)
     return index(jax.tree_util.tree_map(jnp.asarray, qps), 0)
 
 
@@ -201,7 +144,7 @@ def test_blocked_paper_size_plans_agree_with_reference():
     refs = [reference_solve(*build_qp(index(states, i), P64, cfg)[:4])[0] for i in range(6)]
     for b in (10, 15):
         c = cfg.replace(solver=fj.SolverConfig(backend="riccati", block=b))
-        p = jax.jit(jax.vmap(lambda s: _plan(s, P64, c)))(states)
+        p = jax.jit(jax.vmap(lambda s: plan_unchecked(s, P64, c)))(states)
         assert np.all(np.asarray(p.status) == Status.SOLVED)
         assert max(np.max(np.abs(np.asarray(p.z[i]) - refs[i])) for i in range(6)) < 1e-7
 
@@ -223,7 +166,7 @@ def test_blocked_gradients_equal_the_stagewise_ones():
 
         def value(theta, state):
             s, p = _perturbed(theta, state, P64)
-            plan = _plan(s, p, cfg)
+            plan = plan_unchecked(s, p, cfg)
             return jnp.sum(plan.cop * w_cop) + jnp.sum(plan.footholds * w_feet) + jnp.sum(plan.step_durations)
 
         return np.asarray(jax.jit(jax.vmap(jax.grad(value), in_axes=(None, 0)))(jnp.zeros(_NTHETA), states))

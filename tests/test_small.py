@@ -66,8 +66,8 @@ def test_spd_inverse(n, dtype):
 
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 def test_solve_matches_numpy_and_pivots(dtype):
-    """Gauss-Jordan `solve` against numpy's LU on random and badly scaled matrices, the parallel
-    Riccati recursion's I + C J (C, J positive semi-definite, up to 1e6) and KKT matrices with zero
+    """Gauss-Jordan `solve` against numpy's LU on random and badly scaled matrices, matrices
+    I + C J (C, J positive semi-definite, up to 1e6) and KKT matrices with zero
     diagonal blocks (which need the row exchanges)."""
     rng = np.random.default_rng(3)
     mats = []

@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 import flexjax as fj
-from flexjax.sweep import SweepSpec, max_recoverable_push, run_sweep
+from flexjax import search
+from flexjax.search import max_recoverable_push
+from flexjax.sweep import SweepSpec, run_sweep
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -31,7 +33,7 @@ def test_fine_sweep_never_beats_the_capturability_limit(tmp_path):
 def test_bisection_boundary_is_consistent():
     """The reported maximum is recovered, and maximum + resolution is not; refining in one
     round (all 2^3 - 1 dyadic points of the bracket at once) gives the same result as bisection."""
-    from flexjax.sweep import full_width, recovery_times
+    from flexjax.search import full_width, recovery_times
 
     p = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))
     cfg = fj.MPCConfig.herdt(timing="fixed")
@@ -53,13 +55,12 @@ def test_bisection_boundary_is_consistent():
 
 
 def _fake_search(v_star, resolution, v_max, width, ok=None, also=None):
-    """`sweep._max_push` on directions whose closed loops recover exactly the pushes <= v_star (B,)
+    """`search.search_batch` on directions whose closed loops recover exactly the pushes <= v_star (B,)
     (and, where `also` (B,) is finite, the push `also` too: a non-interval recoverable set), through
     its `rounds` hook instead of simulations; ok (B,): the unpushed reference stayed up. Returns
     (result, every push simulated (list of (round, pushes (B, G), wanted (B,))))."""
     import types
 
-    from flexjax import sweep
     from flexjax.config import broadcast_params
 
     B = len(v_star)
@@ -81,7 +82,7 @@ def _fake_search(v_star, resolution, v_max, width, ok=None, also=None):
         rec &= want[:, None]
         return rec, np.where(rec, 10.0 * mags, np.inf)  # a made-up recovery time: 10 s per m/s
 
-    return sweep._max_push(bt, resolution, v_max, width, None, None, rounds=rounds), calls
+    return search.search_batch(bt, resolution, v_max, width, None, None, rounds=rounds), calls
 
 
 @pytest.mark.parametrize("resolution,v_max", [(0.01, 1.5), (0.1, 1.0), (0.2, 1.0), (0.3, 1.0), (0.07, 1.0), (0.05, 0.3)])
@@ -202,8 +203,6 @@ def test_padding_rows_are_never_simulated(monkeypatch):
     round would be 4x the work for one direction on 4 devices). Trials faked: recovered up to 0.5 m/s."""
     import types
 
-    from flexjax import sweep
-
     seen = []
 
     def fake_trials(bt, mags, want, slots, progress=None):
@@ -211,16 +210,16 @@ def test_padding_rows_are_never_simulated(monkeypatch):
         rec = np.asarray(mags) <= 0.5 + 1e-12
         return rec, np.where(rec, 1.0, np.inf)
 
-    monkeypatch.setattr(sweep, "_run_trials", fake_trials)
-    monkeypatch.setattr(sweep, "capture_limits", lambda dirs, at_push, params, T, timing="variable": np.ones(len(dirs)))
+    monkeypatch.setattr(search, "_run_trials", fake_trials)
+    monkeypatch.setattr(search, "capture_limits", lambda dirs, at_push, params, T, timing="variable": np.ones(len(dirs)))
     bt = types.SimpleNamespace(B=3, Bp=4, dirs=np.array([0.0, 90.0, 180.0]), params=None,
                                spec=types.SimpleNamespace(config=fj.MPCConfig.herdt()), at_push={"ok": np.ones(4, bool)})
-    r = sweep._max_push(bt, 0.01, 1.5, 1, None, None)
+    r = search.search_batch(bt, 0.01, 1.5, 1, None, None)
     np.testing.assert_allclose(r["max_push_mps"], 0.5, atol=0.01)
-    assert len(seen) == sweep.n_rounds(0.01, 1.5) and all(w.tolist() == [True, True, True, False] for w in seen)
+    assert len(seen) == search.n_rounds(0.01, 1.5) and all(w.tolist() == [True, True, True, False] for w in seen)
     seen.clear()
     for want in (None, np.array([True, False, True])):
-        sweep._times_at(bt, np.array([0.3, 0.3, 0.7]), want, None)
+        search.times_at(bt, np.array([0.3, 0.3, 0.7]), want, None)
     assert [w.tolist() for w in seen] == [[True, True, True, False], [True, False, True, False]]
 
 
@@ -251,7 +250,7 @@ def test_chunk_files_keep_inf_and_nan(tmp_path):
     damaged or foreign file reads as missing (computed again), not as an error."""
     import json
 
-    from flexjax.sweep import _floats, _jsonable, _load_chunk
+    from flexjax.chunk_store import floats as _floats, jsonable as _jsonable, load_chunk as _load_chunk
 
     a = np.array([0.25, np.inf, -np.inf, np.nan, 0.0])
     back = _floats(json.loads(json.dumps(_jsonable(a))))
@@ -359,7 +358,7 @@ def test_sharded_over_four_cpu_devices_matches_single_device(tmp_path):
     code = (
         "import jax; jax.config.update('jax_enable_x64', True)\n"
         "import numpy as np, flexjax as fj, json, sys\n"
-        "from flexjax.sweep import max_recoverable_push\n"
+        "from flexjax.search import max_recoverable_push\n"
         "assert len(jax.local_devices()) == int(sys.argv[1])\n"
         "p = fj.Params.with_weights('tracking', v_ref=np.array([0.4, 0.0]))\n"
         "cfg = fj.MPCConfig.herdt()\n"

@@ -13,7 +13,7 @@ import pytest
 import flexjax as fj
 from flexjax import recovery, trials
 from flexjax.config import broadcast_params
-from flexjax.simulate import Push, loop_init, simulate
+from flexjax.closed_loop import Push, loop_init, simulate_unchecked
 
 CRIT = recovery.RecoveryCriteria(window_s=3.0)
 
@@ -37,7 +37,7 @@ def _row(tree, r):
 @functools.partial(jax.jit, static_argnums=(2, 3))
 def _full_runs(init, params, cfg, K, dv, step):
     """Batched full closed-loop runs from the initial state (the slow path the trials replace)."""
-    run = lambda p, d, s: simulate(init, p, cfg, K, Push(dv=d, step=s, k=jnp.asarray(0)))
+    run = lambda p, d, s: simulate_unchecked(init, p, cfg, K, Push(dv=d, step=s, k=jnp.asarray(0)))
     return jax.vmap(run)(params, dv, step)
 
 

@@ -76,7 +76,7 @@ def test_partly_batched_params_broadcast(setup):
     """Batched and unbatched params fields mix: unbatched ones broadcast to the batch (the sweep's
     rows); a batch that does not match the sweep's directions is refused before simulating."""
     from flexjax.config import broadcast_params, params_batch_shape
-    from flexjax.sweep import max_recoverable_push
+    from flexjax.search import max_recoverable_push
 
     cfg, p, s = setup
     w = np.stack([np.asarray(p.weights), 2 * np.asarray(p.weights)])
@@ -91,12 +91,12 @@ def test_partly_batched_params_broadcast(setup):
 
 
 def test_simulate_rejects_bad_input_before_compiling(setup):
-    from flexjax.simulate import simulate_jit
+    from flexjax.closed_loop import simulate
 
     cfg, p, s = setup
-    _raises_fast(fj.StateError, lambda: simulate_jit(s.replace(com=np.array([np.nan, 0.0])), p, cfg, 10), "NaN")
-    _raises_fast(fj.ParamsError, lambda: simulate_jit(s, p.replace(lateral_min=np.array(0.4)), cfg, 10), "lateral_min")
-    _raises_fast(fj.ConfigError, lambda: simulate_jit(s, p, cfg, 0), "n_samples")
+    _raises_fast(fj.StateError, lambda: simulate(s.replace(com=np.array([np.nan, 0.0])), p, cfg, 10), "NaN")
+    _raises_fast(fj.ParamsError, lambda: simulate(s, p.replace(lateral_min=np.array(0.4)), cfg, 10), "lateral_min")
+    _raises_fast(fj.ConfigError, lambda: simulate(s, p, cfg, 0), "n_samples")
 
 
 def test_traced_fields_leave_the_concrete_fields_checked(setup):

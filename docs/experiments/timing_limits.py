@@ -4,7 +4,7 @@
 
 Re-simulates the unpushed reference run of the sweep's spec (from its sweep.json; every direction shares
 that run), takes the capture point and feet
-at the push, and prints per method how its maxima compare with `flexjax.sweep.capture_limits` for
+at the push, and prints per method how its maxima compare with `flexjax.search.capture_limits` for
 variable timing (the table's `capture_limit_mps`, checked) and for fixed timing (every step t_step):
 the numbers of the sweep's `timing_limit_mps` column, for a table that lacks it or to check one that
 has it. Writes DIR/timing_limits.csv.
@@ -22,7 +22,8 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
-from flexjax.sweep import SweepSpec, _batch_setup, capture_limits  # noqa: E402
+from flexjax.search import batch_setup, capture_limits  # noqa: E402
+from flexjax.sweep import SweepSpec  # noqa: E402
 
 
 def main():
@@ -39,7 +40,7 @@ def main():
         mine = [r for r in rows if r["method"] == method]
         dirs = np.array([float(r["direction_deg"]) for r in mine])
         config, params, crit = spec.config(method), spec.params(), spec.criteria()
-        bt = _batch_setup([90.0], params, config, spec.init(config), crit)
+        bt = batch_setup([90.0], params, config, spec.init(config), crit)
         at = {k: np.repeat(np.asarray(v)[:1], len(dirs), 0) for k, v in bt.at_push.items()}
         pr = jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x)[:1], len(dirs), 0), bt.params)
         lim = {t: capture_limits(dirs, at, pr, config.T, t) for t in ("variable", "fixed")}

@@ -5,7 +5,7 @@ conditions (`jax.custom_vjp`), so `jax.grad` through a solve works under `jit` a
 """
 
 from flexjax.qp.rows import Layout
-from flexjax.qp.solve import QPSolution, solve_qp
+from flexjax.qp.solve import QPSolution, Settings, solve_qp
 from flexjax.qp.status import MESSAGES, Status, combine, message
 
-__all__ = ["Layout", "QPSolution", "solve_qp", "Status", "MESSAGES", "combine", "message"]
+__all__ = ["Layout", "QPSolution", "Settings", "solve_qp", "Status", "MESSAGES", "combine", "message"]

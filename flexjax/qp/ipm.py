@@ -91,7 +91,7 @@ def _residuals(H, g, rows: Rows, h, z, s, lam, terms: bool = False):
     return (rd, rp, mu) + _scales(g, h, tz, tp)
 
 
-def _converged(rd, rp, mu, dscale, pscale, tol):
+def converged(rd, rp, mu, dscale, pscale, tol):
     return (
         (jnp.max(jnp.abs(rd)) <= tol * dscale)
         & (jnp.max(jnp.abs(rp)) <= tol * pscale)
@@ -99,14 +99,14 @@ def _converged(rd, rp, mu, dscale, pscale, tol):
     )
 
 
-def _error(rd, rp, mu, dscale, pscale):
-    """Scaled KKT error: `_converged` holds iff it is <= tol (inf where non-finite)."""
+def scaled_error(rd, rp, mu, dscale, pscale):
+    """Scaled KKT error: `converged` holds iff it is <= tol (inf where non-finite)."""
     err = jnp.maximum(jnp.max(jnp.abs(rd)) / dscale, jnp.max(jnp.abs(rp)) / pscale)
     err = jnp.maximum(err, 1e3 * mu)
     return jnp.where(jnp.isfinite(err), err, jnp.inf)
 
 
-def _max_step(v, dv):
+def max_step(v, dv):
     """Largest alpha in (0, 1] with v + alpha dv >= 0 (v > 0)."""
     ratio = jnp.where(dv < 0, -v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
     return jnp.minimum(1.0, jnp.min(ratio))
@@ -184,16 +184,16 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
     def error_of(z, s, lam):
         rd, rp, mu, tz, tp = _parts(H, g, rows, h, z, s, lam, terms=single)
         dscale, pscale = _scales(g, h, tz, tp)
-        conv = _converged(rd, rp, mu, dscale, pscale, tol)
-        err = _error(rd, rp, mu, dscale, pscale)
+        conv = converged(rd, rp, mu, dscale, pscale, tol)
+        err = scaled_error(rd, rp, mu, dscale, pscale)
         if single:
             # and the original problem (z0 = dvar z, lam0 = drow lam, s0 = s / drow): its dual
             # residual and term sizes are the scaled ones / dvar, its primal ones / drow, mu is
             # the same; derived, not recomputed with G0 and H0
             rd0, rp0 = rd / dvar, rp / drow
             dscale0, pscale0 = _scales(g0, h0, tz / dvar, tp / drow)
-            conv = conv & _converged(rd0, rp0, mu, dscale0, pscale0, tol)
-            err = jnp.maximum(err, _error(rd0, rp0, mu, dscale0, pscale0))
+            conv = conv & converged(rd0, rp0, mu, dscale0, pscale0, tol)
+            err = jnp.maximum(err, scaled_error(rd0, rp0, mu, dscale0, pscale0))
         # Near convergence, in float32 or on badly conditioned problems, Newton steps can make the
         # iterate worse again: the loop remembers the best iterate (smallest KKT error).
         return rd, rp, mu, conv, err
@@ -211,13 +211,13 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
         L = jnp.linalg.cholesky(K)
         # predictor (affine scaling)
         dz_a, ds_a, dl_a = newton(W, L, rd, rp, s * lam, s, lam)
-        a_aff = jnp.minimum(_max_step(s, ds_a), _max_step(lam, dl_a))
+        a_aff = jnp.minimum(max_step(s, ds_a), max_step(lam, dl_a))
         mu_aff = jnp.dot(s + a_aff * ds_a, lam + a_aff * dl_a) / m
         sigma = jnp.clip((mu_aff / jnp.maximum(mu, floor)) ** 3, 0.0, 1.0)
         # corrector
         rc = s * lam + ds_a * dl_a - sigma * mu
         dz, ds, dl = newton(W, L, rd, rp, rc, s, lam)
-        alpha = (0.95 if single else 0.99) * jnp.minimum(_max_step(s, ds), _max_step(lam, dl))
+        alpha = (0.95 if single else 0.99) * jnp.minimum(max_step(s, ds), max_step(lam, dl))
         z_n = z + alpha * dz
         s_n = jnp.maximum(s + alpha * ds, floor)
         lam_n = jnp.maximum(lam + alpha * dl, floor)
@@ -251,12 +251,12 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
         z, s, lam = dvar * z, s / drow, drow * lam
         H, g, G, h = H0, g0, G0, h0
     rd, rp, mu, dscale, pscale = _residuals(H, g, rows0, h, z, s, lam, terms=single)
-    converged = _converged(rd, rp, mu, dscale, pscale, tol)
-    infeasible = certificate & ~converged
+    solved = converged(rd, rp, mu, dscale, pscale, tol)
+    infeasible = certificate & ~solved
     status = jnp.where(
         ~finite,
         Status.BAD_INPUT,
-        jnp.where(converged, Status.SOLVED, jnp.where(infeasible, Status.PRIMAL_INFEASIBLE, Status.MAX_ITERATIONS)),
+        jnp.where(solved, Status.SOLVED, jnp.where(infeasible, Status.PRIMAL_INFEASIBLE, Status.MAX_ITERATIONS)),
     ).astype(jnp.int32)
     zero = ~finite
     return (
@@ -299,7 +299,7 @@ def kkt_error(H, g, G, h, z, s, lam, *, layout: Layout = Layout()):
     terms = jnp.result_type(H) == jnp.float32
     rd, rp, mu, dscale, pscale = _residuals(H, g, G if isinstance(G, Rows) else Rows(G, layout), h, z, s, lam, terms)
     ok = jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(s)) & jnp.all(jnp.isfinite(lam))
-    return jnp.where(ok, _error(rd, rp, mu, dscale, pscale), jnp.inf)
+    return jnp.where(ok, scaled_error(rd, rp, mu, dscale, pscale), jnp.inf)
 
 
 def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30, delta=None, delta_max=1e-7,

@@ -12,9 +12,8 @@ parameters f (nf,) (the MPC's footholds):
 Its decision vector is z = [u_0, ..., u_{N-1}, f] (n = N nu + nf); the states are a function of z
 (`rollout`), so this is the same QP as its condensed form (`condense`), but every interior-point
 iteration costs O(N (nx^3 + k nx^2)) instead of O((N nu)^3): the Newton system
-(H + G^T W G) dz = rhs is solved by a backward Riccati recursion over the stages (a `lax.scan`,
-or a parallel prefix scan with `Recursion(parallel_riccati=True)`), a small dense solve for f, and a
-forward rollout. At the paper's size (N = 150, nx = 12, nu = 2,
+(H + G^T W G) dz = rhs is solved by a backward Riccati recursion over the stages (a `lax.scan`), a small dense solve
+for f, and a forward rollout. At the paper's size (N = 150, nx = 12, nu = 2,
 k = 4) that is ~1 Mflop per factorisation against ~50 Mflop for the dense condensed form.
 `blocked` (`Recursion(block=b)`) merges b stages into one first (partial condensing): N / b
 sequential steps of b nu inputs, the same solution.
@@ -54,8 +53,8 @@ import jax
 import jax.numpy as jnp
 
 from flexjax.qp import active_set, small
-from flexjax.qp.ipm import _converged, _error, _max_step
-from flexjax.qp.rows import HIGHEST, _mm
+from flexjax.qp.ipm import converged, max_step, scaled_error
+from flexjax.qp.rows import HIGHEST, mm
 from flexjax.qp.status import Status
 
 
@@ -114,22 +113,12 @@ class Recursion:
     Attributes:
         unroll: stages per iteration of each `lax.scan` (`lax.scan`'s unroll): fewer loop
             iterations, each of which costs a kernel launch and a host sync on a GPU.
-        parallel: the linear stage recursions as parallel prefix scans (`lax.associative_scan`:
-            O(log N) sequential depth for ~nx times the arithmetic): rollouts, adjoint, the
-            Newton solve's affine pass and the EQP's costate, over the composition of their
-            affine stage maps (`_affine_scan`).
-        parallel_riccati: both Riccati factorisations (the interior-point Newton matrix's and
-            the polish EQP's) as parallel prefix scans too, over the composition of the stages'
-            conditional value functions (`_value_matrices`, ~7x the arithmetic); each stage's
-            gains then follow from its P_{j+1} independently of the others.
         block: stages merged into one before the solve (`blocked`, partial condensing; it must
             divide N): N / block sequential steps of block nu inputs each. Not the same
             arithmetic, the same solutions up to rounding.
     """
 
     unroll: int = 1
-    parallel: bool = False
-    parallel_riccati: bool = False
     block: int = 1
 
     def __post_init__(self):
@@ -140,77 +129,11 @@ class Recursion:
 
     @classmethod
     def of(cls, solver) -> "Recursion":
-        """The recursion a `flexjax.SolverConfig` asks for (its `unroll`, `block` and
-        `parallel_scan`: True for every recursion in parallel, "linear" for the linear ones only)."""
-        return cls(solver.unroll, bool(solver.parallel_scan), solver.parallel_scan is True, solver.block)
+        """The recursion a solver configuration asks for (its `unroll` and `block`)."""
+        return cls(solver.unroll, solver.block)
 
 
 SEQUENTIAL = Recursion()
-
-
-def _affine_scan(M, c, boundary, reverse: bool = False):
-    """All N + 1 values of v_{j+1} = M_j v_j + c_j from v_0 = boundary (forward), or of
-    p_j = M_j p_{j+1} + c_j from p_N = boundary (reverse), j = 0..N-1, as a parallel prefix scan of
-    the affine maps (M (N, n, n), c (N, n), boundary (n,)). Returns (N + 1, n): v_0..v_N, or
-    p_0..p_N."""
-
-    def then(first, second):  # the map `second` applied after `first`
-        (M1, c1), (M2, c2) = first, second
-        return (jnp.matmul(M2, M1, precision=HIGHEST),
-                jnp.einsum("...ij,...j->...i", M2, c1, precision=HIGHEST) + c2)
-
-    end = -1 if reverse else 0  # the stage that acts on the boundary value
-    c = c.at[end].add(_mm(M[end], boundary))
-    v = jax.lax.associative_scan(then, (M, c), reverse=reverse)[1]
-    return jnp.concatenate([v, boundary[None]] if reverse else [boundary[None], v], axis=0)
-
-
-def _value_matrices(elements):
-    """All N + 1 matrices P_0..P_N (N + 1, nx, nx), P_N = 0, of a Riccati recursion, as a parallel
-    prefix scan (`lax.associative_scan`, O(log N) depth) of the stages' conditional value
-    functions (Saerkkae and Garcia-Fernandez 2023, "Temporal parallelization of dynamic
-    programming and linear quadratic control", IEEE TAC 68(2)).
-
-    `elements` = (F, C, J) (N, nx, nx) each: stage j's value function of its end states,
-    V_j(x_j, x_{j+1}) = 1/2 x_j^T J_j x_j + 1/2 min {v^T R_j v : x_{j+1} = F_j x_j + B_j v} with
-    C_j = B_j R_j^-1 B_j^T, i.e. the stage cost after its input's cross term is eliminated
-    (`_lq_elements`). The value function of stages i..k-1 has the same form (F_ik, C_ik, J_ik); two
-    adjacent ones compose associatively (`_compose_values`), and J of stages j..N-1 is P_j."""
-    # reverse: fn(a, b) gets the later stages' composite as a, the earlier stage as b
-    J = jax.lax.associative_scan(lambda later, earlier: _compose_values(earlier, later), elements, reverse=True)[2]
-    return jnp.concatenate([J, jnp.zeros_like(J[:1])], axis=0)
-
-
-@jax.vmap
-def _compose_values(first, second):
-    """(F, C, J) of stages i..j-1 followed by stages j..k-1 (vmapped over the scan's pairs):
-    minimising over x_j gives F = F2 X F1, C = F2 X C1 F2^T + C2, J = F1^T X^T J2 F1 + J1 with
-    X = (I + C1 J2)^-1 (so (I + J2 C1)^-1 = X^T; C and J are symmetric)."""
-    (F1, C1, J1), (F2, C2, J2) = first, second
-    eye = jnp.eye(F1.shape[-1], dtype=F1.dtype)
-    X = small.solve(eye + _mm(C1, J2), eye)
-    F2X = _mm(F2, X)
-    C = _mm(F2X, _mm(C1, F2.T)) + C2
-    J = _mm(F1.T, _mm(X.T, _mm(J2, F1))) + J1
-    return _mm(F2X, F1), 0.5 * (C + C.T), 0.5 * (J + J.T)
-
-
-def _lq_elements(F, B, Q, S, R):
-    """`_value_matrices` elements of the stage costs 1/2 [x; u]^T [[Q_j, S_j^T], [S_j, R_j]] [x; u]
-    under x_{j+1} = F_j x_j + B_j u_j (F (N, nx, nx), B (N, nx, nu), Q (N, nx, nx), S (N, nu, nx),
-    R (N, nu, nu) positive definite): u = v - R^-1 S x gives (F - B R^-1 S, B R^-1 B^T,
-    Q - S^T R^-1 S). (The Schur complement cancels where S^T R^-1 S is large; `_factor` forms its
-    elements without that.)"""
-    Rinv = jax.vmap(small.spd_inverse)(R)
-    RS, RB = _mm(Rinv, S), _mm(Rinv, jnp.swapaxes(B, -1, -2))
-    return F - _mm(B, RS), _mm(B, RB), Q - _mm(jnp.swapaxes(S, -1, -2), RS)
-
-
-def _affine_maps(fn, v):
-    """(M, c) of an affine function fn(v) = M v + c of a vector v (n,) (its value and Jacobian at
-    v = 0; vmap for a batch of functions)."""
-    zero = jnp.zeros_like(v)
-    return jax.jacfwd(fn)(zero), fn(zero)
 
 
 def split_z(qp: StageQP, z):
@@ -222,12 +145,10 @@ def split_z(qp: StageQP, z):
 def rollout(qp: StageQP, u, f, rec: Recursion = SEQUENTIAL):
     """States x (N + 1, nx): x_0 = x0 + Ef f, x_{j+1} = A x_j + B u_j. Differentiable. `rec`: how
     the recursion runs (`Recursion`, as for every stage recursion of this module)."""
-    x0 = qp.x0 + _mm(qp.Ef, f)
-    if rec.parallel:
-        return _affine_scan(jnp.broadcast_to(qp.A, (u.shape[0],) + qp.A.shape), _mm(u, qp.B.T), x0)
+    x0 = qp.x0 + mm(qp.Ef, f)
 
     def step(x, uj):
-        xn = _mm(qp.A, x) + _mm(qp.B, uj)
+        xn = mm(qp.A, x) + mm(qp.B, uj)
         return xn, xn
 
     _, xs = jax.lax.scan(step, x0, u, unroll=rec.unroll)
@@ -237,7 +158,7 @@ def rollout(qp: StageQP, u, f, rec: Recursion = SEQUENTIAL):
 def _rows(qp: StageQP, x, u, f):
     """Row values (N k + kf,): C_j x_j + D_j u_j for every stage, then Cf f (x: (N + 1, nx))."""
     a = jnp.einsum("jkx,jx->jk", qp.C, x[:-1], precision=HIGHEST) + jnp.einsum("jku,ju->jk", qp.D, u, precision=HIGHEST)
-    return jnp.concatenate([a.reshape(-1), _mm(qp.Cf, f)])
+    return jnp.concatenate([a.reshape(-1), mm(qp.Cf, f)])
 
 
 def _row_bounds(qp: StageQP):
@@ -255,24 +176,19 @@ def _adjoint(qp: StageQP, gx, gu, gf_total, rec: Recursion = SEQUENTIAL):
     """Condensed gradient (n,) of a function whose stage-wise gradients are gx (N, nx) on x_j,
     gu (N, nu) on u_j and gf_total (nf,) on f (not through x_0), through the dynamics."""
 
-    if rec.parallel:  # psi_j = gx_j + A^T psi_{j+1}, psi_N = 0; rdu_j = gu_j + B^T psi_{j+1}
-        psi = _affine_scan(jnp.broadcast_to(qp.A.T, (gx.shape[0],) + qp.A.shape), gx, jnp.zeros_like(gx[0]),
-                           reverse=True)
-        return jnp.concatenate([(gu + _mm(psi[1:], qp.B)).reshape(-1), gf_total + _mm(qp.Ef.T, psi[0])])
-
     def back(psi, g):
         gxj, guj = g
-        rdu = guj + _mm(qp.B.T, psi)
-        return gxj + _mm(qp.A.T, psi), rdu
+        rdu = guj + mm(qp.B.T, psi)
+        return gxj + mm(qp.A.T, psi), rdu
 
     psi0, rdu = jax.lax.scan(back, jnp.zeros_like(gx[0]), (gx, gu), reverse=True, unroll=rec.unroll)
-    return jnp.concatenate([rdu.reshape(-1), gf_total + _mm(qp.Ef.T, psi0)])
+    return jnp.concatenate([rdu.reshape(-1), gf_total + mm(qp.Ef.T, psi0)])
 
 
 def _cost_gradient(qp: StageQP, x, u):
     """Stage-wise gradient of the stage cost: (on x_j (N, nx), on u_j (N, nu)), x (N + 1, nx)."""
     xs = x[:-1]
-    return _mm(xs, qp.Q.T) + _mm(u, qp.S) + qp.q, _mm(u, qp.R.T) + _mm(xs, qp.S.T) + qp.r
+    return mm(xs, qp.Q.T) + mm(u, qp.S) + qp.q, mm(u, qp.R.T) + mm(xs, qp.S.T) + qp.r
 
 
 def _stage_gradient(qp: StageQP, x, u, f, y, cost: bool = True):
@@ -282,11 +198,11 @@ def _stage_gradient(qp: StageQP, x, u, f, y, cost: bool = True):
     ys, yf = _split_rows(qp, y)
     rx = jnp.einsum("jkx,jk->jx", qp.C, ys, precision=HIGHEST)
     ru = jnp.einsum("jku,jk->ju", qp.D, ys, precision=HIGHEST)
-    rf = _mm(qp.Cf.T, yf)
+    rf = mm(qp.Cf.T, yf)
     if not cost:
         return rx, ru, rf
     cx, cu = _cost_gradient(qp, x, u)
-    return cx + rx, cu + ru, _mm(qp.Hf, f) + qp.gf + rf
+    return cx + rx, cu + ru, mm(qp.Hf, f) + qp.gf + rf
 
 
 def _lagrangian_gradient(qp: StageQP, x, u, f, y, cost: bool = True, rec: Recursion = SEQUENTIAL):
@@ -317,14 +233,14 @@ def condense(qp: StageQP):
          + jnp.einsum("jan,ab,jbm->nm", Ju, qp.S, Jx, precision=HIGHEST)
          + jnp.einsum("jan,ba,jbm->nm", Jx, qp.S, Ju, precision=HIGHEST)
          + jnp.einsum("jan,ab,jbm->nm", Ju, qp.R, Ju, precision=HIGHEST)
-         + _mm(Jf.T, _mm(qp.Hf, Jf)))
+         + mm(Jf.T, mm(qp.Hf, Jf)))
     X0s = X0[:-1]
-    lin_x = _mm(X0s, qp.Q.T) + qp.q  # U0 = 0, F0 = 0
-    lin_u = _mm(X0s, qp.S.T) + qp.r
+    lin_x = mm(X0s, qp.Q.T) + qp.q  # U0 = 0, F0 = 0
+    lin_u = mm(X0s, qp.S.T) + qp.r
     g = (jnp.einsum("jan,ja->n", Jx, lin_x, precision=HIGHEST)
-         + jnp.einsum("jan,ja->n", Ju, lin_u, precision=HIGHEST) + _mm(Jf.T, qp.gf))
+         + jnp.einsum("jan,ja->n", Ju, lin_u, precision=HIGHEST) + mm(Jf.T, qp.gf))
     Gs = jnp.einsum("jka,jan->jkn", qp.C, Jx, precision=HIGHEST) + jnp.einsum("jka,jan->jkn", qp.D, Ju, precision=HIGHEST)
-    Ga = jnp.concatenate([Gs.reshape(N * k, n), _mm(qp.Cf, Jf)], axis=0)
+    Ga = jnp.concatenate([Gs.reshape(N * k, n), mm(qp.Cf, Jf)], axis=0)
     a0 = _rows(qp, X0, U0, F0)
     hi, lo = _row_bounds(qp)
     return 0.5 * (H + H.T), g, jnp.concatenate([Ga, -Ga]), jnp.concatenate([hi - a0, a0 - lo])
@@ -360,8 +276,8 @@ def blocked(qp: StageQP, block: int) -> StageQP:
     E = jnp.eye(b * nu, dtype=dtype).reshape(b, nu, b * nu)  # E_l (b, nu, b nu)
     Phi, Gamma = [jnp.eye(nx, dtype=dtype)], [jnp.zeros((nx, b * nu), dtype)]
     for l in range(b):
-        Phi.append(_mm(A, Phi[-1]))
-        Gamma.append(_mm(A, Gamma[-1]) + _mm(B, E[l]))
+        Phi.append(mm(A, Phi[-1]))
+        Gamma.append(mm(A, Gamma[-1]) + mm(B, E[l]))
     A_b, B_b = Phi[b], Gamma[b]
     Phi, Gamma = jnp.stack(Phi[:b]), jnp.stack(Gamma[:b])  # (b, nx, nx), (b, nx, b nu)
 
@@ -409,84 +325,37 @@ def _factor(qp: StageQP, w, reg, rec: Recursion = SEQUENTIAL):
 
     def back(P, stage):
         Qj, Sj, Rj = stage
-        PB, PA = _mm(P, B), _mm(P, A)
-        Quu = Rj + _mm(B.T, PB)
-        Qux = Sj + _mm(B.T, PA)
-        Qxx = Qj + _mm(A.T, PA)
-        if rec.parallel_riccati:  # every stage at once: no LAPACK call (see `small.solve`)
-            Quu_inv = small.spd_inverse(Quu)
-            K = -_mm(Quu_inv, Qux)
-            Pn = Qxx + _mm(Qux.T, K)
-        else:  # (the closed form measured 2x slower here in the sequential scan on the CPU)
-            # square-root form: with Quu = L L^T and Y = L^-1 Qux, P = Qxx - Y^T Y, whose rounding
-            # is eps |Qxx|. Qxx - Qux^T Quu^-1 Qux through the explicit inverse carries its error,
-            # eps cond(Quu) |Quu^-1|, times |Qux|^2: with weights ~1e13 late in the iterations
-            # that makes P indefinite and the next factor NaN on 0.2-3 % of blocked Herdt-size and
-            # paper-size QPs (`blocked`; measured), where this form solves all
-            # (L^-1 of both by one forward substitution: `small.lower_solve` says why)
-            L = jnp.linalg.cholesky(0.5 * (Quu + Quu.T))
-            X = small.lower_solve(L, jnp.concatenate([Qux, jnp.eye(nu, dtype=A.dtype)], axis=1))
-            Y, Linv = X[:, :-nu], X[:, -nu:]
-            K, Quu_inv = -_mm(Linv.T, Y), _mm(Linv.T, Linv)
-            Pn = Qxx - _mm(Y.T, Y)
+        PB, PA = mm(P, B), mm(P, A)
+        Quu = Rj + mm(B.T, PB)
+        Qux = Sj + mm(B.T, PA)
+        Qxx = Qj + mm(A.T, PA)
+        # (a closed-form inverse measured 2x slower here in the sequential scan on the CPU)
+        # square-root form: with Quu = L L^T and Y = L^-1 Qux, P = Qxx - Y^T Y, whose rounding
+        # is eps |Qxx|. Qxx - Qux^T Quu^-1 Qux through the explicit inverse carries its error,
+        # eps cond(Quu) |Quu^-1|, times |Qux|^2: with weights ~1e13 late in the iterations
+        # that makes P indefinite and the next factor NaN on 0.2-3 % of blocked Herdt-size and
+        # paper-size QPs (`blocked`; measured), where this form solves all
+        # (L^-1 of both by one forward substitution: `small.lower_solve` says why)
+        L = jnp.linalg.cholesky(0.5 * (Quu + Quu.T))
+        X = small.lower_solve(L, jnp.concatenate([Qux, jnp.eye(nu, dtype=A.dtype)], axis=1))
+        Y, Linv = X[:, :-nu], X[:, -nu:]
+        K, Quu_inv = -mm(Linv.T, Y), mm(Linv.T, Linv)
+        Pn = Qxx - mm(Y.T, Y)
         return 0.5 * (Pn + Pn.T), (K, Quu_inv)
 
-    if rec.parallel_riccati:  # P_j for all j at once, then every stage's K_j, Quu_j^-1 from its P_{j+1}
-        P = _value_matrices(_newton_elements(qp, ws, reg))
-        P0, (K, Quu_inv) = P[0], jax.vmap(back)(P[1:], (Qt, St, Rt))[1]
-    else:
-        P0, (K, Quu_inv) = jax.lax.scan(back, jnp.zeros_like(qp.Q), (Qt, St, Rt), reverse=True, unroll=rec.unroll)
+    P0, (K, Quu_inv) = jax.lax.scan(back, jnp.zeros_like(qp.Q), (Qt, St, Rt), reverse=True, unroll=rec.unroll)
     nf = qp.Hf.shape[0]
-    Pf = qp.Hf + _mm(qp.Cf.T * wf[None, :], qp.Cf) + _mm(qp.Ef.T, _mm(P0, qp.Ef)) + reg * jnp.eye(nf, dtype=A.dtype)
+    Pf = qp.Hf + mm(qp.Cf.T * wf[None, :], qp.Cf) + mm(qp.Ef.T, mm(P0, qp.Ef)) + reg * jnp.eye(nf, dtype=A.dtype)
     return K, Quu_inv, jnp.linalg.cholesky(0.5 * (Pf + Pf.T))
-
-
-def _newton_elements(qp: StageQP, ws, reg):
-    """`_value_matrices` elements of the Newton matrix's stages: costs [[Q, S^T], [S, Rb]] +
-    [C_j D_j]^T W_j [C_j D_j] (Rb = R + reg I, W_j = diag(ws_j) (N, k)) under x+ = A x + B u.
-
-    `_lq_elements` of the summed costs would subtract S_t^T R_t^-1 S_t from Q_t, both of the size
-    of the largest weight (~1e6 late in the interior-point iterations) and R_t^-1 has a relative
-    error ~ eps cond(R_t): measured 4e-7 relative error in K at the paper size (weights spread
-    over 1e-6..1e6), against 1.5e-10 for the sequential recursion. Here the base cost's cross term
-    is eliminated first (u = v - Rb^-1 S x turns the rows into Ch x + D v, Ch = C - D Rb^-1 S),
-    and the rows' part by the push-through identities with the well-conditioned
-    M_j = I + W^1/2 D Rb^-1 D^T W^1/2 (k x k, >= I):
-    J = Q - S^T Rb^-1 S + Ch^T W^1/2 M^-1 W^1/2 Ch, R_t^-1 S_t = Rb^-1 S + Rb^-1 D^T W^1/2 M^-1
-    W^1/2 Ch, R_t^-1 = Rb^-1 - Rb^-1 D^T W^1/2 M^-1 W^1/2 D Rb^-1: no difference of large
-    terms but the last one, whose error is eps |Rb^-1| (measured on the same problems: P within
-    1e-12 of a long-double sequential recursion, against 1e-8..1e-10 for the sequential one)."""
-    A, B = qp.A, qp.B
-    N, k, _ = qp.C.shape
-    nu = B.shape[1]
-    Rbi = small.spd_inverse(qp.R + reg * jnp.eye(nu, dtype=A.dtype))
-    RbS = _mm(Rbi, qp.S)
-    sw = jnp.sqrt(ws)[..., None]
-    Ch = sw * (qp.C - _mm(qp.D, RbS))  # W^1/2 Ch (N, k, nx)
-    V = sw * qp.D  # W^1/2 D (N, k, nu)
-    RV = _mm(Rbi, jnp.swapaxes(V, -1, -2))  # (N, nu, k)
-    M = jnp.eye(k, dtype=A.dtype) + _mm(V, RV)
-    Minv = jax.vmap(lambda m: small.solve(m, jnp.eye(k, dtype=A.dtype)))(M)
-    T = _mm(Minv, Ch)
-    J = qp.Q - _mm(qp.S.T, RbS) + _mm(jnp.swapaxes(Ch, -1, -2), T)
-    F = A - _mm(B, RbS + _mm(RV, T))
-    Rti = Rbi - _mm(RV, _mm(Minv, jnp.swapaxes(RV, -1, -2)))
-    C = _mm(B, _mm(Rti, B.T))
-    sym = lambda X: 0.5 * (X + jnp.swapaxes(X, -1, -2))
-    return F, sym(C), sym(J)
 
 
 def _feedback_rollout(A, B, x0, K, k, rec: Recursion = SEQUENTIAL):
     """Forward pass of a Riccati solve: u_j = K_j x_j + k_j, x_{j+1} = A x_j + B u_j from x0.
     Returns (u (N, nu), x (N + 1, nx))."""
-    if rec.parallel:  # x_{j+1} = (A + B K_j) x_j + B k_j
-        x = _affine_scan(A[None] + jnp.einsum("ab,jbx->jax", B, K, precision=HIGHEST), _mm(k, B.T), x0)
-        return jnp.einsum("jux,jx->ju", K, x[:-1], precision=HIGHEST) + k, x
-
     def fwd(x, stage):
         Kj, kj = stage
-        u = _mm(Kj, x) + kj
-        xn = _mm(A, x) + _mm(B, u)
+        u = mm(Kj, x) + kj
+        xn = mm(A, x) + mm(B, u)
         return xn, (u, xn)
 
     _, (u, xs) = jax.lax.scan(fwd, x0, (K, k), unroll=rec.unroll)
@@ -502,21 +371,15 @@ def _newton_solve(qp: StageQP, fac, lin, rec: Recursion = SEQUENTIAL):
     lx, lu, lf = lin
     A, B = qp.A, qp.B
 
-    if rec.parallel:  # p_j = (A + B K_j)^T p_{j+1} + lx_j + K_j^T lu_j, p_N = 0
-        AclT = A.T[None] + jnp.einsum("jux,au->jxa", K, B, precision=HIGHEST)
-        p = _affine_scan(AclT, lx + jnp.einsum("jux,ju->jx", K, lu, precision=HIGHEST), jnp.zeros_like(lx[0]),
-                         reverse=True)
-        p0, kff = p[0], -jnp.einsum("juv,jv->ju", Quu_inv, lu + _mm(p[1:], B), precision=HIGHEST)
-    else:
-        def back(p, stage):
-            lxj, luj, Kj, Qi = stage
-            qu = luj + _mm(B.T, p)
-            kj = -_mm(Qi, qu)
-            return lxj + _mm(A.T, p) + _mm(Kj.T, qu), kj
+    def back(p, stage):
+        lxj, luj, Kj, Qi = stage
+        qu = luj + mm(B.T, p)
+        kj = -mm(Qi, qu)
+        return lxj + mm(A.T, p) + mm(Kj.T, qu), kj
 
-        p0, kff = jax.lax.scan(back, jnp.zeros_like(lx[0]), (lx, lu, K, Quu_inv), reverse=True, unroll=rec.unroll)
-    df = -jax.scipy.linalg.cho_solve((Lf, True), lf + _mm(qp.Ef.T, p0))
-    du, dx = _feedback_rollout(A, B, _mm(qp.Ef, df), K, kff, rec)
+    p0, kff = jax.lax.scan(back, jnp.zeros_like(lx[0]), (lx, lu, K, Quu_inv), reverse=True, unroll=rec.unroll)
+    df = -jax.scipy.linalg.cho_solve((Lf, True), lf + mm(qp.Ef.T, p0))
+    du, dx = _feedback_rollout(A, B, mm(qp.Ef, df), K, kff, rec)
     return du, df, dx
 
 
@@ -530,8 +393,8 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
             residual <= tol (1 + |h|_inf), mean complementarity <= 1e-3 tol, with (g, h) the
             condensed problem's (`condense`, not formed).
         init: optional (n,) starting z (ignored unless finite; slacks then start at >= 1e-2).
-        rec: static `Recursion`: how the stage recursions run (unrolled scans, parallel linear
-            recursions, stages merged into blocks); the same solutions up to rounding.
+        rec: static `Recursion`: how the stage recursions run (unrolled scans, stages merged into
+            blocks); the same solutions up to rounding.
 
     In float32 an instance that would end MAX_ITERATIONS is solved a second time, warm-started
     from its first attempt's best point.
@@ -581,7 +444,7 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
         return rd, rp, mu, (x, u, f, a)
 
     def judge(rd, rp, mu):
-        return _converged(rd, rp, mu, dscale, pscale, tol), _error(rd, rp, mu, dscale, pscale)
+        return converged(rd, rp, mu, dscale, pscale, tol), scaled_error(rd, rp, mu, dscale, pscale)
 
     def stage_lin(x, u, f, yhat):
         """Stage-wise linear term of the Newton system: the gradient of cost + yhat^T rows."""
@@ -620,12 +483,12 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
             W = lam / s
             fac = _factor(qp, W[:r] + W[r:], reg, rec)
             dz_a, ds_a, dl_a = newton(fac, traj, rp, s * lam, s, lam)
-            a_aff = jnp.minimum(_max_step(s, ds_a), _max_step(lam, dl_a))
+            a_aff = jnp.minimum(max_step(s, ds_a), max_step(lam, dl_a))
             mu_aff = jnp.dot(s + a_aff * ds_a, lam + a_aff * dl_a) / (2 * r)
             sigma = jnp.clip((mu_aff / jnp.maximum(mu, floor)) ** 3, 0.0, 1.0)
             rc = s * lam + ds_a * dl_a - sigma * mu
             dz, ds, dl = newton(fac, traj, rp, rc, s, lam)
-            alpha = 0.99 * jnp.minimum(_max_step(s, ds), _max_step(lam, dl))
+            alpha = 0.99 * jnp.minimum(max_step(s, ds), max_step(lam, dl))
             z_n = z + alpha * dz
             s_n = jnp.maximum(s + alpha * ds, floor)
             lam_n = jnp.maximum(lam + alpha * dl, floor)
@@ -659,9 +522,9 @@ def solve(qp: StageQP, *, iterations: int = 40, tol: float = 1e-9, init=None, re
         lam_n = lam_last / jnp.maximum(jnp.max(lam_last), floor)
         Gt = _lagrangian_gradient(qp, x_0, u_0, f_0, lam_n[:r] - lam_n[r:], cost=False, rec=rec)
         certificate = (jnp.dot(h_all, lam_n) < -1e-6) & (jnp.max(jnp.abs(Gt)) / (1.0 + Gmax) < 1e-5)
-        converged = err <= tol
+        solved = err <= tol
         status = jnp.where(~finite, Status.BAD_INPUT,
-                           jnp.where(converged, Status.SOLVED,
+                           jnp.where(solved, Status.SOLVED,
                                      jnp.where(certificate, Status.PRIMAL_INFEASIBLE, Status.MAX_ITERATIONS)))
         status = status.astype(jnp.int32)
         return z, lam, s, status
@@ -744,8 +607,8 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
     def stage_proj(Cj, Dj, aj, bj):
         DA, CA = aj[:, None] * Dj, aj[:, None] * Cj
         # rank cut at 1e-10 in float64, 1e3 eps in float32 (1e-10 keeps rounding noise as rank there)
-        Mp, Pn = small.pinv_and_null_projector(_mm(DA.T, DA), max(1e-10, 1e3 * float(jnp.finfo(dtype).eps)))
-        return DA, CA, Mp, Pn, -_mm(Mp, _mm(DA.T, CA)), _mm(Mp, _mm(DA.T, bj))
+        Mp, Pn = small.pinv_and_null_projector(mm(DA.T, DA), max(1e-10, 1e3 * float(jnp.finfo(dtype).eps)))
+        return DA, CA, Mp, Pn, -mm(Mp, mm(DA.T, CA)), mm(Mp, mm(DA.T, bj))
 
     # every stage's projection once, shared by the backward pass and the costate (independent
     # across stages, so one batched evaluation outside the sequential scans)
@@ -754,68 +617,46 @@ def _eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
     def back(carry, stage):
         P, p = carry
         qj, rj, Pn, Fx, f0 = stage
-        Quu = qp.R + _mm(B.T, _mm(P, B))
-        Qux = qp.S + _mm(B.T, _mm(P, A))
-        Qxx = qp.Q + _mm(A.T, _mm(P, A))
-        qu, qx = rj + _mm(B.T, p), qj + _mm(A.T, p)
+        Quu = qp.R + mm(B.T, mm(P, B))
+        Qux = qp.S + mm(B.T, mm(P, A))
+        Qxx = qp.Q + mm(A.T, mm(P, A))
+        qu, qx = rj + mm(B.T, p), qj + mm(A.T, p)
         # Pn Quu Pn on Pn's range, a multiple of the identity on its complement: Hv^-1 maps Pn's
         # range as (Pn Quu Pn)^+ whatever the multiple; tr(Quu) / nu keeps Hv as well conditioned
         # as Quu (the identity would make cond(Hv) ~ |Quu|, which costs accuracy in float32)
-        Hv = _mm(Pn, _mm(Quu, Pn)) + (jnp.trace(Quu) / nu) * (eye - Pn)
+        Hv = mm(Pn, mm(Quu, Pn)) + (jnp.trace(Quu) / nu) * (eye - Pn)
         Hv_inv = small.spd_inverse(Hv)
-        Kv = -_mm(Hv_inv, _mm(Pn, _mm(Quu, Fx) + Qux))
-        kv = -_mm(Hv_inv, _mm(Pn, _mm(Quu, f0) + qu))
-        K, kk = Fx + _mm(Pn, Kv), f0 + _mm(Pn, kv)
-        QK = _mm(Qux.T, K)
-        Pn_ = Qxx + QK + QK.T + _mm(K.T, _mm(Quu, K))
-        pn = qx + _mm(Qux.T, kk) + _mm(K.T, _mm(Quu, kk)) + _mm(K.T, qu)
+        Kv = -mm(Hv_inv, mm(Pn, mm(Quu, Fx) + Qux))
+        kv = -mm(Hv_inv, mm(Pn, mm(Quu, f0) + qu))
+        K, kk = Fx + mm(Pn, Kv), f0 + mm(Pn, kv)
+        QK = mm(Qux.T, K)
+        Pn_ = Qxx + QK + QK.T + mm(K.T, mm(Quu, K))
+        pn = qx + mm(Qux.T, kk) + mm(K.T, mm(Quu, kk)) + mm(K.T, qu)
         return (0.5 * (Pn_ + Pn_.T), pn), (K, kk)
 
     stages = (qp.q, qp.r, Pn, Fx, f0)
-    if rec.parallel_riccati:
-        # u_j = Fx_j x_j + f0_j + Pn_j v_j: an unconstrained LQ problem in (x, v) whose P_j are
-        # those of `back` (its input weight on Pn's complement only keeps R_v invertible; v has no
-        # effect there); then p_j, affine in p_{j+1} given P_{j+1}, and every stage's (K_j, kk_j)
-        FxT = jnp.swapaxes(Fx, -1, -2)
-        SF = _mm(FxT, qp.S)
-        Qv = qp.Q + SF + jnp.swapaxes(SF, -1, -2) + _mm(FxT, _mm(qp.R, Fx))
-        Rv = _mm(Pn, _mm(qp.R, Pn)) + (jnp.trace(qp.R) / nu) * (eye - Pn)
-        P = _value_matrices(_lq_elements(A + _mm(B, Fx), _mm(B, Pn), Qv, _mm(Pn, qp.S + _mm(qp.R, Fx)), Rv))
-        M, c = jax.vmap(lambda Pj, stage: _affine_maps(lambda p: back((Pj, p), stage)[0][1], qp.x0))(P[1:], stages)
-        p = _affine_scan(M, c, jnp.zeros_like(qp.x0), reverse=True)
-        (P0, p0), (K, kk) = (P[0], p[0]), jax.vmap(back)((P[1:], p[1:]), stages)[1]
-    else:
-        (P0, p0), (K, kk) = jax.lax.scan(back, (jnp.zeros_like(qp.Q), jnp.zeros_like(qp.x0)), stages,
-                                         reverse=True, unroll=rec.unroll)
+    (P0, p0), (K, kk) = jax.lax.scan(back, (jnp.zeros_like(qp.Q), jnp.zeros_like(qp.x0)), stages,
+                                     reverse=True, unroll=rec.unroll)
     # parameters: min 1/2 f^T (Hf + Ef^T P0 Ef) f + (gf + Ef^T (P0 x0 + p0))^T f on Cf_A f = b_A
-    Pf = qp.Hf + _mm(qp.Ef.T, _mm(P0, qp.Ef))
-    lf = qp.gf + _mm(qp.Ef.T, _mm(P0, qp.x0) + p0)
+    Pf = qp.Hf + mm(qp.Ef.T, mm(P0, qp.Ef))
+    lf = qp.gf + mm(qp.Ef.T, mm(P0, qp.x0) + p0)
     CfA = a_f[:, None] * qp.Cf
     KKT = jnp.block([[0.5 * (Pf + Pf.T), CfA.T], [CfA, -jnp.diag(1.0 - a_f)]])
     w = small.solve(KKT, jnp.concatenate([-lf, b_f])[:, None])[:, 0]
     f, yf = w[:nf], w[nf:]
-    u, x = _feedback_rollout(A, B, qp.x0 + _mm(qp.Ef, f), K, kk, rec)
-    psi0 = _mm(P0, x[0]) + p0
+    u, x = _feedback_rollout(A, B, qp.x0 + mm(qp.Ef, f), K, kk, rec)
+    psi0 = mm(P0, x[0]) + p0
 
     # net multipliers of the active stage rows from u-stationarity, backward with the costate:
     # D_A^T y_j = -(R u_j + S x_j + r_j + B^T psi_{j+1}), psi_j = Q x_j + S^T u_j + q_j + C_A^T y_j + A^T psi_{j+1}
     def costate(psi, stage):
         xj, uj, qj, rj, DAj, CAj, Mpj = stage
-        gu = _mm(qp.R, uj) + _mm(qp.S, xj) + rj + _mm(B.T, psi)
-        y = -_mm(DAj, _mm(Mpj, gu))
-        return _mm(qp.Q, xj) + _mm(qp.S.T, uj) + qj + _mm(CAj.T, y) + _mm(A.T, psi), y
+        gu = mm(qp.R, uj) + mm(qp.S, xj) + rj + mm(B.T, psi)
+        y = -mm(DAj, mm(Mpj, gu))
+        return mm(qp.Q, xj) + mm(qp.S.T, uj) + qj + mm(CAj.T, y) + mm(A.T, psi), y
 
-    if rec.parallel:  # psi_j = (A^T - C_A^T W_j B^T) psi_{j+1} + (g_x - C_A^T W_j g_u)_j, W_j = D_A M_p
-        W = jnp.matmul(DA, Mp, precision=HIGHEST)  # (N, k, nu)
-        g_x, g_u = _cost_gradient(qp, x, u)
-        CW = jnp.einsum("jkx,jku->jxu", CA, W, precision=HIGHEST)
-        psi = _affine_scan(A.T[None] - jnp.einsum("jxu,au->jxa", CW, B, precision=HIGHEST),
-                           g_x - jnp.einsum("jxu,ju->jx", CW, g_u, precision=HIGHEST), jnp.zeros_like(qp.x0),
-                           reverse=True)
-        ys = -jnp.einsum("jku,ju->jk", W, g_u + _mm(psi[1:], B), precision=HIGHEST)
-    else:
-        _, ys = jax.lax.scan(costate, jnp.zeros_like(qp.x0), (x[:-1], u, qp.q, qp.r, DA, CA, Mp),
-                             reverse=True, unroll=rec.unroll)
+    _, ys = jax.lax.scan(costate, jnp.zeros_like(qp.x0), (x[:-1], u, qp.q, qp.r, DA, CA, Mp),
+                         reverse=True, unroll=rec.unroll)
     return jnp.concatenate([u.reshape(-1), f]), jnp.concatenate([ys.reshape(-1), yf]), x, psi0
 
 

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 HIGHEST = jax.lax.Precision.HIGHEST
 
 
-def _mm(A, B):
+def mm(A, B):
     return jnp.matmul(A, B, precision=HIGHEST)
 
 
@@ -84,21 +84,21 @@ class Rows:
     def _base_mv(self, x, elem=lambda B: B):
         """elem(B) x over the blocks (elem: an elementwise map of the matrix, e.g. abs)."""
         if self._full:
-            return _mm(elem(self.B), x)
-        return jnp.concatenate([_mm(elem(Bb), x[c]) for _, c, Bb in self.blocks])
+            return mm(elem(self.B), x)
+        return jnp.concatenate([mm(elem(Bb), x[c]) for _, c, Bb in self.blocks])
 
     def _base_rmv(self, v, elem=lambda B: B):
         """elem(B)^T v over the blocks."""
         if self._full:
-            return _mm(elem(self.B).T, v)
+            return mm(elem(self.B).T, v)
         n = self.G.shape[1]
-        return sum(jnp.pad(_mm(elem(Bb).T, v[r]), (c.start, n - c.stop)) for r, c, Bb in self.blocks)
+        return sum(jnp.pad(mm(elem(Bb).T, v[r]), (c.start, n - c.stop)) for r, c, Bb in self.blocks)
 
     def _base_gram(self, w):
         if self._full:
-            return _mm(self.B.T * w[None, :], self.B)
+            return mm(self.B.T * w[None, :], self.B)
         n = self.G.shape[1]
-        return sum(jnp.pad(_mm(Bb.T * w[r][None, :], Bb), ((c.start, n - c.stop),) * 2)
+        return sum(jnp.pad(mm(Bb.T * w[r][None, :], Bb), ((c.start, n - c.stop),) * 2)
                    for r, c, Bb in self.blocks)
 
     def mv(self, x):

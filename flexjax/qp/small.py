@@ -90,12 +90,11 @@ def solve(M, B):
     """M^-1 B for a nonsingular M (n, n) and B (n, m), by Gauss-Jordan elimination with partial
     pivoting in n unrolled steps of elementwise operations (no LAPACK / cuSOLVER call).
 
-    For the parallel Riccati recursion's (I + C J)^-1 (n = nx = 12 at the paper's size, thousands
-    of matrices per level of its prefix scan) and the EQP's parameter KKT system: on the CPU,
+    For the EQP's parameter KKT system (`flexjax.qp.riccati`) and other small batched systems: on the CPU,
     jaxlib's batched LU custom call splits its batch over the same thread pool that runs the
     program's independent operations concurrently, and two such calls at once can deadlock it
-    (measured on a 2-core machine: batches of 64 and 256 float32 Herdt-size solves with the parallel
-    recursions hung at 0 % CPU, every pool thread waiting inside `LuDecomposition::Kernel`); on a
+    (measured on a 2-core machine: batches of 64 and 256 float32 Herdt-size stage-wise solves
+    hung at 0 % CPU, every pool thread waiting inside `LuDecomposition::Kernel`); on a
     GPU the elimination fuses with the surrounding stage arithmetic instead of being a library
     call. Meant for small n: the cost is n^2 (n + m) per matrix, as LU's, in n sequential steps."""
     n = M.shape[-1]

@@ -16,7 +16,6 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from flexjax.config import SolverConfig
 from flexjax.qp import ipm
 from flexjax.qp.rows import Layout
 from flexjax.qp.status import Status
@@ -34,7 +33,7 @@ class QPSolution:
     status: jax.Array
 
 
-def _backend_solve(H, g, G, h, cfg: SolverConfig, layout: Layout, init=None):
+def _backend_solve(H, g, G, h, cfg, layout: Layout, init=None):
     if cfg.backend == "ipm":
         return ipm.solve(H, g, G, h, iterations=cfg.iterations, tol=cfg.tol, init=init, layout=layout)
     if cfg.backend == "osqp":
@@ -90,12 +89,24 @@ def _solve_bwd(cfg, layout, res, cts):
 _solve.defvjp(_solve_fwd, _solve_bwd)
 
 
-def solve_qp(H, g, G, h, cfg: SolverConfig = SolverConfig(), *, layout: Layout = Layout(), init=None) -> QPSolution:
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Static solver settings of `solve_qp`: backend "ipm" (interior point, `flexjax.qp.ipm`) or
+    "osqp" (jaxopt's OSQP, an optional reference), the iteration cap and the tolerance.
+    `flexjax.SolverConfig` has the same fields and can be passed instead."""
+
+    backend: str = "ipm"
+    iterations: int = 40
+    tol: float = 1e-9
+
+
+def solve_qp(H, g, G, h, cfg=Settings(), *, layout: Layout = Layout(), init=None) -> QPSolution:
     """Solve  min 1/2 z^T H z + g^T z  s.t.  G z <= h  for one instance (vmap for batches).
 
     Args:
         H: (n, n) symmetric positive definite; g: (n,); G: (m, n); h: (m,).
-        cfg: static `SolverConfig` (backend, iterations, tolerance).
+        cfg: static, hashable settings with `backend`, `iterations` and `tol` (`Settings`, or a
+            `flexjax.SolverConfig`).
         layout: static `flexjax.qp.rows.Layout` of G (two-sided rows [A; -A], column blocks), as
             `flexjax.mpc.qp_layout(config)` describes build_qp's G: the solver's products with G
             then cost a fraction of the dense ones. A G without that layout makes the instance

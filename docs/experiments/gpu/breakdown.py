@@ -33,7 +33,9 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from flexjax.bench import _first_call, _now, _timed, device_info, random_states  # noqa: E402
+from benchmarks.qp import first_call, timed  # noqa: E402
+from flexjax.machine import device_info, utc_now  # noqa: E402
+from flexjax.samples import random_states  # noqa: E402
 from flexjax.config import MPCConfig, Params, SolverConfig  # noqa: E402
 from flexjax.files import atomic_json  # noqa: E402
 from flexjax.mpc import build_qp, qp_layout  # noqa: E402
@@ -93,7 +95,7 @@ def main(argv=None):
             0, 30, lambda i, x: x + 1e-3 * (Li.T @ (Li @ (r - x))), r),
             lambda q, sol: (jnp.linalg.inv(jnp.linalg.cholesky(q[0])), q[1])),
     }
-    result = {"experiment": "breakdown", "started": _now(), "device": device_info(),
+    result = {"experiment": "breakdown", "started": utc_now(), "device": device_info(),
               "size": "herdt", "n": int(qps[0].shape[-1]), "m": int(qps[2].shape[-2]), "rows": []}
     for B in a.batches:
         idx = jnp.arange(B) % a.problems
@@ -103,13 +105,13 @@ def main(argv=None):
         for name, (fn, args_of) in parts.items():
             args = args_of(q, sol)
             f = jax.jit(jax.vmap(fn))
-            _first_call(f, *args)  # compilation and one call
-            s = _timed(f, *args, repeats=a.repeats, budget_s=float("inf"))[0]
+            first_call(f, *args)  # compilation and one call
+            s = timed(f, *args, repeats=a.repeats, budget_s=float("inf"))[0]
             row = dict(batch=B, part=name, median_s=s, per_instance_us=1e6 * s / B)
             result["rows"].append(row)
             atomic_json(a.out, result, indent=1)
             print(f"B={B:<6} {name:>10} {1e3 * s:9.3f} ms  {row['per_instance_us']:9.3f} us/instance", flush=True)
-    result["finished"] = _now()
+    result["finished"] = utc_now()
     atomic_json(a.out, result, indent=1)
 
 

@@ -5,7 +5,7 @@
 # 1 16384 (BREAKDOWN_SECS, default 120) to $OUT/breakdown.json. Logs go to /tmp.
 source .gpurun/env.sh
 G="--grad-batch 8"
-timeout ${HERDT_SECS:-200} python3 -m flexjax.bench --sizes herdt --backends ipm riccati --dtypes float64 \
+timeout ${HERDT_SECS:-200} python3 -m benchmarks.qp --sizes herdt --backends ipm riccati --dtypes float64 \
   --batches 1 4096 16384 --repeats 3 --max-seconds 8 $G --out $OUT/bench_herdt.json > /tmp/log_herdt.txt 2>&1
 echo "[herdt] rc=$?"; tail -3 /tmp/log_herdt.txt
 python3 - $OUT/bench_herdt.json <<'PY'

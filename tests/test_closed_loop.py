@@ -8,7 +8,7 @@ import pytest
 
 import flexjax as fj
 from flexjax import capture, recovery, scenarios
-from flexjax.simulate import Push, simulate, simulate_jit
+from flexjax.closed_loop import Push, simulate, simulate_unchecked
 from flexjax.sweep import SweepSpec
 from conftest import cast_tree
 from test_support import feet_hull, outside
@@ -24,10 +24,10 @@ def walks():
     for form in DS_FORMS:
         cfg = fj.MPCConfig.herdt(ds_form=form)
         init = fj.initial_state(p, cfg)
-        out[form] = (cfg, p, simulate_jit(init, p, cfg, 60, None))
+        out[form] = (cfg, p, simulate(init, p, cfg, 60, None))
     cfg = fj.MPCConfig.herdt()
     init = fj.initial_state(p, cfg)
-    out["pushed"] = (cfg, p, simulate_jit(init, p, cfg, 60, Push(dv=np.array([0.3, 0.1]), step=np.asarray(4), k=np.asarray(0))))
+    out["pushed"] = (cfg, p, simulate(init, p, cfg, 60, Push(dv=np.array([0.3, 0.1]), step=np.asarray(4), k=np.asarray(0))))
     return out
 
 
@@ -122,7 +122,7 @@ def test_double_support_cop_stays_in_the_feet(ds_form):
     spec = SweepSpec(ds_form=ds_form)
     cfg, p = spec.config("variable"), spec.params()
     dv = 0.25 * np.asarray(capture.push_direction(np.array([0.0])))[0]
-    tr = simulate_jit(spec.init(cfg), p, cfg, 80, Push(dv=dv, step=np.asarray(4), k=np.asarray(0)))
+    tr = simulate(spec.init(cfg), p, cfg, 80, Push(dv=dv, step=np.asarray(4), k=np.asarray(0)))
     cop, st, ot, sup = (np.asarray(a) for a in (tr.cop, tr.stance, tr.other, tr.support))
     assert np.all(np.asarray(tr.status) == fj.Status.SOLVED)
     for i in range(cop.shape[0]):
@@ -162,7 +162,7 @@ def test_paper_weights_walk_slowly(walks):
     np.testing.assert_array_equal(np.asarray(p.weights), fj.config.WEIGHT_SETS["paper"])
     cfg = fj.MPCConfig.herdt()
     init = fj.initial_state(p, cfg)
-    tr = simulate_jit(init, p, cfg, 60, None)
+    tr = simulate(init, p, cfg, 60, None)
     assert np.all(np.asarray(tr.status) == fj.Status.SOLVED) and not np.asarray(tr.fallen).any()
     cs, vs = _lip_rollout(tr.com[0], tr.com_vel[0], np.asarray(tr.cop), float(p.omega), cfg.T)
     np.testing.assert_allclose(np.asarray(tr.com), cs, atol=1e-9)
@@ -189,7 +189,7 @@ def test_variable_timing_shortens_steps_after_forward_push():
         sc = scenarios.make("walk_push_variable")
         cfg = sc.config.replace(timing=timing)
         p = sc.params.replace(v_ref=np.array([0.4, 0.0]))
-        tr = simulate_jit(fj.initial_state(p, cfg), p, cfg, 50, Push(dv=np.array([0.5, 0.0]), step=np.asarray(4), k=np.asarray(0)))
+        tr = simulate(fj.initial_state(p, cfg), p, cfg, 50, Push(dv=np.array([0.5, 0.0]), step=np.asarray(4), k=np.asarray(0)))
         res[timing] = tr
     n_var = np.asarray(res["variable"].n_step)
     assert n_var.min() < 5 and n_var.min() >= 3  # shortened, never below t_step_min = 0.3 s
@@ -204,8 +204,8 @@ def test_warm_start_gives_the_cold_start_trajectory(name):
     by one sample: where it starts changes, the solutions (hence the trajectory) do not."""
     sc = scenarios.make(name)
     warm_cfg = sc.config.replace(solver=fj.SolverConfig(warm_start=True))
-    cold = simulate_jit(sc.init, sc.params, sc.config, sc.n_samples, sc.push)
-    warm = simulate_jit(sc.init, sc.params, warm_cfg, sc.n_samples, sc.push)
+    cold = simulate(sc.init, sc.params, sc.config, sc.n_samples, sc.push)
+    warm = simulate(sc.init, sc.params, warm_cfg, sc.n_samples, sc.push)
     assert np.all(np.asarray(warm.status) == np.asarray(cold.status))
     for field in ("com", "com_vel", "cop", "footholds", "step_duration"):
         np.testing.assert_allclose(np.asarray(getattr(warm, field)), np.asarray(getattr(cold, field)), atol=1e-8,
@@ -224,7 +224,7 @@ def test_warm_start_is_used_in_the_closed_loop(backend):
     Fails if the previous plan never reaches the solver (the two runs would be identical)."""
     sc = scenarios.make("walk_push_variable")
     iterations = {"ipm": 2, "riccati": 6}[backend]
-    runs = {warm: simulate_jit(sc.init, sc.params, sc.config.replace(
+    runs = {warm: simulate(sc.init, sc.params, sc.config.replace(
         solver=fj.SolverConfig(backend=backend, iterations=iterations, warm_start=warm)), sc.n_samples, sc.push)
         for warm in (False, True)}
     solved = {warm: np.mean(np.asarray(tr.status) == fj.Status.SOLVED) for warm, tr in runs.items()}
@@ -246,7 +246,7 @@ def _pushed_loop(cfg, K: int = 30):
         p = params.replace(weights=params.weights * jnp.exp(theta[:6]), step_max=params.step_max + theta[6:8],
                            cop_margins=params.cop_margins + theta[8:12])
         push = Push(dv=jnp.array([0.2, 0.05], theta.dtype) + theta[14:16], step=jnp.asarray(4), k=jnp.asarray(0))
-        return simulate(init.replace(com_vel=init.com_vel + theta[12:14]), p, cfg, K, push)
+        return simulate_unchecked(init.replace(com_vel=init.com_vel + theta[12:14]), p, cfg, K, push)
 
     def loss(theta, params, init):
         tr = run(theta, params, init)
@@ -337,7 +337,7 @@ def test_failed_solves_keep_the_last_plan():
     p = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))
     cfg = fj.MPCConfig.herdt(solver=fj.SolverConfig(backend="riccati", iterations=6))
     init = fj.initial_state(p, cfg)
-    tr = simulate_jit(init, p, cfg, 12)
+    tr = simulate(init, p, cfg, 12)
     status, steps = np.asarray(tr.status), np.asarray(tr.step_index)
     first = int(np.argmax(steps == 1))  # the first sample after the first landing
     assert status[first - 1] != fj.Status.SOLVED and (status[:first] == fj.Status.SOLVED).any(), status

@@ -25,17 +25,15 @@ from the previous batch size, once that size's call took at least `max_seconds` 
 `max_seconds`, are recorded as skipped with the reason. Results go to a JSON
 file with device and version information and timestamps.
 
-CLI: `flexjax bench qp --out FILE.json [--quick]` (or `python -m flexjax.bench --out FILE.json`).
+CLI: `flexjax bench qp --out FILE.json [--quick]` (or `python -m benchmarks.qp --out FILE.json`).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime as _dt
 import functools
 import os
-import platform
 import sys
 import time
 import warnings
@@ -44,21 +42,32 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from flexjax.config import MPCConfig, Params, SolverConfig, add_recursion_arguments
+from flexjax.cli import add_recursion_arguments
+from flexjax.config import MPCConfig, Params, SolverConfig
 from flexjax.exceptions import ConfigError
 from flexjax.files import atomic_json
-from flexjax.gait import GaitState, nominal_feet_plan, sample_counts
-from flexjax.mpc import _plan, build_qp, qp_layout
+from flexjax.machine import device_info, utc_now
+from flexjax.mpc import plan_unchecked, build_qp, qp_layout
 from flexjax import stagewise
 from flexjax.qp import riccati, solve_qp
 from flexjax.qp.status import Status
+from flexjax.samples import random_states, stage_qps
 
 SIZES = {"herdt": MPCConfig.herdt, "paper": MPCConfig.paper}
 BACKENDS = ("ipm", "riccati", "osqp")
 REFERENCE_SOLVERS = ("proxqp", "osqp", "daqp", "quadprog")
-#: Solver settings of the benchmark (osqp: ADMM to 1e-5 then polishing, see flexjax.qp.osqp).
-SOLVER_CONFIGS = {"ipm": SolverConfig(backend="ipm"), "riccati": SolverConfig(backend="riccati"),
-                  "osqp": SolverConfig(backend="osqp", tol=1e-5)}
+#: Solver settings of the benchmark (osqp: ADMM to 1e-5 then polishing, see flexjax.qp.osqp; it needs the
+#: optional jaxopt, so its settings are made only when asked for).
+SOLVER_SETTINGS = {"ipm": dict(backend="ipm"), "riccati": dict(backend="riccati"), "osqp": dict(backend="osqp", tol=1e-5)}
+#: The backends a run measures unless told (the optional osqp reference only when named).
+DEFAULT_BACKENDS = ("ipm", "riccati")
+
+
+def solver_config(backend: str) -> SolverConfig:
+    """The benchmark's `SolverConfig` of `backend`."""
+    return SolverConfig(**SOLVER_SETTINGS[backend])
+
+
 #: Settings passed to the qpsolvers back-ends.
 REFERENCE_SETTINGS = {
     "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0},
@@ -69,52 +78,11 @@ REFERENCE_SETTINGS = {
 
 
 # ----------------------------------------------------------------------------------------------
-# Random gait states
-# ----------------------------------------------------------------------------------------------
-
-
-def random_states(rng: np.random.Generator, params: Params, config: MPCConfig, n: int, *,
-                  vel_range: float = 0.8, com_offset: float = 0.05, step_x: float = 0.2,
-                  dtype=np.float64) -> GaitState:
-    """A batch of `n` random, legal gait states (leading axis n) as a `GaitState` of numpy arrays.
-
-    * feet: the other foot f_{-1} lies on the left or the right of the stance foot f_0 (both
-      stance sides) with |dy| in [lateral_min, step_max[1]] and |dx| <= step_x [m];
-    * CoM between the feet (+- com_offset [m]), velocity uniform in [-vel_range, vel_range]^2 [m/s];
-    * k uniform in [0, n_step) (double or single support), n_step the nominal step;
-    * the CoP applied last: between the feet in double support, near the stance foot otherwise;
-    * the previous plan: the nominal footholds from the current feet, perturbed by +-2 cm.
-    """
-    p = jax.tree_util.tree_map(np.asarray, params)
-    n_step, n_ds, _, _ = (int(v) for v in sample_counts(params, config.T))
-    lat_lo, lat_hi = float(p.lateral_min), float(p.step_max[1])
-    stance = np.stack([rng.uniform(-0.1, 0.1, n), rng.uniform(-0.15, 0.15, n)], axis=-1)
-    side = rng.choice([-1.0, 1.0], n)  # other foot left (+1) or right (-1) of the stance foot
-    other = stance + np.stack([rng.uniform(-step_x, step_x, n), side * rng.uniform(lat_lo, lat_hi, n)], axis=-1)
-    com = 0.5 * (stance + other) + rng.uniform(-com_offset, com_offset, (n, 2))
-    com_vel = rng.uniform(-vel_range, vel_range, (n, 2))
-    k = rng.integers(0, n_step, n)
-    double = k < n_ds
-    a = rng.uniform(0.0, 1.0, (n, 1))
-    cop = np.where(double[:, None], a * other + (1 - a) * stance, stance + rng.uniform(-0.02, 0.02, (n, 2)))
-    feet_plan = np.asarray(jax.vmap(lambda s, o: nominal_feet_plan(s, o, params, config.M))(
-        jnp.asarray(stance), jnp.asarray(other)))
-    feet_plan = feet_plan + rng.uniform(-0.02, 0.02, feet_plan.shape)
-    f = lambda x: np.asarray(x, dtype)
-    return GaitState(com=f(com), com_vel=f(com_vel), cop=f(cop), stance=f(stance), other=f(other),
-                     k=k.astype(np.int32), n_step=np.full(n, n_step, np.int32), feet_plan=f(feet_plan))
-
-
-# ----------------------------------------------------------------------------------------------
 # Timing, reference solves, limits and device information
 # ----------------------------------------------------------------------------------------------
 
 
-def _now() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-
-
-def _timed(fn, *args, repeats: int, budget_s: float):
+def timed(fn, *args, repeats: int, budget_s: float):
     """Median wall time of fn(*args) (block_until_ready), at least 1 and at most `repeats` runs,
     stopping early once `budget_s` seconds have been spent. Returns (median, min, count)."""
     times = []
@@ -133,7 +101,7 @@ def _require_positive_int(name: str, value) -> None:
         raise ConfigError(f"{name} must be a positive integer, got {value!r}")
 
 
-def _first_call(fn, *args):
+def first_call(fn, *args):
     """Time of the first call (compilation plus one run) and its output."""
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(*args))
@@ -236,50 +204,6 @@ def _memory_budget() -> int:
         return 4 << 30
 
 
-def device_info() -> dict:
-    devs = jax.devices()
-    info = {
-        "default_backend": jax.default_backend(),
-        "devices": [str(d) for d in devs],
-        "device_kind": devs[0].device_kind,
-        "platform": devs[0].platform,
-        "device_count": len(devs),
-        "x64_enabled": bool(jax.config.jax_enable_x64),
-        "jax_version": jax.__version__,
-        "jaxlib_version": getattr(jax.lib, "__version__", None) or _version("jaxlib"),
-        "numpy_version": np.__version__,
-        "python": sys.version.split()[0],
-        "host_platform": platform.platform(),
-        "host_cpu_count": os.cpu_count(),
-        "host_node": platform.node(),
-        "flexjax_version": _version_flexjax(),
-    }
-    try:
-        stats = devs[0].memory_stats()
-        if stats:
-            info["device_memory_bytes"] = int(stats.get("bytes_limit", 0))
-    except Exception:
-        pass
-    for pkg in ("jaxopt", "qpsolvers", "proxsuite", "osqp", "daqp", "quadprog"):
-        info[f"{pkg}_version"] = _version(pkg)
-    return info
-
-
-def _version(pkg: str):
-    try:
-        from importlib.metadata import version
-
-        return version(pkg)
-    except Exception:
-        return None
-
-
-def _version_flexjax():
-    import flexjax
-
-    return getattr(flexjax, "__version__", None)
-
-
 # ----------------------------------------------------------------------------------------------
 # The benchmark
 # ----------------------------------------------------------------------------------------------
@@ -303,14 +227,6 @@ def _single_solver(cfg: SolverConfig, layout):
 def _batched_solver(cfg: SolverConfig, layout):
     """jit(vmap) of `_solve_one`."""
     return jax.jit(jax.vmap(_solve_one(cfg, layout)))
-
-
-def _stage_data(states, params, config):
-    """StageQPs of `states` (batched, float64, numpy): the riccati backend's problems, the same
-    QPs as build_qp's in the paper's coordinates (`stagewise.from_paper` maps their solutions)."""
-    with jax.default_matmul_precision("highest"):
-        qps = jax.jit(jax.vmap(lambda s: stagewise.build(s, params, config)[0]))(states)
-    return jax.tree_util.tree_map(np.asarray, qps)
 
 
 def _dz(z, R):
@@ -371,14 +287,14 @@ def _bench_size(size: str, *, dtypes, configs, batches, repeats, reference_solve
             log(f"[{size} {dtype_name} {backend}] single-instance latency and accuracy")
             cfg = configs[backend]
             entry = {"solver_config": {"backend": cfg.backend, "iterations": cfg.iterations, "tol": cfg.tol,
-                                       **({"unroll": cfg.unroll, "parallel_scan": cfg.parallel_scan,
+                                       **({"unroll": cfg.unroll,
                                            "block": cfg.block}
                                           if backend == "riccati" else {})}}
             if backend == "riccati":
                 # the same QPs in stage-wise form (paper coordinates, built in float64 and rounded
                 # for float32), against the float64 paper-coordinate references at its variables
                 if stage64 is None:
-                    stage64 = _stage_data(states, params, config)
+                    stage64 = stage_qps(states, params, config)
                 data = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype) if a.dtype == np.float64 else a, stage64)
                 to_ref = lambda ref: np.asarray(stagewise.from_paper(jnp.asarray(ref), config))
                 refs_b, coords_b = refs, "paper, stage-wise"
@@ -389,8 +305,8 @@ def _bench_size(size: str, *, dtypes, configs, batches, repeats, reference_solve
             take = lambda i: jax.tree_util.tree_map(lambda a: a[i], data)
             single = _single_solver(cfg, qp_layout(config))
             one = take(0)
-            compile_s, _ = _first_call(single, one)
-            med, mn, cnt = _timed(single, one, repeats=repeats, budget_s=max_seconds / 4)
+            compile_s, _ = first_call(single, one)
+            med, mn, cnt = timed(single, one, repeats=repeats, budget_s=max_seconds / 4)
             entry["single"] = {"median_s": med, "min_s": mn, "repeats": cnt, "compile_s": compile_s - med}
             # accuracy over the distinct problems (unbatched solves)
             errs, rels, status, solved = [], [], [], []
@@ -436,8 +352,8 @@ def _bench_size(size: str, *, dtypes, configs, batches, repeats, reference_solve
                 idx = np.arange(b) % n_problems
                 bdata = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[idx], data)
                 try:
-                    first_s, (zb, st) = _first_call(batched, bdata)
-                    med, mn, cnt = _timed(batched, bdata, repeats=repeats, budget_s=max_seconds)
+                    first_s, (zb, st) = first_call(batched, bdata)
+                    med, mn, cnt = timed(batched, bdata, repeats=repeats, budget_s=max_seconds)
                 except Exception as e:  # e.g. RESOURCE_EXHAUSTED on the device
                     bres.append({"batch": b, "error": f"{type(e).__name__}: {str(e)[:300]}"})
                     continue
@@ -457,14 +373,14 @@ def bench_closed_loop(size: str = "herdt", repeats: int = 5, log=lambda msg: Non
     (`flexjax.scenarios`, 8 s) at `size`, one instance, jit(simulate) timed after compilation,
     median over `repeats`; and whether the two trajectories agree (max |com_warm - com_cold|)."""
     from flexjax import scenarios
-    from flexjax.simulate import simulate_jit
+    from flexjax.closed_loop import simulate
 
     sc = scenarios.make("walk_push_variable", size=size)
     out = {"scenario": sc.name, "size": size, "n_samples": sc.n_samples}
     coms = {}
     for warm in (False, True):
         cfg = sc.config.replace(solver=dataclasses.replace(sc.config.solver, warm_start=warm))
-        run = lambda: jax.block_until_ready(simulate_jit(sc.init, sc.params, cfg, sc.n_samples, sc.push))
+        run = lambda: jax.block_until_ready(simulate(sc.init, sc.params, cfg, sc.n_samples, sc.push))
         log(f"[closed loop {size}] warm_start={warm}")
         t0 = time.perf_counter()
         tr = run()
@@ -496,7 +412,7 @@ def bench_gradients(size: str, solvers=None, batch: int = 64, repeats: int = 5, 
     `vel_scale` (typical walking speeds). The backends' gradients are compared with each other
     (max |g - g_first| / max |g_first| over the instances SOLVED by both): they solve the same QP, so
     they must agree. Differentiates with respect to the log-weights only (`Params.weights`)."""
-    solvers = {k: SOLVER_CONFIGS[k] for k in ("ipm", "riccati")} if solvers is None else dict(solvers)
+    solvers = {k: solver_config(k) for k in ("ipm", "riccati")} if solvers is None else dict(solvers)
     if not solvers:
         return {}
     _require_positive_int("batch", batch)
@@ -514,17 +430,17 @@ def bench_gradients(size: str, solvers=None, batch: int = 64, repeats: int = 5, 
         cfg = config.replace(solver=solver)
 
         def scalar(log_w, state, wc, wf, cfg=cfg):
-            plan = _plan(state, params.replace(weights=params.weights * jnp.exp(log_w)), cfg)
+            plan = plan_unchecked(state, params.replace(weights=params.weights * jnp.exp(log_w)), cfg)
             return jnp.sum(plan.cop * wc) + jnp.sum(plan.footholds * wf), plan.status
 
         value = jax.jit(jax.vmap(lambda *a: scalar(*a)[0]))
         vgrad = jax.jit(jax.vmap(jax.value_and_grad(scalar, has_aux=True)))
         args = (jnp.zeros((batch, 6)), states, w_cop, w_feet)
         log(f"[gradients {size}] {backend}, batch {batch}")
-        first_v, _ = _first_call(value, *args)
-        first_g, ((_, status), g) = _first_call(vgrad, *args)
-        t_v = _timed(value, *args, repeats=repeats, budget_s=60.0)[0]
-        t_g = _timed(vgrad, *args, repeats=repeats, budget_s=60.0)[0]
+        first_v, _ = first_call(value, *args)
+        first_g, ((_, status), g) = first_call(vgrad, *args)
+        t_v = timed(value, *args, repeats=repeats, budget_s=60.0)[0]
+        t_g = timed(vgrad, *args, repeats=repeats, budget_s=60.0)[0]
         grads[backend] = (np.asarray(g), np.asarray(status) == Status.SOLVED)
         out["backends"][backend] = {
             "value_s": t_v, "value_and_grad_s": t_g, "grad_over_value": t_g / t_v,
@@ -540,9 +456,9 @@ def bench_gradients(size: str, solvers=None, batch: int = 64, repeats: int = 5, 
 
 
 def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384), repeats: int = 20, *,
-             dtypes=("float64", "float32"), backends=BACKENDS, reference_solvers=REFERENCE_SOLVERS,
+             dtypes=("float64", "float32"), backends=DEFAULT_BACKENDS, reference_solvers=REFERENCE_SOLVERS,
              n_problems: int | None = None, max_seconds: float = 120.0, memory_budget: int | None = None,
-             seed: int = 0, quick: bool = False, unroll: int = 1, parallel_scan: bool | str = False,
+             seed: int = 0, quick: bool = False, unroll: int = 1,
              block: int = 1, grad_batch: int = 64, verbose: bool = True) -> dict:
     """Run the QP benchmark and write JSON to `out_path` (parent folders are created).
 
@@ -565,9 +481,7 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         seed: random seed of the gait states.
         quick: smoke-test settings (herdt only, batches (1, 8), 3 repeats, 4 problems, float64,
             10 s budget) overriding the above.
-        unroll, parallel_scan: the riccati backend's `SolverConfig.unroll` (stages per scan
-            iteration) and `SolverConfig.parallel_scan` (True: every recursion as a parallel prefix
-            scan; "linear": the linear ones only).
+        unroll: the riccati backend's `SolverConfig.unroll` (stages per scan iteration).
         block: the riccati backend's `SolverConfig.block` (stages merged into one before each
             solve); it must divide the horizon N of every size (16 herdt, 150 paper).
         grad_batch: batch of the gradient timing (`bench_gradients`, per size, for the ipm and
@@ -595,10 +509,10 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         raise ConfigError("batches: need at least one batch size")
     for b in batches:
         _require_positive_int("every batch", b)
-    configs = {k: SOLVER_CONFIGS[k] for k in backends}  # in the order asked
+    configs = {k: solver_config(k) for k in backends}  # in the order asked
     if "riccati" in configs:
         configs["riccati"] = dataclasses.replace(configs["riccati"], unroll=unroll,  # validated there
-                                                 parallel_scan=parallel_scan, block=block)
+                                                 block=block)
         for size in sizes:  # block must divide each size's N (ConfigError), before any work
             SIZES[size](solver=configs["riccati"])
     log = (lambda msg: print(msg, file=sys.stderr, flush=True)) if verbose else (lambda msg: None)
@@ -606,7 +520,7 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
     t0 = time.perf_counter()
     result = {
         "benchmark": "flexjax qp",
-        "started": _now(),
+        "started": utc_now(),
         "device": device_info(),
         "settings": {"sizes": list(sizes), "batches": list(batches), "repeats": repeats, "dtypes": list(dtypes),
                      "backends": list(backends), "reference_solvers": list(reference_solvers),
@@ -632,21 +546,22 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         result["gradients"].append(bench_gradients(size, grad_solvers, grad_batch, repeats=min(repeats, 5),
                                                    seed=seed, log=log))
         atomic_json(out_path, result, indent=1)
-    result["finished"] = _now()
+    result["finished"] = utc_now()
     result["wall_time_s"] = time.perf_counter() - t0
     atomic_json(out_path, result, indent=1)
     return result
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The benchmark's command-line options (shared by `flexjax bench qp` and `python -m flexjax.bench`)."""
+    """The benchmark's command-line options (`flexjax bench qp`, `python -m benchmarks.qp`)."""
     ap.add_argument("--out", default="runs/bench_qp.json")
     ap.add_argument("--quick", action="store_true", help="smoke-test sizes")
     ap.add_argument("--sizes", nargs="+", default=["herdt", "paper"], choices=sorted(SIZES))
     ap.add_argument("--batches", nargs="+", type=int, default=[1, 1024, 4096, 16384])
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"], choices=["float64", "float32"])
-    ap.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=list(BACKENDS))
+    ap.add_argument("--backends", nargs="+", default=list(DEFAULT_BACKENDS), choices=list(BACKENDS),
+                    help="JAX backends to measure (osqp, the optional jaxopt reference, only when named)")
     ap.add_argument("--max-seconds", type=float, default=120.0)
     ap.add_argument("--grad-batch", type=int, default=64,
                     help="batch of the gradient timing (value and gradient of plans in the weights)")
@@ -657,16 +572,17 @@ def run_from_args(a) -> int:
     """Run `bench_qp` with parsed `add_arguments` options."""
     bench_qp(a.out, sizes=tuple(a.sizes), batches=tuple(a.batches), repeats=a.repeats, dtypes=tuple(a.dtypes),
              backends=tuple(a.backends), max_seconds=a.max_seconds, quick=a.quick, unroll=a.unroll,
-             parallel_scan=a.parallel_scan, block=a.block, grad_batch=a.grad_batch)
+             block=a.block, grad_batch=a.grad_batch)
     print(f"wrote {a.out}")
     return 0
 
 
-def main_bench(argv=None) -> int:
-    """`python -m flexjax.bench --out FILE.json [--quick] [--sizes herdt paper] [--batches 1 1024]`."""
+def main(argv=None) -> int:
+    """`flexjax bench qp --out FILE.json [--quick] [--sizes herdt paper] [--batches 1 1024] ...`."""
+    jax.config.update("jax_enable_x64", True)  # float64 references and rows; float32 rows cast explicitly
     ap = argparse.ArgumentParser(prog="flexjax bench qp", description=__doc__.split("\n")[0])
     return run_from_args(add_arguments(ap).parse_args(argv))
 
 
 if __name__ == "__main__":
-    sys.exit(main_bench())
+    sys.exit(main())

@@ -2,9 +2,9 @@
 
 A sweep's wall time is its rounds of closed-loop samples (`flexjax.trials`), each a batched solve of
 every slot's QP. How long one such sample takes, per recursion setting of the riccati backend
-(`SolverConfig.unroll`, `parallel_scan`, `block`) and per slot count, decides which settings and how many
+(`SolverConfig.unroll`, `block`) and per slot count, decides which settings and how many
 slots a sweep should use on a machine: on a GPU a sample is latency-bound up to some batch size
-and throughput-bound beyond it. This measures exactly that step (`trials._segment`), with every
+and throughput-bound beyond it. This measures exactly that step (`trials.run_segment`), with every
 slot walking unpushed from the initial state, and writes one JSON row per (recursion, slots).
 """
 
@@ -20,25 +20,23 @@ import jax.numpy as jnp
 import numpy as np
 
 from flexjax import recovery, scenarios, trials
-from flexjax.bench import _now, device_info
 from flexjax.config import SolverConfig, broadcast_params
 from flexjax.exceptions import ConfigError
 from flexjax.files import atomic_json
-from flexjax.simulate import loop_init
+from flexjax.machine import device_info, utc_now
+from flexjax.closed_loop import loop_init
 from flexjax.sweep import SweepSpec
 
 RECURSIONS = {
     "sequential": {},
     "unroll10": {"unroll": 10},
-    "parallel": {"parallel_scan": True},
-    "linear": {"parallel_scan": "linear"},
     "block5": {"block": 5},  # blocks must divide the size's N (paper 150, fine 32, herdt 16)
     "block10": {"block": 10},
     "block10_unroll5": {"block": 10, "unroll": 5},
 }
 
 
-def bench_trials(out_path: str, *, size: str = "paper", recursions=("sequential", "unroll10", "parallel"),
+def bench_trials(out_path: str, *, size: str = "paper", recursions=("sequential", "block10", "block10_unroll5"),
                  slots=(64, 256, 1024), segment: int = 20, repeats: int = 2, timing: str = "variable",
                  dtype: str = "float64", log=print) -> dict:
     """Time `segment` closed-loop samples of B trial slots, per recursion setting and B.
@@ -70,7 +68,7 @@ def bench_trials(out_path: str, *, size: str = "paper", recursions=("sequential"
     os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
     spec0 = SweepSpec(size=size, backend="riccati", dtype=dtype)
     params = spec0.params()  # in spec0's dtype
-    result = {"benchmark": "trials", "started": _now(), "device": device_info(),
+    result = {"benchmark": "trials", "started": utc_now(), "device": device_info(),
               "settings": dict(size=size, recursions=list(recursions), slots=[int(b) for b in slots],
                                segment=int(segment), repeats=int(repeats), timing=timing, dtype=dtype),
               "results": []}
@@ -87,15 +85,15 @@ def bench_trials(out_path: str, *, size: str = "paper", recursions=("sequential"
             s0 = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,) + jnp.shape(a)), loop_init(init, cfg))
             pool = trials.Pool(start=s0, params=broadcast_params(params, (B,)),
                                ref_vel=jnp.zeros((B, K, 2), init.com.dtype), i0=jnp.zeros((B,), jnp.int32))
-            sl = trials._fresh(pool, jnp.arange(B, dtype=jnp.int32), jnp.zeros((B, 2), init.com.dtype), st)
+            sl = trials.fresh_slots(pool, jnp.arange(B, dtype=jnp.int32), jnp.zeros((B, 2), init.com.dtype), st)
             t = time.perf_counter()
-            sl, done, _, _ = trials._segment(sl, pool, st)
+            sl, done, _, _ = trials.run_segment(sl, pool, st)
             jax.block_until_ready(done)
             first = time.perf_counter() - t
             times = []
             for _ in range(int(repeats)):
                 t = time.perf_counter()
-                sl, done, _, _ = trials._segment(sl, pool, st)
+                sl, done, _, _ = trials.run_segment(sl, pool, st)
                 jax.block_until_ready(done)
                 times.append(time.perf_counter() - t)
             best = min(times)
@@ -106,7 +104,7 @@ def bench_trials(out_path: str, *, size: str = "paper", recursions=("sequential"
             atomic_json(out_path, result, indent=1)
             log(f"{name:>10} B={B:<6} step {row['step_ms']:8.2f} ms  {row['slot_steps_per_s']:9.0f} slot-steps/s  "
                 f"first call {first:6.1f} s  failed {row['n_failed']}")
-    result["finished"] = _now()
+    result["finished"] = utc_now()
     result["wall_time_s"] = time.perf_counter() - t0
     atomic_json(out_path, result, indent=1)
     return result
@@ -115,7 +113,7 @@ def bench_trials(out_path: str, *, size: str = "paper", recursions=("sequential"
 def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--out", default="runs/bench_trials.json")
     ap.add_argument("--size", default="paper", choices=sorted(scenarios.SIZES))
-    ap.add_argument("--recursions", nargs="+", default=["sequential", "unroll10", "parallel"],
+    ap.add_argument("--recursions", nargs="+", default=["sequential", "block10", "block10_unroll5"],
                     choices=sorted(RECURSIONS))
     ap.add_argument("--slots", nargs="+", type=int, default=[64, 256, 1024])
     ap.add_argument("--segment", type=int, default=20, help="closed-loop samples per timed call")
@@ -132,6 +130,13 @@ def run_from_args(a) -> int:
     return 0
 
 
+def main(argv=None) -> int:
+    """`flexjax bench trials --out FILE.json [--size paper] [--recursions ...] [--slots ...]`."""
+    ap = add_arguments(argparse.ArgumentParser(prog="flexjax bench trials", description=__doc__.split("\n")[0]))
+    a = ap.parse_args(argv)
+    jax.config.update("jax_enable_x64", a.dtype == "float64")
+    return run_from_args(a)
+
+
 if __name__ == "__main__":
-    jax.config.update("jax_enable_x64", True)
-    sys.exit(run_from_args(add_arguments(argparse.ArgumentParser(prog="flexjax bench trials")).parse_args()))
+    sys.exit(main())

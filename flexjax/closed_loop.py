@@ -26,7 +26,7 @@ from flexjax import capture, support
 from flexjax.config import MPCConfig, Params, validate_params
 from flexjax.exceptions import ConfigError
 from flexjax.gait import GaitState, nominal_feet_plan, sample_counts, validate_state
-from flexjax.mpc import _plan, advance_solution
+from flexjax.mpc import plan_unchecked, advance_solution
 from flexjax.plants import LIPPlant
 from flexjax.qp import Status
 
@@ -147,7 +147,7 @@ def loop_step(s: LoopState, i, params: Params, config: MPCConfig, push: Push, pl
     pushed = pushed | hit
     com, vel = plant.measure(ps)
     gs = gs.replace(com=com, com_vel=vel)
-    pl = _plan(gs, params, config, init=z_prev if config.solver.warm_start else None)
+    pl = plan_unchecked(gs, params, config, init=z_prev if config.solver.warm_start else None)
     double = gs.k < n_ds
     cop_cmd = pl.cop[0]
     cop = support.project_cop(cop_cmd, gs.stance, gs.other, double, params)
@@ -197,15 +197,29 @@ def loop_step(s: LoopState, i, params: Params, config: MPCConfig, push: Push, pl
                      z_prev=z_next), rec
 
 
+def simulate_unchecked(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
+                       push: Push | None = None, plant=LIPPlant()) -> Trajectory:
+    """`simulate` without its Python-side validation and compilation, for callers that validated
+    once and trace it inside their own `jit`, `vmap` or `grad`. Arguments and result as `simulate`."""
+    push = Push.none(init.com.dtype) if push is None else push
+    _, rec = jax.lax.scan(lambda s, i: loop_step(s, i, params, config, push, plant),
+                          loop_init(init, config, plant), jnp.arange(n_samples))
+    return Trajectory(**rec)
+
+
+_simulate_compiled = jax.jit(simulate_unchecked, static_argnums=(2, 3, 5))
+
+
 def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
              push: Push | None = None, plant=LIPPlant()) -> Trajectory:
-    """Run the closed loop for `n_samples` control periods (one instance; vmap for batches).
+    """Run the closed loop for `n_samples` control periods of `config.T` (one instance, compiled;
+    batch with `jax.vmap`, config, n_samples and plant static).
 
     Args:
         init: initial `GaitState` (e.g. `flexjax.initial_state`).
-        params: `Params`. config: static `MPCConfig`. n_samples: static number of samples K.
-        push: optional `Push`.
-        plant: static plant with init/step/measure/push (default: exact LIP).
+        params: `Params`. config: static `MPCConfig`. n_samples: number of samples K (> 0).
+        push: optional `Push` (a CoM velocity change [m/s] at a given sample of a given step).
+        plant: static plant with init/step/measure/push (default: the exact LIP, `LIPPlant`).
 
     Returns:
         `Trajectory` of K samples. Differentiable (reverse mode) in params and the initial state
@@ -213,23 +227,12 @@ def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
         Step durations reach the loop only as integer sample counts, so the gradients through the
         landing times are zero (t_step_max, t_double, and the step-time path of t_step_min and
         eq. 25's bound); a6 changes nothing (the plan's T_step optimum does not depend on it).
+
+    Shapes, NaN and contradictory limits of concrete `init` and `params`, and a non-positive
+    `n_samples`, raise `flexjax.FlexjaxError` here, before compilation.
     """
-    push = Push.none(init.com.dtype) if push is None else push
-    _, rec = jax.lax.scan(lambda s, i: loop_step(s, i, params, config, push, plant),
-                          loop_init(init, config, plant), jnp.arange(n_samples))
-    return Trajectory(**rec)
-
-
-_simulate_jit = jax.jit(simulate, static_argnums=(2, 3, 5))
-
-
-def simulate_jit(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
-                 push: Push | None = None, plant=LIPPlant()) -> Trajectory:
-    """`simulate` compiled (config, n_samples and plant static), for one instance. Shapes, NaN and
-    contradictory limits of `init` and `params` (and a non-positive `n_samples`) raise
-    `flexjax.FlexjaxError` here, before compilation; batch with `jax.vmap(simulate, ...)`."""
     validate_params(params, config, batch_ndim=0)
     validate_state(init, config, batched=False)
     if int(n_samples) != n_samples or n_samples < 1:
         raise ConfigError(f"n_samples must be a positive integer, got {n_samples!r}")
-    return _simulate_jit(init, params, config, n_samples, push, plant)
+    return _simulate_compiled(init, params, config, n_samples, push, plant)
