@@ -61,6 +61,9 @@ REFERENCE_SOLVERS = ("proxqp", "osqp", "daqp", "quadprog")
 SOLVER_SETTINGS = {"ipm": dict(backend="ipm"), "riccati": dict(backend="riccati"), "osqp": dict(backend="osqp", tol=1e-5)}
 #: The backends a run measures unless told (the optional osqp reference only when named).
 DEFAULT_BACKENDS = ("ipm", "riccati")
+#: The riccati backend's stages per block unless told, per size: the fastest measured (paper size: blocks of
+#: 10, 1.9x a single solve's speed on a 2-core CPU and 5.9x on an H100; Herdt size: blocks of 4 no faster).
+DEFAULT_BLOCK = {"herdt": 1, "paper": 10}
 
 
 def solver_config(backend: str) -> SolverConfig:
@@ -455,11 +458,11 @@ def bench_gradients(size: str, solvers=None, batch: int = 64, repeats: int = 5, 
     return out
 
 
-def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384), repeats: int = 20, *,
-             dtypes=("float64", "float32"), backends=DEFAULT_BACKENDS, reference_solvers=REFERENCE_SOLVERS,
-             n_problems: int | None = None, max_seconds: float = 120.0, memory_budget: int | None = None,
+def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 64), repeats: int = 10, *,
+             dtypes=("float64",), backends=DEFAULT_BACKENDS, reference_solvers=REFERENCE_SOLVERS,
+             n_problems: int | None = None, max_seconds: float = 60.0, memory_budget: int | None = None,
              seed: int = 0, quick: bool = False, unroll: int = 1,
-             block: int = 1, grad_batch: int = 64, verbose: bool = True) -> dict:
+             block: int | None = None, grad_batch: int = 8, verbose: bool = True) -> dict:
     """Run the QP benchmark and write JSON to `out_path` (parent folders are created).
 
     Args:
@@ -483,7 +486,8 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
             10 s budget) overriding the above.
         unroll: the riccati backend's `SolverConfig.unroll` (stages per scan iteration).
         block: the riccati backend's `SolverConfig.block` (stages merged into one before each
-            solve); it must divide the horizon N of every size (16 herdt, 150 paper).
+            solve); it must divide the horizon N of every size (16 herdt, 150 paper). None: per size,
+            `DEFAULT_BLOCK`.
         grad_batch: batch of the gradient timing (`bench_gradients`, per size, for the ipm and
             riccati backends among `backends`).
         verbose: print progress to stderr.
@@ -509,12 +513,15 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         raise ConfigError("batches: need at least one batch size")
     for b in batches:
         _require_positive_int("every batch", b)
-    configs = {k: solver_config(k) for k in backends}  # in the order asked
-    if "riccati" in configs:
-        configs["riccati"] = dataclasses.replace(configs["riccati"], unroll=unroll,  # validated there
-                                                 block=block)
-        for size in sizes:  # block must divide each size's N (ConfigError), before any work
-            SIZES[size](solver=configs["riccati"])
+    def configs_of(size):  # in the order asked
+        configs = {k: solver_config(k) for k in backends}
+        if "riccati" in configs:
+            configs["riccati"] = dataclasses.replace(configs["riccati"], unroll=unroll,  # validated there
+                                                     block=DEFAULT_BLOCK[size] if block is None else block)
+            SIZES[size](solver=configs["riccati"])  # block must divide the size's N (ConfigError)
+        return configs
+
+    configs = {size: configs_of(size) for size in sizes}  # before any work
     log = (lambda msg: print(msg, file=sys.stderr, flush=True)) if verbose else (lambda msg: None)
     budget = memory_budget or _memory_budget()
     t0 = time.perf_counter()
@@ -525,14 +532,15 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
         "settings": {"sizes": list(sizes), "batches": list(batches), "repeats": repeats, "dtypes": list(dtypes),
                      "backends": list(backends), "reference_solvers": list(reference_solvers),
                      "max_seconds": max_seconds, "memory_budget_bytes": budget, "seed": seed, "quick": quick,
-                     "solver_configs": {k: dataclasses.asdict(v) for k, v in configs.items()}},
+                     "solver_configs": {size: {k: dataclasses.asdict(v) for k, v in c.items()}
+                                        for size, c in configs.items()}},
         "results": [],
     }
     os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
     for size in sizes:
         npb = n_problems or (32 if size == "herdt" else 8)
         result["results"].append(_bench_size(
-            size, dtypes=dtypes, configs=configs, batches=batches, repeats=repeats,
+            size, dtypes=dtypes, configs=configs[size], batches=batches, repeats=repeats,
             reference_solvers=reference_solvers, n_problems=npb, max_seconds=max_seconds,
             memory_budget=budget, seed=seed, log=log))
         result["wall_time_s"] = time.perf_counter() - t0
@@ -540,9 +548,9 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
     if "herdt" in sizes:
         result["closed_loop"] = bench_closed_loop("herdt", repeats=min(repeats, 5), log=log)
         atomic_json(out_path, result, indent=1)
-    grad_solvers = {k: v for k, v in configs.items() if k in ("ipm", "riccati")}
     result["gradients"] = []
     for size in sizes:
+        grad_solvers = {k: v for k, v in configs[size].items() if k in ("ipm", "riccati")}
         result["gradients"].append(bench_gradients(size, grad_solvers, grad_batch, repeats=min(repeats, 5),
                                                    seed=seed, log=log))
         atomic_json(out_path, result, indent=1)
@@ -553,19 +561,24 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 1024, 4096, 16384),
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The benchmark's command-line options (`flexjax bench qp`, `python -m benchmarks.qp`)."""
+    """The benchmark's command-line options (`flexjax bench qp`, `python -m benchmarks.qp`). The defaults
+    run in a few minutes on a 2-core CPU; a GPU's long matrix is, e.g., `--batches 1 1024 4096 16384
+    --dtypes float64 float32`."""
     ap.add_argument("--out", default="runs/bench_qp.json")
     ap.add_argument("--quick", action="store_true", help="smoke-test sizes")
     ap.add_argument("--sizes", nargs="+", default=["herdt", "paper"], choices=sorted(SIZES))
-    ap.add_argument("--batches", nargs="+", type=int, default=[1, 1024, 4096, 16384])
-    ap.add_argument("--repeats", type=int, default=20)
-    ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"], choices=["float64", "float32"])
+    ap.add_argument("--batches", nargs="+", type=int, default=[1, 64],
+                    help="batch sizes of the throughput runs (default 1 64; on a GPU e.g. 1 1024 4096 16384)")
+    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--dtypes", nargs="+", default=["float64"], choices=["float64", "float32"])
     ap.add_argument("--backends", nargs="+", default=list(DEFAULT_BACKENDS), choices=list(BACKENDS),
                     help="JAX backends to measure (osqp, the optional jaxopt reference, only when named)")
-    ap.add_argument("--max-seconds", type=float, default=120.0)
-    ap.add_argument("--grad-batch", type=int, default=64,
+    ap.add_argument("--max-seconds", type=float, default=60.0)
+    ap.add_argument("--grad-batch", type=int, default=8,
                     help="batch of the gradient timing (value and gradient of plans in the weights)")
-    return add_recursion_arguments(ap)
+    add_recursion_arguments(ap)
+    ap.set_defaults(block=None)  # per size: DEFAULT_BLOCK
+    return ap
 
 
 def run_from_args(a) -> int:

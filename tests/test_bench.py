@@ -47,7 +47,8 @@ def test_bench_qp_quick_writes_json(tmp_path):
     s = data["settings"]  # quick: herdt only, batches (1, 8), 3 repeats, float64 (overriding repeats=2)
     assert (s["sizes"], s["batches"], s["repeats"], s["dtypes"], s["quick"]) == (["herdt"], [1, 8], 3, ["float64"],
                                                                                  True), s
-    assert list(s["solver_configs"]) == s["backends"] and {"ipm", "riccati", "osqp"} <= set(s["backends"]), s
+    assert list(s["solver_configs"]) == s["sizes"] and list(s["solver_configs"]["herdt"]) == s["backends"], s
+    assert {"ipm", "riccati", "osqp"} <= set(s["backends"]) and s["solver_configs"]["herdt"]["riccati"]["block"] == 1, s
     (res,) = data["results"]
     assert res["size"] == "herdt" and (res["n"], res["m"]) == (40, 144)
     for name in ("proxqp", "osqp", "daqp", "quadprog"):
