@@ -120,6 +120,7 @@ def jsonable(a):
 
 
 def floats(lst):
+    """A stored JSON list (numbers, or "inf", "-inf", "nan" strings) back as a float array."""
     return np.array([float(x) for x in lst], dtype=float)
 
 

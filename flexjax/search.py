@@ -123,7 +123,7 @@ def limits(bt: Batch) -> tuple[np.ndarray, np.ndarray]:
 def batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,
                  criteria: recovery.RecoveryCriteria, references=None, keep_reference_runs: bool = False) -> Batch:
     """Validated, sharded batch of one instance per direction, and its unpushed reference runs
-    (`references(compute, shapes, sharding)`: optional memo of `_references`, `_reference_store`;
+    (`references(compute, shapes, sharding)`: optional memo of `_references`, `flexjax.chunk_store.reference_store`;
     `shapes()` gives the `Pool`'s shapes without simulating, `sharding` the batch axis's). With
     `keep_reference_runs` (no memo then) the runs' trajectories are kept in `Batch.reference_runs`."""
     dirs = np.asarray(directions_deg, dtype=float).reshape(-1)
@@ -154,13 +154,14 @@ def batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitSta
         pool, at_push = _references(init, pb, spec)
     else:
         pool, at_push = references(lambda: _references(init, pb, spec),
-                                   lambda: jax.eval_shape(references_shapes, init, pb, spec),
+                                   lambda: jax.eval_shape(_reference_pool, init, pb, spec),
                                    NamedSharding(mesh, PartitionSpec("batch")))
     return Batch(dirs, B, Bp, spec, pb, at_push, pool, mesh, np.asarray(capture.push_direction(_pad(dirs, Bp))),
                   jnp.asarray(init.com).dtype, runs)
 
 
-def references_shapes(init, pb, spec):
+def _reference_pool(init, pb, spec):
+    """The `trials.Pool` of `trials.references` (under `jax.eval_shape`: what a stored pool must match)."""
     return trials.references(init, pb, spec)[1]
 
 
@@ -218,7 +219,7 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
 def search_batch(bt: Batch, resolution, v_max, refine_width, slots, progress, rounds=None) -> dict:
     """`max_recoverable_push` on a set-up batch. `rounds`: optional memo of the search's rounds,
     rounds(i, mags, want, compute) -> (recovered, recovery time) of round i (0: the coarse grid),
-    `compute()` where it has none (`_round_store`)."""
+    `compute()` where it has none (`flexjax.chunk_store.round_store`)."""
     n_halvings = _halvings(resolution, v_max)
     B, Bp = bt.B, bt.Bp
     # capture limit from the unpushed state at the push
@@ -333,6 +334,7 @@ def _halvings(resolution: float, v_max: float) -> int:
 
 
 def checked_refine_width(refine_width) -> int:
+    """`refine_width` as an int >= 1, or a ConfigError."""
     if isinstance(refine_width, bool) or int(refine_width) != refine_width or refine_width < 1:
         raise ConfigError(f"refine_width must be an integer >= 1, got {refine_width!r}")
     return int(refine_width)
