@@ -1,5 +1,5 @@
-"""Command line: `flexjax walk`, `flexjax sweep`, `flexjax replay`, and `flexjax bench qp|trials` (the
-benchmarks package's own command lines)."""
+"""Command line: `flexjax walk`, `flexjax sweep`, `flexjax replay`, `flexjax bench qp|trials` (the
+benchmarks package's own command lines) and `flexjax tune` (the tuning package's)."""
 
 from __future__ import annotations
 
@@ -277,6 +277,13 @@ def cmd_bench(a) -> int:
     return importlib.import_module(f"benchmarks.{a.what}").main(a.args)
 
 
+def cmd_tune(a) -> int:
+    """`flexjax tune ...`: the `tuning` package's command line parses the options."""
+    from tuning import cli
+
+    return cli.main(a.args)
+
+
 def _add_scenario_arguments(s):
     """The options that define a sweep's trials (its `SweepSpec` apart from the directions, methods
     and the search): shared by `flexjax sweep` and `flexjax replay`, so a replay takes a sweep's
@@ -369,13 +376,22 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("what", choices=["qp", "trials"])
     b.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's options")
     b.set_defaults(func=cmd_bench)
+    t = sub.add_parser("tune", help="tune the weights a1..a6 for the largest recoverable pushes (gradients through "
+                                    "the solve, against CMA-ES and random search); `flexjax tune --help` lists its options",
+                       add_help=False)
+    t.add_argument("args", nargs=argparse.REMAINDER, help="the tuner's options")
+    t.set_defaults(func=cmd_tune)
     return p
 
 
 def main(argv=None) -> int:
     from flexjax.exceptions import FlexjaxError
 
-    a = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["tune"]:  # its own parser takes every option (argparse's REMAINDER would not take a leading one)
+        a = argparse.Namespace(func=cmd_tune, args=argv[1:])
+    else:
+        a = build_parser().parse_args(argv)
     try:
         return a.func(a)
     except FlexjaxError as e:

@@ -25,7 +25,7 @@ def plot_walk(tr: dict, out_dir, title: str, cop_margins=(0.06, 0.06, 0.04, 0.04
         ax.plot(*tr["com_m"][i], "k*", ms=12, label="push")
     ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]"); ax.set_aspect("equal", adjustable="datalim")
     ax.set_title(title); ax.legend(loc="best")
-    p = f"{out_dir}/walk_xy.png"; fig.tight_layout(); _save(fig, p); plt.close(fig); paths.append(p)
+    p = f"{out_dir}/walk_xy.png"; fig.tight_layout(); save(fig, p); plt.close(fig); paths.append(p)
 
     fig, axs = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     t = tr["t_s"]
@@ -45,7 +45,7 @@ def plot_walk(tr: dict, out_dir, title: str, cop_margins=(0.06, 0.06, 0.04, 0.04
                     va="top", fontsize=8)
     axs[2].set_ylabel("step duration [s]"); axs[2].set_xlabel("t [s]"); axs[2].legend(fontsize=8)
     axs[0].set_title(title)
-    p = f"{out_dir}/walk_time.png"; fig.tight_layout(); _save(fig, p); plt.close(fig); paths.append(p)
+    p = f"{out_dir}/walk_time.png"; fig.tight_layout(); save(fig, p); plt.close(fig); paths.append(p)
     return paths
 
 
@@ -72,7 +72,7 @@ def plot_sweep(rows: list, out_dir) -> list:
     ax.yaxis.set_major_locator(plt.MaxNLocator(4))  # fewer radial labels: they share the 0 deg baseline
     ax.set_title("max recoverable push [m/s] (90 deg = +x, 0 deg = -y)")
     ax.legend(loc="lower left", bbox_to_anchor=(-0.1, -0.25), ncol=3, fontsize=8)
-    p = f"{out_dir}/sweep_polar.png"; fig.tight_layout(); _save(fig, p); plt.close(fig); paths.append(p)
+    p = f"{out_dir}/sweep_polar.png"; fig.tight_layout(); save(fig, p); plt.close(fig); paths.append(p)
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for m in methods:
@@ -81,7 +81,7 @@ def plot_sweep(rows: list, out_dir) -> list:
     ax.set_xlabel("push direction [deg]"); ax.set_ylabel("recovery time [s]")
     ax.set_title("recovery time at the common recoverable push (min over methods)")
     ax.legend()
-    p = f"{out_dir}/sweep_recovery_time.png"; fig.tight_layout(); _save(fig, p); plt.close(fig); paths.append(p)
+    p = f"{out_dir}/sweep_recovery_time.png"; fig.tight_layout(); save(fig, p); plt.close(fig); paths.append(p)
     return paths
 
 
@@ -112,10 +112,10 @@ def plot_replay(tr: dict, ref: dict, summary: dict, tol_mps: float, out_dir, tit
     verdict = f"recovered in {rt:.3g} s" if summary["recovered"] else "not recovered"
     axs[0].set_title(f"{title}: {verdict} (push: dotted, window end: dashed)")
     axs[0].legend(fontsize=8); axs[2].legend(fontsize=8)
-    p = f"{out_dir}/replay_velocity.png"; fig.tight_layout(); _save(fig, p); plt.close(fig)
+    p = f"{out_dir}/replay_velocity.png"; fig.tight_layout(); save(fig, p); plt.close(fig)
     return p
 
 
-def _save(fig, path):
+def save(fig, path):
     """Save `fig` as a PNG at `path` atomically (an interrupted run leaves no truncated plot)."""
     atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110), "wb")

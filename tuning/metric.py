@@ -1,0 +1,97 @@
+"""The true, non-differentiable robustness metric of weight settings, batched: the sweep's
+maximum recoverable push (`flexjax.search`) for K settings x D directions in one batched search,
+with the closed-loop rollouts it simulated counted (the budget the tuners are compared on)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from flexjax import recovery, scenarios, search
+from flexjax.config import Params
+from flexjax.exceptions import ConfigError
+from flexjax.gait import GaitState, initial_state
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """What is tuned against: the problem size, the timing mode, the walking reference and the
+    recovery test of the sweep (static, hashable).
+
+    Attributes:
+        size: "herdt", "fine" or "paper" (`flexjax.scenarios.SIZES`).
+        method: step timing, "variable" or "fixed".
+        v_ref: (2,) walking velocity reference [m/s].
+        window_s, tol_mps, push_step: `flexjax.recovery.RecoveryCriteria`.
+        resolution_mps, v_max_mps: the search's resolution and upper end [m/s].
+    """
+
+    size: str = "fine"
+    method: str = "variable"
+    v_ref: tuple = (0.4, 0.0)
+    window_s: float = 6.0
+    tol_mps: float = 0.05
+    push_step: int = 4
+    resolution_mps: float = 0.01
+    v_max_mps: float = 1.5
+
+    def __post_init__(self):
+        if self.size not in scenarios.SIZES:
+            raise ConfigError(f"size {self.size!r} unknown; choose one of {sorted(scenarios.SIZES)}")
+        if self.method not in ("variable", "fixed"):
+            raise ConfigError(f"method must be 'variable' or 'fixed', got {self.method!r}")
+        object.__setattr__(self, "v_ref", tuple(float(v) for v in self.v_ref))
+        self.criteria()  # validates the window, tolerance and push step
+
+    def config(self):
+        return scenarios.SIZES[self.size](timing=self.method, ds_form="hull", objective="walk")
+
+    def params(self, weights=None) -> Params:
+        """The problem's `Params` (float64) with `weights` (6,) (default: "tracking")."""
+        p = Params.with_weights("tracking" if weights is None else np.asarray(weights, float),
+                                v_ref=np.asarray(self.v_ref, float))
+        return p.astype(jnp.float64)
+
+    def criteria(self) -> recovery.RecoveryCriteria:
+        return recovery.RecoveryCriteria(window_s=self.window_s, tol_mps=self.tol_mps, push_step=self.push_step)
+
+    def init(self) -> GaitState:
+        return initial_state(self.params(), self.config(), com_vel=(0.0, 0.0), dtype=jnp.float64)
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    """The true metric of K settings in D directions (numpy arrays).
+
+    Attributes:
+        max_push: (K, D) maximum recoverable push [m/s]. limit: (K, D) capture limit [m/s] of each
+            run's own state at the push. rollouts: closed-loop trials simulated.
+    """
+
+    max_push: np.ndarray
+    limit: np.ndarray
+    rollouts: int
+
+
+def evaluate(weights, directions_deg, problem: Problem, progress=None) -> Evaluation:
+    """The maximum recoverable push of K weight settings (K, 6) in D directions [deg]: one batched
+    search over the K x D rows (`flexjax.search.search_batch`), every row independent of the others
+    (the same numbers as K separate sweeps)."""
+    w = np.asarray(weights, float)
+    if w.ndim != 2 or w.shape[1] != 6:
+        raise ConfigError(f"weights must have shape (K, 6), got {w.shape}")
+    dirs = np.asarray(directions_deg, float).reshape(-1)
+    K, D = w.shape[0], dirs.shape[0]
+    params = problem.params().replace(weights=np.repeat(w, D, axis=0))
+    bt = search.batch_setup(np.tile(dirs, K), params, problem.config(), problem.init(), problem.criteria())
+    count = [0]
+
+    def rounds(i, mags, want, compute):
+        count[0] += int(np.sum(want)) * mags.shape[1]
+        return compute()
+
+    r = search.search_batch(bt, problem.resolution_mps, problem.v_max_mps, 1, None, progress, rounds=rounds)
+    return Evaluation(max_push=r["max_push_mps"].reshape(K, D), limit=r["capture_limit_mps"].reshape(K, D),
+                      rollouts=count[0])

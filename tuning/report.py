@@ -1,0 +1,140 @@
+"""The outputs of a tuning run: the tuned weights, the learning curves, the polar plot before and
+after, the held-out comparison against the named weight sets, and nominal walking before and after."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import os
+
+import jax.numpy as jnp
+import numpy as np
+
+from flexjax import recovery
+from flexjax.closed_loop import simulate
+from flexjax.config import WEIGHT_SETS
+from flexjax.files import atomic_json, atomic_write
+from flexjax.gait import initial_state
+from tuning import metric
+
+WALK_V_REF = (0.2, 0.4, 0.6)  # [m/s] forward references of the nominal-walking check
+WALK_S = 8.0  # [s] simulated; the last half is measured
+
+
+def walking(weights, problem: metric.Problem) -> list:
+    """Nominal walking of one weight setting at each `WALK_V_REF` (forward): the mean distance
+    between the CoM velocity, averaged over two nominal steps, and the reference over the second
+    half of an 8 s walk from standing [m/s], and the mean duration of the steps completed in it [s]."""
+    out = []
+    config = problem.config()
+    for v in WALK_V_REF:
+        p = problem.params(weights).replace(v_ref=jnp.asarray([v, 0.0]))
+        init = initial_state(p, config, com_vel=(0.0, 0.0), dtype=jnp.float64)
+        K = int(round(WALK_S / config.T))
+        tr = simulate(init, p, config, K)
+        n_avg = max(1, int(round(2 * float(p.t_step) / config.T)))
+        dev = np.asarray(recovery.velocity_deviation(tr.com_vel, jnp.broadcast_to(p.v_ref, tr.com_vel.shape), n_avg))
+        half = slice(K // 2, K - n_avg // 2)
+        steps = np.asarray(tr.step_index)
+        lands = np.flatnonzero(np.diff(steps) > 0) + 1  # first sample of each new step
+        lands = lands[lands >= K // 2]
+        durations = np.diff(lands) * config.T
+        out.append({"v_ref_mps": v, "tracking_error_mps": float(np.mean(dev[half])),
+                    "mean_step_s": float(np.mean(durations)) if durations.size else float("nan"),
+                    "fell": bool(np.asarray(tr.fallen).any())})
+    return out
+
+
+def write(spec, state: dict, out_dir: str) -> dict:
+    """Write params.json, curves.csv, curves.png, polar.png and summary.json from a finished run's
+    checkpoint state; returns the summary."""
+    from tuning.tune import NAMES, weights_of
+
+    problem = spec.problem
+    se = state["start_eval"]
+    lim = {"train": np.asarray(se["train_limit"]), "heldout": np.asarray(se["heldout_limit"])}
+    settings = {"start": spec.start_weights(), "paper": np.asarray(WEIGHT_SETS["paper"], float),
+                "gradient": weights_of(spec, np.asarray(state["gradient"]["x"])[None])[0]}
+    for kind in spec.baselines:
+        settings[kind] = weights_of(spec, np.asarray(state[kind]["best_x"])[None])[0]
+    names = list(settings)
+    W = np.stack([settings[n] for n in names])
+    if "final" not in state:
+        final = {}
+        for part, dirs in (("train", spec.train_deg), ("heldout", spec.heldout_deg)):
+            ev = metric.evaluate(W, dirs, problem)
+            final[part] = {"max_push": ev.max_push.tolist(), "limit": ev.limit.tolist()}
+        final["walking"] = {n: walking(settings[n], problem) for n in ("start", "gradient")}
+        state["final"] = final
+        atomic_json(os.path.join(out_dir, "checkpoint.json"), state, indent=1)
+    final = state["final"]
+    results = {}
+    for i, n in enumerate(names):
+        r = {"weights": dict(zip(NAMES, settings[n].tolist()))}
+        for part in ("train", "heldout"):
+            v = np.asarray(final[part]["max_push"])[i]
+            own = np.asarray(final[part]["limit"])[i]
+            r[part] = {"max_push_mps": v.tolist(), "mean_fraction_of_limit": float(np.mean(v / lim[part])),
+                       "min_fraction_of_limit": float(np.min(v / lim[part])),
+                       "above_own_limit": int(np.sum(v > own + 1e-9))}
+        results[n] = r
+    base = results["start"]["heldout"]["mean_fraction_of_limit"]
+    tuners = {"gradient": state["gradient"], **{k: state[k] for k in spec.baselines}}
+    summary = {
+        "spec": dataclasses.asdict(spec), "key": spec.key(),
+        "directions": {"train_deg": list(spec.train_deg), "heldout_deg": list(spec.heldout_deg),
+                       "train_limit_mps": lim["train"].tolist(), "heldout_limit_mps": lim["heldout"].tolist()},
+        "settings": results,
+        "heldout_gain_over_start": {n: results[n]["heldout"]["mean_fraction_of_limit"] / base - 1.0 for n in names},
+        "tuners": {k: {"rollouts": v["rollouts"], "wall_s": v["wall_s"]} for k, v in tuners.items()},
+        "walking": final["walking"],
+    }
+    atomic_json(os.path.join(out_dir, "params.json"), {"weights": settings["gradient"].tolist(),
+                                                       "names": list(NAMES), "objective": "max recoverable push"},
+                indent=1)
+
+    def curves(f):
+        w = csv.writer(f)
+        w.writerow(["tuner", "rollouts", "wall_s", "heldout_mean_fraction_of_limit"])
+        for k, v in tuners.items():
+            for r in v["curve"]:
+                w.writerow([k, r[0], f"{r[1]:.3f}", f"{r[2]:.6g}"])
+
+    atomic_write(os.path.join(out_dir, "curves.csv"), curves, newline="")
+    _plots(spec, tuners, results, lim, out_dir)
+    atomic_json(os.path.join(out_dir, "summary.json"), summary, indent=1)
+    return summary
+
+
+def _plots(spec, tuners, results, lim, out_dir):
+    from flexjax import plots
+
+    plt = plots.plt
+    fig, axs = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    for k, v in tuners.items():
+        c = np.asarray(v["curve"], float)
+        axs[0].plot(c[:, 0], c[:, 2], "o-", ms=3, label=k)
+        axs[1].plot(c[:, 1], c[:, 2], "o-", ms=3, label=k)
+    axs[0].set_xlabel("closed-loop rollouts"); axs[1].set_xlabel("tuner wall time [s]")
+    axs[0].set_ylabel("held-out mean v* / capture limit"); axs[0].legend()
+    fig.suptitle(f"weight tuning, {spec.problem.size} size, {spec.problem.method} timing")
+    fig.tight_layout()
+    plots.save(fig, os.path.join(out_dir, "curves.png")); plt.close(fig)
+
+    fig = plt.figure(figsize=(7, 5))
+    ax = fig.add_subplot(111, projection="polar")
+    dirs = np.concatenate([spec.train_deg, spec.heldout_deg])
+    order = np.argsort(dirs)
+    th = np.deg2rad(dirs[order])
+    ax.plot(th, np.concatenate([lim["train"], lim["heldout"]])[order], "k--", lw=1, label="capture limit")
+    for n, style in (("start", "o-"), ("gradient", "s-")):
+        r = results[n]
+        v = np.concatenate([r["train"]["max_push_mps"], r["heldout"]["max_push_mps"]])[order]
+        ax.plot(th, v, style, ms=3, label=f"{n} weights")
+    held = np.deg2rad(spec.heldout_deg)
+    ax.plot(held, np.zeros_like(held), "k^", ms=5, label="held-out directions")
+    ax.set_thetamin(0); ax.set_thetamax(180)
+    ax.set_title("max recoverable push [m/s] (90 deg = +x, 0 deg = -y)")
+    ax.legend(loc="lower left", bbox_to_anchor=(-0.1, -0.25), ncol=2, fontsize=8)
+    fig.tight_layout()
+    plots.save(fig, os.path.join(out_dir, "polar.png")); plt.close(fig)

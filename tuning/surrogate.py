@@ -1,0 +1,217 @@
+"""A differentiable surrogate of the maximum recoverable push in one direction.
+
+The sweep's metric (`flexjax.search.max_recoverable_push`) is the largest push whose pushed closed
+loop passes the recovery tests: discrete, so its gradient is zero almost everywhere. Near that
+boundary the pushed runs end by falling: the capture point leaves the region from which any
+sequence of steps can still capture it (`flexjax.capture.viable_support`; measured on the fine-size
+sweep's boundaries, a push 0.01-0.02 m/s above the maximum fails with "fell" and no failed solve
+before it). So the surrogate is built on that region:
+
+* the viability margin of a sample, m_k = min_u (h_C(u) - u . (xi_k - f_0)) over the unit
+  directions u of `flexjax.capture.outside_viable`'s polygon [m]: positive inside the region,
+  negative once the loop has fallen (the state freezes then, so the margin stays negative);
+* the run's margin g(theta, v) = the soft-min of m_k over the directions and the samples of a short
+  window after the push (`SurrogateSpec.window_s`), temperature `SurrogateSpec.temperature` [m];
+* the critical push v*(theta) with g(theta, v*) = 0, found by a batched grid and bisection on v;
+* its gradient by the implicit function theorem, dv*/dtheta = -(dg/dtheta) / (dg/dv), from one
+  reverse pass through the closed loop at v* (the QP solves' implicit gradients,
+  `flexjax.qp.solve_qp`): the bisection is not differentiated.
+
+theta are the natural logarithms of the weights a1..a6 (`log_weights`), so every setting is legal
+(positive) and a step in theta is a relative change. Step durations reach the closed loop as whole
+sample counts (`flexjax.closed_loop`): their path contributes nothing to the gradient.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from flexjax import capture
+from flexjax.closed_loop import Push, simulate_unchecked
+from flexjax.config import MPCConfig, Params
+from flexjax.exceptions import ConfigError
+from flexjax.gait import GaitState
+
+
+@jax.tree_util.register_static
+@dataclasses.dataclass(frozen=True)
+class SurrogateSpec:
+    """Static settings of the surrogate.
+
+    Attributes:
+        config: the method's `MPCConfig` (its timing mode).
+        t_step: the nominal step duration of the params it is used with [s] (sets the samples
+            simulated, `n_samples`; step timing is not tuned).
+        push_step: the push comes at the start (double support) of this 0-based step.
+        window_s: samples of the margin's soft-min after the push [s].
+        temperature: soft-min temperature [m] (small: close to the hard minimum).
+        v_max: upper end of the search for v* [m/s].
+        grid: points of the coarse grid over (0, v_max] (one batched evaluation).
+        halvings: bisection steps after the grid (v* to v_max / grid / 2^halvings).
+    """
+
+    config: MPCConfig
+    t_step: float = 0.5
+    push_step: int = 4
+    window_s: float = 2.0
+    temperature: float = 2e-3
+    v_max: float = 1.5
+    grid: int = 10
+    halvings: int = 14
+
+    def __post_init__(self):
+        for name in ("t_step", "window_s", "temperature", "v_max"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"surrogate {name} must be a finite number > 0, got {v!r}")
+        for name, low in (("grid", 1), ("halvings", 0), ("push_step", 0)):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < low:
+                raise ConfigError(f"surrogate {name} must be an integer >= {low}, got {v!r}")
+
+    @property
+    def window(self) -> int:
+        """Samples of the margin window."""
+        return max(1, int(round(self.window_s / self.config.T)))
+
+    @property
+    def n_samples(self) -> int:
+        """Samples simulated: to the nominal push sample, one step to spare, and the window."""
+        n_nom = max(1, int(round(self.t_step / self.config.T)))
+        return (self.push_step + 2) * n_nom + self.window
+
+
+def log_weights(weights) -> jax.Array:
+    """theta (..., 6): the natural logarithms of the weights a1..a6 (> 0)."""
+    return jnp.log(jnp.asarray(weights))
+
+
+def with_theta(params: Params, theta) -> Params:
+    """`params` with weights exp(theta)."""
+    return params.replace(weights=jnp.exp(theta))
+
+
+def sample_margins(tr, params: Params, T: float):
+    """(K, U) viability margins [m] of every sample of a trajectory along the U unit directions of
+    `flexjax.capture.outside_viable`'s polygon: h_C(u) - u . (xi - f_0), > 0 inside the region."""
+    th = jnp.arange(capture.VIABLE_DIRECTIONS) * (2.0 * jnp.pi / capture.VIABLE_DIRECTIONS)
+    u = jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1).astype(tr.com.dtype)
+    p = capture.sampled(params, T)
+
+    def one(xi, stance, other, k):
+        side = jnp.where(other[1] >= stance[1], 1.0, -1.0)
+        return capture.viable_support(u, other - stance, side, p, k * T) - u @ (xi - stance)
+
+    return jax.vmap(one)(tr.capture_point, tr.stance, tr.other, tr.k)
+
+
+def margin(theta, v, e, params: Params, init: GaitState, spec: SurrogateSpec):
+    """g(theta, v): the soft-min viability margin [m] of the closed loop pushed by v [m/s] along
+    the unit direction e (2,) at the start of step `spec.push_step`, with weights exp(theta) (6,),
+    over the `spec.window` samples from the push on.
+
+    One instance (vmap for batches). Differentiable (reverse mode) in theta, v and the leaves of
+    params, through every solve (not through the integer step durations)."""
+    p = with_theta(params, theta)
+    K = spec.n_samples
+    push = Push(dv=v * e, step=jnp.asarray(spec.push_step), k=jnp.asarray(0))
+    tr = simulate_unchecked(init, p, spec.config, K, push)
+    per = sample_margins(tr, p, spec.config.T)
+    hit = (tr.step_index == spec.push_step) & (tr.k == 0)
+    i0 = jnp.where(jnp.any(hit), jnp.argmax(hit), K)
+    idx = jnp.arange(K)
+    inside = (idx >= i0) & (idx < i0 + spec.window)
+    tau = spec.temperature
+    return -tau * jax.scipy.special.logsumexp(jnp.where(inside[:, None], -per / tau, -jnp.inf))
+
+
+@jax.jit
+def _margins(theta, v, e, params, init, spec):
+    return jax.vmap(margin, in_axes=(0, 0, 0, 0, None, None))(theta, v, e, params, init, spec)
+
+
+@jax.jit
+def _margins_and_grads(theta, v, e, params, init, spec):
+    f = jax.value_and_grad(margin, argnums=(0, 1))
+    return jax.vmap(f, in_axes=(0, 0, 0, 0, None, None))(theta, v, e, params, init, spec)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Critical:
+    """The surrogate's critical pushes of B rows (numpy arrays).
+
+    Attributes:
+        v: (B,) v* [m/s], where g(theta, v*) = 0 (v_max where g stays positive).
+        grad: (B, 6) dv*/dtheta [m/s per unit log-weight] (implicit function theorem; zero where
+            not `smooth`).
+        g: (B,) g at v* [m] (the bisection's residual). dg_dv: (B,) [m per m/s].
+        smooth: (B,) bool, g decreases through v* (dg/dv < 0) and v* < v_max: the gradient is
+            that of the crossing.
+        rollouts: closed-loop runs simulated (grid, bisection and the gradient's).
+    """
+
+    v: np.ndarray
+    grad: np.ndarray
+    g: np.ndarray
+    dg_dv: np.ndarray
+    smooth: np.ndarray
+    rollouts: int
+
+
+def critical_push(theta, directions_deg, params: Params, init: GaitState, spec: SurrogateSpec) -> Critical:
+    """v*(theta) per row and its gradient: B rows of (theta (B, 6), direction (B,) [deg]).
+
+    A coarse grid of `spec.grid` pushes over (0, v_max] for every row at once brackets the first
+    sign change of g, `spec.halvings` bisection rounds narrow it, and v* is the secant root of the
+    final bracket. The gradient comes from one reverse pass at v*: dv*/dtheta = -g_theta / g_v.
+
+    Args:
+        theta: (B, 6) log-weights. directions_deg: (B,) push directions [deg] (90 = +x, 0 = -y).
+        params: unbatched `Params` (weights ignored); init: unbatched `GaitState`; spec: static.
+    """
+    theta = jnp.asarray(theta)
+    dirs = np.asarray(directions_deg, float).reshape(-1)
+    B = dirs.shape[0]
+    if theta.shape != (B, 6):
+        raise ConfigError(f"theta must have shape ({B}, 6) (one row of log-weights per direction), got {theta.shape}")
+    if not np.all(np.isfinite(np.asarray(theta))):
+        raise ConfigError("theta (log-weights) must be finite")
+    e = capture.push_direction(jnp.asarray(dirs, theta.dtype))
+    pb = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(jnp.asarray(a, theta.dtype),
+                                                           (B,) + jnp.shape(a)), params)
+    G = spec.grid
+    grid = np.arange(1, G + 1) * (spec.v_max / G)
+    rep = lambda a: jnp.repeat(a, G, axis=0)
+    g_grid = np.asarray(_margins(rep(theta), jnp.tile(jnp.asarray(grid, theta.dtype), B), rep(e),
+                                 jax.tree_util.tree_map(rep, pb), init, spec)).reshape(B, G)
+    neg = g_grid <= 0
+    first = np.where(neg.any(axis=1), np.argmax(neg, axis=1), G)
+    saturated = first == G
+    lo = np.where(first > 0, grid[np.maximum(first - 1, 0)], 0.0)
+    hi = np.where(saturated, spec.v_max, grid[np.minimum(first, G - 1)])
+    g_lo = np.where(first > 0, g_grid[np.arange(B), np.maximum(first - 1, 0)], np.inf)
+    g_hi = np.where(saturated, g_grid[:, -1], g_grid[np.arange(B), np.minimum(first, G - 1)])
+    rollouts = B * G
+    for _ in range(spec.halvings):
+        mid = 0.5 * (lo + hi)
+        gm = np.asarray(_margins(theta, jnp.asarray(mid, theta.dtype), e, pb, init, spec))
+        rollouts += B
+        pos = gm > 0
+        lo, g_lo = np.where(pos & ~saturated, mid, lo), np.where(pos & ~saturated, gm, g_lo)
+        hi, g_hi = np.where(~pos & ~saturated, mid, hi), np.where(~pos & ~saturated, gm, g_hi)
+    # secant root of the bracket (lo: g > 0, or v = 0; hi: g <= 0)
+    frac = np.where(np.isfinite(g_lo), g_lo / np.where(g_lo - g_hi > 0, g_lo - g_hi, 1.0), 0.0)
+    v = np.where(saturated, spec.v_max, lo + np.clip(frac, 0.0, 1.0) * (hi - lo))
+    g, (g_theta, g_v) = _margins_and_grads(theta, jnp.asarray(v, theta.dtype), e, pb, init, spec)
+    rollouts += B
+    g, g_theta, g_v = np.asarray(g), np.asarray(g_theta), np.asarray(g_v)
+    smooth = (g_v < 0) & ~saturated & np.all(np.isfinite(g_theta), axis=1)
+    grad = np.where(smooth[:, None], -g_theta / np.where(smooth, g_v, -1.0)[:, None], 0.0)
+    return Critical(v=v, grad=grad, g=g, dg_dv=g_v, smooth=smooth, rollouts=rollouts)
