@@ -128,33 +128,50 @@ def cmd_walk(a) -> int:
     return 0
 
 
-def _weights(a) -> tuple:
-    """The 6 weights --weights names: a built-in set, or a JSON file (a list, or {"weights": [...]})."""
+def _numbers(weights, what: str) -> tuple:
+    """6 weights from a JSON value (TypeError / ValueError for anything else)."""
+    if not isinstance(weights, list) or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in weights):
+        raise TypeError(f"{what} must be a JSON list of numbers, got {weights!r}")
+    if len(weights) != 6:
+        raise ValueError(f"{what}: expected 6 weights a1..a6, got {weights}")
+    return tuple(float(x) for x in weights)
+
+
+def _weight_file(a) -> tuple:
+    """(weights, settings) that --weights names: a built-in set, or a JSON file holding one setting
+    (a list of 6 numbers, or {"weights": [...]}, as `flexjax tune` writes) or several
+    ({"settings": {"name": [6 numbers], ...}}, swept together); settings is () for one."""
     from flexjax.config import WEIGHT_SETS
     from flexjax.exceptions import ConfigError
 
     if a.weights in WEIGHT_SETS:
-        return tuple(float(x) for x in WEIGHT_SETS[a.weights])
+        return tuple(float(x) for x in WEIGHT_SETS[a.weights]), ()
     try:
         with open(a.weights) as f:
             w = json.load(f)
-        weights = w["weights"] if isinstance(w, dict) else w
-        if not isinstance(weights, list) or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in weights):
-            raise TypeError(f"the weights must be a JSON list of numbers, got {weights!r}")
-        weights = tuple(float(x) for x in weights)
+        if isinstance(w, dict) and "settings" in w:
+            if not isinstance(w["settings"], dict) or not w["settings"]:
+                raise TypeError(f"settings must be a JSON object of named weight lists, got {w['settings']!r}")
+            settings = tuple((str(n), _numbers(v, f"the weights of setting {n!r}")) for n, v in w["settings"].items())
+            return settings[0][1], settings
+        return _numbers(w["weights"] if isinstance(w, dict) else w, "the weights"), ()
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise ConfigError(f"--weights {a.weights!r}: neither {sorted(WEIGHT_SETS)} nor a readable JSON file with 6 "
-                          f"weights (a list, or {{\"weights\": [...]}}): {type(e).__name__}: {e}") from None
-    if len(weights) != 6:
-        raise ConfigError(f"{a.weights}: expected 6 weights a1..a6, got {list(weights)}")
-    return weights
+                          f"weights (a list, {{\"weights\": [...]}}, or {{\"settings\": {{\"name\": [...], ...}}}}): "
+                          f"{type(e).__name__}: {e}") from None
+
+
+def _weights(a) -> tuple:
+    """The 6 weights --weights names (the first setting of a file with several)."""
+    return _weight_file(a)[0]
 
 
 def _spec(a, **kw):
     """The `SweepSpec` of the scenario options (`_add_scenario_arguments`) and `kw`."""
     from flexjax.sweep import SweepSpec
 
-    return SweepSpec(size=a.size, weights=_weights(a), v_ref=(a.v_ref, a.v_ref_y), ds_form=a.ds_form,
+    weights, settings = _weight_file(a)
+    return SweepSpec(size=a.size, weights=weights, settings=settings, v_ref=(a.v_ref, a.v_ref_y), ds_form=a.ds_form,
                      window_s=a.window, tol_mps=a.tol, push_step=a.push_step, dtype=a.dtype,
                      warm_start=a.warm_start, backend=_backend(a), unroll=a.unroll,
                      block=a.block, **kw)
@@ -208,8 +225,8 @@ def cmd_sweep(a) -> int:
         return 0
     with open(os.path.join(a.out, "sweep.json")) as f:
         meta = json.load(f)
-    for m in spec.methods:
-        rs = [r for r in rows if r["method"] == m]
+    for m in meta["recoverable_area_m2ps2"]:  # a method, or "method setting" with several settings
+        rs = [r for r in rows if (f"{r['method']} {r['setting']}" if spec.settings else r["method"]) == m]
         print(f"{m:>9}: mean max push {np.mean([r['max_push_mps'] for r in rs]):.3f} m/s, "
               f"mean fraction of capture limit {np.nanmean([r['fraction_of_limit'] for r in rs]):.2f} "
               f"(of its own timing's {np.nanmean([r['fraction_of_timing_limit'] for r in rs]):.2f}), "
@@ -226,6 +243,10 @@ def cmd_replay(a) -> int:
     if not (np.isfinite(a.direction) and np.isfinite(a.push) and a.push >= 0):
         raise ConfigError(f"need a finite --direction and a finite --push >= 0, got {a.direction} deg, {a.push} m/s")
     spec = _spec(a, directions_deg=(a.direction,), methods=(a.method,))  # validates the options
+    if spec.settings:
+        from flexjax.exceptions import ConfigError
+
+        raise ConfigError("replay runs one weight setting: give --weights a file with one (a list of 6 numbers)")
     _enable_x64(a.dtype)
     from flexjax import plots
     from flexjax.files import atomic_json, atomic_write
@@ -302,7 +323,9 @@ def _add_scenario_arguments(s):
                    help="double-support CoP constraint of the planner (default hull: the feet's convex hull; "
                         "rotated, the paper's eq. 17-20 box, reaches outside the feet where they are diagonal, "
                         "and the plant cannot realise a CoP there)")
-    s.add_argument("--weights", default="tracking", help="'tracking', 'paper', or a JSON file with 6 weights")
+    s.add_argument("--weights", default="tracking", help="'tracking', 'paper', or a JSON file: 6 weights (a list, or {\"weights\": [...]} as "
+                        "flexjax tune writes), or several named settings ({\"settings\": {\"name\": [6 weights], ...}}), "
+                        "swept in one batched run with a setting column")
     s.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     s.add_argument("--backend", default="auto", choices=["auto", "ipm", "riccati"], help=BACKEND_HELP)
     add_recursion_arguments(s)

@@ -56,6 +56,10 @@ class SweepSpec:
         methods: timing modes to compare ("variable": the paper; "fixed": Herdt et al. 2010).
         size: "herdt" (T = 0.1 s, N = 16), "fine" (T = 0.05 s, N = 32) or "paper" (T = 0.01 s, N = 150).
         weights: 6 weights a1..a6.
+        settings: optional K named weight settings ((name, (a1, .., a6)), ...) swept together in one
+            batched run instead of `weights`: the table gets a `setting` column and one row per
+            method, setting and direction (the same numbers as K separate sweeps). Part of the key
+            only when given.
         v_ref: (2,) walking velocity reference [m/s] (the paper's Fig. 12 uses 0.4 m/s forward).
         ds_form: the planner's double-support form (default "hull", the feet's convex hull; see
             `MPCConfig.ds_form`).
@@ -83,6 +87,7 @@ class SweepSpec:
     methods: tuple = ("variable", "fixed")
     size: str = "herdt"
     weights: tuple = WEIGHT_SETS["tracking"]
+    settings: tuple = ()
     v_ref: tuple = (0.4, 0.0)
     ds_form: str = "hull"
     resolution_mps: float = 0.01
@@ -110,8 +115,12 @@ class SweepSpec:
                 raise ConfigError(f"method {m!r} unknown; choose from {sorted(METHODS)}")
         if self.size not in scenarios.SIZES:
             raise ConfigError(f"size {self.size!r} unknown; choose one of {sorted(scenarios.SIZES)}")
-        if len(self.weights) != 6 or not all(math.isfinite(w) and w >= 0 for w in self.weights):
-            raise ConfigError(f"weights must be 6 finite non-negative numbers, got {self.weights}")
+        for w in (self.weights, *(w for _, w in self.settings)):
+            if len(w) != 6 or not all(math.isfinite(x) and x >= 0 for x in w):
+                raise ConfigError(f"weights must be 6 finite non-negative numbers, got {w}")
+        names = [n for n, _ in self.settings]
+        if len(set(names)) != len(names) or not all(isinstance(n, str) and n for n in names):
+            raise ConfigError(f"weight settings need distinct non-empty names, got {names}")
         if len(self.v_ref) != 2 or not all(math.isfinite(v) for v in self.v_ref):
             raise ConfigError(f"v_ref must be 2 finite numbers [m/s], got {self.v_ref}")
         if not self.directions_deg:
@@ -133,7 +142,7 @@ class SweepSpec:
         object.__setattr__(self, "refine_width", min(checked_refine_width(self.refine_width),
                                                      full_width(self.resolution_mps, self.v_max_mps)))  # validates both
         for m in self.methods:  # the values of the weights, the limits (before anything is written or compiled)
-            validate_params(self.params(), self.config(m))
+            validate_params(self.params().replace(weights=self.row_weights()), self.config(m))
             recovery.window_samples(self.config(m), self.criteria())  # and the window against T
 
     def _normalise(self):
@@ -157,8 +166,12 @@ class SweepSpec:
 
         if isinstance(self.methods, str) or not hasattr(self.methods, "__iter__"):
             raise ConfigError(f"methods must be a sequence of names, got {self.methods!r}")
+        if isinstance(self.settings, (str, bytes)) or not hasattr(self.settings, "__iter__") or not all(
+                isinstance(s, (tuple, list)) and len(s) == 2 for s in self.settings):
+            raise ConfigError(f"settings must be a sequence of (name, 6 weights) pairs, got {self.settings!r}")
         norm = {"methods": tuple(self.methods), "directions_deg": reals("directions_deg", self.directions_deg),
                 "weights": reals("weights", self.weights), "v_ref": reals("v_ref", self.v_ref),
+                "settings": tuple((n, reals(f"setting {n!r}", w)) for n, w in self.settings),
                 **{n: real(n, getattr(self, n)) for n in ("resolution_mps", "v_max_mps", "window_s", "tol_mps")},
                 **{n: integer(n, getattr(self, n)) for n in ("push_step", "chunk_size")},
                 "slots": None if self.slots is None else integer("slots", self.slots)}
@@ -169,8 +182,10 @@ class SweepSpec:
         spec = dataclasses.asdict(self)
         if spec["backend"] == "ipm":
             del spec["backend"]
+        if spec["settings"]:
+            del spec["weights"]  # unused
         for name, default in (("refine_width", 1), ("unroll", 1), ("block", 1),
-                              ("slots", None)):
+                              ("slots", None), ("settings", [])):
             if spec[name] == default:
                 del spec[name]
         blob = json.dumps({"spec": spec, "resolved": self._resolved(), "algorithm": ALGORITHM_VERSION}, sort_keys=True)
@@ -190,6 +205,19 @@ class SweepSpec:
         if self.dtype == "float32":
             out["x64"] = bool(jax.config.jax_enable_x64)
         return out
+
+    def setting_names(self) -> tuple:
+        """The names of the weight settings swept ("" for the single setting `weights`)."""
+        return tuple(n for n, _ in self.settings) or ("",)
+
+    def row_weights(self) -> np.ndarray:
+        """(K D, 6) the weights of every table row of a method: setting-major, then direction."""
+        ws = [w for _, w in self.settings] or [self.weights]
+        return np.repeat(np.asarray(ws, float), len(self.directions_deg), axis=0)
+
+    def row_directions(self) -> np.ndarray:
+        """(K D,) the push direction [deg] of every row (`row_weights`' order)."""
+        return np.tile(np.asarray(self.directions_deg, float), len(self.setting_names()))
 
     def solver(self) -> SolverConfig:
         return SolverConfig(backend=self.backend, warm_start=self.warm_start, unroll=self.unroll,
@@ -302,8 +330,8 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
         raise ConfigError(f"{out_dir} holds another sweep's results (key {foreign[0]}, in {foreign[1]}), which this "
                           f"sweep (key {key}) would overwrite: give it another output folder, or delete that one")
     os.makedirs(os.path.join(out_dir, "chunks", "rounds"), exist_ok=True)
-    dirs = np.asarray(spec.directions_deg, float)
-    chunks = [dirs[i : i + spec.chunk_size] for i in range(0, len(dirs), spec.chunk_size)]
+    dirs, row_w = spec.row_directions(), spec.row_weights()  # one row per setting and direction
+    chunks = [slice(i, i + spec.chunk_size) for i in range(0, len(dirs), spec.chunk_size)]
     n_iter = n_rounds(spec.resolution_mps, spec.v_max_mps, spec.refine_width)
     path = lambda name, c: os.path.join(out_dir, "chunks", f"{name}_{c:04d}.json")
     names = [*spec.methods, *(f"common_{m}" for m in spec.methods)]
@@ -317,13 +345,14 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
 
     def chunk(c):
         """(max-push parts per method, common-push parts per method) of chunk c, computed or loaded."""
-        d = chunks[c]
+        d = dirs[chunks[c]]
+        params_c = params.replace(weights=row_w[chunks[c]]) if spec.settings else params
         batches = {}  # each method's directions set up once (reference runs), only if something is computed
 
         def batch(m):
             if m not in batches:
                 cfg, init = methods[m]
-                batches[m] = batch_setup(d, params, cfg, init, spec.criteria(),
+                batches[m] = batch_setup(d, params_c, cfg, init, spec.criteria(),
                                           references=reference_store(out_dir, key, m, c))
             return batches[m]
 
@@ -385,12 +414,13 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
         results[m]["recovered_common"] = np.concatenate([np.asarray(p[1][m]["recovered"], bool) for p in parts])
     common = np.concatenate([p[2] for p in parts])
     rows = []
+    names = np.repeat(spec.setting_names(), len(spec.directions_deg))
     for m in spec.methods:
         r = results[m]
         for i, d in enumerate(dirs):
             lim, own = float(r["capture_limit_mps"][i]), float(r["timing_limit_mps"][i])
             rows.append({
-                "method": m, "direction_deg": float(d), "max_push_mps": float(r["max_push_mps"][i]),
+                "method": m, **({"setting": str(names[i])} if spec.settings else {}), "direction_deg": float(d), "max_push_mps": float(r["max_push_mps"][i]),
                 "recovery_time_s": float(r["recovery_time_s"][i]),
                 "recovery_time_common_s": float(r["recovery_time_common_s"][i]),
                 "common_push_mps": float(common[i]), "recovered_at_common": bool(r["recovered_common"][i]),
@@ -401,7 +431,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                 "saturated": bool(r["saturated"][i]), "reference_ok": bool(r["reference_ok"][i]),
                 "recovers_above_max": bool(r["recovers_above_max"][i]),
                 "size": spec.size, "T_s": spec.config(m).T, "N": spec.config(m).N, "M": spec.config(m).M,
-                "ds_form": spec.ds_form, "weights": " ".join(f"{w:g}" for w in spec.weights),
+                "ds_form": spec.ds_form, "weights": " ".join(f"{w:g}" for w in row_w[i]),
                 "v_ref_x_mps": spec.v_ref[0], "v_ref_y_mps": spec.v_ref[1],
                 "resolution_mps": spec.resolution_mps, "v_max_mps": spec.v_max_mps, "window_s": spec.window_s,
                 "tol_mps": spec.tol_mps, "push_step": spec.push_step, "dtype": spec.dtype, "backend": spec.backend,
@@ -411,8 +441,9 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     from flexjax.machine import device_info
 
     env = device_info()
-    png = plots.plot_sweep(rows, out_dir)
-    area = {m: _polar_area([r for r in rows if r["method"] == m]) for m in spec.methods}
+    curves = [dict(r, method=f"{r['method']} {r['setting']}") for r in rows] if spec.settings else rows
+    png = plots.plot_sweep(curves, out_dir)
+    area = {m: _polar_area([r for r in curves if r["method"] == m]) for m in sorted({r["method"] for r in curves})}
     meta = {
         "spec": dataclasses.asdict(spec), "key": key, "wall_time_s": time.time() - t0,
         "stored_compute_s": stored_compute_s(out_dir, key), "processes": count,

@@ -406,3 +406,37 @@ def test_concurrent_methods_run_at_once_keep_order_and_raise():
 
     with pytest.raises(ValueError, match="fixed failed"):
         _in_threads(f, ["variable", "fixed"])
+
+
+def test_weight_settings_sweep_in_one_batched_run_equals_separate_sweeps(tmp_path, capsys):
+    """`--weights` with a file of K named settings sweeps them in one run, with a setting column, and
+    every row equals the same setting's own sweep; the single-setting key is unchanged by the option."""
+    import csv
+    import json
+
+    from flexjax import cli
+
+    w = {"tracking": list(fj.config.WEIGHT_SETS["tracking"]), "soft": [0.01, 0.1, 0.001, 0.001, 0.01, 0.0001]}
+    f = tmp_path / "settings.json"
+    f.write_text(json.dumps({"settings": w}))
+    common = ["--directions", "0,90", "--methods", "fixed", "--resolution", "0.05", "--quiet"]
+    assert cli.main(["sweep", "--out", str(tmp_path / "both"), "--weights", str(f), *common]) == 0
+    both = list(csv.DictReader(open(tmp_path / "both" / "sweep.csv")))
+    assert [(r["setting"], r["direction_deg"]) for r in both] == [("tracking", "0"), ("tracking", "90"),
+                                                                   ("soft", "0"), ("soft", "90")]
+    for name, weights in w.items():
+        one = tmp_path / f"{name}.json"
+        one.write_text(json.dumps(weights))
+        assert cli.main(["sweep", "--out", str(tmp_path / name), "--weights", str(one), *common]) == 0
+        alone = list(csv.DictReader(open(tmp_path / name / "sweep.csv")))
+        assert "setting" not in alone[0]
+        mine = [r for r in both if r["setting"] == name]
+        for a, b in zip(alone, mine):
+            for k in ("direction_deg", "max_push_mps", "recovery_time_s", "capture_limit_mps", "weights"):
+                assert a[k] == b[k], (name, k)
+    assert SweepSpec(settings=()).key() == SweepSpec().key()
+    with pytest.raises(fj.FlexjaxError, match="distinct"):
+        SweepSpec(settings=(("a", w["soft"]), ("a", w["soft"])))
+    f.write_text(json.dumps({"settings": {"a": [1, 2]}}))
+    assert cli.main(["sweep", "--out", str(tmp_path / "bad"), "--weights", str(f), *common]) == 2
+    assert "expected 6 weights" in capsys.readouterr().err
