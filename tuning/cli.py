@@ -25,7 +25,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--heldout", default=",".join(f"{x:g}" for x in d.heldout_deg), help="held-out directions, deg")
     p.add_argument("--start", default="tracking", help="starting weights: 'tracking' or 'paper'")
     p.add_argument("--steps", type=int, default=d.steps, help="gradient iterations")
-    p.add_argument("--lr", type=float, default=d.lr, help="Adam step size on the log-weights")
+    p.add_argument("--lr", type=float, default=d.lr,
+                   help="first step length in log-weights along the normalised gradient (decays to a fifth)")
     p.add_argument("--baselines", default=",".join(d.baselines),
                    help="black-box tuners on the same rollout budget: cmaes, random (comma-separated), or none")
     p.add_argument("--popsize", type=int, default=d.popsize, help="settings per black-box generation")

@@ -54,7 +54,7 @@ def write(spec, state: dict, out_dir: str) -> dict:
     se = state["start_eval"]
     lim = {"train": np.asarray(se["train_limit"]), "heldout": np.asarray(se["heldout_limit"])}
     settings = {"start": spec.start_weights(), "paper": np.asarray(WEIGHT_SETS["paper"], float),
-                "gradient": weights_of(spec, np.asarray(state["gradient"]["x"])[None])[0]}
+                "gradient": weights_of(spec, np.asarray(state["gradient"]["best_x"])[None])[0]}
     for kind in spec.baselines:
         settings[kind] = weights_of(spec, np.asarray(state[kind]["best_x"])[None])[0]
     names = list(settings)

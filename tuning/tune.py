@@ -4,8 +4,11 @@ black-box baselines given the same closed-loop rollouts.
 The objective of a weight setting is the mean over the training directions of v*_d / L_d, v*_d the
 maximum recoverable push in direction d and L_d that direction's capture limit at the starting
 weights (fixed, so that no setting gains by moving its own limit). The gradient tuner climbs the
-surrogate's v* (`tuning.surrogate`: a smooth viability margin, bisection, implicit gradient) with
-Adam over the log-weights; the baselines climb the true metric (`tuning.metric`): CMA-ES (the
+surrogate's v* (`tuning.surrogate`: a smooth viability margin, bisection, implicit gradient) over
+the log-weights by steps of a given length along the normalised gradient (`optax.sgd` with a cosine
+decay), and returns the best setting it evaluated. Not Adam: its per-coordinate scaling moves
+weights whose gradient is all but zero (a4 and a5, |dJ| ~ 1e-4 against ~5e-2 for a2 and a3,
+measured at the fine size) as far per step as those that matter, and so follows noise; the baselines climb the true metric (`tuning.metric`): CMA-ES (the
 `cmaes` package) and random search, each stopped once it has simulated as many rollouts as the
 gradient tuner did. Every tuner's progress is judged on held-out directions by the true metric.
 
@@ -45,7 +48,8 @@ class TuneSpec:
         start: the starting weights, a name of `flexjax.config.WEIGHT_SETS` or 6 numbers.
         tuned: indices (0-based) of the weights a1..a6 that are tuned. a6 is left out by default:
             the plan's step-duration optimum does not depend on it (its gradient is exactly 0).
-        steps: gradient iterations. lr: Adam's step size on the log-weights.
+        steps: gradient iterations. lr: the first step's length in log-weights (Euclidean), decaying
+            to a fifth of it by the last (cosine).
         bound: the log-weights stay within start +- bound (a factor e^bound either way).
         seed: seed of the black-box baselines.
         baselines: black-box tuners to run on the same rollout budget ("cmaes", "random").
@@ -59,7 +63,7 @@ class TuneSpec:
     start: object = "tracking"
     tuned: tuple = (0, 1, 2, 3, 4)
     steps: int = 12
-    lr: float = 0.25
+    lr: float = 0.3
     bound: float = 4.0
     seed: int = 0
     baselines: tuple = ("cmaes", "random")
@@ -187,14 +191,14 @@ def tune(spec: TuneSpec, out_dir: str, progress: bool = True) -> dict:
     heldout = lambda w: _objective(metric.evaluate(w, spec.heldout_deg, problem), lim_h)
     start_held = float(np.mean(np.asarray(se["heldout"]) / lim_h))
 
-    # 1) gradient tuner: Adam on the surrogate's mean v* / L over the training directions
+    # 1) gradient tuner: normalised gradient ascent on the surrogate's mean v* / L over the training directions
     import optax
 
     sspec = spec.surrogate_spec()
     params, init = problem.params(), problem.init()
-    opt = optax.adam(spec.lr)
+    opt = optax.sgd(optax.cosine_decay_schedule(spec.lr, spec.steps, alpha=0.2))
     g = ck.get("gradient") or {"i": 0, "x": x0.tolist(), "opt": None, "rollouts": 0, "wall_s": 0.0,
-                                "curve": [[0, 0.0, start_held]], "train": []}
+                                "curve": [[0, 0.0, start_held]], "train": [], "best_x": x0.tolist(), "best_J": None}
     x = np.asarray(g["x"])
     state = opt.init(jnp.asarray(x))
     if g["opt"] is not None:
@@ -206,15 +210,19 @@ def tune(spec: TuneSpec, out_dir: str, progress: bool = True) -> dict:
         theta = np.tile(np.log(weights_of(spec, x[None])[0]), (B, 1))
         c = surrogate.critical_push(theta, spec.train_deg, params, init, sspec)
         J = float(np.mean(c.v / lim_t))
+        if g["best_J"] is None or J > g["best_J"]:
+            g["best_J"], g["best_x"] = J, x.tolist()
         dJ = np.mean(c.grad / lim_t[:, None], axis=0)[list(spec.tuned)]
-        upd, state = opt.update(jnp.asarray(-dJ), state)  # ascent
+        norm = float(np.linalg.norm(dJ))
+        upd, state = opt.update(jnp.asarray(-dJ / norm if norm > 0 else 0.0 * dJ), state)  # ascent
         x = np.clip(np.asarray(optax.apply_updates(jnp.asarray(x), upd)), lo_x, hi_x)
         g["i"] += 1
         g["rollouts"] += c.rollouts
         g["train"].append([g["i"], g["rollouts"], J])
         g["wall_s"] += time.time() - t0  # the tuner's own time; the held-out evaluation's is not counted
         if g["i"] % spec.eval_every == 0 or g["i"] == spec.steps:
-            g["curve"].append([g["rollouts"], g["wall_s"], float(heldout(weights_of(spec, x[None]))[0])])
+            best = np.asarray(g["best_x"])[None]
+            g["curve"].append([g["rollouts"], g["wall_s"], float(heldout(weights_of(spec, best))[0])])
         g["x"], g["opt"] = x.tolist(), [np.asarray(a).tolist() for a in jax.tree_util.tree_leaves(state)]
         ck.put(gradient=g)
         say("gradient", g["i"], spec.steps, f"surrogate objective {J:.4f}  rollouts {g['rollouts']}")
