@@ -20,6 +20,9 @@ declare -A ABOUT=(
   [paper]="the full paper-size sweep: 181 directions, T = 0.01 s, N = 150 (GPU: ~18 min on one H100)"
   [walks]="the paper's walking-push and push-recovery scenarios at the Herdt and paper sizes (~5 min)"
   [replay]="one fine-size sweep trial in full, 80 deg at 0.759 m/s, both timings (~3 min)"
+  [tune]="flexjax tune: gradient tuning of a1..a5, fine size, variable timing, against CMA-ES and random search (~25 min)"
+  [tune_fixed]="flexjax tune for fixed timing, gradient tuner only (~12 min)"
+  [surrogate_rank]="the tuning surrogate's v* against the sweep's for 50 random weight settings x 3 directions (~30 min)"
   [bench_cpu]="flexjax bench qp on the CPU: latency, throughput and accuracy against the reference solvers (~10 min)"
 )
 
@@ -70,6 +73,11 @@ case $exp in
     for m in variable fixed; do
       run flexjax replay --size fine --backend riccati --method "$m" --direction 80 --push 0.759375 --out "$scratch/$m"
     done ;;
+  tune) run flexjax tune --out "$scratch" ;;
+  tune_fixed) run flexjax tune --method fixed --baselines none --out "$scratch" ;;
+  surrogate_rank)
+    run python docs/experiments/surrogate_rank.py --out "$scratch" --size fine --method variable --settings 50 \
+      --directions 0,90,135 ;;
   bench_cpu)
     run flexjax bench qp --sizes herdt --backends ipm riccati --dtypes float64 --batches 1 256 --out "$scratch/bench_herdt.json"
     run flexjax bench qp --sizes paper --backends ipm riccati --block 10 --dtypes float64 --batches 1 16 \
@@ -84,6 +92,7 @@ case $exp in  # keep the docs small: table.png summarises the settings, the pape
   window_tolerance*) rm -f "$out"/w*_t*/*.png ;;
   walks) rm -f "$out"/*_herdt/*.png ;;
   replay) rm -f "$out"/*/walk_xy.png "$out"/*/walk_time.png ;;
+  tune*) rm -f "$out"/checkpoint.json ;;  # the resume state (summary.json holds the results)
 esac
 { echo "# bash docs/reproduce.sh $exp   (\$S: a scratch folder; its tables, metadata and plots are copied here)"
   printf '%s\n' "${cmds[@]}"; } > "$out/command.txt"

@@ -28,8 +28,9 @@ def test_python_example_runs_as_written(capsys):
 def test_shell_examples_parse():
     """Every `flexjax ...` line of the README's shell blocks is accepted by the CLI's parser."""
     from flexjax.cli import build_parser
+    from tuning import cli as tuning_cli
 
-    parser = build_parser()
+    parser, tune_parser = build_parser(), tuning_cli.build_parser()
     lines = [ln for block in _blocks("bash") for ln in block.splitlines()]
     commands = []
     for ln in lines:
@@ -42,7 +43,7 @@ def test_shell_examples_parse():
     assert ["sweep", "--out", "runs/sweep"] in commands  # the quick start's main job
     for argv in commands:
         try:
-            parser.parse_args(argv)
+            tune_parser.parse_args(argv[1:]) if argv[:1] == ["tune"] else parser.parse_args(argv)
         except SystemExit as e:  # argparse exits on an unknown option
             pytest.fail(f"flexjax {' '.join(argv)}: rejected by the parser ({e})")
 
@@ -119,3 +120,41 @@ def test_results_page_tables_match_the_result_files():
         elif not ln.startswith("|"):
             directions = None
     assert checked >= 15
+
+
+TUNING_LABELS = {"tracking (the start)": "start", "the paper's Table 2": "paper", "gradient tuner (a1..a5)": "gradient",
+                 "CMA-ES": "cmaes", "random search": "random"}
+TUNING_COLUMNS = (("heldout", "mean_fraction_of_limit"), ("heldout", "min_fraction_of_limit"),
+                  ("train", "mean_fraction_of_limit"))
+
+
+def _tuning_tables(text: str, default: str | None):
+    """(experiment, label, cells) of every row of the tuning tables ('| weights | held-out mean | ...') in
+    a page; the experiment is the section's (`## ... (`name`)`), else `default`."""
+    experiment, inside = default, False
+    for ln in text.splitlines():
+        if ln.startswith("## "):
+            found = re.findall(r"\(`(\w+)`", ln)
+            experiment = found[0] if found else default
+        elif ln.startswith("| weights | held-out mean |"):
+            inside = True
+        elif inside and ln.startswith("| ") and not ln.startswith("|---"):
+            label, *cells = [c.strip().strip("*") for c in ln.strip("|").split("|")]
+            yield experiment, label, cells
+        elif not ln.startswith("|"):
+            inside = False
+
+
+def test_tuning_tables_match_their_summaries():
+    """Every cell of the tuning tables (README, docs/results.md) is its run's summary.json, rounded."""
+    import json
+
+    checked = 0
+    for page, default in ((README, "tune"), (ROOT / "docs" / "results.md", None)):
+        for experiment, label, cells in _tuning_tables(page.read_text(), default):
+            assert label in TUNING_LABELS, f"unknown tuning row {label!r} in {page.name}"
+            s = json.load(open(RESULTS / experiment / "summary.json"))["settings"][TUNING_LABELS[label]]
+            for cell, (part, key) in zip(cells, TUNING_COLUMNS, strict=True):
+                assert _same(cell, str(s[part][key])), (page.name, experiment, label, key, cell, s[part][key])
+            checked += 1
+    assert checked >= 5

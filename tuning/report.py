@@ -87,6 +87,9 @@ def write(spec, state: dict, out_dir: str) -> dict:
         "settings": results,
         "heldout_gain_over_start": {n: results[n]["heldout"]["mean_fraction_of_limit"] / base - 1.0 for n in names},
         "tuners": {k: {"rollouts": v["rollouts"], "wall_s": v["wall_s"]} for k, v in tuners.items()},
+        "run_wall_s": state.get("run_s"),
+        "sensitivity_at_start": {"about": "dv*/dlog(a_j) [m/s] of the surrogate per training direction",
+                                 "rows": state["gradient"].get("sensitivity")},
         "walking": final["walking"],
     }
     atomic_json(os.path.join(out_dir, "params.json"), {"weights": settings["gradient"].tolist(),

@@ -173,6 +173,7 @@ def tune(spec: TuneSpec, out_dir: str, progress: bool = True) -> dict:
     Returns the summary dict.
     """
     os.makedirs(out_dir, exist_ok=True)
+    t_run = time.time()
     ck = _Checkpoint(out_dir, spec.key())
     problem = spec.problem
     start = spec.start_weights()
@@ -212,6 +213,8 @@ def tune(spec: TuneSpec, out_dir: str, progress: bool = True) -> dict:
         J = float(np.mean(c.v / lim_t))
         if g["best_J"] is None or J > g["best_J"]:
             g["best_J"], g["best_x"] = J, x.tolist()
+        if g["i"] == 0:  # dv*/dtheta per training direction at the start: which weights matter where
+            g["sensitivity"] = c.grad.tolist()
         dJ = np.mean(c.grad / lim_t[:, None], axis=0)[list(spec.tuned)]
         norm = float(np.linalg.norm(dJ))
         upd, state = opt.update(jnp.asarray(-dJ / norm if norm > 0 else 0.0 * dJ), state)  # ascent
@@ -264,6 +267,8 @@ def tune(spec: TuneSpec, out_dir: str, progress: bool = True) -> dict:
             b["curve"].append([b["rollouts"], b["wall_s"], h])
             ck.put(**{kind: b})
             say(kind, min(b["rollouts"], budget), budget, f"best training objective {b['best_J']:.4f}")
+    if not ck.get("done"):  # wall time of the invocation that finished the tuners (a resumed run: its last part)
+        ck.put(run_s=time.time() - t_run, done=True)
     return _finish(spec, ck, out_dir)
 
 
