@@ -137,6 +137,7 @@ def _plots(spec, tuners, results, lim, out_dir):
     held = np.deg2rad(spec.heldout_deg)
     ax.plot(held, np.zeros_like(held), "k^", ms=5, label="held-out directions")
     ax.set_thetamin(0); ax.set_thetamax(180)
+    ax.yaxis.set_major_locator(plt.MaxNLocator(4))  # fewer radial labels: they share the 0 deg baseline
     ax.set_title("max recoverable push [m/s] (90 deg = +x, 0 deg = -y)")
     ax.legend(loc="lower left", bbox_to_anchor=(-0.1, -0.25), ncol=2, fontsize=8)
     fig.tight_layout()

@@ -267,8 +267,8 @@ def tune(spec: TuneSpec, out_dir: str, progress: bool = True) -> dict:
             b["curve"].append([b["rollouts"], b["wall_s"], h])
             ck.put(**{kind: b})
             say(kind, min(b["rollouts"], budget), budget, f"best training objective {b['best_J']:.4f}")
-    if not ck.get("done"):  # wall time of the invocation that finished the tuners (a resumed run: its last part)
-        ck.put(run_s=time.time() - t_run, done=True)
+    if "run_s" not in ck.state:  # wall time of the invocation that finished the tuners (a resumed run: its last part)
+        ck.put(run_s=time.time() - t_run)
     return _finish(spec, ck, out_dir)
 
 
