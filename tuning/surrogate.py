@@ -3,9 +3,8 @@
 The sweep's metric (`flexjax.search.max_recoverable_push`) is the largest push whose pushed closed
 loop passes the recovery tests: discrete, so its gradient is zero almost everywhere. Near that
 boundary the pushed runs end by falling: the capture point leaves the region from which any
-sequence of steps can still capture it (`flexjax.capture.viable_support`; measured on the fine-size
-sweep's boundaries, a push 0.01-0.02 m/s above the maximum fails with "fell" and no failed solve
-before it). So the surrogate is built on that region:
+sequence of steps can still capture it (`flexjax.capture.viable_support`; e.g. `flexjax replay` of the
+fine-size sweep's 60 deg boundary, 0.014 m/s above it: "fell", no failed solve before it). So the surrogate is built on that region:
 
 * the viability margin of a sample, m_k = min_u (h_C(u) - u . (xi_k - f_0)) over the unit
   directions u of `flexjax.capture.outside_viable`'s polygon [m]: positive inside the region,
