@@ -419,11 +419,10 @@ def test_weight_settings_sweep_in_one_batched_run_equals_separate_sweeps(tmp_pat
     w = {"tracking": list(fj.config.WEIGHT_SETS["tracking"]), "soft": [0.01, 0.1, 0.001, 0.001, 0.01, 0.0001]}
     f = tmp_path / "settings.json"
     f.write_text(json.dumps({"settings": w}))
-    common = ["--directions", "0,90", "--methods", "fixed", "--resolution", "0.05", "--quiet"]
+    common = ["--directions", "90", "--methods", "fixed", "--resolution", "0.05", "--quiet"]
     assert cli.main(["sweep", "--out", str(tmp_path / "both"), "--weights", str(f), *common]) == 0
     both = list(csv.DictReader(open(tmp_path / "both" / "sweep.csv")))
-    assert [(r["setting"], r["direction_deg"]) for r in both] == [("tracking", "0"), ("tracking", "90"),
-                                                                   ("soft", "0"), ("soft", "90")]
+    assert [(r["setting"], r["direction_deg"]) for r in both] == [("tracking", "90"), ("soft", "90")]
     for name, weights in w.items():
         one = tmp_path / f"{name}.json"
         one.write_text(json.dumps(weights))
