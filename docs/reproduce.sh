@@ -21,7 +21,7 @@ declare -A ABOUT=(
   [walks]="the paper's walking-push and push-recovery scenarios at the Herdt and paper sizes (~5 min)"
   [replay]="one fine-size sweep trial in full, 80 deg at 0.759 m/s, both timings (~3 min)"
   [tune]="flexjax tune: gradient tuning of a1..a5, fine size, variable timing, against CMA-ES and random search (~25 min)"
-  [tune_fixed]="flexjax tune for fixed timing, gradient tuner only (~12 min)"
+  [tune_fixed]="flexjax tune for fixed timing, against the same baselines (~25-40 min)"
   [surrogate_rank]="the tuning surrogate's v* against the sweep's for 50 random weight settings x 3 directions (~30 min)"
   [bench_cpu]="flexjax bench qp on the CPU: latency, throughput and accuracy against the reference solvers (~10 min)"
 )
@@ -74,7 +74,7 @@ case $exp in
       run flexjax replay --size fine --backend riccati --method "$m" --direction 80 --push 0.759375 --out "$scratch/$m"
     done ;;
   tune) run flexjax tune --out "$scratch" ;;
-  tune_fixed) run flexjax tune --method fixed --baselines none --out "$scratch" ;;
+  tune_fixed) run flexjax tune --method fixed --out "$scratch" ;;
   surrogate_rank)
     run python docs/experiments/surrogate_rank.py --out "$scratch" --size fine --method variable --settings 50 \
       --directions 0,90,135 ;;
