@@ -145,6 +145,16 @@ def _alternating_values(a, b, q):
 VIABLE_DIRECTIONS = 64  # directions of the polygon that bounds the viable region in `outside_viable`
 
 
+def viable_margins(xi_rel, other_rel, side, params: Params, t_elapsed=0.0):
+    """(U,) h_C(u) - u . xi_rel [m] in the U = `VIABLE_DIRECTIONS` equally spaced unit directions u of
+    the fall test's polygon (`outside_viable`): positive where the capture point xi_rel (2,)
+    (relative to f_0 [m]) is inside that side of the polygon, negative beyond it. Arguments as
+    `viable_support`; differentiable in xi_rel, other_rel and params (almost everywhere)."""
+    th = jnp.arange(VIABLE_DIRECTIONS) * (2.0 * jnp.pi / VIABLE_DIRECTIONS)
+    u = jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1).astype(jnp.result_type(xi_rel, float))
+    return viable_support(u, other_rel, side, params, t_elapsed) - u @ xi_rel
+
+
 def outside_viable(xi_rel, other_rel, side, params: Params, t_elapsed=0.0):
     """() bool: the capture point xi_rel (2,) (relative to f_0 [m]) is outside the viable region,
     e . xi_rel > h_C(e) in one of `VIABLE_DIRECTIONS` equally spaced unit directions e: then no
@@ -156,10 +166,7 @@ def outside_viable(xi_rel, other_rel, side, params: Params, t_elapsed=0.0):
     support in 7,200 directions); a 16-gon reaches 10.5 and 27.0 mm (measured the same way, and
     by linear programming). A capture point that is not finite (NaN, inf) is outside too.
     Arguments as `viable_support`."""
-    th = jnp.arange(VIABLE_DIRECTIONS) * (2.0 * jnp.pi / VIABLE_DIRECTIONS)
-    e = jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1).astype(jnp.result_type(xi_rel, float))
-    return (jnp.any(e @ xi_rel > viable_support(e, other_rel, side, params, t_elapsed))
-            | ~jnp.all(jnp.isfinite(xi_rel)))
+    return jnp.any(viable_margins(xi_rel, other_rel, side, params, t_elapsed) < 0) | ~jnp.all(jnp.isfinite(xi_rel))
 
 
 def push_direction(direction_deg):
@@ -209,5 +216,5 @@ def standing_limit(params: Params):
     return omega * d_inf
 
 
-__all__ = ["capture_limit", "LIMIT_DIRECTIONS", "viable_support", "outside_viable", "push_direction", "cop_reach",
+__all__ = ["capture_limit", "LIMIT_DIRECTIONS", "viable_support", "viable_margins", "outside_viable", "push_direction", "cop_reach",
            "sampled", "standing_limit"]

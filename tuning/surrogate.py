@@ -97,15 +97,13 @@ def with_theta(params: Params, theta) -> Params:
 
 
 def sample_margins(tr, params: Params, T: float):
-    """(K, U) viability margins [m] of every sample of a trajectory along the U unit directions of
-    `flexjax.capture.outside_viable`'s polygon: h_C(u) - u . (xi - f_0), > 0 inside the region."""
-    th = jnp.arange(capture.VIABLE_DIRECTIONS) * (2.0 * jnp.pi / capture.VIABLE_DIRECTIONS)
-    u = jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1).astype(tr.com.dtype)
+    """(K, U) viability margins [m] of every sample of a trajectory (`flexjax.capture.viable_margins`,
+    the closed loop's fall test's polygon): > 0 inside the region."""
     p = capture.sampled(params, T)
 
     def one(xi, stance, other, k):
         side = jnp.where(other[1] >= stance[1], 1.0, -1.0)
-        return capture.viable_support(u, other - stance, side, p, k * T) - u @ (xi - stance)
+        return capture.viable_margins(xi - stance, other - stance, side, p, k * T)
 
     return jax.vmap(one)(tr.capture_point, tr.stance, tr.other, tr.k)
 
