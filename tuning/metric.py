@@ -5,14 +5,15 @@ with the closed-loop rollouts it simulated counted (the budget the tuners are co
 from __future__ import annotations
 
 import dataclasses
+import functools
 
-import jax.numpy as jnp
 import numpy as np
 
-from flexjax import recovery, scenarios, search
+from flexjax import recovery, search
 from flexjax.config import Params
 from flexjax.exceptions import ConfigError
-from flexjax.gait import GaitState, initial_state
+from flexjax.gait import GaitState
+from flexjax.sweep import SweepSpec
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,27 +39,32 @@ class Problem:
     v_max_mps: float = 1.5
 
     def __post_init__(self):
-        if self.size not in scenarios.SIZES:
-            raise ConfigError(f"size {self.size!r} unknown; choose one of {sorted(scenarios.SIZES)}")
         if self.method not in ("variable", "fixed"):
             raise ConfigError(f"method must be 'variable' or 'fixed', got {self.method!r}")
         object.__setattr__(self, "v_ref", tuple(float(v) for v in self.v_ref))
-        self.criteria()  # validates the window, tolerance and push step
+        self.sweep  # validates the size, the reference and the recovery test as the sweep does
+
+    @functools.cached_property
+    def sweep(self) -> SweepSpec:
+        """The `flexjax sweep` whose table this problem's metric reproduces (one method; the sweep's
+        scenario, criteria and initial state are the metric's, so the two cannot drift apart)."""
+        return SweepSpec(methods=(self.method,), size=self.size, v_ref=self.v_ref, window_s=self.window_s,
+                         tol_mps=self.tol_mps, push_step=self.push_step, resolution_mps=self.resolution_mps,
+                         v_max_mps=self.v_max_mps)
 
     def config(self):
-        return scenarios.SIZES[self.size](timing=self.method, ds_form="hull", objective="walk")
+        return self.sweep.config(self.method)
 
     def params(self, weights=None) -> Params:
-        """The problem's `Params` (float64) with `weights` (6,) (default: "tracking")."""
-        p = Params.with_weights("tracking" if weights is None else np.asarray(weights, float),
-                                v_ref=np.asarray(self.v_ref, float))
-        return p.astype(jnp.float64)
+        """The sweep's `Params` with `weights` (6,) (default: the sweep's, "tracking")."""
+        p = self.sweep.params()
+        return p if weights is None else p.replace(weights=np.asarray(weights, float))
 
     def criteria(self) -> recovery.RecoveryCriteria:
-        return recovery.RecoveryCriteria(window_s=self.window_s, tol_mps=self.tol_mps, push_step=self.push_step)
+        return self.sweep.criteria()
 
     def init(self) -> GaitState:
-        return initial_state(self.params(), self.config(), com_vel=(0.0, 0.0), dtype=jnp.float64)
+        return self.sweep.init(self.config())
 
 
 @dataclasses.dataclass(frozen=True)
