@@ -346,7 +346,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     def chunk(c):
         """(max-push parts per method, common-push parts per method) of chunk c, computed or loaded."""
         d = dirs[chunks[c]]
-        params_c = params.replace(weights=row_w[chunks[c]]) if spec.settings else params
+        params_c = params.replace(weights=row_w[chunks[c]].astype(spec.dtype))  # each row's setting
         batches = {}  # each method's directions set up once (reference runs), only if something is computed
 
         def batch(m):
