@@ -21,6 +21,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
+import scipy.stats  # noqa: E402
 
 from flexjax.config import WEIGHT_SETS  # noqa: E402
 from flexjax.files import atomic_json, atomic_write  # noqa: E402
@@ -29,17 +30,8 @@ from tuning import metric, surrogate  # noqa: E402
 
 
 def spearman(a, b) -> float:
-    """Spearman's rank correlation (average ranks for ties)."""
-    def ranks(x):
-        x = np.asarray(x, float)
-        order = np.argsort(x, kind="stable")
-        r = np.empty_like(x)
-        r[order] = np.arange(len(x))
-        for v in np.unique(x):  # ties share their mean rank
-            r[x == v] = r[x == v].mean()
-        return r
-    ra, rb = ranks(a), ranks(b)
-    return float(np.corrcoef(ra, rb)[0, 1])
+    """Spearman's rank correlation (average ranks for ties; NaN where either is constant)."""
+    return float(scipy.stats.spearmanr(a, b).statistic)
 
 
 def main(argv=None) -> int:
