@@ -27,7 +27,7 @@ from flexjax.config import MPCConfig, Params, validate_params
 from flexjax.exceptions import ConfigError
 from flexjax.gait import GaitState, nominal_feet_plan, sample_counts, validate_state
 from flexjax.mpc import plan_unchecked, advance_solution
-from flexjax.plants import LIPPlant
+from flexjax.plants import Command, LIPPlant
 from flexjax.qp import Status
 
 
@@ -118,7 +118,7 @@ class LoopState:
 
 def loop_init(init: GaitState, config: MPCConfig, plant=LIPPlant()) -> LoopState:
     """The closed loop's state before its first sample, from the initial `GaitState`."""
-    return LoopState(gait=init, plant=plant.init(init.com, init.com_vel), step=jnp.asarray(0, jnp.int32),
+    return LoopState(gait=init, plant=plant.init(init), step=jnp.asarray(0, jnp.int32),
                      pushed=jnp.asarray(False), fallen=jnp.asarray(False),
                      z_prev=jnp.full((config.n_var,), jnp.nan, init.com.dtype))
 
@@ -155,7 +155,8 @@ def loop_step(s: LoopState, i, params: Params, config: MPCConfig, push: Push, pl
     xi = com + vel / omega
     side = jnp.where(gs.other[1] >= gs.stance[1], 1.0, -1.0)
     rel = xi - gs.stance
-    fallen_now = fallen | capture.outside_viable(rel, gs.other - gs.stance, side, capture.sampled(params, T), gs.k * T)
+    fallen_now = (fallen | plant.fallen(ps)
+                  | capture.outside_viable(rel, gs.other - gs.stance, side, capture.sampled(params, T), gs.k * T))
     left = gs.stance[1] > gs.other[1]
     rec = dict(
         t=i * T, com=com, com_vel=vel, cop=cop, cop_cmd=cop_cmd, stance=gs.stance, other=gs.other,
@@ -164,9 +165,6 @@ def loop_step(s: LoopState, i, params: Params, config: MPCConfig, push: Push, pl
         step_duration=pl.step_duration, capture_point=xi, fallen=fallen_now,
         cop_violation=violation, footholds=pl.footholds,
     )
-    # plant
-    ps_next = plant.step(ps, cop, params, T)
-    ps_next = jax.tree_util.tree_map(lambda a, b: jnp.where(fallen_now, b, a), ps_next, ps)
     # timing (the paper: T = min(T_xstep, T_ystep) for the next QP)
     k_next = gs.k + 1
     if config.timing == "variable":
@@ -179,7 +177,12 @@ def loop_step(s: LoopState, i, params: Params, config: MPCConfig, push: Push, pl
     # a failed solve's footholds are an unconverged iterate, not bound by eqs. 23-24: keep the plan
     # of the last solve that succeeded (as its step duration is kept above)
     feet = jnp.where(pl.status == Status.SOLVED, pl.footholds, gs.feet_plan)
-    new_stance = jnp.where(land, feet[0], gs.stance)
+    # plant: one sample, the swing foot landing at its end where `land`
+    cmd = Command(cop=cop, stance=gs.stance, other=gs.other, target=feet[0], t=gs.k * T,
+                  t_double=n_ds * T, t_land=jnp.maximum(n_next, k_next) * T, left=left)
+    ps_next = plant.step(ps, cmd, params, T)
+    ps_next = jax.tree_util.tree_map(lambda a, b: jnp.where(fallen_now, b, a), ps_next, ps)
+    new_stance = jnp.where(land, plant.landed(ps_next, feet[0]), gs.stance)
     new_other = jnp.where(land, gs.stance, gs.other)
     feet_plan = jnp.where(land, _shift_plan(feet, gs.stance, params), feet)
     gs_next = gs.replace(

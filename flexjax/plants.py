@@ -1,10 +1,14 @@
-"""Plants the closed loop drives. A plant maps (state, CoP held for one sample) -> next state.
+"""Plants the closed loop drives. A plant maps (state, `Command` for one sample) -> next state.
 
-The exact LIP is built in; any other plant (such as a MuJoCo MJX biped) implements the same three methods:
+The exact LIP is built in; any other plant (such as the MuJoCo MJX biped of `sims.plant`) is a static,
+hashable object with the same methods:
 
-    init(com, com_vel) -> plant_state
-    step(plant_state, cop (2,), params, T) -> plant_state
+    init(gait: GaitState) -> plant_state
+    step(plant_state, cmd: Command, params, T) -> plant_state
     measure(plant_state) -> (com (2,), com_vel (2,))
+    push(plant_state, dv (2,)) -> plant_state           (a CoM velocity change [m/s])
+    landed(plant_state, planned (2,)) -> (2,)           (where the swing foot is once it has landed)
+    fallen(plant_state) -> () bool                      (a fall the capture test cannot see)
 """
 
 from __future__ import annotations
@@ -15,6 +19,32 @@ import jax
 import jax.numpy as jnp
 
 from flexjax import lip
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Command:
+    """What the closed loop asks of the plant for one sample of T (one instance).
+
+    Attributes:
+        cop: (2,) the CoP to hold [m] (the plan's first CoP, inside the support region).
+        stance, other: (2,) the stance foot and the other foot at the sample's start [m]; the other foot
+            is the swing foot once the double support is over.
+        target: (2,) the plan's next foothold, where the swing foot lands [m].
+        t: () time since the current step started [s]. t_double: () its double-support duration [s].
+        t_land: () the planned landing time since the step started [s] (the end of this sample when
+            the swing foot lands in it).
+        left: () bool, the stance foot is the left foot.
+    """
+
+    cop: jax.Array
+    stance: jax.Array
+    other: jax.Array
+    target: jax.Array
+    t: jax.Array
+    t_double: jax.Array
+    t_land: jax.Array
+    left: jax.Array
 
 
 @jax.tree_util.register_static
@@ -28,14 +58,14 @@ class LIPPlant:
 
     method: str = "exact"
 
-    def init(self, com, com_vel):
-        return (jnp.asarray(com), jnp.asarray(com_vel))
+    def init(self, gait):
+        return (jnp.asarray(gait.com), jnp.asarray(gait.com_vel))
 
-    def step(self, plant_state, cop, params, T: float):
+    def step(self, plant_state, cmd: Command, params, T: float):
         com, vel = plant_state
         A, B = lip.discretise(params.omega, T, self.method)
         x = jnp.stack([com, vel])  # (2 [pos, vel], 2 [axis])
-        x_next = A @ x + B[:, None] * cop[None, :]
+        x_next = A @ x + B[:, None] * cmd.cop[None, :]
         return (x_next[0], x_next[1])
 
     def measure(self, plant_state):
@@ -44,3 +74,9 @@ class LIPPlant:
     def push(self, plant_state, dv):
         com, vel = plant_state
         return (com, vel + dv)
+
+    def landed(self, plant_state, planned):
+        return planned
+
+    def fallen(self, plant_state):
+        return jnp.asarray(False)

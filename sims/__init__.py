@@ -1,1 +1,3 @@
-"""MJX models and simulations for flexjax (a 12-DoF biped plant); the package holds no models yet."""
+"""MJX models and simulations for flexjax: the paper's 12-DoF biped (`robot`), its leg kinematics, the walking
+controller that executes flexjax plans on it (`walker`), the biped as a closed-loop plant (`plant`) and its
+closed-loop runs (`walk`)."""

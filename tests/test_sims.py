@@ -1,0 +1,123 @@
+"""The MJX biped: its model against the paper's numbers, its kinematics and measurements against MuJoCo's
+own, and the closed loop on it (stands, walks, recovers)."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import flexjax as fj
+from flexjax.closed_loop import Push
+from sims import kinematics, robot
+from sims.plant import BipedPlant, com_state
+from sims.walk import simulate
+
+jax.config.update("jax_enable_x64", True)
+
+PLANT = BipedPlant()
+
+
+def test_model_matches_the_papers_robot():
+    spec = PLANT.spec
+    m = PLANT.models[0]
+    assert m.body_subtreemass[1] == pytest.approx(25.5)
+    assert m.nu == 12 and m.nv == 6 + 12
+    d = PLANT.init_data(np.zeros(2), np.zeros(2), np.array([0.0, 0.1]), np.array([0.0, -0.1]), 1.0)
+    assert float(d.subtree_com[1, 2]) == pytest.approx(1.0, abs=1e-3)  # omega^2 = 9.81 of Table 2
+    # soles flat on the floor, knees bent, joints inside their ranges
+    feet = np.asarray(d.site_xpos)
+    assert np.allclose(feet[:, 2], 0.0, atol=1e-9) and np.allclose(feet[:, :2], [[0, 0.1], [0, -0.1]], atol=1e-9)
+    q = np.asarray(d.qpos[7:])
+    assert 0.3 < q[3] < 1.2 and np.all(q >= m.jnt_range[1:, 0]) and np.all(q <= m.jnt_range[1:, 1])
+    # the contact spheres' rectangle holds the planner's single-support CoP box (Table 2)
+    margins = np.asarray(fj.Params().cop_margins)
+    assert spec.contacts[0] / 2 > max(margins[:2]) and spec.contacts[1] / 2 > max(margins[2:])
+    assert np.allclose(np.abs(m.actuator_forcerange[:6, 1]), spec.torque)
+
+
+def test_leg_ik_against_mujoco_forward_kinematics():
+    spec = PLANT.spec
+    m = PLANT.models[0]
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        r = np.array([rng.uniform(-0.25, 0.25), rng.uniform(-0.12, 0.12), -rng.uniform(0.6, 0.9)])
+        q = np.asarray(kinematics.leg_ik(jnp.asarray(r), spec.thigh, spec.shank))
+        d.qpos[:] = 0
+        d.qpos[3] = 1
+        d.qpos[7:13] = q
+        mujoco.mj_kinematics(m, d)
+        hip, ankle = d.xpos[m.body("left_hip_yaw").id], d.xpos[m.body("left_ankle").id]
+        np.testing.assert_allclose(ankle - hip, r, atol=1e-9)
+        np.testing.assert_allclose(d.xmat[m.body("left_foot").id].reshape(3, 3), np.eye(3), atol=1e-9)
+
+
+def test_com_velocity_and_push_against_finite_differences():
+    from mujoco import mjx
+
+    m, mx = PLANT.models
+    d = PLANT.init_data(np.array([0.01, -0.02]), np.array([0.3, -0.1]), np.array([0.0, 0.1]),
+                        np.array([0.1, -0.1]), 1.0)
+    rng = np.random.default_rng(1)
+    d = mjx.forward(mx, d.replace(qvel=d.qvel + 0.3 * rng.standard_normal(d.qvel.shape)))
+    c, v = com_state(m, d)
+    h = 1e-6
+    d2 = mjx.forward(mx, d.replace(qpos=mjx_integrate(mx, d, h)))
+    np.testing.assert_allclose((np.asarray(com_state(m, d2)[0]) - np.asarray(c)) / h, v, atol=1e-5)
+    # a push changes the CoM velocity by exactly dv, its position not at all
+    gait = fj.initial_state(fj.Params(), fj.MPCConfig.herdt())
+    ps = PLANT.init(gait)
+    pushed = PLANT.push(ps, jnp.array([0.3, -0.1]))
+    pushed = pushed.__class__(data=mjx.forward(mx, pushed.data), ref=pushed.ref, cop=pushed.cop,
+                              broken=pushed.broken)
+    (c0, v0), (c1, v1) = PLANT.measure(ps), PLANT.measure(pushed)
+    np.testing.assert_allclose(np.asarray(v1) - np.asarray(v0), [0.3, -0.1], atol=1e-12)
+    np.testing.assert_allclose(c1, c0, atol=1e-12)
+
+
+def mjx_integrate(mx, d, h):
+    m = PLANT.models[0]
+    q = np.asarray(d.qpos).copy()
+    mujoco.mj_integratePos(m, q, np.asarray(d.qvel), h)
+    return jnp.asarray(q)
+
+
+def test_broken_model_file_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<mujoco><worldbody><body><geom type='sphere'/></worldbody></mujoco>")
+    with pytest.raises(fj.ConfigError, match="cannot load"):
+        robot.load(path=bad)
+    wrong = tmp_path / "wrong.xml"
+    wrong.write_text("<mujoco><worldbody><body><freejoint/><geom type='sphere' size='0.1'/></body></worldbody>"
+                     "</mujoco>")
+    with pytest.raises(fj.ConfigError, match="lacks"):
+        robot.load(path=wrong)
+    with pytest.raises(fj.ConfigError, match="cannot load"):
+        robot.load(path=tmp_path / "missing.xml")
+
+
+def test_sample_time_must_be_a_multiple_of_the_physics_step():
+    params = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))
+    config = fj.MPCConfig(N=16, T=0.1003)
+    with pytest.raises(fj.FlexjaxError):
+        simulate(fj.initial_state(params, config), params, config, 3)
+
+
+def _walk(n_samples, push=None):
+    params = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))
+    config = fj.MPCConfig.fine()
+    tr, body = simulate(fj.initial_state(params, config), params, config, n_samples, push)
+    return jax.tree_util.tree_map(np.asarray, (tr, body)), params, config
+
+
+def test_walks_20_s_at_0_4_mps_with_the_realised_cop_following_the_plan():
+    (tr, body), params, config = _walk(400)
+    assert not tr.fallen.any()
+    assert np.all(body.trunk[:, 2] > 0.9) and np.all(np.abs(body.tilt) < 0.15)
+    # it walks at the reference speed: mean CoM velocity over the last 10 s
+    assert np.mean(tr.com_vel[200:, 0]) == pytest.approx(0.4, abs=0.05)
+    # the measured CoP of the contact forces follows the planner's CoP in single support
+    single = tr.support > 0
+    err = np.linalg.norm(body.cop - tr.cop, axis=1)[single]
+    assert np.sqrt(np.mean(err ** 2)) < 0.03
