@@ -34,7 +34,8 @@ from sims.walker import Measured, Reference, control
 @functools.lru_cache(maxsize=8)
 def _models(spec: robot.BipedSpec, path: str | None):
     m = robot.load(spec, path)
-    return m, mjx.put_model(m, impl="jax")
+    with jax.ensure_compile_time_eval():  # concrete arrays even when first asked for inside a trace
+        return m, mjx.put_model(m, impl="jax")
 
 
 def com_state(m, d):
