@@ -174,7 +174,7 @@ def _spec(a, **kw):
     return SweepSpec(size=a.size, weights=weights, settings=settings, v_ref=(a.v_ref, a.v_ref_y), ds_form=a.ds_form,
                      window_s=a.window, tol_mps=a.tol, push_step=a.push_step, dtype=a.dtype,
                      warm_start=a.warm_start, backend=_backend(a), unroll=a.unroll,
-                     block=a.block, **kw)
+                     block=a.block, plant=a.plant, **kw)
 
 
 def _directions(a) -> tuple:
@@ -313,6 +313,8 @@ def _add_scenario_arguments(s):
     from flexjax.scenarios import SIZES
 
     s.add_argument("--size", default="herdt", choices=sorted(SIZES))
+    s.add_argument("--plant", default="lip", choices=["lip", "mjx"],
+                   help="what the planner drives: lip (the exact LIP) or mjx (the 12-DoF biped in MuJoCo MJX)")
     s.add_argument("--window", type=float, default=6.0, help="s after the push")
     s.add_argument("--tol", type=float, default=0.05, help="m/s, velocity tolerance against the unpushed run")
     s.add_argument("--v-ref", type=float, default=0.4, help="forward velocity reference m/s")

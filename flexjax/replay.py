@@ -131,7 +131,7 @@ def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) 
     config, params, crit = spec.config(method), spec.params(), spec.criteria()
     init = spec.init(config)
     bt = batch_setup([direction_deg], params, config, init, crit,  # validates params and state
-                      keep_reference_runs=True)
+                      keep_reference_runs=True, plant=spec.plant_model())
     K = bt.spec.K
     dv = push_velocities(bt, np.full((bt.Bp, 1), push_mps))[0, 0]
     first = lambda tree: jax.tree_util.tree_map(lambda a: np.asarray(a)[0], tree)  # the batch's one direction

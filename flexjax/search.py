@@ -23,6 +23,7 @@ from flexjax.config import MPCConfig, Params, broadcast_params, params_batch_sha
 from flexjax.exceptions import ConfigError
 from flexjax.gait import GaitState, validate_state
 from flexjax.closed_loop import Trajectory
+from flexjax.plants import LIPPlant
 
 
 #: The keys of `max_recoverable_push`'s result (B,) arrays; the last three are bools.
@@ -121,11 +122,13 @@ def limits(bt: Batch) -> tuple[np.ndarray, np.ndarray]:
 
 
 def batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,
-                 criteria: recovery.RecoveryCriteria, references=None, keep_reference_runs: bool = False) -> Batch:
+                 criteria: recovery.RecoveryCriteria, references=None, keep_reference_runs: bool = False,
+                 plant=LIPPlant()) -> Batch:
     """Validated, sharded batch of one instance per direction, and its unpushed reference runs
     (`references(compute, shapes, sharding)`: optional memo of `_references`, `flexjax.chunk_store.reference_store`;
     `shapes()` gives the `Pool`'s shapes without simulating, `sharding` the batch axis's). With
-    `keep_reference_runs` (no memo then) the runs' trajectories are kept in `Batch.reference_runs`."""
+    `keep_reference_runs` (no memo then) the runs' trajectories are kept in `Batch.reference_runs`.
+    `plant`: the closed loop's static plant (default the exact LIP)."""
     dirs = np.asarray(directions_deg, dtype=float).reshape(-1)
     B = dirs.shape[0]
     if B == 0:
@@ -140,7 +143,7 @@ def batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitSta
                           f"direction), got batch shape {batch}")
     t_step = float(np.max(np.asarray(params.t_step)))
     spec = trials.TrialSpec(config, criteria, recovery.n_samples(t_step, config, criteria),
-                            segment=max(1, int(round(SEGMENT_S / config.T))))
+                            segment=max(1, int(round(SEGMENT_S / config.T))), plant=plant)
     ndev = len(jax.local_devices())
     Bp = int(math.ceil(B / ndev) * ndev)
     mesh = _mesh()
@@ -168,7 +171,7 @@ def _reference_pool(init, pb, spec):
 def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init: GaitState, *,
                          criteria: recovery.RecoveryCriteria = recovery.RecoveryCriteria(),
                          resolution: float = 0.01, v_max: float = 1.5, refine_width: int = 1,
-                         slots: int | None = None, progress=None) -> dict:
+                         slots: int | None = None, progress=None, plant=LIPPlant()) -> dict:
     """Largest recoverable push per direction, by a batched grid refined around the boundary.
 
     A coarse grid (spacing `coarse_step`) over (0, v_max] is simulated for every direction at once;
@@ -198,6 +201,8 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
             does not depend on it beyond rounding.
         progress: optional callable(done_rounds, total_rounds) (`n_rounds`), also within a round
             (done_rounds fractional: the share of the round's trials finished).
+        plant: the closed loop's static plant (default the exact LIP; `sims.plant.BipedPlant` for the
+            MJX biped).
 
     Returns:
         dict of numpy arrays (B,): max_push_mps, recovery_time_s (at max_push; inf if none),
@@ -212,7 +217,7 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
     _halvings(resolution, v_max)  # validates them before any compilation
     refine_width = checked_refine_width(refine_width)
     trials.slot_count(1, slots)
-    bt = batch_setup(directions_deg, params, config, init, criteria)
+    bt = batch_setup(directions_deg, params, config, init, criteria, plant=plant)
     return search_batch(bt, resolution, v_max, refine_width, slots, progress)
 
 

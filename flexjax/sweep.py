@@ -31,6 +31,7 @@ from flexjax.config import WEIGHT_SETS, MPCConfig, Params, SolverConfig, validat
 from flexjax.exceptions import ConfigError
 from flexjax.files import atomic_json, atomic_write
 from flexjax.gait import GaitState, initial_state
+from flexjax.plants import LIPPlant
 
 from flexjax.chunk_store import (cached_chunk, floats, foreign_sweep, jsonable, load_chunk, reference_store,
                                  round_store, skipping, stored_compute_s)
@@ -38,6 +39,15 @@ from flexjax.search import (BOOL_KEYS, RESULT_KEYS, batch_setup, checked_refine_
                             search_batch, times_at)
 
 METHODS = {"variable": "variable", "fixed": "fixed"}
+
+
+def _biped():
+    from sims.plant import BipedPlant  # mujoco is imported only for sweeps on the biped
+
+    return BipedPlant()
+
+
+PLANTS = {"lip": LIPPlant, "mjx": _biped}
 ALGORITHM_VERSION = 10  # part of the chunk key: a new version whenever the search, the QP, the plant, the fall
 # test or the limits compute something else, so chunks computed by another version are never reused (the key also
 # holds the resolved Params, MPCConfigs and initial states, `SweepSpec._resolved`)
@@ -81,6 +91,8 @@ class SweepSpec:
             key unless 1.
         slots: closed loops in flight at once per round (`max_recoverable_push`; None: a third of
             the round's trials). The same table up to rounding; part of the key unless None.
+        plant: "lip" (the exact LIP) or "mjx" (the 12-DoF biped of `sims`, MuJoCo MJX). Part of the
+            key unless "lip".
     """
 
     directions_deg: tuple = tuple(float(d) for d in range(0, 181, 10))
@@ -103,6 +115,7 @@ class SweepSpec:
     unroll: int = 1
     block: int = 1
     slots: int | None = None
+    plant: str = "lip"
 
     def __post_init__(self):
         self._normalise()
@@ -113,6 +126,8 @@ class SweepSpec:
         for m in self.methods:
             if m not in METHODS:
                 raise ConfigError(f"method {m!r} unknown; choose from {sorted(METHODS)}")
+        if self.plant not in PLANTS:
+            raise ConfigError(f"plant {self.plant!r} unknown; choose from {sorted(PLANTS)}")
         if self.size not in scenarios.SIZES:
             raise ConfigError(f"size {self.size!r} unknown; choose one of {sorted(scenarios.SIZES)}")
         for w in (self.weights, *(w for _, w in self.settings)):
@@ -185,7 +200,7 @@ class SweepSpec:
         if spec["settings"]:
             del spec["weights"]  # unused
         for name, default in (("refine_width", 1), ("unroll", 1), ("block", 1),
-                              ("slots", None), ("settings", [])):
+                              ("slots", None), ("settings", []), ("plant", "lip")):
             if spec[name] == default:
                 del spec[name]
         blob = json.dumps({"spec": spec, "resolved": self._resolved(), "algorithm": ALGORITHM_VERSION}, sort_keys=True)
@@ -231,6 +246,10 @@ class SweepSpec:
         """The sweep's `Params` (unbatched), in its dtype."""
         p = Params(weights=np.asarray(self.weights, float), v_ref=np.asarray(self.v_ref, float))
         return p.astype(jnp.float32) if self.dtype == "float32" else p
+
+    def plant_model(self):
+        """The closed loop's plant object (static): `LIPPlant()` or `sims.plant.BipedPlant()`."""
+        return PLANTS[self.plant]()
 
     def criteria(self) -> recovery.RecoveryCriteria:
         return recovery.RecoveryCriteria(window_s=self.window_s, tol_mps=self.tol_mps, push_step=self.push_step)
@@ -353,7 +372,8 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
             if m not in batches:
                 cfg, init = methods[m]
                 batches[m] = batch_setup(d, params_c, cfg, init, spec.criteria(),
-                                          references=reference_store(out_dir, key, m, c))
+                                          references=reference_store(out_dir, key, m, c),
+                                          plant=spec.plant_model())
             return batches[m]
 
         def first_of(m):  # the method's maximum pushes (Fig. 12b)
@@ -435,6 +455,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                 "v_ref_x_mps": spec.v_ref[0], "v_ref_y_mps": spec.v_ref[1],
                 "resolution_mps": spec.resolution_mps, "v_max_mps": spec.v_max_mps, "window_s": spec.window_s,
                 "tol_mps": spec.tol_mps, "push_step": spec.push_step, "dtype": spec.dtype, "backend": spec.backend,
+                **({"plant": spec.plant} if spec.plant != "lip" else {}),
             })
     write_table(rows, out_dir)
     from flexjax import plots

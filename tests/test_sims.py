@@ -121,3 +121,37 @@ def test_walks_20_s_at_0_4_mps_with_the_realised_cop_following_the_plan():
     single = tr.support > 0
     err = np.linalg.norm(body.cop - tr.cop, axis=1)[single]
     assert np.sqrt(np.mean(err ** 2)) < 0.03
+
+
+def test_sweep_spec_names_its_plant():
+    from flexjax.sweep import SweepSpec
+
+    assert SweepSpec(plant="mjx").key() != SweepSpec().key()
+    assert SweepSpec(plant="lip").key() == SweepSpec().key()  # the LIP sweeps' keys are unchanged
+    with pytest.raises(fj.ConfigError, match="plant"):
+        SweepSpec(plant="robot")
+
+
+@pytest.mark.slow
+def test_sweep_on_the_biped_writes_the_lip_sweeps_table_and_resumes(tmp_path):
+    import csv
+
+    from flexjax.sweep import SweepSpec, run_sweep
+
+    spec = SweepSpec(directions_deg=(90.0,), methods=("fixed",), plant="mjx", resolution_mps=0.1, v_max_mps=0.6,
+                     window_s=2.0)
+    lip = SweepSpec(directions_deg=(90.0,), methods=("fixed",), resolution_mps=0.1, v_max_mps=0.6, window_s=2.0)
+    assert spec.key() != lip.key()
+    run_sweep(spec, str(tmp_path), progress=False)
+    rows = list(csv.DictReader(open(tmp_path / "sweep.csv")))
+    run_sweep(lip, str(tmp_path / "lip"), progress=False)
+    lip_rows = list(csv.DictReader(open(tmp_path / "lip" / "sweep.csv")))
+    assert set(rows[0]) == set(lip_rows[0]) | {"plant"} and rows[0]["plant"] == "mjx"
+    (row,) = rows
+    assert row["reference_ok"] == "True"
+    v = float(row["max_push_mps"])
+    assert 0.1 <= v <= float(row["capture_limit_mps"])  # the robot walks, is pushed, recovers, never beyond the limit
+    # a second run finds every chunk stored: the same table without simulating
+    before = (tmp_path / "sweep.csv").read_text()
+    run_sweep(spec, str(tmp_path), progress=False)
+    assert (tmp_path / "sweep.csv").read_text() == before
