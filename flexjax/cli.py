@@ -1,5 +1,6 @@
 """Command line: `flexjax walk`, `flexjax sweep`, `flexjax replay`, `flexjax bench qp|trials` (the
-benchmarks package's own command lines) and `flexjax tune` (the tuning package's)."""
+benchmarks package's own command lines), `flexjax tune` (the tuning package's) and `flexjax sim` (the sims
+package's)."""
 
 from __future__ import annotations
 
@@ -406,15 +407,25 @@ def build_parser() -> argparse.ArgumentParser:
                        add_help=False)
     t.add_argument("args", nargs=argparse.REMAINDER, help="the tuner's options")
     t.set_defaults(func=cmd_tune)
+    m = sub.add_parser("sim", help="the MJX biped: `flexjax sim render` pictures one pushed walk; "
+                                   "`flexjax sim render --help` lists its options", add_help=False)
+    m.add_argument("args", nargs=argparse.REMAINDER, help="the simulation's options")
+    m.set_defaults(func=cmd_sim)
     return p
+
+
+def cmd_sim(a) -> int:
+    from sims import cli
+
+    return cli.main(a.args)
 
 
 def main(argv=None) -> int:
     from flexjax.exceptions import FlexjaxError
 
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["tune"]:  # its own parser takes every option (argparse's REMAINDER would not take a leading one)
-        a = argparse.Namespace(func=cmd_tune, args=argv[1:])
+    if argv[:1] in (["tune"], ["sim"]):  # their own parsers take every option (argparse's REMAINDER would not take a leading one)
+        a = argparse.Namespace(func=cmd_tune if argv[0] == "tune" else cmd_sim, args=argv[1:])
     else:
         a = build_parser().parse_args(argv)
     try:

@@ -24,7 +24,7 @@ class BodyRecord:
         cop: (K, 2) mean measured CoP of the feet's contact forces over the sample [m] (NaN if airborne).
         trunk: (K, 3) trunk frame position [m]. tilt: (K, 2) trunk roll and pitch [rad].
         bodies: (K, nbody, 3) every body's frame position [m] (for a stick figure).
-        joints: (K, 12) joint angles [rad].
+        joints: (K, 12) joint angles [rad]. qpos: (K, 19) the whole MuJoCo position (for its renderer).
     """
 
     cop: jax.Array
@@ -32,6 +32,7 @@ class BodyRecord:
     tilt: jax.Array
     bodies: jax.Array
     joints: jax.Array
+    qpos: jax.Array
 
 
 def _run(init: GaitState, params: Params, config: MPCConfig, n_samples: int, push: Push, plant: BipedPlant):
@@ -39,7 +40,7 @@ def _run(init: GaitState, params: Params, config: MPCConfig, n_samples: int, pus
         s, rec = loop_step(s, i, params, config, push, plant)
         d = s.plant.data
         body = BodyRecord(cop=s.plant.cop, trunk=d.qpos[:3], tilt=tilt(d.qpos[3:7]), bodies=d.xpos,
-                          joints=d.qpos[7:])
+                          joints=d.qpos[7:], qpos=d.qpos)
         return s, (rec, body)
 
     _, (rec, body) = jax.lax.scan(one, loop_init(init, config, plant), jnp.arange(n_samples))

@@ -155,3 +155,23 @@ def test_sweep_on_the_biped_writes_the_lip_sweeps_table_and_resumes(tmp_path):
     before = (tmp_path / "sweep.csv").read_text()
     run_sweep(spec, str(tmp_path), progress=False)
     assert (tmp_path / "sweep.csv").read_text() == before
+
+
+def test_sim_render_rejects_bad_options(capsys):
+    from flexjax.cli import main
+
+    assert main(["sim", "render", "--duration", "-1"]) == 2
+    assert "error" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_sim_render_writes_its_pictures(tmp_path):
+    import json
+
+    from flexjax.cli import main
+
+    assert main(["sim", "render", "--out", str(tmp_path), "--duration", "3", "--push", "0.1"]) == 0
+    summary = json.loads((tmp_path / "render.json").read_text())
+    assert summary["robot_fall_time_s"] == -1.0
+    for name in ("walk.gif", "robot_vs_lip.png", "trajectory.npz"):
+        assert (tmp_path / name).stat().st_size > 1000
