@@ -28,9 +28,10 @@ def test_python_example_runs_as_written(capsys):
 def test_shell_examples_parse():
     """Every `flexjax ...` line of the README's shell blocks is accepted by the CLI's parser."""
     from flexjax.cli import build_parser
+    from sims import cli as sims_cli
     from tuning import cli as tuning_cli
 
-    parser, tune_parser = build_parser(), tuning_cli.build_parser()
+    parser, tune_parser, sim_parser = build_parser(), tuning_cli.build_parser(), sims_cli.parser()
     lines = [ln for block in _blocks("bash") for ln in block.splitlines()]
     commands = []
     for ln in lines:
@@ -43,7 +44,12 @@ def test_shell_examples_parse():
     assert ["sweep", "--out", "runs/sweep"] in commands  # the quick start's main job
     for argv in commands:
         try:
-            tune_parser.parse_args(argv[1:]) if argv[:1] == ["tune"] else parser.parse_args(argv)
+            if argv[:1] == ["tune"]:
+                tune_parser.parse_args(argv[1:])
+            elif argv[:1] == ["sim"]:
+                sim_parser.parse_args(argv[1:])
+            else:
+                parser.parse_args(argv)
         except SystemExit as e:  # argparse exits on an unknown option
             pytest.fail(f"flexjax {' '.join(argv)}: rejected by the parser ({e})")
 
