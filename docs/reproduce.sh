@@ -23,6 +23,7 @@ declare -A ABOUT=(
   [tune]="flexjax tune: gradient tuning of a1..a5, fine size, variable timing, against CMA-ES and random search (~30 min)"
   [tune_fixed]="flexjax tune for fixed timing, against the same baselines (~25-40 min)"
   [surrogate_rank]="the tuning surrogate's v* against the sweep's for 50 random weight settings x 3 directions (~30 min)"
+  [mjx_sweep]="the sweep on the MJX biped beside the LIP's: 5 directions, Herdt size, 0.05 m/s, 3 s window (~25 min)"
   [bench_cpu]="flexjax bench qp on the CPU: latency, throughput and accuracy against the reference solvers (~10 min)"
 )
 
@@ -78,6 +79,11 @@ case $exp in
   surrogate_rank)
     run python docs/experiments/surrogate_rank.py --out "$scratch" --size fine --method variable --settings 50 \
       --directions 0,90,135 ;;
+  mjx_sweep)
+    opts=(--directions 0,45,90,135,180 --resolution 0.05 --v-max 0.8 --window 3)
+    sweep mjx --plant mjx "${opts[@]}"
+    sweep lip "${opts[@]}"
+    run python docs/experiments/mjx_vs_lip.py --mjx "$scratch/mjx" --lip "$scratch/lip" --out "$scratch" ;;
   bench_cpu)
     run flexjax bench qp --sizes herdt --backends ipm riccati --dtypes float64 --batches 1 256 --out "$scratch/bench_herdt.json"
     run flexjax bench qp --sizes paper --backends ipm riccati --block 10 --dtypes float64 --batches 1 16 \
@@ -93,6 +99,7 @@ case $exp in  # keep the docs small: table.png summarises the settings, the pape
   walks) rm -f "$out"/*_herdt/*.png ;;
   replay) rm -f "$out"/*/walk_xy.png "$out"/*/walk_time.png ;;
   tune*) rm -f "$out"/checkpoint.json ;;  # the resume state (summary.json holds the results)
+  mjx_sweep) rm -f "$out"/*/*.png ;;  # polar.png compares the two
 esac
 { echo "# bash docs/reproduce.sh $exp   (\$S: a scratch folder; its tables, metadata and plots are copied here)"
   printf '%s\n' "${cmds[@]}"; } > "$out/command.txt"

@@ -1,0 +1,69 @@
+"""The biped's sweep beside the LIP's: per method and direction the maximum recoverable push of each, their
+ratio and the capture limit, from two `flexjax sweep` outputs with the same options but `--plant`.
+
+    python docs/experiments/mjx_vs_lip.py --mjx DIR --lip DIR --out DIR    # writes table.csv and polar.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+
+import numpy as np
+
+
+def rows_of(path):
+    with open(os.path.join(path, "sweep.csv")) as f:
+        return {(r["method"], float(r["direction_deg"])): r for r in csv.DictReader(f)}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--mjx", required=True)
+    ap.add_argument("--lip", required=True)
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args()
+    mjx, lip = rows_of(a.mjx), rows_of(a.lip)
+    if set(mjx) != set(lip):
+        raise SystemExit("the two sweeps have different methods or directions")
+    os.makedirs(a.out, exist_ok=True)
+    table = []
+    for key in sorted(mjx):
+        r, l = mjx[key], lip[key]
+        vr, vl = float(r["max_push_mps"]), float(l["max_push_mps"])
+        table.append({"method": key[0], "direction_deg": key[1], "robot_max_push_mps": vr, "lip_max_push_mps": vl,
+                      "ratio": vr / vl if vl > 0 else float("nan"), "capture_limit_mps": float(r["capture_limit_mps"]),
+                      "robot_reference_ok": r["reference_ok"], "robot_saturated": r["saturated"]})
+    with open(os.path.join(a.out, "table.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(table[0]))
+        w.writeheader()
+        for t in table:
+            w.writerow({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in t.items()})
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(subplot_kw={"projection": "polar"}, figsize=(6, 4.5))
+    for method, colour in (("variable", "tab:blue"), ("fixed", "tab:green")):
+        rows = [t for t in table if t["method"] == method]
+        if not rows:
+            continue
+        th = np.deg2rad([t["direction_deg"] for t in rows])
+        ax.plot(th, [t["lip_max_push_mps"] for t in rows], "--o", color=colour, ms=3, label=f"LIP, {method}")
+        ax.plot(th, [t["robot_max_push_mps"] for t in rows], "-o", color=colour, ms=4, label=f"robot, {method}")
+    th = np.deg2rad([t["direction_deg"] for t in table if t["method"] == table[0]["method"]])
+    ax.plot(th, [t["capture_limit_mps"] for t in table if t["method"] == table[0]["method"]], ":", color="k",
+            label="capture limit")
+    ax.set_thetamin(0)
+    ax.set_thetamax(180)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.set_title("maximum recoverable push [m/s]: MJX biped and LIP", fontsize=9)
+    fig.savefig(os.path.join(a.out, "polar.png"), dpi=130, bbox_inches="tight")
+    for t in table:
+        print(t)
+
+
+if __name__ == "__main__":
+    main()
