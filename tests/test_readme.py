@@ -164,3 +164,26 @@ def test_tuning_tables_match_their_summaries():
                 assert _same(cell, str(s[part][key])), (page.name, experiment, label, key, cell, s[part][key])
             checked += 1
     assert checked >= 5
+
+
+def test_biped_table_matches_its_result_file():
+    """The README's robot / LIP table is docs/results/mjx_sweep/table.csv, rounded."""
+    import csv
+
+    with open(ROOT / "docs" / "results" / "mjx_sweep" / "table.csv") as f:
+        table = {(r["method"], float(r["direction_deg"])): r for r in csv.DictReader(f)}
+    lines = README.read_text().splitlines()
+    header = next(ln for ln in lines if ln.startswith("  | direction [deg] |"))  # the indented table
+    directions = [float(c) for c in header.strip().strip("|").split("|")[1:]]
+    checked = 0
+    for ln in lines:
+        m = re.match(r"\s*\| robot / LIP, (\w+) \[m/s\] \|", ln)
+        if not m:
+            continue
+        cells = [c.strip() for c in ln.strip().strip("|").split("|")[1:]]
+        for d, cell in zip(directions, cells, strict=True):
+            robot, lip = (c.strip() for c in cell.split("/"))
+            row = table[(m.group(1), d)]
+            assert _same(robot, row["robot_max_push_mps"]) and _same(lip, row["lip_max_push_mps"]), (m.group(1), d)
+        checked += 1
+    assert checked == 2
