@@ -10,7 +10,7 @@ import pytest
 import flexjax as fj
 from flexjax.closed_loop import Push
 from sims import kinematics, robot
-from sims.plant import BipedPlant, com_state
+from sims.plant import BipedPlant, BipedState, com_state
 from sims.walk import simulate
 
 jax.config.update("jax_enable_x64", True)
@@ -18,17 +18,33 @@ jax.config.update("jax_enable_x64", True)
 PLANT = BipedPlant()
 
 
+def _standing(m, spec, com_height=1.0):
+    """C MuJoCo data of the robot standing with its soles at (0, +-0.1, 0) and its CoM at (0, 0, com_height)."""
+    d = mujoco.MjData(m)
+    base = np.array([0.0, 0.0, com_height])
+    for _ in range(20):
+        d.qpos[:3], d.qpos[3:7] = base, [1, 0, 0, 0]
+        for i, y in enumerate((0.1, -0.1)):
+            hip = base + [0.0, (1 if i == 0 else -1) * spec.hip_width / 2, -spec.hip_drop]
+            ankle = np.array([0.0, y, spec.ankle_height])
+            d.qpos[7 + 6 * i: 13 + 6 * i] = np.asarray(kinematics.leg_ik(jnp.asarray(ankle - hip), spec.thigh,
+                                                                          spec.shank))
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        base = base + ([0.0, 0.0, com_height] - d.subtree_com[1])
+    return d
+
+
 def test_model_matches_the_papers_robot():
     spec = PLANT.spec
     m = PLANT.models[0]
     assert m.body_subtreemass[1] == pytest.approx(25.5)
     assert m.nu == 12 and m.nv == 6 + 12
-    d = PLANT.init_data(np.zeros(2), np.zeros(2), np.array([0.0, 0.1]), np.array([0.0, -0.1]), 1.0)
-    assert float(d.subtree_com[1, 2]) == pytest.approx(1.0, abs=1e-3)  # omega^2 = 9.81 of Table 2
-    # soles flat on the floor, knees bent, joints inside their ranges
-    feet = np.asarray(d.site_xpos)
+    d = _standing(m, spec)
+    assert d.subtree_com[1, 2] == pytest.approx(1.0, abs=1e-9)  # omega^2 = 9.81 of Table 2
+    feet = d.site_xpos
     assert np.allclose(feet[:, 2], 0.0, atol=1e-9) and np.allclose(feet[:, :2], [[0, 0.1], [0, -0.1]], atol=1e-9)
-    q = np.asarray(d.qpos[7:])
+    q = d.qpos[7:]  # knees bent, every joint inside its range
     assert 0.3 < q[3] < 1.2 and np.all(q >= m.jnt_range[1:, 0]) and np.all(q <= m.jnt_range[1:, 1])
     # the contact spheres' rectangle holds the planner's single-support CoP box (Table 2)
     margins = np.asarray(fj.Params().cop_margins)
@@ -57,23 +73,19 @@ def test_com_velocity_and_push_against_finite_differences():
     from mujoco import mjx
 
     m, mx = PLANT.models
-    d = PLANT.init_data(np.array([0.01, -0.02]), np.array([0.3, -0.1]), np.array([0.0, 0.1]),
-                        np.array([0.1, -0.1]), 1.0)
+    d = _standing(m, PLANT.spec)
     rng = np.random.default_rng(1)
-    d = mjx.forward(mx, d.replace(qvel=d.qvel + 0.3 * rng.standard_normal(d.qvel.shape)))
-    c, v = com_state(m, d)
+    d.qvel[:] = 0.3 * rng.standard_normal(m.nv)
+    dx = mjx.forward(mx, mjx.put_data(m, d))
+    c, v = com_state(m, dx)
     h = 1e-6
-    d2 = mjx.forward(mx, d.replace(qpos=mjx_integrate(mx, d, h)))
+    d2 = mjx.forward(mx, dx.replace(qpos=mjx_integrate(mx, dx, h)))
     np.testing.assert_allclose((np.asarray(com_state(m, d2)[0]) - np.asarray(c)) / h, v, atol=1e-5)
     # a push changes the CoM velocity by exactly dv, its position not at all
-    gait = fj.initial_state(fj.Params(), fj.MPCConfig.herdt())
-    ps = PLANT.init(gait)
-    pushed = PLANT.push(ps, jnp.array([0.3, -0.1]))
-    pushed = pushed.__class__(data=mjx.forward(mx, pushed.data), ref=pushed.ref, cop=pushed.cop,
-                              broken=pushed.broken)
-    (c0, v0), (c1, v1) = PLANT.measure(ps), PLANT.measure(pushed)
-    np.testing.assert_allclose(np.asarray(v1) - np.asarray(v0), [0.3, -0.1], atol=1e-12)
-    np.testing.assert_allclose(c1, c0, atol=1e-12)
+    pushed = mjx.forward(mx, PLANT.push(BipedState(dx, None, None, None), jnp.array([0.3, -0.1])).data)
+    (c1, v1) = com_state(m, pushed)
+    np.testing.assert_allclose(np.asarray(v1) - np.asarray(v), [0.3, -0.1, 0.0], atol=1e-12)
+    np.testing.assert_allclose(c1, c, atol=1e-12)
 
 
 def mjx_integrate(mx, d, h):
@@ -113,6 +125,8 @@ def _walk(n_samples, push=None):
 
 def test_walks_20_s_at_0_4_mps_with_the_realised_cop_following_the_plan():
     (tr, body), params, config = _walk(400)
+    np.testing.assert_allclose(tr.com[0], [0.0, 0.0], atol=1e-3)  # the plant starts at the gait's CoM state
+    np.testing.assert_allclose(tr.com_vel[0], [0.0, 0.0], atol=1e-3)
     assert not tr.fallen.any()
     assert np.all(body.trunk[:, 2] > 0.9) and np.all(np.abs(body.tilt) < 0.15)
     # it walks at the reference speed: mean CoM velocity over the last 10 s
