@@ -1,5 +1,5 @@
-"""Shared test set-up: float64 on, one compilation cache per test run, random gait states, and a CPU
-reference QP solver.
+"""Shared test set-up: float64 on, quick XLA compiles, one compilation cache per test run, random
+gait states, and a CPU reference QP solver.
 
 float64 is enabled at import (before any test module builds arrays); tests that need float32 cast
 explicitly (`cast_tree`).
@@ -10,9 +10,34 @@ from __future__ import annotations
 import os
 import shutil
 import struct
+import subprocess
+import sys
 import tempfile
 
-import jax
+# XLA:CPU compiles with little optimisation in the test run. Most tests run each compiled closed
+# loop or solver a few times, so compiling dominates them: measured on the 2-core machine, the
+# Herdt-size closed loop compiles in 3.8 s instead of 14.6 s and runs 80 samples in 0.27 s
+# instead of 0.13 s. The programs compute the same operations (no fast math), so results agree to
+# rounding. XLA reads XLA_FLAGS when JAX creates its CPU client, so they are set before JAX is
+# imported, here; the xdist workers and CLI subprocesses inherit them; flags the user set come after
+# these and win. XLA aborts on a flag it does not know, so a subprocess first checks that this
+# jaxlib accepts them, and without them the tests run as before, only slower.
+_QUICK_COMPILE_FLAGS = ("--xla_backend_optimization_level=0", "--xla_llvm_disable_expensive_passes=true",
+                        "--xla_cpu_use_fusion_emitters=false")
+
+
+def _quick_compile_flags_accepted() -> bool:
+    env = {**os.environ, "XLA_FLAGS": " ".join(_QUICK_COMPILE_FLAGS), "JAX_PLATFORMS": "cpu"}
+    probe = "import jax.numpy as jnp; jnp.zeros(1).block_until_ready()"
+    return subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, timeout=300).returncode == 0
+
+
+if "FLEXJAX_TEST_XLA_FLAGS_CHECKED" not in os.environ:  # once per run: the workers inherit the answer
+    os.environ["FLEXJAX_TEST_XLA_FLAGS_CHECKED"] = "1"
+    if _quick_compile_flags_accepted():
+        os.environ["XLA_FLAGS"] = " ".join((*_QUICK_COMPILE_FLAGS, os.environ.get("XLA_FLAGS", ""))).strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

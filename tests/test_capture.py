@@ -151,10 +151,12 @@ def test_a_capture_point_over_the_foot_is_never_a_fall():
     lo, hi = (np.asarray(a) for a in fj.support.foot_box(p))
     rng = np.random.default_rng(0)
     points = np.concatenate([rng.uniform(lo, hi, (64, 2)), np.stack(np.meshgrid(*zip(lo, hi)), -1).reshape(-1, 2)])
+    # every point at once (one compiled test for all the cases)
+    outside = jax.jit(jax.vmap(capture.outside_viable, in_axes=(0, None, None, None, None)))
     for side, other in ((1.0, np.array([0.0, 0.2])), (-1.0, np.array([0.0, -0.2])), (1.0, np.array([0.3, 0.3]))):
         for t_el in np.linspace(0.0, 1.0, 11):
-            for x in points:
-                assert not bool(capture.outside_viable(0.999 * x, other, side, p, t_el)), (side, other, t_el, x)
+            out = np.asarray(outside(0.999 * points, other, side, p, t_el))
+            assert out.shape == (len(points),) and not out.any(), (side, other, t_el, points[out])
 
 
 def test_lateral_limit_is_asymmetric_and_directional():

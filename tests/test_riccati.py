@@ -31,6 +31,10 @@ def _ric(config):
     return config.replace(solver=RICCATI)
 
 
+# stagewise.build compiled (one program per config; run op by op it takes ~0.8 s per state at the Herdt size)
+_build = jax.jit(stagewise.build, static_argnums=2)
+
+
 @functools.lru_cache(maxsize=None)
 def ric_plan_and_qp(config):
     """jit(vmap) of (riccati plan, build_qp's (H, g, G, h)) over states and params."""
@@ -362,7 +366,7 @@ def test_riccati_gradients_through_lam_and_s():
     for config in (fj.MPCConfig.herdt(ds_form="hull"),):
         states = random_states(rng, P64, config, 8)
         for i in range(8):
-            qp, _, _ = stagewise.build(index(states, i), P64, config)
+            qp, _, _ = _build(index(states, i), P64, config)
             z, lam, s, status = jax.jit(riccati.solve)(qp)
             assert int(status) == Status.SOLVED
             assert 0 < int(np.sum(np.asarray(lam) > np.asarray(s)))  # some rows active
@@ -384,7 +388,7 @@ def test_riccati_gradient_with_an_active_pure_state_row():
     states = random_states(np.random.default_rng(5), P64, config, 4)
     solved = 0
     for i in range(4):
-        qp, _, _ = stagewise.build(index(states, i), P64, config)
+        qp, _, _ = _build(index(states, i), P64, config)
         N, nx, _, _, k, _ = qp.dims
         z = jax.jit(riccati.solve)(qp)[0]
         x = np.asarray(riccati.rollout(qp, *riccati.split_z(qp, z)))

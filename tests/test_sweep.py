@@ -33,6 +33,7 @@ def test_fine_sweep_never_beats_the_capturability_limit(tmp_path):
 def test_bisection_boundary_is_consistent():
     """The reported maximum is recovered, and maximum + resolution is not; refining in one
     round (all 2^3 - 1 dyadic points of the bracket at once) gives the same result as bisection."""
+    from flexjax.recovery import RecoveryCriteria
     from flexjax.search import full_width, recovery_times
 
     p = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))
@@ -40,14 +41,15 @@ def test_bisection_boundary_is_consistent():
     init = fj.initial_state(p, cfg)
     dirs = np.array([60.0, 120.0])
     slots = 4  # one slot count in every call: one compiled trial program for all of them (2 rows each)
-    r = max_recoverable_push(dirs, p, cfg, init, resolution=0.02, slots=slots)
+    kw = dict(criteria=RecoveryCriteria(window_s=3.0), slots=slots)  # a shorter window: shorter trials
+    r = max_recoverable_push(dirs, p, cfg, init, resolution=0.02, **kw)
     assert np.all(r["max_push_mps"] > 0) and not r["saturated"].any()  # a boundary inside (0, v_max) to test
-    rec, _ = recovery_times(dirs, r["max_push_mps"], p, cfg, init, slots=slots)
+    rec, _ = recovery_times(dirs, r["max_push_mps"], p, cfg, init, **kw)
     assert rec.all()
-    rec, _ = recovery_times(dirs, r["max_push_mps"] + 0.02, p, cfg, init, slots=slots)
+    rec, _ = recovery_times(dirs, r["max_push_mps"] + 0.02, p, cfg, init, **kw)
     assert not rec.any()
     assert full_width(0.02, 1.5) == 3
-    wide = max_recoverable_push(dirs, p, cfg, init, resolution=0.02, refine_width=3, slots=slots)
+    wide = max_recoverable_push(dirs, p, cfg, init, resolution=0.02, refine_width=3, **kw)
     for k in r:
         np.testing.assert_array_equal(wide[k], r[k], err_msg=k)
     with pytest.raises(fj.ConfigError, match="refine_width"):
@@ -264,10 +266,13 @@ def test_chunk_files_keep_inf_and_nan(tmp_path):
     assert _load_chunk(tmp_path / "ok.json", "other") is None
 
 
+# a small, coarse sweep; one slot count for every round: one compiled trial program per method
+SMALL = ["--resolution", "0.1", "--v-max", "1.0", "--window", "3", "--slots", "4", "--quiet"]
+
+
 def _cli(out, extra=()):
     return [sys.executable, "-m", "flexjax.cli", "sweep", "--out", str(out), "--directions", "0,90,180",
-            "--chunk-size", "1", "--resolution", "0.1", "--v-max", "1.0", "--window", "3", "--slots", "4", "--quiet",
-            *extra]  # one slot count for every round: one compiled trial program per method
+            "--chunk-size", "1", *SMALL, *extra]
 
 
 @pytest.fixture(scope="module")
@@ -280,17 +285,22 @@ def cli_env():
 
 
 @pytest.fixture(scope="module")
-def small_sweep_table(tmp_path_factory, cli_env):
-    """sweep.csv of the small CLI sweep `_cli`, run once in one process."""
+def small_sweep_table(tmp_path_factory):
+    """sweep.csv of the small CLI sweep `_cli`, run once, uninterrupted, in this process (`cli.main`),
+    whose traced and compiled programs then serve this module's in-process sweeps of the same
+    settings (each CLI subprocess traces its programs anew: ~20 s on the 2-core machine)."""
+    from flexjax import cli
+
     ref_dir = tmp_path_factory.mktemp("ref")
-    subprocess.run(_cli(ref_dir), check=True, cwd=ROOT, capture_output=True, env=cli_env)
+    assert cli.main(_cli(ref_dir)[3:]) == 0
     return (ref_dir / "sweep.csv").read_text()
 
 
 def test_killed_sweep_resumes_to_the_same_table(tmp_path, small_sweep_table, cli_env):
     """SIGKILL in the middle of a chunk's search (its first round stored, the chunk not), then the
-    same command: the finished chunks and rounds are reused, not recomputed, and the table is that
-    of an uninterrupted run. The kill comes in fixed timing's chunk 0, after variable timing's
+    same command (in this test's process, whose programs `small_sweep_table` traced already): the
+    finished chunks and rounds are reused, not recomputed, and the table is that of an uninterrupted
+    run. The kill comes in fixed timing's chunk 0, after variable timing's
     chunk 0 has finished: there the next round is a program new to the process, ~1.3 s on the
     2-core machine; in chunk 1 the rest of the search took 40 ms after its first round (measured
     with the persistent cache warm), less than the polling interval, so a kill there could miss."""
@@ -309,7 +319,9 @@ def test_killed_sweep_resumes_to_the_same_table(tmp_path, small_sweep_table, cli
     done_before = sorted(str(p.relative_to(chunks)) for p in [*chunks.rglob("*.json"), *chunks.rglob("*.npz")])
     assert {"rounds/fixed_0000_round0.json", "rounds/fixed_0000_reference.npz"} <= set(done_before)
     mtimes = {n: (chunks / n).stat().st_mtime_ns for n in done_before}
-    subprocess.run(_cli(run_dir), check=True, cwd=ROOT, capture_output=True, env=cli_env)
+    from flexjax import cli
+
+    assert cli.main(_cli(run_dir)[3:]) == 0
     for n in done_before:  # finished chunks, rounds and reference runs were kept and reused, not recomputed
         assert (chunks / n).stat().st_mtime_ns == mtimes[n], n
     assert small_sweep_table == (run_dir / "sweep.csv").read_text()
@@ -328,13 +340,20 @@ def _free_port():
 def test_two_processes_share_a_sweep(tmp_path, small_sweep_table, cli_env, distributed):
     """Two processes split the chunks through one --out and give the same table: given their
     places (--num-processes, --process-id: e.g. two processes on one GPU, or machines sharing a
-    file system), or through jax.distributed (as on two hosts)."""
+    file system), or through jax.distributed (as on two hosts). Given their places, process 1 is
+    this test's process (`cli.main`, its programs traced already by `small_sweep_table`) and
+    process 0, which waits for its chunk and writes the table, a CLI subprocess; through
+    jax.distributed, two CLI subprocesses."""
+    from flexjax import cli
+
     out = tmp_path / "mp"
     coord = ["--distributed", "--coordinator", f"localhost:{_free_port()}"] if distributed else []
-    procs = [subprocess.Popen(_cli(out, [*coord, "--num-processes", "2", "--process-id", str(i)]),
-                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cli_env)
-             for i in (0, 1)]
+    argv = lambda i: _cli(out, [*coord, "--num-processes", "2", "--process-id", str(i)])
+    procs = [subprocess.Popen(argv(i), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cli_env)
+             for i in ((0, 1) if distributed else (0,))]
     try:
+        if not distributed:
+            assert cli.main(argv(1)[3:]) == 0
         for p in procs:
             _, err = p.communicate(timeout=900)
             assert p.returncode == 0, err[-2000:]
@@ -408,10 +427,13 @@ def test_concurrent_methods_run_at_once_keep_order_and_raise():
         _in_threads(f, ["variable", "fixed"])
 
 
-def test_weight_settings_sweep_in_one_batched_run_equals_separate_sweeps(tmp_path, capsys):
+def test_weight_settings_sweep_in_one_batched_run_equals_separate_sweeps(tmp_path, capsys, small_sweep_table):
     """`--weights` with a file of K named settings sweeps them in one run, with a setting column, and
-    every row equals the same setting's own sweep; the single-setting key is unchanged by the option."""
+    every row equals the same setting's own sweep; the single-setting key is unchanged by the option.
+    The sweeps are `_cli`'s in one direction, fixed timing alone: the default weights' own sweep
+    gives the row of `small_sweep_table` (computed in another batch, of both methods)."""
     import csv
+    import io
     import json
 
     from flexjax import cli
@@ -419,7 +441,7 @@ def test_weight_settings_sweep_in_one_batched_run_equals_separate_sweeps(tmp_pat
     w = {"tracking": list(fj.config.WEIGHT_SETS["tracking"]), "soft": [0.01, 0.1, 0.001, 0.001, 0.01, 0.0001]}
     f = tmp_path / "settings.json"
     f.write_text(json.dumps({"settings": w}))
-    common = ["--directions", "90", "--methods", "fixed", "--resolution", "0.05", "--quiet"]
+    common = ["--directions", "90", "--methods", "fixed", *SMALL]
     assert cli.main(["sweep", "--out", str(tmp_path / "both"), "--weights", str(f), *common]) == 0
     both = list(csv.DictReader(open(tmp_path / "both" / "sweep.csv")))
     assert [(r["setting"], r["direction_deg"]) for r in both] == [("tracking", "90"), ("soft", "90")]
@@ -433,6 +455,11 @@ def test_weight_settings_sweep_in_one_batched_run_equals_separate_sweeps(tmp_pat
         for a, b in zip(alone, mine):
             for k in ("direction_deg", "max_push_mps", "recovery_time_s", "capture_limit_mps", "weights"):
                 assert a[k] == b[k], (name, k)
+        if name == "tracking":  # the default weights
+            (small,) = [r for r in csv.DictReader(io.StringIO(small_sweep_table))
+                        if r["method"] == "fixed" and r["direction_deg"] == "90"]
+            assert {k: v for k, v in alone[0].items() if "common" not in k} == \
+                {k: v for k, v in small.items() if "common" not in k}  # the common push depends on the methods
     assert SweepSpec(settings=()).key() == SweepSpec().key()
     with pytest.raises(fj.FlexjaxError, match="distinct"):
         SweepSpec(settings=(("a", w["soft"]), ("a", w["soft"])))

@@ -1,8 +1,8 @@
-"""The default sweep (`flexjax sweep` with no options: 19 directions, both methods, Herdt
-size, 0.01 m/s), run once: no method is reported to recover from a push above the capturability
-limit, the files it writes hold the table it returns, and `flexjax replay` of its rows gives its
-verdicts. In its own module so that pytest-xdist (`--dist loadfile`) runs it beside
-tests/test_sweep.py, not after it."""
+"""The sweep with its default settings (both methods, Herdt size, 0.01 m/s) in three of its 19
+directions, run once: no method is reported to recover from a push above the capturability limit,
+the files it writes hold the table it returns, and `flexjax replay` of its rows gives its verdicts.
+The slow run sweeps all 19 directions (`flexjax sweep` with no options). In its own module so that
+pytest-xdist (`--dist loadfile`) runs it beside tests/test_sweep.py, not after it."""
 
 import jax
 
@@ -25,16 +25,21 @@ from test_cli import C0, C1, C2, assert_obeys_lip
 from test_replay import assert_first_failure, assert_pushed_once
 
 
+# the default sweep in three directions: sideways (-y), forward and sideways (+y). Its variable
+# timing search is the README example's `max_recoverable_push` (the same compiled programs)
+SPEC = SweepSpec(directions_deg=(0.0, 90.0, 180.0))
+
+
 @pytest.fixture(scope="module")
 def default_sweep(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
-    rows = run_sweep(SweepSpec(), str(out), progress=False)
+    rows = run_sweep(SPEC, str(out), progress=False)
     return rows, out
 
 
-def test_default_sweep_never_beats_the_capturability_limit(default_sweep):
-    rows, _ = default_sweep
-    assert len(rows) == 2 * 19
+def assert_never_beats_the_capturability_limit(rows):
+    """Rows of a sweep at the default settings (both methods, forward among the directions): every
+    maximum push is positive and at most the capture limit and the limit of its own step timing."""
     fixed = {r["direction_deg"]: r for r in rows if r["method"] == "fixed"}
     assert fixed[90.0]["timing_limit_mps"] < 0.7 * fixed[90.0]["capture_limit_mps"]  # forward, where step time matters
     for r in rows:
@@ -52,6 +57,20 @@ def test_default_sweep_never_beats_the_capturability_limit(default_sweep):
         assert r["recovered_at_common"] and r["common_push_mps"] <= r["max_push_mps"], r  # Fig. 12c's push
 
 
+def test_default_sweep_never_beats_the_capturability_limit(default_sweep):
+    rows, _ = default_sweep
+    assert len(rows) == 2 * 3
+    assert_never_beats_the_capturability_limit(rows)
+
+
+@pytest.mark.slow
+def test_default_sweep_in_all_directions_never_beats_the_capturability_limit(tmp_path):
+    """`flexjax sweep` with no options: 19 directions, both methods (~110 s on the 2-core machine)."""
+    rows = run_sweep(SweepSpec(), str(tmp_path), progress=False)
+    assert len(rows) == 2 * 19
+    assert_never_beats_the_capturability_limit(rows)
+
+
 def _polar_area(rows, method):
     """The recoverable area [m^2/s^2] of one method's rows: the trapezoid rule in the direction of
     the sector areas v^2 / 2 (an independent reading of sweep.json's recoverable_area_m2ps2)."""
@@ -66,7 +85,7 @@ def test_default_sweep_outputs(default_sweep):
     process's timing, the environment and the recoverable areas of the rows; the plots are whole
     PNGs of the figures' size (7 x 5 and 7 x 4 in at 110 dpi) showing both methods' lines."""
     rows, out = default_sweep
-    spec = SweepSpec()
+    spec = SPEC
     for f in ("sweep.csv", "sweep.json", "sweep_polar.png", "sweep_recovery_time.png"):
         assert os.path.getsize(os.path.join(out, f)) > 0
     assert {(r["method"], r["direction_deg"]) for r in rows} == {(m, float(d)) for m in spec.methods
@@ -82,7 +101,7 @@ def test_default_sweep_outputs(default_sweep):
         assert t == {k: f"{v:.6g}" if isinstance(v, float) else str(v) for k, v in r.items()}, (r, t)
     with open(os.path.join(out, "sweep.json")) as f:
         meta = json.load(f)
-    assert meta["spec"]["directions_deg"] == list(SweepSpec().directions_deg) and meta["key"] == SweepSpec().key()
+    assert meta["spec"]["directions_deg"] == list(spec.directions_deg) and meta["key"] == spec.key()
     assert meta["versions"]["jax_version"] == jax.__version__ and meta["devices"] and meta["platform"] == "cpu"
     # one uninterrupted process: the stored parts' compute time is part of its wall time
     assert 0 < meta["stored_compute_s"] <= meta["wall_time_s"]
@@ -124,7 +143,7 @@ def test_replay_gives_the_sweeps_verdicts(default_sweep):
     capture limit; one bisection step above it is not, and the replay names the failed sample or
     the velocity left outside the tolerance. The full runs obey the exact LIP."""
     rows, _ = default_sweep
-    spec = SweepSpec()
+    spec = SPEC
     for r in _interval_rows(rows):
         at = replay(spec, r["method"], r["direction_deg"], r["max_push_mps"])
         assert at.recovered and at.failure is None and at.reference_ok, r
@@ -157,7 +176,7 @@ def test_replay_cli_writes_its_files(default_sweep, tmp_path):
     assert meta["recovery_time_s"] == pytest.approx(r["recovery_time_s"], abs=1e-9)
     assert meta["capture_limit_mps"] == pytest.approx(r["capture_limit_mps"], rel=1e-9)
     assert meta["spec"]["window_s"] == 6.0 and meta["spec"]["directions_deg"] == [r["direction_deg"]]
-    omega = math.sqrt(float(SweepSpec().params().omega2))
+    omega = math.sqrt(float(SPEC.params().omega2))
     d, ref = np.load(out / "trajectory.npz"), np.load(out / "reference.npz")
     assert int(d["push_index"]) == meta["push_index"] > 0 and int(ref["push_index"]) == -1
     assert_obeys_lip(d, omega, 0.1, meta["dv_mps"])

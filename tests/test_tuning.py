@@ -17,7 +17,8 @@ from flexjax.config import WEIGHT_SETS
 from flexjax.exceptions import ConfigError
 from tuning import metric, surrogate, tune
 
-PROBLEM = metric.Problem(size="herdt", method="fixed", resolution_mps=0.05)
+# the sweep's fixed timing at a coarser resolution and a 3 s recovery window (shorter trials)
+PROBLEM = metric.Problem(size="herdt", method="fixed", resolution_mps=0.05, window_s=3.0)
 
 
 def _setup():
