@@ -49,7 +49,9 @@ from flexjax.files import atomic_json
 from flexjax.machine import device_info, utc_now
 from flexjax.mpc import plan_unchecked, build_qp, qp_layout
 from flexjax import stagewise
-from flexjax.qp import riccati, solve_qp
+from flexjax.qp import solve_qp
+from flexjax.qp.stage_qp import Recursion
+from flexjax.qp.stage_solve import solve_stage_qp
 from flexjax.qp.status import Status
 from flexjax.samples import random_states, stage_qps
 
@@ -215,8 +217,8 @@ def _memory_budget() -> int:
 def _solve_one(cfg: SolverConfig, layout):
     """One solve: dense backends take (H, g, G, h), riccati a `StageQP`; returns (z, status)."""
     if cfg.backend == "riccati":
-        return lambda qp: riccati.solve_stage_qp(
-            qp, iterations=cfg.iterations, tol=cfg.tol, rec=riccati.Recursion.of(cfg))[::3]
+        return lambda qp: solve_stage_qp(
+            qp, iterations=cfg.iterations, tol=cfg.tol, rec=Recursion.of(cfg))[::3]
     return lambda qp: (lambda sol: (sol.z, sol.status))(solve_qp(*qp, cfg, layout=layout))
 
 

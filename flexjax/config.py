@@ -68,7 +68,7 @@ class SolverConfig:
             unroll). The same arithmetic and the same solutions; fewer loop iterations, each of
             which costs a kernel launch and a host sync on a GPU, for a longer compile.
         block: backend "riccati" only: stages merged into one before each solve (partial
-            condensing, `flexjax.qp.riccati.blocked`); it must divide the horizon N. N / block
+            condensing, `flexjax.qp.stage_qp.blocked`); it must divide the horizon N. N / block
             sequential stages of block x 2 inputs: ~the arithmetic of block 1 at block 5-10 on the
             paper's size, a tenth of the sequential depth (for a GPU). The same solutions up to
             rounding.

@@ -18,7 +18,9 @@ from flexjax.config import MPCConfig, Params, validate_params
 from flexjax.exceptions import StateError
 from flexjax.gait import GaitState, axis_setup, sample_counts, validate_state
 from flexjax.phases import Schedule, schedule
-from flexjax.qp import Layout, Status, riccati, solve_qp
+from flexjax.qp import Layout, Status, solve_qp
+from flexjax.qp.stage_qp import Recursion
+from flexjax.qp.stage_solve import solve_stage_qp
 
 
 @jax.tree_util.register_dataclass
@@ -164,8 +166,8 @@ def _plan_stagewise(state: GaitState, params: Params, config: MPCConfig, init=No
     solved in O(N) per iteration (`flexjax.qp.riccati`)."""
     qp, sched, Ts = stagewise.build(state, params, config)
     z0 = None if init is None else stagewise.from_paper(jnp.asarray(init, qp.Q.dtype), config)
-    z, _, _, status = riccati.solve_stage_qp(qp, iterations=config.solver.iterations, tol=config.solver.tol, init=z0,
-                                              rec=riccati.Recursion.of(config.solver))
+    z, _, _, status = solve_stage_qp(qp, iterations=config.solver.iterations, tol=config.solver.tol, init=z0,
+                                     rec=Recursion.of(config.solver))
     if config.timing == "variable":
         # The step durations are solved in closed form (clipped to [t_step_min, t_hi]), outside the
         # stage QP, so contradictory limits t_step_min > t_step_max (possible in traced params, which

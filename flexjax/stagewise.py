@@ -26,7 +26,7 @@ from flexjax import constraints, lip, objectives
 from flexjax.config import MPCConfig, Params
 from flexjax.gait import axis_setup, sample_counts
 from flexjax.phases import schedule
-from flexjax.qp.riccati import StageQP, rollout, split_z
+from flexjax.qp.stage_qp import StageQP, rollout, split_z
 
 
 def state_size(M: int) -> int:

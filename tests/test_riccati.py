@@ -17,7 +17,7 @@ import pytest
 import flexjax as fj
 from flexjax import stagewise
 from flexjax.mpc import plan_unchecked, build_qp
-from flexjax.qp import riccati
+from flexjax.qp import riccati, stage_qp, stage_solve
 from flexjax.qp.status import Status
 
 from conftest import assert_plan_obeys_lip, cast_tree, index, random_states, reference_solve
@@ -46,7 +46,7 @@ def ric_plan_and_qp(config):
 
 @pytest.mark.slow
 def test_stage_qp_is_build_qp():
-    """Same optimum: quadprog on the condensed stage-wise QP (`riccati.condense`, plus the
+    """Same optimum: quadprog on the condensed stage-wise QP (`stage_qp.condense`, plus the
     closed-form step durations) against quadprog on build_qp's QP, at both sizes. (Every paper
     ds_form, objective and timing: `test_riccati_agrees_with_reference`; the "hull" form:
     test_qp's `test_hull_form_agrees_with_reference`.)"""
@@ -58,12 +58,12 @@ def test_stage_qp_is_build_qp():
         for i in range(2):
             s = index(states, i)
             qp, _, Ts = build(s, P64, config)
-            z_st, _ = reference_solve(*riccati.condense(qp))
+            z_st, _ = reference_solve(*stage_qp.condense(qp))
             z_ref, _ = reference_solve(*build_qp(s, P64, config)[:4])
             assert (z_st is None) == (z_ref is None)
             if z_ref is None:
                 continue
-            u, f = riccati.split_z(qp, jnp.asarray(z_st))
+            u, f = stage_qp.split_z(qp, jnp.asarray(z_st))
             z = stagewise.to_paper(u, jnp.stack([f[:config.M], f[config.M:]], -1), Ts, config)
             worst = max(worst, float(np.max(np.abs(np.asarray(z) - z_ref))))
     print(f"\n[stage-wise = condensed] max |dz| = {worst:.1e}")
@@ -174,7 +174,7 @@ def test_riccati_gradients_match_finite_differences(block):
     step durations. Measured (2-core CPU, the stage-wise backward): 56 problems, max 1.5e-6
     (weights). Slow; the default run compares the same backward with the dense IPM, whose gradients
     the default run checks against finite differences (test_riccati_gradients_through_lam_and_s).
-    `blocks4`: the stages merged in blocks of 4 (`SolverConfig.block`, `riccati.blocked`), whose
+    `blocks4`: the stages merged in blocks of 4 (`SolverConfig.block`, `stage_qp.blocked`), whose
     gradients pass through the merge by autodiff."""
     rng = np.random.default_rng(17)
     w_cop = jnp.asarray(rng.normal(size=(CONFIGS[0].N, 2)))
@@ -183,7 +183,7 @@ def test_riccati_gradients_match_finite_differences(block):
     grads, fds, stables = [], [], []
     for config in CONFIGS[:1]:
         cfg = config.replace(solver=fj.SolverConfig(backend="riccati", block=block))
-        rec = riccati.Recursion.of(cfg.solver)
+        rec = stage_qp.Recursion.of(cfg.solver)
         states = random_states(rng, P64, config, 56)
 
         def value(theta, state):
@@ -282,7 +282,7 @@ def test_riccati_float32_unbatched_solved_means_accurate():
     statuses, rels = [], []
     for seed, states in ((0, range(32)), (2, [1])):
         qps = samples.stage_qps(samples.random_states(np.random.default_rng(seed), P64, config, 32), P64, config)
-        dense = [np.asarray(a) for a in jax.jit(jax.vmap(riccati.condense))(qps)]
+        dense = [np.asarray(a) for a in jax.jit(jax.vmap(stage_qp.condense))(qps)]
         for i in states:
             z, status = one(cast_tree(index(qps, i), jnp.float32))
             ref = reference_solve(*(a[i] for a in dense))[0]
@@ -336,7 +336,7 @@ def _scalar_of(solve, qp, cz, cl, cs):
 
 
 def _dense_zls(qp):
-    sol = fj.qp.solve_qp(*riccati.condense(qp), fj.SolverConfig(backend="ipm", iterations=100))
+    sol = fj.qp.solve_qp(*stage_qp.condense(qp), fj.SolverConfig(backend="ipm", iterations=100))
     return sol.z, sol.lam, sol.s
 
 
@@ -345,7 +345,7 @@ def _grads_new_and_dense(qp, cz, cl, cs):
     """jax.grad in the StageQP of c_z.z + c_lam.lam + c_s.s through `solve_stage_qp`, and the same
     through the dense IPM on `condense(qp)` (the same QP, lam and s in the same layout; its implicit
     gradients are checked against finite differences in test_qp)."""
-    return tuple(jax.grad(lambda q: _scalar_of(f, q, cz, cl, cs))(qp) for f in (riccati.solve_stage_qp, _dense_zls))
+    return tuple(jax.grad(lambda q: _scalar_of(f, q, cz, cl, cs))(qp) for f in (stage_solve.solve_stage_qp, _dense_zls))
 
 
 def _rel_tree(a, b):
@@ -379,7 +379,7 @@ def test_riccati_gradients_through_lam_and_s():
 def test_riccati_gradient_with_an_active_pure_state_row():
     """A stage row with no input coefficient (D_j = 0: the CoM x at mid-horizon bounded above, 2 mm
     below where the plan puts it), active at the solution: the stage-wise EQP can meet it only in
-    the least-squares sense, so the adjoint's residual exceeds riccati.ADJOINT_TOL and the backward
+    the least-squares sense, so the adjoint's residual exceeds stage_solve.ADJOINT_TOL and the backward
     pass takes the dense cotangents. The gradient then equals the dense IPM's (measured 1.6e-10 and
     1.0e-9 on the SOLVED ones of 4 such QPs; without the fallback it is 8-30 % off). Instances not
     SOLVED get zero gradients."""
@@ -391,7 +391,7 @@ def test_riccati_gradient_with_an_active_pure_state_row():
         qp, _, _ = _build(index(states, i), P64, config)
         N, nx, _, _, k, _ = qp.dims
         z = jax.jit(riccati.solve)(qp)[0]
-        x = np.asarray(riccati.rollout(qp, *riccati.split_z(qp, z)))
+        x = np.asarray(stage_qp.rollout(qp, *stage_qp.split_z(qp, z)))
         j = N // 2
         c = next(c for c in range(k) if not np.any(np.asarray(qp.C[j, c])) and not np.any(np.asarray(qp.D[j, c])))
         qp = dataclasses.replace(qp, C=qp.C.at[j, c, 0].set(1.0), hi=qp.hi.at[j, c].set(x[j, 0] - 2e-3),
@@ -422,7 +422,7 @@ def test_riccati_float32_gradients_match_float64(block):
     The bounds catch a backward pass that condenses the QP and solves the dense KKT system by LU
     (weights 8.7e-2), and one that takes d/dx0 from the residual's vjp, a sum through the
     open-loop LIP (com 4.6e-2, com_vel 1.5e-2), instead of the adjoint EQP's Riccati costate
-    (`riccati._solve_bwd`). In blocks of 4 (slow run) the float32 forward solution is cruder (z
+    (`stage_solve._solve_bwd`). In blocks of 4 (slow run) the float32 forward solution is cruder (z
     within 5.8e-5 of float64, against 1.7e-6 in stages), and the bounds of weights, step limits and
     margins are 1e-3 (measured: weights 5.3e-4 on one state); the float32 adjoint runs on the stage
     QP, and one run on the blocked QP instead (com 1.1e-1, cop_margins 2.7e-2) fails them."""

@@ -1,6 +1,6 @@
-"""flexjax.qp.riccati.Recursion (SolverConfig.unroll, SolverConfig.block):
+"""flexjax.qp.stage_qp.Recursion (SolverConfig.unroll, SolverConfig.block):
 how the stage recursions run changes, what they compute does not; stages merged into blocks
-(`riccati.blocked`) are the same QP. (Its own module so that the test runner can schedule it beside
+(`stage_qp.blocked`) are the same QP. (Its own module so that the test runner can schedule it beside
 test_riccati.)"""
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from flexjax.mpc import plan_unchecked
 from flexjax.qp.status import Status
 
 from flexjax.mpc import build_qp
-from flexjax.qp import riccati
-from flexjax.qp.riccati import Recursion
+from flexjax.qp import stage_qp
+from flexjax.qp.stage_qp import Recursion
 from flexjax.sweep import SweepSpec
 
 from conftest import cast_tree, index, random_states, reference_solve
@@ -77,7 +77,7 @@ def test_recursion_settings_are_validated():
             validate_params(p32, cfg)
         validate_params(fj.Params(), cfg)
     with pytest.raises(ValueError, match="divides the 16 stages"):
-        riccati.blocked(_stage_qp(CONFIG), 3)
+        stage_qp.blocked(_stage_qp(CONFIG), 3)
     with pytest.raises(fj.ConfigError, match="must divide the horizon N = 150"):
         SweepSpec(size="paper", backend="riccati", block=4)
     for setting in ({"block": 2}, {"unroll": 10}):
@@ -101,17 +101,17 @@ def _stage_qp(config, seed=11):
 
 @pytest.mark.parametrize("size,blocks", [("herdt", (2, 4, 8, 16)), ("paper", (10,))], ids=["herdt", "paper"])
 def test_blocked_is_the_same_qp(size, blocks):
-    """`riccati.blocked` merges stages, not the problem: the condensed form (`riccati.condense`: the
+    """`stage_qp.blocked` merges stages, not the problem: the condensed form (`stage_qp.condense`: the
     QP in z with its Hessian, gradient and rows, no solver involved) of the blocked QP equals the
     original's to rounding: blocks of 2, 4, 8 and 16 stages at the Herdt size (16: one block, full
     condensing), of 10 at the paper's."""
     cfg = CONFIG if size == "herdt" else fj.MPCConfig.paper()
     qp = _stage_qp(cfg, seed=3)
-    ref = riccati.condense(qp)
+    ref = stage_qp.condense(qp)
     for b in blocks:
-        bq = riccati.blocked(qp, b)
+        bq = stage_qp.blocked(qp, b)
         assert bq.dims[0] == cfg.N // b and bq.dims[2] == 2 * b and bq.dims[4] == 4 * b
-        for name, a, c in zip("HgGh", ref, riccati.condense(bq)):
+        for name, a, c in zip("HgGh", ref, stage_qp.condense(bq)):
             a, c = np.asarray(a), np.asarray(c)
             assert np.max(np.abs(a - c)) <= 1e-12 * (1 + np.max(np.abs(a))), (b, name, np.max(np.abs(a - c)))
 
@@ -152,7 +152,7 @@ def test_blocked_paper_size_plans_agree_with_reference():
 def test_blocked_gradients_equal_the_stagewise_ones():
     """jax.grad of a scalar of the plan (CoPs, footholds, step durations) in the weights, limits and
     initial state, with the stages in blocks of 4 (the backward runs on the blocked QP and autodiff
-    pulls it back through `riccati.blocked`) equals the stage-wise gradient (checked against finite
+    pulls it back through `stage_qp.blocked`) equals the stage-wise gradient (checked against finite
     differences: test_riccati) to 1e-7 relative, on 16 Herdt-size states. The finite-difference
     check of the blocked gradients themselves: the slow `test_riccati_gradients_match_finite_differences[blocks4]`."""
     from test_qp import _NTHETA, _perturbed

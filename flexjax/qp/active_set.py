@@ -1,5 +1,5 @@
 """Cycle breaking for the primal-dual active-set step of the polishes (`flexjax.qp.ipm.polish`,
-`flexjax.qp.riccati.polish`).
+`flexjax.qp.stage_eqp.polish`).
 
 The step (add every violated row, drop every row whose multiplier has the wrong sign, at once)
 reaches the optimum's active set in a few passes from a nearby start, but from a start several

@@ -1,13 +1,10 @@
-"""Primal-dual interior point method (Mehrotra predictor-corrector, iteration cap) for
+"""The dense backend of the interior point method (`flexjax.qp.interior_point`) for
 
     minimise 1/2 z^T H z + g^T z   subject to   G z <= h,
 
-with H symmetric positive definite. Every iteration factors H + G^T diag(lambda / s) G once by
-Cholesky and solves twice (predictor, corrector). The loop stops when the iterate has converged or
-after `iterations` iterations (`lax.while_loop`); under `vmap` it runs until every instance of the
-batch has converged or the cap is reached, and the iterates of converged instances are frozen, so
-each instance's result does not depend on the rest of the batch and a batch never iterates longer
-than the cap.
+with H symmetric positive definite, held densely (the condensed MPC QP): every iteration factors
+H + G^T diag(lambda / s) G once by Cholesky and solves twice (predictor, corrector); the products
+with G exploit its `Layout`.
 
 Polishing: the IPM ends at a point of the central path (every s_i lam_i ~ mu > 0), and the flexjax
 QPs are badly conditioned (Hessian eigenvalues from 1e-4 to 1e7, KKT condition number ~1e13): near
@@ -26,30 +23,18 @@ uses precision HIGHEST (no TF32 on GPU).
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 
-from flexjax.qp import active_set
+from flexjax.qp import active_set, interior_point
+from flexjax.qp.interior_point import converged, scaled_error
 from flexjax.qp.rows import Layout, Rows
-from flexjax.qp.status import Status
 
 HIGHEST = jax.lax.Precision.HIGHEST
 
 
 def _mv(A, x):
     return jnp.matmul(A, x, precision=HIGHEST)
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class IPMState:
-    z: jax.Array  # (n,) primal
-    s: jax.Array  # (m,) slack, G z + s = h
-    lam: jax.Array  # (m,) multiplier
-    done: jax.Array  # () bool
-    best: tuple  # (z, s, lam, err): the iterate with the smallest scaled KKT error so far
 
 
 def sanitise(H, g, G, h, valid=True):
@@ -91,27 +76,6 @@ def _residuals(H, g, rows: Rows, h, z, s, lam, terms: bool = False):
     return (rd, rp, mu) + _scales(g, h, tz, tp)
 
 
-def converged(rd, rp, mu, dscale, pscale, tol):
-    return (
-        (jnp.max(jnp.abs(rd)) <= tol * dscale)
-        & (jnp.max(jnp.abs(rp)) <= tol * pscale)
-        & (mu <= 1e-3 * tol)
-    )
-
-
-def scaled_error(rd, rp, mu, dscale, pscale):
-    """Scaled KKT error: `converged` holds iff it is <= tol (inf where non-finite)."""
-    err = jnp.maximum(jnp.max(jnp.abs(rd)) / dscale, jnp.max(jnp.abs(rp)) / pscale)
-    err = jnp.maximum(err, 1e3 * mu)
-    return jnp.where(jnp.isfinite(err), err, jnp.inf)
-
-
-def max_step(v, dv):
-    """Largest alpha in (0, 1] with v + alpha dv >= 0 (v > 0)."""
-    ratio = jnp.where(dv < 0, -v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
-    return jnp.minimum(1.0, jnp.min(ratio))
-
-
 def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, layout: Layout = Layout()):
     """Solve one QP (vmap for a batch).
 
@@ -120,12 +84,8 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
         iterations: static cap on the number of interior-point iterations.
         tol: tolerance on residuals relative to 1 + |g|_inf (dual) and 1 + |h|_inf (primal); the
             average complementarity must fall below tol * 1e-3.
-        init: optional (n,) warm start of the primal variable (ignored unless finite). The slacks
-            then start at max(h - G z, 1e-2) instead of max(h - G z, 1): measured in the
-            closed loop (walking push, Herdt size), a floor of 1 gave no fewer iterations than a
-            cold start, 1e-2 about 11 % fewer, 1e-4 fewer on walking but more on recovery (with
-            multipliers starting at 1; with the dual-scale start below, 1e-2 and 1e-3 remain
-            the fastest floors, by 0-15 % over cold, 1 and 1e-1 no faster than cold).
+        init: optional (n,) warm start of the primal variable (ignored unless finite; the slacks
+            then start at max(h - G z, 1e-2): `flexjax.qp.interior_point.start`).
         layout: static `flexjax.qp.rows.Layout` of G (two-sided rows, column blocks) that the
             products with G exploit; an instance whose G does not have it is reported BAD_INPUT.
 
@@ -152,10 +112,45 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
     eps = jnp.finfo(dtype).eps
     reg = 1e3 * eps * (1.0 + jnp.max(jnp.abs(jnp.diag(H))))
     Hr = H + reg * jnp.eye(n, dtype=dtype)
-    floor = 1e3 * jnp.finfo(dtype).tiny ** 0.5 if dtype == jnp.float64 else 1e-20
     rows = Rows(G, layout)
     rows0 = Rows(G0, layout) if single else rows
     tol = jnp.maximum(tol, 100.0 * eps)  # float32 cannot reach float64 tolerances
+
+    def residuals(z, s, lam):
+        rd, rp, mu, tz, tp = _parts(H, g, rows, h, z, s, lam, terms=single)
+        return rd, rp, mu, (tz, tp)
+
+    def judge(rd, rp, mu, terms):
+        dscale, pscale = _scales(g, h, *terms)
+        conv = converged(rd, rp, mu, dscale, pscale, tol)
+        err = scaled_error(rd, rp, mu, dscale, pscale)
+        if single:
+            # and the original problem (z0 = dvar z, lam0 = drow lam, s0 = s / drow): its dual
+            # residual and term sizes are the scaled ones / dvar, its primal ones / drow, mu is
+            # the same; derived, not recomputed with G0 and H0
+            tz, tp = terms
+            rd0, rp0 = rd / dvar, rp / drow
+            dscale0, pscale0 = _scales(g0, h0, tz / dvar, tp / drow)
+            conv = conv & converged(rd0, rp0, mu, dscale0, pscale0, tol)
+            err = jnp.maximum(err, scaled_error(rd0, rp0, mu, dscale0, pscale0))
+        return conv, err
+
+    def factor(W):
+        K = Hr + rows.gram(W)
+        if single:
+            # float32: near convergence W spans ~1e-8..1e13 and the Cholesky of K breaks down
+            # before the active set is clear; a relative diagonal shift keeps it factorable (an
+            # inexact Newton step; the polish makes the final point exact).
+            K = K + 1e-7 * jnp.diag(jnp.diag(K))
+        return jnp.linalg.cholesky(K)
+
+    def newton(L, rd, rp, _, rc, s, lam):
+        # (H + G^T W G) dz = -rd + G^T ((rc - lam * rp) / s)
+        rhs = -rd + rows.rmv((rc - lam * rp) / s)
+        dz = jax.scipy.linalg.cho_solve((L, True), rhs)
+        ds = -rp - rows.mv(dz)
+        dlam = (-rc - lam * ds) / s
+        return dz, ds, dlam
 
     # Initial point: unconstrained minimiser (or warm start), slack pushed into the interior.
     L0 = jnp.linalg.cholesky(Hr)
@@ -164,100 +159,20 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
     if init is not None:
         warm = jnp.all(jnp.isfinite(init))
         z0 = jnp.where(warm, jnp.asarray(init, dtype) / dvar, z0)
-    r0 = h - rows.mv(z0)
-    s0 = jnp.maximum(r0, jnp.where(warm, 1e-2, 1.0))
-    # Multipliers start at the problem's dual scale: G^T lam balances g, so |lam| ~ |g| / |G|.
-    # The flexjax QPs have |g| ~ 1e5..1e6 and |G| ~ 1 (paper coordinates), optimal multipliers
-    # ~1e2..1e5. Measured (float64, cold, bench QPs): a start at lam = 1 took 22.7 iterations on
-    # average at the Herdt size and 18.8 at the paper size; this start 14.3 and 15.4 (0.01 instead
-    # of 0.1 gives the same counts, so the factor is not tuned to the problem).
-    lam0 = jnp.full((m,), 0.1 * (1.0 + jnp.max(jnp.abs(g))) / (1.0 + jnp.max(jnp.abs(G))), dtype)
-
-    def newton(W, L, rd, rp, rc, s, lam):
-        # (H + G^T W G) dz = -rd + G^T ((rc - lam * rp) / s)
-        rhs = -rd + rows.rmv((rc - lam * rp) / s)
-        dz = jax.scipy.linalg.cho_solve((L, True), rhs)
-        ds = -rp - rows.mv(dz)
-        dlam = (-rc - lam * ds) / s
-        return dz, ds, dlam
-
-    def error_of(z, s, lam):
-        rd, rp, mu, tz, tp = _parts(H, g, rows, h, z, s, lam, terms=single)
-        dscale, pscale = _scales(g, h, tz, tp)
-        conv = converged(rd, rp, mu, dscale, pscale, tol)
-        err = scaled_error(rd, rp, mu, dscale, pscale)
-        if single:
-            # and the original problem (z0 = dvar z, lam0 = drow lam, s0 = s / drow): its dual
-            # residual and term sizes are the scaled ones / dvar, its primal ones / drow, mu is
-            # the same; derived, not recomputed with G0 and H0
-            rd0, rp0 = rd / dvar, rp / drow
-            dscale0, pscale0 = _scales(g0, h0, tz / dvar, tp / drow)
-            conv = conv & converged(rd0, rp0, mu, dscale0, pscale0, tol)
-            err = jnp.maximum(err, scaled_error(rd0, rp0, mu, dscale0, pscale0))
-        # Near convergence, in float32 or on badly conditioned problems, Newton steps can make the
-        # iterate worse again: the loop remembers the best iterate (smallest KKT error).
-        return rd, rp, mu, conv, err
-
-    def body(carry):
-        i, state, (rd, rp, mu) = carry  # residuals of the current iterate, from the last iteration
-        z, s, lam = state.z, state.s, state.lam
-        W = lam / s
-        K = Hr + rows.gram(W)
-        if single:
-            # float32: near convergence W spans ~1e-8..1e13 and the Cholesky of K breaks down
-            # before the active set is clear; a relative diagonal shift keeps it factorable (an
-            # inexact Newton step; the polish makes the final point exact).
-            K = K + 1e-7 * jnp.diag(jnp.diag(K))
-        L = jnp.linalg.cholesky(K)
-        # predictor (affine scaling)
-        dz_a, ds_a, dl_a = newton(W, L, rd, rp, s * lam, s, lam)
-        a_aff = jnp.minimum(max_step(s, ds_a), max_step(lam, dl_a))
-        mu_aff = jnp.dot(s + a_aff * ds_a, lam + a_aff * dl_a) / m
-        sigma = jnp.clip((mu_aff / jnp.maximum(mu, floor)) ** 3, 0.0, 1.0)
-        # corrector
-        rc = s * lam + ds_a * dl_a - sigma * mu
-        dz, ds, dl = newton(W, L, rd, rp, rc, s, lam)
-        alpha = (0.95 if single else 0.99) * jnp.minimum(max_step(s, ds), max_step(lam, dl))
-        z_n = z + alpha * dz
-        s_n = jnp.maximum(s + alpha * ds, floor)
-        lam_n = jnp.maximum(lam + alpha * dl, floor)
-        if single:
-            # float32: keep every s_i lam_i >= 1e-2 mu (centrality), else a few products collapse
-            # long before mu does and W = lam / s overflows the factorisation's range.
-            lam_n = jnp.maximum(lam_n, 1e-2 * (jnp.dot(s_n, lam_n) / m) / s_n)
-        ok = jnp.all(jnp.isfinite(z_n)) & jnp.all(jnp.isfinite(s_n)) & jnp.all(jnp.isfinite(lam_n))
-        # A non-finite step ends the loop at the current iterate (done, but not converged).
-        z_n, s_n, lam_n = (jnp.where(ok, a, b) for a, b in zip((z_n, s_n, lam_n), (z, s, lam)))
-        rd_n, rp_n, mu_n, conv, err = error_of(z_n, s_n, lam_n)
-        better = err < state.best[3]
-        best = tuple(jnp.where(better, a, b) for a, b in zip((z_n, s_n, lam_n, err), state.best))
-        return i + 1, IPMState(z=z_n, s=s_n, lam=lam_n, done=conv | ~ok, best=best), (rd_n, rp_n, mu_n)
-
-    def cond(carry):
-        i, state, _ = carry
-        return (i < iterations) & ~state.done
-
-    rd0, rp0, mu0, conv0, err0 = error_of(z0, s0, lam0)
-    state = IPMState(z=z0, s=s0, lam=lam0, done=conv0, best=(z0, s0, lam0, err0))
-    _, state, _ = jax.lax.while_loop(cond, body, (jnp.array(0, jnp.int32), state, (rd0, rp0, mu0)))
-    z, s, lam = state.z, state.s, state.lam
-    # Farkas certificate of primal infeasibility: lam >= 0, G^T lam ~ 0, h^T lam < 0 (from the
-    # last IPM multipliers, which diverge on infeasible problems; polishing cannot produce one).
-    lam_n = lam / jnp.maximum(jnp.max(lam), floor)
-    gnorm = jnp.max(jnp.abs(rows.rmv(lam_n))) / (1.0 + jnp.max(jnp.abs(G)))
-    certificate = (jnp.dot(h, lam_n) < -1e-6) & (gnorm < 1e-5)
-    z, s, lam = polish(H, g, G, h, *state.best[:3], layout=layout)
+    G_max = jnp.max(jnp.abs(G))
+    s0, lam0 = interior_point.start(h - rows.mv(z0), warm, jnp.max(jnp.abs(g)), G_max, dtype)
+    # float32 (0.95 of the step to the boundary, and centrality) keeps every s_i lam_i >= 1e-2 mu:
+    # else a few products collapse long before mu does and W = lam / s overflows the factorisation
+    best, lam_last = interior_point.iterate(interior_point.KKT(residuals, judge, factor, newton), z0, s0, lam0,
+                                            iterations=iterations, fraction=0.95 if single else 0.99,
+                                            centrality=single)
+    certificate = interior_point.infeasible(lam_last, rows.rmv, h, G_max)
+    z, s, lam = polish(H, g, G, h, *best[:3], layout=layout)
     if single:  # back to the original problem: z = D x, lam = E lam_s, s = s_s / E
         z, s, lam = dvar * z, s / drow, drow * lam
         H, g, G, h = H0, g0, G0, h0
     rd, rp, mu, dscale, pscale = _residuals(H, g, rows0, h, z, s, lam, terms=single)
-    solved = converged(rd, rp, mu, dscale, pscale, tol)
-    infeasible = certificate & ~solved
-    status = jnp.where(
-        ~finite,
-        Status.BAD_INPUT,
-        jnp.where(solved, Status.SOLVED, jnp.where(infeasible, Status.PRIMAL_INFEASIBLE, Status.MAX_ITERATIONS)),
-    ).astype(jnp.int32)
+    status = interior_point.status(finite, converged(rd, rp, mu, dscale, pscale, tol), certificate)
     zero = ~finite
     return (
         jnp.where(zero, 0.0, z),
@@ -465,7 +380,7 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         # a fixed point of the active-set update is final
         final = ~retry & jnp.all(new_active == active)
         # float32 also takes a fixed point (the exact KKT point of its set) over a smaller error,
-        # unless it is worse than the input, as flexjax.qp.riccati.polish does: its KKT error stops
+        # unless it is worse than the input, as flexjax.qp.stage_eqp.polish does: its KKT error stops
         # resolving the solution at ~1e-7 (measured: a state in a batch whose pass-1 candidate, one
         # row wrongly active, had error 5.5e-8 and was 5.4e-4 off; the fixed point, 6.3e-8, 2.2e-6)
         take = better | (final & (cand[3] <= err_in)) if single else better

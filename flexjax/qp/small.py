@@ -5,11 +5,11 @@ nu x nu block (nu = 2 for the LIP MPC: one input per axis). Under `vmap` inside 
 LAPACK or cuSOLVER call per stage is a separate library call (on a GPU a separate kernel and,
 for `eigh`, a batched iterative Jacobi solver with its own tolerance). For nu <= 2 the closed
 forms below are a few elementwise operations that XLA fuses with the rest of the stage; larger
-blocks (nu = 2 b with the stages merged in blocks of b, `riccati.blocked`) fall back to the library
+blocks (nu = 2 b with the stages merged in blocks of b, `stage_qp.blocked`) fall back to the library
 routines. All functions take a single (n, n) matrix (vmap for
 batches). They are not meant to be differentiated (the pseudo-inverse's square root has no
 derivative at repeated eigenvalues, e.g. M = 0 or M = I): the solver differentiates its solutions
-by the implicit function theorem instead (`riccati.solve_stage_qp`).
+by the implicit function theorem instead (`stage_solve.solve_stage_qp`).
 """
 
 from __future__ import annotations
@@ -90,7 +90,7 @@ def solve(M, B):
     """M^-1 B for a nonsingular M (n, n) and B (n, m), by Gauss-Jordan elimination with partial
     pivoting in n unrolled steps of elementwise operations (no LAPACK / cuSOLVER call).
 
-    For the EQP's parameter KKT system (`flexjax.qp.riccati`) and other small batched systems: on the CPU,
+    For the EQP's parameter KKT system (`flexjax.qp.stage_eqp`) and other small batched systems: on the CPU,
     jaxlib's batched LU custom call splits its batch over the same thread pool that runs the
     program's independent operations concurrently, and two such calls at once can deadlock it
     (measured on a 2-core machine: batches of 64 and 256 float32 Herdt-size stage-wise solves

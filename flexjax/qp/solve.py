@@ -41,7 +41,7 @@ def _backend_solve(H, g, G, h, cfg, layout: Layout, init=None):
 
         return osqp.solve(H, g, G, h, iterations=cfg.iterations, tol=cfg.tol, init=init, layout=layout)
     if cfg.backend == "riccati":
-        raise ValueError("the riccati backend solves stage-wise QPs (flexjax.qp.riccati.solve_stage_qp, used by "
+        raise ValueError("the riccati backend solves stage-wise QPs (flexjax.qp.stage_solve.solve_stage_qp, used by "
                          "flexjax.plan); solve_qp takes a dense QP: use backend 'ipm' or 'osqp'")
     raise ValueError(f"unknown backend {cfg.backend!r}")
 
