@@ -109,7 +109,7 @@ def cmd_walk(a) -> int:
     config = sc.config.replace(solver=dataclasses.replace(sc.config.solver, warm_start=a.warm_start,
                                                           backend=_backend(a)))
     tr = simulate(sc.init, sc.params, config, K, sc.push)
-    pi = int(recovery.push_index(tr, int(sc.push.step))) if int(sc.push.step) >= 0 else -1
+    pi = int(recovery.push_index(tr, int(sc.push.step), int(sc.push.k))) if int(sc.push.step) >= 0 else -1
     arrs = trajectory_arrays(tr, sc.config.T, pi if pi < K else -1)
     atomic_write(os.path.join(a.out, "trajectory.npz"), lambda f: np.savez(f, **arrs), "wb")
     meta = {"scenario": sc.name, "description": sc.description, "config": dataclasses.asdict(config),
@@ -173,7 +173,8 @@ def _spec(a, **kw):
 
     weights, settings = _weight_file(a)
     return SweepSpec(size=a.size, weights=weights, settings=settings, v_ref=(a.v_ref, a.v_ref_y), ds_form=a.ds_form,
-                     window_s=a.window, tol_mps=a.tol, push_step=a.push_step, dtype=a.dtype,
+                     window_s=a.window, tol_mps=a.tol, push_step=a.push_step, push_at_s=a.push_at,
+                     dtype=a.dtype,
                      warm_start=a.warm_start, backend=_backend(a), unroll=a.unroll,
                      block=a.block, plant=a.plant, **kw)
 
@@ -321,7 +322,10 @@ def _add_scenario_arguments(s):
     s.add_argument("--v-ref", type=float, default=0.4, help="forward velocity reference m/s")
     s.add_argument("--v-ref-y", type=float, default=0.0, help="lateral velocity reference m/s")
     s.add_argument("--push-step", type=int, default=4,
-                   help="0-based step at whose start (double support) the push is applied (4: the paper's 5th)")
+                   help="0-based step in which the push is applied (4: the paper's 5th)")
+    s.add_argument("--push-at", type=float, default=0.0,
+                   help="s after that step starts (0: its first sample, in double support); a whole number of "
+                        "samples of the size's period T, before the nominal step ends")
     s.add_argument("--ds-form", default="hull", choices=list(DS_FORMS),
                    help="double-support CoP constraint of the planner (default hull: the feet's convex hull; "
                         "rotated, the paper's eq. 17-20 box, reaches outside the feet where they are diagonal, "

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from flexjax.config import MPCConfig, Params
 from flexjax.exceptions import ConfigError
 from flexjax.qp import Status
-from flexjax.closed_loop import Trajectory
+from flexjax.closed_loop import Push, Trajectory
 
 COP_TOL = 1e-6  # [m] commanded minus realised CoP beyond which the CoP counts as saturated
 
@@ -41,13 +41,16 @@ class RecoveryCriteria:
     Attributes:
         window_s: time after the push over which the robot must stay up and recover [s].
         tol_mps: velocity tolerance against the unpushed run [m/s].
-        push_step: the push is applied at the start (sample 0, double support) of this step
-            (0-based: 4 is the paper's 5th step).
+        push_step: the push is applied in this step (0-based: 4 is the paper's 5th step).
+        push_at_s: ... this long after the step starts [s] (0: at its first sample, in double
+            support, as in the paper); a whole number of samples of the loop's period, less than
+            the nominal step duration (`push_sample`).
     """
 
     window_s: float = 6.0
     tol_mps: float = 0.05
     push_step: int = 4
+    push_at_s: float = 0.0
 
     def __post_init__(self):
         for name in ("window_s", "tol_mps"):
@@ -56,6 +59,9 @@ class RecoveryCriteria:
                 raise ConfigError(f"{name} must be a finite number > 0, got {v!r}")
         if isinstance(self.push_step, bool) or not isinstance(self.push_step, numbers.Integral) or self.push_step < 0:
             raise ConfigError(f"push_step must be an integer >= 0 (0-based step index), got {self.push_step!r}")
+        v = self.push_at_s
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (math.isfinite(v) and v >= 0):
+            raise ConfigError(f"push_at_s must be a finite number >= 0 [s], got {v!r}")
 
 
 def window_samples(config: MPCConfig, crit: RecoveryCriteria) -> int:
@@ -69,12 +75,37 @@ def window_samples(config: MPCConfig, crit: RecoveryCriteria) -> int:
     return n
 
 
+def push_sample(config: MPCConfig, crit: RecoveryCriteria, params_t_step: float | None = None) -> int:
+    """The sample within its step at which the push comes: push_at_s / T, which must be a whole
+    number, and (given the nominal step duration `params_t_step` [s]) less than the nominal step's
+    samples, so that the step is still under way (ConfigError otherwise)."""
+    ratio = crit.push_at_s / config.T
+    k = int(round(ratio))
+    if abs(ratio - k) > 1e-9 * max(1.0, ratio):
+        raise ConfigError(f"push_at_s {crit.push_at_s} s must be a whole number of samples of T = {config.T} s")
+    if params_t_step is not None and k >= _nominal_samples(params_t_step, config):
+        raise ConfigError(f"push_at_s {crit.push_at_s} s must come before the nominal step of {params_t_step} s ends")
+    return k
+
+
+def push_of(dv, config: MPCConfig, crit: RecoveryCriteria) -> Push:
+    """The `Push` of velocity change dv (2,) [m/s] that the criteria describe (step `push_step`,
+    its sample `push_sample`)."""
+    return Push(dv=jnp.asarray(dv), step=jnp.asarray(crit.push_step), k=jnp.asarray(push_sample(config, crit)))
+
+
+def _nominal_samples(params_t_step: float, config: MPCConfig) -> int:
+    return max(1, int(round(params_t_step / config.T)))
+
+
 def n_samples(params_t_step: float, config: MPCConfig, crit: RecoveryCriteria) -> int:
     """Samples to simulate: up to the nominal push sample (steps of the nominal duration rounded to
-    samples) plus one nominal step to spare (the unpushed steps of variable timing may run longer),
-    the window, and half an averaging window (`window_complete` tells whether they sufficed)."""
-    n_nom = max(1, int(round(params_t_step / config.T)))
-    return (crit.push_step + 1) * n_nom + window_samples(config, crit) + n_nom + 2
+    samples, and the push's sample within its step) plus one nominal step to spare (the unpushed
+    steps of variable timing may run longer), the window, and half an averaging window
+    (`window_complete` tells whether they sufficed)."""
+    n_nom = _nominal_samples(params_t_step, config)
+    return (crit.push_step + 1) * n_nom + push_sample(config, crit, params_t_step) + window_samples(config, crit) \
+        + n_nom + 2
 
 
 def _centred_average(v, n: int):
@@ -94,9 +125,10 @@ def velocity_deviation(com_vel, ref_com_vel, n_avg):
     return jnp.linalg.norm(_centred_average(com_vel, n_avg) - _centred_average(ref_com_vel, n_avg), axis=-1)
 
 
-def push_index(ref: Trajectory, push_step: int):
-    """Sample at which the push is applied (start of step `push_step` in the unpushed run)."""
-    hit = (ref.step_index == push_step) & (ref.k == 0)
+def push_index(ref: Trajectory, push_step: int, push_k: int = 0):
+    """Sample at which the push is applied: sample `push_k` (`push_sample`) of step `push_step` in
+    the unpushed run (its number of samples K where the run never gets there)."""
+    hit = (ref.step_index == push_step) & (ref.k == push_k)
     return jnp.where(jnp.any(hit), jnp.argmax(hit), ref.t.shape[0])
 
 
@@ -163,7 +195,7 @@ def assess(tr: Trajectory, ref: Trajectory, params: Params, config: MPCConfig, c
     Returns:
         (recovered () bool, recovery_time_s () float, inf when never within tolerance).
     """
-    i0 = push_index(ref, crit.push_step)
+    i0 = push_index(ref, crit.push_step, push_sample(config, crit))
     failed = jnp.any(sample_failed(tr.status, tr.cop_violation, tr.fallen)
                      & window_mask(i0, tr.t.shape[0], params, config, crit))
     return verdict(tr.com_vel, failed, ref.com_vel, i0, params, config, crit)

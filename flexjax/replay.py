@@ -17,13 +17,12 @@ import dataclasses
 import math
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from flexjax import recovery
 from flexjax.exceptions import ConfigError
 from flexjax.qp import Status
-from flexjax.closed_loop import Push, Trajectory, simulate
+from flexjax.closed_loop import Trajectory, simulate
 from flexjax.search import batch_setup, limits, push_velocities
 from flexjax.sweep import METHODS, SweepSpec
 
@@ -136,7 +135,7 @@ def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) 
     dv = push_velocities(bt, np.full((bt.Bp, 1), push_mps))[0, 0]
     first = lambda tree: jax.tree_util.tree_map(lambda a: np.asarray(a)[0], tree)  # the batch's one direction
     row = first(bt.params)
-    push = Push(dv=jnp.asarray(dv), step=jnp.asarray(crit.push_step), k=jnp.asarray(0))
+    push = recovery.push_of(dv, config, crit)
     tr = jax.tree_util.tree_map(np.asarray, simulate(init, row, config, K, push, bt.spec.plant))
     ref = first(bt.reference_runs)  # the sweep's own reference run
     rec, rt = recovery.assess(tr, ref, row, config, crit)

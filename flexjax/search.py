@@ -98,27 +98,29 @@ def _at_push(refs, i0, params: Params, spec: trials.TrialSpec) -> dict:
             "ok": ~failed.any(axis=1) & whole}
 
 
-def capture_limits(directions_deg, at_push: dict, params: Params, T: float, timing: str = "variable") -> np.ndarray:
+def capture_limits(directions_deg, at_push: dict, params: Params, T: float, timing: str = "variable",
+                   t_elapsed: float = 0.0) -> np.ndarray:
     """(R,) capturability limit [m/s] (`flexjax.capture.capture_limit`) of R pushes along
-    directions_deg (R,) [deg], each at the start of a step (the trials' push) from its reference run's
-    state at the push sample (`_at_push`'s capture point, stance and other foot, (R, 2) each [m]) with
+    directions_deg (R,) [deg], each t_elapsed [s] after its step starts (the trials' push:
+    `RecoveryCriteria.push_at_s`) from its reference run's state at the push sample (`_at_push`'s capture point, stance and other foot, (R, 2) each [m]) with
     params rows (R, ...), for the loop's period T [s] (`capture.sampled`: its double support) and step
     timing ("variable": steps as soon as t_step_min, the limit of any controller; "fixed": every step
     t_step, the limit of a controller that keeps its step times)."""
     xi, stance, other = (np.asarray(at_push[k]) for k in AT_PUSH_KEYS[:3])
     p = jax.tree_util.tree_map(np.asarray, params)
     return np.asarray(jax.vmap(lambda d, x, s, o, pr: capture.capture_limit(
-        d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), capture.sampled(pr, T, timing))[0])(
+        d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), capture.sampled(pr, T, timing), t_elapsed)[0])(
         np.asarray(directions_deg, float), xi, stance, other, p))
 
 
 def limits(bt: Batch) -> tuple[np.ndarray, np.ndarray]:
     """(Bp,) capture limit and (Bp,) limit of the batch's own step timing (`capture_limits`) of a
     set-up batch; for variable timing they are the same, computed once."""
-    args = (_pad(bt.dirs, bt.Bp), bt.at_push, bt.params, bt.spec.config.T)
-    limit = capture_limits(*args)
-    timing = bt.spec.config.timing
-    return limit, (limit if timing == "variable" else capture_limits(*args, timing))
+    config = bt.spec.config
+    args = (_pad(bt.dirs, bt.Bp), bt.at_push, bt.params, config.T)
+    t_elapsed = recovery.push_sample(config, bt.spec.crit) * config.T
+    limit = capture_limits(*args, t_elapsed=t_elapsed)
+    return limit, (limit if config.timing == "variable" else capture_limits(*args, config.timing, t_elapsed))
 
 
 def batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,
@@ -142,6 +144,7 @@ def batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitSta
         raise ConfigError(f"params must be unbatched or batched with one leading dimension of {B} (one row per "
                           f"direction), got batch shape {batch}")
     t_step = float(np.max(np.asarray(params.t_step)))
+    recovery.push_sample(config, criteria, float(np.min(np.asarray(params.t_step))))  # validates it
     spec = trials.TrialSpec(config, criteria, recovery.n_samples(t_step, config, criteria),
                             segment=max(1, int(round(SEGMENT_S / config.T))), plant=plant)
     ndev = len(jax.local_devices())
@@ -192,7 +195,7 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
             direction, e.g. weight settings) and the others shared by every row.
         config: static `MPCConfig` of the method (its `timing` selects variable or fixed timing).
         init: initial `GaitState` (unbatched).
-        criteria: `RecoveryCriteria` (window, tolerance, push step).
+        criteria: `RecoveryCriteria` (window, tolerance, the push's step and time within it).
         resolution: resolution of the result [m/s]; v_max: upper end of the search [m/s].
         refine_width: halvings per refinement round (>= 1; 1: bisection).
         slots: closed loops in flight at once in a round (`trials.slot_count`; default a third of

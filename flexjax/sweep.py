@@ -74,7 +74,8 @@ class SweepSpec:
         ds_form: the planner's double-support form (default "hull", the feet's convex hull; see
             `MPCConfig.ds_form`).
         resolution_mps, v_max_mps: search resolution and upper end [m/s].
-        window_s, tol_mps, push_step: `RecoveryCriteria`.
+        window_s, tol_mps, push_step, push_at_s: `RecoveryCriteria` (push_at_s: the push this long
+            after its step starts [s], a whole number of samples; part of the key unless 0).
         chunk_size: directions per chunk file.
         dtype: "float64" or "float32".
         warm_start: `SolverConfig.warm_start` in every closed loop (same table, fewer iterations;
@@ -107,6 +108,7 @@ class SweepSpec:
     window_s: float = 6.0
     tol_mps: float = 0.05
     push_step: int = 4
+    push_at_s: float = 0.0
     chunk_size: int = 64
     dtype: str = "float64"
     warm_start: bool = False
@@ -144,7 +146,7 @@ class SweepSpec:
             raise ConfigError(f"push directions must be finite, got {self.directions_deg}")
         if self.chunk_size < 1:
             raise ConfigError("chunk_size must be >= 1")
-        self.criteria()  # validates window_s, tol_mps and push_step
+        self.criteria()  # validates window_s, tol_mps, push_step and push_at_s
         if self.dtype not in ("float64", "float32"):
             raise ConfigError(f"dtype must be float64 or float32, got {self.dtype!r}")
         if not isinstance(self.warm_start, bool):
@@ -159,6 +161,7 @@ class SweepSpec:
         for m in self.methods:  # the values of the weights, the limits (before anything is written or compiled)
             validate_params(self.params().replace(weights=self.row_weights()), self.config(m))
             recovery.window_samples(self.config(m), self.criteria())  # and the window against T
+            recovery.push_sample(self.config(m), self.criteria(), float(self.params().t_step))  # and the push time
 
     def _normalise(self):
         """Numbers as the plain Python types the key hashes: 0 and 0.0, or np.float64(1) and 1.0,
@@ -187,7 +190,8 @@ class SweepSpec:
         norm = {"methods": tuple(self.methods), "directions_deg": reals("directions_deg", self.directions_deg),
                 "weights": reals("weights", self.weights), "v_ref": reals("v_ref", self.v_ref),
                 "settings": tuple((n, reals(f"setting {n!r}", w)) for n, w in self.settings),
-                **{n: real(n, getattr(self, n)) for n in ("resolution_mps", "v_max_mps", "window_s", "tol_mps")},
+                **{n: real(n, getattr(self, n)) for n in ("resolution_mps", "v_max_mps", "window_s", "tol_mps",
+                                                          "push_at_s")},
                 **{n: integer(n, getattr(self, n)) for n in ("push_step", "chunk_size")},
                 "slots": None if self.slots is None else integer("slots", self.slots)}
         for name, value in norm.items():
@@ -200,7 +204,7 @@ class SweepSpec:
         if spec["settings"]:
             del spec["weights"]  # unused
         for name, default in (("refine_width", 1), ("unroll", 1), ("block", 1),
-                              ("slots", None), ("settings", []), ("plant", "lip")):
+                              ("slots", None), ("settings", []), ("plant", "lip"), ("push_at_s", 0.0)):
             if spec[name] == default:
                 del spec[name]
         blob = json.dumps({"spec": spec, "resolved": self._resolved(), "algorithm": ALGORITHM_VERSION}, sort_keys=True)
@@ -252,7 +256,8 @@ class SweepSpec:
         return PLANTS[self.plant]()
 
     def criteria(self) -> recovery.RecoveryCriteria:
-        return recovery.RecoveryCriteria(window_s=self.window_s, tol_mps=self.tol_mps, push_step=self.push_step)
+        return recovery.RecoveryCriteria(window_s=self.window_s, tol_mps=self.tol_mps, push_step=self.push_step,
+                                         push_at_s=self.push_at_s)
 
     def init(self, config: MPCConfig) -> GaitState:
         p = self.params()
@@ -456,6 +461,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                 "resolution_mps": spec.resolution_mps, "v_max_mps": spec.v_max_mps, "window_s": spec.window_s,
                 "tol_mps": spec.tol_mps, "push_step": spec.push_step, "dtype": spec.dtype, "backend": spec.backend,
                 **({"plant": spec.plant} if spec.plant != "lip" else {}),
+                **({"push_at_s": spec.push_at_s} if spec.push_at_s else {}),
             })
     write_table(rows, out_dir)
     from flexjax import plots

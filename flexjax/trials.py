@@ -92,7 +92,7 @@ class Slots:
 
 
 def _reference(init: GaitState, params: Params, spec: TrialSpec):
-    marker = Push(dv=jnp.zeros((2,), init.com.dtype), step=jnp.asarray(spec.crit.push_step), k=jnp.asarray(0))
+    marker = recovery.push_of(jnp.zeros((2,), init.com.dtype), spec.config, spec.crit)
     none = Push.none(init.com.dtype)
 
     def body(carry, i):
@@ -105,7 +105,7 @@ def _reference(init: GaitState, params: Params, spec: TrialSpec):
     s0 = loop_init(init, spec.config, spec.plant)
     (_, start, _), rec = jax.lax.scan(body, (s0, s0, jnp.asarray(False)), jnp.arange(spec.K))
     tr = Trajectory(**rec)
-    i0 = recovery.push_index(tr, spec.crit.push_step).astype(jnp.int32)
+    i0 = recovery.push_index(tr, marker.step, marker.k).astype(jnp.int32)
     return tr, Pool(start=start, params=params, ref_vel=tr.com_vel, i0=i0)
 
 
@@ -147,7 +147,7 @@ def _refill(slots: Slots, mask, pool: Pool, rows, dv, spec: TrialSpec) -> Slots:
 def _advance(sl: Slots, ref_vel, spec: TrialSpec):
     """`spec.segment` samples of one trial, then its verdict so far."""
     K, config, crit = spec.K, spec.config, spec.crit
-    push = Push(dv=sl.dv, step=jnp.asarray(crit.push_step), k=jnp.asarray(0))
+    push = recovery.push_of(sl.dv, config, crit)
     i_end, _ = recovery.window_end(sl.i0, K, sl.params, config, crit)
 
     def body(s: Slots, _):

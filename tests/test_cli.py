@@ -93,7 +93,9 @@ def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
              ("--coordinator", "localhost:1234"): "--coordinator needs --distributed",
              ("--num-processes", "2", "--process-id", "2"): "need 0 <= process_index < process_count",
              ("--directions", "0,,90"): "comma-separated degrees", ("--directions", ""): "comma-separated degrees",
-             ("--methods", "fixed,fixed"): "methods repeat", ("--window", "0.04"): "whole number >= 1 of samples"}
+             ("--methods", "fixed,fixed"): "methods repeat", ("--window", "0.04"): "whole number >= 1 of samples",
+             ("--push-at", "0.25"): "push_at_s 0.25 s must be a whole number of samples",
+             ("--push-at", "0.5"): "before the nominal step", ("--push-at", "-1"): "push_at_s must be"}
     import jax
 
     if jax.default_backend() == "cpu":  # concurrent methods are refused on the CPU (its thread pool wedged)

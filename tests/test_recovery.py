@@ -1,6 +1,8 @@
 """flexjax.recovery: the recovered verdict and recovery time on made-up velocity records, the window
 the simulated runs must hold, and the criteria's validation."""
 
+import dataclasses
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -70,7 +72,30 @@ def test_runs_hold_the_whole_window():
 
 @pytest.mark.parametrize("kw", [dict(window_s=0.0), dict(window_s=float("nan")), dict(tol_mps=-0.1),
                                 dict(tol_mps=float("inf")), dict(push_step=-1), dict(push_step=2.5),
-                                dict(push_step=True), dict(window_s="6")])
+                                dict(push_step=True), dict(window_s="6"), dict(push_at_s=-0.1),
+                                dict(push_at_s=float("nan")), dict(push_at_s=True)])
 def test_criteria_refuse_bad_values(kw):
     with pytest.raises(fj.ConfigError):
         recovery.RecoveryCriteria(**kw)
+
+
+def test_push_time_within_the_step():
+    """`push_at_s` is a whole number of samples before the nominal step ends: sample k of the push
+    step, where `push_index` finds it in a run's record, and the runs get k more samples; at 0 the
+    push and the runs are the start-of-step ones."""
+    assert recovery.push_sample(CFG, CRIT) == 0
+    crit = recovery.RecoveryCriteria(window_s=3.0, push_at_s=0.3)
+    assert recovery.push_sample(CFG, crit, 0.5) == 3
+    assert recovery.n_samples(0.5, CFG, crit) == recovery.n_samples(0.5, CFG, CRIT) + 3
+    push = recovery.push_of(np.array([0.1, 0.0]), CFG, crit)
+    assert (int(push.step), int(push.k)) == (crit.push_step, 3)
+    # a record of 3 steps of 5 samples: step 2's sample 3 is sample 13
+    step_index, k = np.repeat(np.arange(3), 5), np.tile(np.arange(5), 3)
+    fields = {f.name: None for f in dataclasses.fields(fj.Trajectory)}  # only what push_index reads
+    ref = fj.Trajectory(**{**fields, "step_index": step_index, "k": k, "t": 0.1 * np.arange(15)})
+    assert int(recovery.push_index(ref, 2, 3)) == 13 and int(recovery.push_index(ref, 2)) == 10
+    assert int(recovery.push_index(ref, 3, 0)) == 15  # never reached: K
+    with pytest.raises(fj.ConfigError, match="whole number of samples"):
+        recovery.push_sample(CFG, recovery.RecoveryCriteria(push_at_s=0.25))
+    with pytest.raises(fj.ConfigError, match="before the nominal step"):
+        recovery.push_sample(CFG, recovery.RecoveryCriteria(push_at_s=0.5), 0.5)

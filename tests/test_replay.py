@@ -3,6 +3,7 @@ and the reason for it. The default run checks replays of the default sweep's row
 table (tests/test_sweep_default.py, which has that sweep at hand) and the bad-input refusals here;
 the slow run adds a boundary against the sweep's trials, a failing reference and float32."""
 
+import dataclasses
 import json
 import math
 
@@ -136,3 +137,31 @@ def test_replay_refuses_bad_arguments():
         replay(SPEC, "slow", 90.0, 0.2)
     with pytest.raises(ConfigError, match="finite"):
         replay(SPEC, "variable", 90.0, float("inf"))
+
+
+def test_a_push_inside_the_step(tmp_path):
+    """`push_at_s` 0.3 s into the 0.5 s step (Herdt size: sample 3 of 5, single support): the sweep
+    tables it, no row beats the capturability limit, which is that of the state 0.3 s into the
+    step (`capture.capture_limit` with t_elapsed, from the reference run's state there), and a
+    replay of a row's maximum push is pushed once, at that sample, and recovers."""
+    from flexjax import capture
+
+    spec = sweep.SweepSpec(directions_deg=(0.0, 90.0), window_s=3.0, resolution_mps=0.05, push_at_s=0.3)
+    rows = sweep.run_sweep(spec, str(tmp_path), progress=False)
+    assert len(rows) == 4 and all(r["push_at_s"] == 0.3 for r in rows)
+    for r in rows:
+        assert 0 < r["max_push_mps"] <= r["timing_limit_mps"] <= r["capture_limit_mps"] + 1e-12, r
+    r = next(r for r in rows if r["method"] == "variable" and r["direction_deg"] == 90.0)
+    rp = replay(spec, "variable", 90.0, r["max_push_mps"])
+    i0, ref = rp.push_index, rp.reference
+    assert (int(ref.step_index[i0]), int(ref.k[i0])) == (4, 3) and rp.recovered
+    assert_pushed_once(rp, r["max_push_mps"])
+    s, o = ref.stance[i0], ref.other[i0]
+    params = capture.sampled(spec.params(), spec.config("variable").T)
+    limit = capture.capture_limit(np.array([90.0]), ref.capture_point[i0] - s, o - s, 1.0 if o[1] >= s[1] else -1.0,
+                                  params, 0.3)[0]
+    np.testing.assert_allclose(r["capture_limit_mps"], limit, rtol=1e-9)  # the batched reference: rounding
+    assert np.isclose(rp.capture_limit_mps, limit, rtol=1e-9)
+    start = sweep.run_sweep(dataclasses.replace(spec, push_at_s=0.0, methods=("variable",), directions_deg=(90.0,)),
+                            str(tmp_path / "start"), progress=False)[0]
+    assert start["capture_limit_mps"] != r["capture_limit_mps"]  # the elapsed time reaches the limit

@@ -205,6 +205,8 @@ def test_padding_rows_are_never_simulated(monkeypatch):
     round would be 4x the work for one direction on 4 devices). Trials faked: recovered up to 0.5 m/s."""
     import types
 
+    from flexjax.recovery import RecoveryCriteria
+
     seen = []
 
     def fake_trials(bt, mags, want, slots, progress=None):
@@ -213,9 +215,10 @@ def test_padding_rows_are_never_simulated(monkeypatch):
         return rec, np.where(rec, 1.0, np.inf)
 
     monkeypatch.setattr(search, "_run_trials", fake_trials)
-    monkeypatch.setattr(search, "capture_limits", lambda dirs, at_push, params, T, timing="variable": np.ones(len(dirs)))
+    monkeypatch.setattr(search, "capture_limits", lambda dirs, at_push, params, T, timing="variable", t_elapsed=0.0: np.ones(len(dirs)))
     bt = types.SimpleNamespace(B=3, Bp=4, dirs=np.array([0.0, 90.0, 180.0]), params=None,
-                               spec=types.SimpleNamespace(config=fj.MPCConfig.herdt()), at_push={"ok": np.ones(4, bool)})
+                               spec=types.SimpleNamespace(config=fj.MPCConfig.herdt(), crit=RecoveryCriteria()),
+                               at_push={"ok": np.ones(4, bool)})
     r = search.search_batch(bt, 0.01, 1.5, 1, None, None)
     np.testing.assert_allclose(r["max_push_mps"], 0.5, atol=0.01)
     assert len(seen) == search.n_rounds(0.01, 1.5) and all(w.tolist() == [True, True, True, False] for w in seen)
