@@ -16,6 +16,7 @@ declare -A ABOUT=(
   [herdt181]="181 directions at 1 deg, Herdt size (~5 min)"
   [rotated]="the default sweep with the paper's rotated double-support box (~1-2 min)"
   [window_tolerance]="5 directions, Herdt size, 5 settings of the recovery window and tolerance (~5 min)"
+  [push_phase]="the default sweep with the push 0, 0.1, 0.2, 0.3 and 0.4 s into the 0.5 s step (~6 min)"
   [window_tolerance_fine]="7 directions, T = 0.05 s, 5 settings of the recovery window and tolerance (~17 min)"
   [paper]="the full paper-size sweep: 181 directions, T = 0.01 s, N = 150 (GPU: ~18 min on one H100)"
   [walks]="the paper's walking-push and push-recovery scenarios at the Herdt and paper sizes (~5 min)"
@@ -62,6 +63,9 @@ case $exp in
       sweep "w$1_t$2" "${opts[@]}" --window "$1" --tol "$2"
     done
     run python docs/experiments/summarise.py window-tolerance "$scratch" ;;
+  push_phase)
+    for at in 0.0 0.1 0.2 0.3 0.4; do sweep "at$at" --push-at "$at"; done
+    run python docs/experiments/summarise.py push-phase "$scratch" ;;
   paper)
     sweep . --size paper --backend riccati --dir-step 1 --chunk-size 181 --slots 1024 --unroll 5 --block 10 \
       --refine-width full --concurrent-methods ;;
@@ -96,6 +100,7 @@ rm -rf "$out"; mkdir -p "$out"
   while read -r f; do mkdir -p "$out/$(dirname "$f")"; cp "$scratch/$f" "$out/$f"; done
 case $exp in  # keep the docs small: table.png summarises the settings, the paper-size walks show the scenarios
   window_tolerance*) rm -f "$out"/w*_t*/*.png ;;
+  push_phase) rm -f "$out"/at*/*.png ;;
   walks) rm -f "$out"/*_herdt/*.png ;;
   replay) rm -f "$out"/*/walk_xy.png "$out"/*/walk_time.png ;;
   tune*) rm -f "$out"/checkpoint.json ;;  # the resume state (summary.json holds the results)

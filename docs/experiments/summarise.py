@@ -2,6 +2,7 @@
 
     python docs/experiments/summarise.py walks DIR             # DIR/<run>/trajectory.npz -> DIR/walks.csv
     python docs/experiments/summarise.py window-tolerance DIR  # DIR/w<W>_t<TOL>/sweep.csv -> DIR/table.csv, DIR/table.png
+    python docs/experiments/summarise.py push-phase DIR        # DIR/at<S>/sweep.csv -> DIR/table.csv, DIR/table.png
 """
 
 from __future__ import annotations
@@ -75,6 +76,37 @@ def window_tolerance(root: pathlib.Path) -> None:
     fig.tight_layout(); fig.savefig(root / "table.png", dpi=100); plt.close(fig)
 
 
+def push_phase(root: pathlib.Path) -> None:
+    """Max recoverable push and capture limit per (push time within the step, method, direction), and a plot of
+    the push against the limit per method, one curve per push time."""
+    table = []
+    for run in sorted(root.glob("at*/sweep.csv"), key=lambda p: float(p.parent.name[2:])):
+        at = float(run.parent.name[2:])
+        with open(run) as f:
+            for r in csv.DictReader(f):
+                table.append({"push_at_s": at, "method": r["method"], "direction_deg": float(r["direction_deg"]),
+                              "max_push_mps": float(r["max_push_mps"]),
+                              "capture_limit_mps": round(float(r["capture_limit_mps"]), 4),
+                              "fraction_of_limit": round(float(r["fraction_of_limit"]), 4),
+                              "timing_limit_mps": round(float(r["timing_limit_mps"]), 4),
+                              "recovery_time_s": r["recovery_time_s"]})
+    if not table:
+        raise SystemExit(f"no at*/sweep.csv under {root}")
+    _write(root / "table.csv", table)
+    methods = sorted({r["method"] for r in table}, reverse=True)
+    ats = sorted({r["push_at_s"] for r in table})
+    fig, axs = plt.subplots(1, len(methods), figsize=(5 * len(methods), 4), sharey=True, squeeze=False)
+    for ax, m in zip(axs[0], methods):
+        for at, colour in zip(ats, plt.cm.viridis(np.linspace(0, 0.9, len(ats)))):
+            sel = sorted((r for r in table if r["method"] == m and r["push_at_s"] == at), key=lambda r: r["direction_deg"])
+            d = [r["direction_deg"] for r in sel]
+            ax.plot(d, [r["max_push_mps"] for r in sel], "o-", ms=3, color=colour, label=f"push {at:g} s into the step")
+            ax.plot(d, [r["capture_limit_mps"] for r in sel], ":", color=colour)
+        ax.set_title(f"{m} timing (dotted: capture limit)"); ax.set_xlabel("push direction [deg]")
+    axs[0][0].set_ylabel("max recoverable push [m/s]"); axs[0][-1].legend(fontsize=7)
+    fig.tight_layout(); fig.savefig(root / "table.png", dpi=100); plt.close(fig)
+
+
 def _write(path: pathlib.Path, rows: list) -> None:
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -83,6 +115,7 @@ def _write(path: pathlib.Path, rows: list) -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 3 or sys.argv[1] not in ("walks", "window-tolerance"):
+    jobs = {"walks": walks, "window-tolerance": window_tolerance, "push-phase": push_phase}
+    if len(sys.argv) != 3 or sys.argv[1] not in jobs:
         raise SystemExit(__doc__)
-    {"walks": walks, "window-tolerance": window_tolerance}[sys.argv[1]](pathlib.Path(sys.argv[2]))
+    jobs[sys.argv[1]](pathlib.Path(sys.argv[2]))
