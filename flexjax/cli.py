@@ -330,7 +330,7 @@ def _add_scenario_arguments(s):
                    help="double-support CoP constraint of the planner (default hull: the feet's convex hull; "
                         "rotated, the paper's eq. 17-20 box, reaches outside the feet where they are diagonal, "
                         "and the plant cannot realise a CoP there)")
-    s.add_argument("--weights", default="tracking", help="'tracking', 'paper', or a JSON file: 6 weights (a list, or {\"weights\": [...]} as "
+    s.add_argument("--weights", default="tracking", help="'tracking', 'paper', 'search', or a JSON file: 6 weights (a list, or {\"weights\": [...]} as "
                         "flexjax tune writes), or several named settings ({\"settings\": {\"name\": [6 weights], ...}}), "
                         "swept in one batched run with a setting column")
     s.add_argument("--dtype", default="float64", choices=["float64", "float32"])
@@ -347,10 +347,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="flexjax", description="Flexible MPC gait generation (Dong et al. 2020) in JAX")
     sub = p.add_subparsers(dest="cmd", required=True)
     w = sub.add_parser("walk", help="run a paper scenario in closed loop on the LIP")
-    w.add_argument("--scenario", default="walk_push_variable", choices=NAMES)
+    w.add_argument("--scenario", default="walk_push_search", choices=NAMES)
     w.add_argument("--out", default="runs/walk")
     w.add_argument("--size", default="herdt", choices=sorted(SIZES))
-    w.add_argument("--weights", default="tracking", choices=["tracking", "paper"])
+    w.add_argument("--weights", default="tracking", choices=["tracking", "paper", "search"])
     w.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
     w.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     w.add_argument("--warm-start", action="store_true", help="start each solve from the previous plan")

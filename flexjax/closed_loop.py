@@ -167,7 +167,7 @@ def loop_step(s: LoopState, i, params: Params, config: MPCConfig, push: Push, pl
     )
     # timing (the paper: T = min(T_xstep, T_ystep) for the next QP)
     k_next = gs.k + 1
-    if config.timing == "variable":
+    if config.timing in ("variable", "search"):
         n_plan = jnp.clip(jnp.round(pl.step_duration / T).astype(jnp.int32), n_min, n_max)
         n_next = jnp.where(pl.status == Status.SOLVED, n_plan, gs.n_step)
     else:

@@ -24,13 +24,15 @@ from flexjax.exceptions import ConfigError, ParamsError
 
 DSForm = Literal["rotated", "midpoint", "coincide", "hull"]
 Objective = Literal["walk", "recover_one", "recover_multi"]
-Timing = Literal["variable", "fixed"]
+Timing = Literal["variable", "fixed", "search"]
 Discretisation = Literal["exact", "taylor"]
 CostScaling = Literal["time", "sample"]
 
 DS_FORMS = ("rotated", "midpoint", "coincide", "hull")
 OBJECTIVES = ("walk", "recover_one", "recover_multi")
-TIMINGS = ("variable", "fixed")
+TIMINGS = ("variable", "fixed", "search")
+#: [s] the longest step duration `timing="search"` plans (its static grid of candidates, `flexjax.step_search`)
+SEARCH_MAX_STEP_S = 1.0
 DISCRETISATIONS = ("exact", "taylor")
 COST_SCALINGS = ("time", "sample")
 SOLVERS = ("ipm", "osqp", "riccati")
@@ -41,10 +43,15 @@ PAPER_SAMPLE_PERIOD = 0.01
 #: Named weight sets a1..a6. "paper" is Table 2 read literally; with it the CoM acceleration term
 #: (a3 = 0.3) dominates and nominal walking barely moves (measured: 0.01 m/s after 8 s for a 0.4 m/s
 #: reference, Herdt size). "tracking" raises the velocity weight and lowers the acceleration
-#: weight so that nominal walking reaches the reference (0.398 m/s, 90 % within 0.3 s).
+#: weight so that nominal walking reaches the reference (0.398 m/s, 90 % within 0.3 s). "search" is
+#: "tracking" with a6 = 10: a6 prices a step duration's distance from t_step, which only the step
+#: search (`timing="search"`) sees (the other timings' plans do not depend on it). With 1e-4 the
+#: search's walking terms take the shortest step even where nothing disturbs the gait; with 10 it
+#: keeps the nominal 0.5 s there (measured, Herdt size).
 WEIGHT_SETS = {
     "paper": (1e-2, 1e-2, 0.3, 1e-3, 1e-2, 1e-4),
     "tracking": (1e-2, 1.0, 1e-3, 1e-3, 1e-2, 1e-4),
+    "search": (1e-2, 1.0, 1e-3, 1e-3, 1e-2, 10.0),
 }
 
 
@@ -122,8 +129,10 @@ class MPCConfig:
             line fixed as for "rotated"; the rotated box reaches outside the feet where they are
             diagonal, and the closed loop's plant realises no CoP outside this hull).
         objective: "walk" (eq. 12), "recover_one" (eq. 26, Fig. 7a) or "recover_multi" (Fig. 7b).
-        timing: "variable" (the paper: the optimised step duration sets the next schedule) or
-            "fixed" (Herdt et al. 2010: step duration pinned to t_step).
+        timing: "variable" (the paper: the optimised step duration sets the next schedule),
+            "fixed" (Herdt et al. 2010: step duration pinned to t_step) or "search" (every duration
+            on the sample grid from t_step_min to t_step_max planned at once, the plan of lowest
+            cost taken: `flexjax.step_search`).
         discretisation: "exact" (matrix exponential, default) or "taylor" (the paper's eq. 3).
         cost_scaling: "time" scales per-sample terms by T / 0.01 s so that Table 2's weights mean the
             same at any sample period (identical to "sample" at T = 0.01 s); "sample" sums literally.
@@ -422,6 +431,9 @@ def validate_params(params: Params, config: MPCConfig, *, batch_ndim: int | None
                 f"float32 with solver block {block} at T = {T} s spans omega * block * T = {span:.3g} > "
                 f"{FLOAT32_BLOCK_SPAN} per block, where float32 solutions were measured up to 1e-2 off: use "
                 f"a block of at most {int(FLOAT32_BLOCK_SPAN / (float(np.max(np.sqrt(p['omega2']))) * T))}, or float64")
+    if config.timing == "search" and "t_step_max" in p and np.any(p["t_step_max"] > SEARCH_MAX_STEP_S * (1 + 1e-9)):
+        raise ParamsError(f"timing 'search' plans step durations up to {SEARCH_MAX_STEP_S} s: t_step_max "
+                          f"{np.max(p['t_step_max'])} s is longer")
     if "t_step" in p and np.any(config.N < config.M * n_step):
         raise ConfigError(
             f"horizon too short: N*T = {config.N * T:.3g} s cannot hold M = {config.M} steps of "

@@ -185,6 +185,10 @@ def plan_unchecked(state: GaitState, params: Params, config: MPCConfig, init=Non
     """`plan` without its Python-side validation, for callers that validated once and call it
     inside their own `jit`, `vmap` or `lax.scan` (the closed loop, the sweep's trials). Arguments
     and result as `plan`."""
+    if config.timing == "search":
+        from flexjax import step_search  # (it plans each candidate through this function)
+
+        return step_search.plan(state, params, config, init)
     if config.solver.backend == "riccati":
         with jax.default_matmul_precision("highest"):
             return _plan_stagewise(state, params, config, init)

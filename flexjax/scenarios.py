@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from flexjax.config import MPCConfig, Params
+from flexjax.config import WEIGHT_SETS, MPCConfig, Params
 from flexjax.exceptions import ConfigError
 from flexjax.gait import GaitState, initial_state
 from flexjax.closed_loop import Push
@@ -38,9 +38,11 @@ def make(name: str, *, size: str = "herdt", weights: str = "tracking") -> Scenar
     """Build a named scenario.
 
     Names:
-        walk_push_variable / walk_push_fixed: walking from x0 (c_dot_x = 0.2 m/s), v_ref = (0.5, 0.1)
-            m/s, push (0.3, 0.1) m/s at the start of the 5th step; rotated double support (eq. 20);
-            variable (the paper) or fixed (Herdt et al.) step timing (Figs. 8-11).
+        walk_push_variable / walk_push_fixed / walk_push_search: walking from x0 (c_dot_x = 0.2 m/s),
+            v_ref = (0.5, 0.1) m/s, push (0.3, 0.1) m/s at the start of the 5th step; rotated double
+            support (eq. 20); variable (the paper), fixed (Herdt et al.) or searched step timing
+            (`flexjax.step_search`; it takes its a6, the price of a duration away from t_step, from
+            the "search" weight set whatever `weights` names) (Figs. 8-11).
         recover_one / recover_multi: push recovery from an initial CoM velocity (0.5, 0.2) m/s with
             step limits (0.5, 0.3) m; one-step mode (Fig. 7a, Fig. 14) with the rotated double support,
             multi-step mode (Fig. 7b, Fig. 15) with the midpoint box of eq. (22).
@@ -48,10 +50,13 @@ def make(name: str, *, size: str = "herdt", weights: str = "tracking") -> Scenar
     if size not in SIZES:
         raise ConfigError(f"size {size!r} unknown; choose one of {sorted(SIZES)}")
     base = SIZES[size]
-    if name in ("walk_push_variable", "walk_push_fixed"):
-        timing = "variable" if name.endswith("variable") else "fixed"
+    if name in ("walk_push_variable", "walk_push_fixed", "walk_push_search"):
+        timing = name.rsplit("_", 1)[1]
         config = base(timing=timing, ds_form="rotated", objective="walk")
         params = Params.with_weights(weights, v_ref=np.array([0.5, 0.1]))
+        if timing == "search":
+            params = params.replace(weights=np.concatenate([np.asarray(params.weights, float)[:5],
+                                                            [WEIGHT_SETS["search"][5]]]))
         init = _x0_state(params, config, (0.2, 0.0))
         push = Push(dv=np.array([0.3, 0.1]), step=np.asarray(4), k=np.asarray(0))
         return Scenario(name, f"walking push at the 5th step, {timing} timing", config, params, init, push, 8.0)
@@ -65,4 +70,4 @@ def make(name: str, *, size: str = "herdt", weights: str = "tracking") -> Scenar
     raise ConfigError(f"scenario {name!r} unknown; choose one of {NAMES}")
 
 
-NAMES = ("walk_push_variable", "walk_push_fixed", "recover_one", "recover_multi")
+NAMES = ("walk_push_variable", "walk_push_fixed", "walk_push_search", "recover_one", "recover_multi")

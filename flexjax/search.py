@@ -120,7 +120,7 @@ def limits(bt: Batch) -> tuple[np.ndarray, np.ndarray]:
     args = (_pad(bt.dirs, bt.Bp), bt.at_push, bt.params, config.T)
     t_elapsed = recovery.push_sample(config, bt.spec.crit) * config.T
     limit = capture_limits(*args, t_elapsed=t_elapsed)
-    return limit, (limit if config.timing == "variable" else capture_limits(*args, config.timing, t_elapsed))
+    return limit, (capture_limits(*args, "fixed", t_elapsed) if config.timing == "fixed" else limit)
 
 
 def batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,

@@ -38,7 +38,7 @@ from flexjax.chunk_store import (cached_chunk, floats, foreign_sweep, jsonable, 
 from flexjax.search import (BOOL_KEYS, RESULT_KEYS, batch_setup, checked_refine_width, full_width, n_rounds,
                             search_batch, times_at)
 
-METHODS = {"variable": "variable", "fixed": "fixed"}
+METHODS = {"variable": "variable", "fixed": "fixed", "search": "search"}
 
 
 def _biped():

@@ -1,0 +1,93 @@
+"""Step timing by a parallel search (`MPCConfig(timing="search")`): every step duration the
+sample grid allows, each planned as its own QP under `vmap`, and the plan of lowest cost taken.
+
+The paper's rule (eq. 25, `timing="variable"`) bounds the step duration by |c_dot_0| T_step <=
+Delta_d and reacts to one axis' speed at a time: it never chooses to step sooner where recovery
+needs it. A batched planner can instead evaluate the choices. At each solve the candidates are the
+durations n T of the current step (and, as the schedule reads the paper, of the steps after it;
+`flexjax.phases.schedule`) for every whole number of samples n from t_step_min to t_step_max
+(`config.step_samples`) that the step has not already outlasted; each is the fixed-timing QP on
+that schedule. The durations are the static grid 1 .. SEARCH_MAX_STEP_S / T samples, those outside
+the (possibly traced, batched) limits masked out. The plan whose objective (eq. 12 / eq. 26, with the a6 term on the candidate's
+duration: `plan_value`) is lowest among the SOLVED ones is returned, ties to the shorter duration;
+where none is solved, the candidate nearest the nominal duration, with its status.
+
+Cost: SEARCH_MAX_STEP_S / T QPs per solve (10 at the Herdt size, 20 at the fine size, 100 at the paper's),
+of which the limits leave n_max - n_min + 1 (8, 15, 71 with Table 2's 0.3-1.0 s) as choices.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from flexjax import objectives
+from flexjax.config import SEARCH_MAX_STEP_S, MPCConfig, Params, step_samples
+from flexjax.gait import GaitState, axis_setup
+from flexjax.qp import Status
+
+
+def candidate_samples(state: GaitState, params: Params, config: MPCConfig):
+    """((K,) int32 durations in samples, (K,) bool valid): the static grid n = 1 .. K,
+    K = round(SEARCH_MAX_STEP_S / T), and which of them the search may choose: those within
+    t_step_min .. t_step_max (`config.step_samples`) that the current step (k samples old) has not
+    already outlasted. If it has outlasted them all, it ends now: the duration k + 1, the only choice."""
+    K = int(round(SEARCH_MAX_STEP_S / config.T))
+    n = jnp.arange(1, K + 1, dtype=jnp.int32)
+    _, _, n_min, n_max = step_samples(params, config.T)
+    allowed = (n >= n_min) & (n <= n_max)
+    valid = allowed & (n >= state.k + 1)
+    last = n == jnp.minimum(n_max, K)
+    return jnp.maximum(n, state.k + 1), valid | (last & ~jnp.any(valid))
+
+
+def plan_value(plan, state: GaitState, params: Params, config: MPCConfig):
+    """() the objective of a plan: 1/2 sum of the weighted squared residuals of eq. (12) (eq. 26 for
+    the recovery objectives) over both axes, from the plan's CoM, CoP, footholds and step durations
+    (`objectives.AxisTerms`), the value of the QP's 1/2 z^T H z + g^T z plus its constant. The same
+    number whatever the support schedule, so plans on different schedules compare by it."""
+    total = 0.0
+    N, M, T = config.N, config.M, config.T
+    for a in range(2):
+        lim = axis_setup(state, params, config, a)
+        tm = objectives.axis_terms(weights=params.weights, v_ref=params.v_ref[a], foot_offsets=lim.offsets,
+                                   recovery_offset=lim.rec_off, t_step=params.t_step, T=T, N=N, M=M,
+                                   objective=config.objective, cost_scaling=config.cost_scaling,
+                                   dtype=plan.com.dtype)
+        F = jnp.concatenate([jnp.stack([state.other[a], state.stance[a]]), plan.footholds[:, a]])
+        cop = plan.cop[:, a]
+        du = cop - jnp.concatenate([jnp.reshape(state.cop[a], (1,)), cop[:-1]])
+        total = total + 0.5 * (
+            tm.w_pos * jnp.sum((plan.com[:, a] - tm.pos_feet @ F - tm.pos_target) ** 2)
+            + tm.w_vel * jnp.sum((plan.com_vel[:, a] - tm.vel_target) ** 2)
+            + tm.w_acc * jnp.sum(plan.com_acc[:, a] ** 2)
+            + tm.w_du * jnp.sum(du ** 2)
+            + tm.w_feet * jnp.sum((tm.feet_rows @ F - tm.feet_target) ** 2)
+            + tm.w_T * (plan.step_durations[a] - tm.t_target) ** 2)
+    return total
+
+
+def plan(state: GaitState, params: Params, config: MPCConfig, init=None):
+    """The search's plan (a `flexjax.mpc.Plan` whose step_duration is the chosen duration) for one
+    instance; arguments as `flexjax.plan`, config.timing == "search". Jittable and vmappable over
+    states and params (the durations' limits must be concrete: they fix the number of QPs).
+    Differentiable with respect to the float leaves of state and params through the chosen plan."""
+    from flexjax.mpc import plan_unchecked  # (mpc dispatches timing "search" here)
+
+    T = config.T
+    fixed = config.replace(timing="fixed")
+    n, valid = candidate_samples(state, params, config)
+
+    def one(n_c):
+        pl = plan_unchecked(state.replace(n_step=n_c), params, fixed, init)
+        Ts = jnp.full((2,), n_c * T, pl.com.dtype)
+        return dataclasses.replace(pl, step_durations=Ts, step_duration=Ts[0])
+
+    plans = jax.vmap(one)(n)
+    value = jax.vmap(lambda p: plan_value(p, state, params, config))(plans)
+    ok = valid & (plans.status == Status.SOLVED) & jnp.isfinite(value)
+    nominal = jnp.argmin(jnp.where(valid, jnp.abs(n * T - params.t_step), jnp.inf))
+    best = jnp.where(jnp.any(ok), jnp.argmin(jnp.where(ok, value, jnp.inf)), nominal)
+    return jax.tree_util.tree_map(lambda a: a[best], plans)

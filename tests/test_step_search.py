@@ -1,0 +1,105 @@
+"""flexjax.step_search (`timing="search"`): the plan's objective value against the QP's own cost, the
+search against solving each of its candidates alone, the durations and footholds it may choose, and
+the nominal gait it keeps."""
+
+import dataclasses
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import flexjax as fj
+from flexjax import mpc, step_search
+from flexjax.qp import Status
+from flexjax.samples import random_states
+
+CFG = fj.MPCConfig.herdt(timing="search")  # T = 0.1 s: durations 0.3 .. 1.0 s, 8 choices
+# a6 prices a duration's distance from t_step: Table 2's 1e-4 lets the walking terms pick the
+# shortest step even at the nominal state; the "search" set's 10 keeps the nominal gait
+P = fj.Params.with_weights("search", v_ref=np.array([0.4, 0.0]))
+
+
+def test_plan_value_is_the_qp_objective():
+    """`plan_value` of the trajectories of any z equals 1/2 z^T H z + g^T z of the QP on that
+    schedule up to one constant: the differences between two points agree (fixed timing, random
+    states, random points)."""
+    cfg = CFG.replace(timing="fixed")
+    rng = np.random.default_rng(0)
+    for state in (jax.tree_util.tree_map(lambda a: a[i], random_states(rng, P, cfg, 4)) for i in range(4)):
+        H, g, _, _, _, (mx, my) = mpc.build_qp(state, P, cfg)
+        N, M = cfg.N, cfg.M
+
+        def value_pair(z):
+            zx, zy = z[:cfg.n_axis], z[cfg.n_axis:]
+            col = lambda f: jnp.stack([f(mx, zx), f(my, zy)], axis=-1)
+            pl = dict(com=col(lambda m, v: m.com_A @ v + m.com_b), com_vel=col(lambda m, v: m.vel_A @ v + m.vel_b),
+                      com_acc=col(lambda m, v: m.acc_A @ v + m.acc_b), cop=col(lambda m, v: m.cop_A @ v + m.cop_b),
+                      footholds=jnp.stack([zx[N:N + M], zy[N:N + M]], -1), step_durations=jnp.stack([zx[-1], zy[-1]]))
+            return step_search.plan_value(type("P", (), pl), state, P, cfg), 0.5 * z @ H @ z + g @ z
+
+        z1, z2 = (jnp.asarray(rng.normal(0.0, 0.05, g.shape)) for _ in range(2))
+        (v1, q1), (v2, q2) = value_pair(z1), value_pair(z2)
+        np.testing.assert_allclose(v2 - v1, q2 - q1, rtol=1e-8, atol=1e-10)
+
+
+def _each_candidate(state, params, config):
+    """Each duration planned alone (fixed timing on its schedule) and valued: (durations, values, statuses)."""
+    n, valid = (np.asarray(a) for a in step_search.candidate_samples(state, params, config))
+    out = []
+    for c, ok in zip(n, valid):
+        pl = mpc.plan_unchecked(state.replace(n_step=jnp.asarray(c, jnp.int32)), params, config.replace(timing="fixed"))
+        pl = dataclasses.replace(pl, step_durations=jnp.full((2,), c * config.T), step_duration=c * config.T)
+        out.append((c * config.T, float(step_search.plan_value(pl, state, params, config)) if ok else np.inf,
+                    int(pl.status), pl))
+    return out
+
+
+def test_search_takes_the_best_of_its_candidates():
+    """Against each candidate solved alone: the search's plan is the SOLVED candidate of least value
+    (ties to the shorter step), batched as single; every chosen duration lies within the limits
+    and is not shorter than the step already lasted, every foothold within the step limits."""
+    states = random_states(np.random.default_rng(1), P, CFG, 6)
+    batched = jax.jit(jax.vmap(lambda s: mpc.plan_unchecked(s, P, CFG)))(states)
+    chosen = set()
+    for i in range(6):
+        st = jax.tree_util.tree_map(lambda a: a[i], states)
+        cands = _each_candidate(st, P, CFG)
+        values = [v if s == Status.SOLVED else np.inf for _, v, s, _ in cands]
+        best = int(np.argmin(values))
+        T_best, pl_best = cands[best][0], cands[best][3]
+        assert np.isclose(float(batched.step_duration[i]), T_best), (i, values)
+        np.testing.assert_allclose(batched.cop[i], pl_best.cop, atol=1e-8)
+        np.testing.assert_allclose(batched.footholds[i], pl_best.footholds, atol=1e-8)
+        assert P.t_step_min - 1e-9 <= T_best <= P.t_step_max + 1e-9 and T_best >= (int(st.k) + 1) * CFG.T - 1e-9
+        feet = np.concatenate([np.asarray(st.stance)[None], np.asarray(batched.footholds[i])])
+        d = np.diff(feet, axis=0)
+        assert np.all(np.abs(d[:, 0]) <= P.step_max[0] + 1e-7)
+        assert np.all((np.abs(d[:, 1]) >= P.lateral_min - 1e-7) & (np.abs(d[:, 1]) <= P.step_max[1] + 1e-7))
+        side = np.sign(np.asarray(st.other)[1] - np.asarray(st.stance)[1])
+        assert np.all(np.sign(d[:, 1]) == side * np.array([1, -1, 1]))  # alternating: no crossing
+        chosen.add(round(T_best, 6))
+    one = mpc.plan_unchecked(jax.tree_util.tree_map(lambda a: a[0], states), P, CFG)
+    np.testing.assert_allclose(one.cop, batched.cop[0], atol=1e-12)
+    assert len(chosen) > 1  # the states are diverse enough to need different durations
+
+
+def test_nominal_walking_keeps_the_nominal_step_and_a_push_changes_it():
+    """From the nominal state the search plans the nominal 0.5 s and walks with it; after the
+    walking push of Figs. 8-11 it takes another duration for some step, and recovers."""
+    init = fj.initial_state(P, CFG)
+    assert np.isclose(float(fj.plan(init, P, CFG).step_duration), 0.5)
+    for dv, changed in (((0.0, 0.0), False), ((0.3, 0.1), True)):
+        tr = fj.simulate(init, P, CFG, 80, fj.Push(dv=np.array(dv), step=np.asarray(4), k=np.asarray(0)))
+        landings = np.flatnonzero(np.diff(np.asarray(tr.step_index)) > 0)
+        durations = np.diff(landings) * CFG.T
+        assert not np.asarray(tr.fallen).any() and len(durations) >= 5
+        assert np.any(~np.isclose(durations, 0.5)) == changed, durations
+
+
+def test_search_refuses_durations_beyond_its_grid():
+    with pytest.raises(fj.ParamsError, match="timing 'search' plans step durations up to"):
+        fj.plan(fj.initial_state(P, CFG), P.replace(t_step_max=np.array(1.2)), CFG)
