@@ -16,6 +16,8 @@ declare -A ABOUT=(
   [herdt181]="181 directions at 1 deg, Herdt size (~5 min)"
   [rotated]="the default sweep with the paper's rotated double-support box (~1-2 min)"
   [window_tolerance]="5 directions, Herdt size, 5 settings of the recovery window and tolerance (~5 min)"
+  [search]="the default sweep with the step search (timing 'search') beside both timings, and their nominal walking (~8 min)"
+  [search_fine]="the same at T = 0.05 s, N = 32 (~30 min)"
   [push_phase]="the default sweep with the push 0, 0.1, 0.2, 0.3 and 0.4 s into the 0.5 s step (~6 min)"
   [window_tolerance_fine]="7 directions, T = 0.05 s, 5 settings of the recovery window and tolerance (~17 min)"
   [paper]="the full paper-size sweep: 181 directions, T = 0.01 s, N = 150 (GPU: ~18 min on one H100)"
@@ -63,6 +65,10 @@ case $exp in
       sweep "w$1_t$2" "${opts[@]}" --window "$1" --tol "$2"
     done
     run python docs/experiments/summarise.py window-tolerance "$scratch" ;;
+  search|search_fine)
+    if [ "$exp" = search ]; then size=herdt; opts=(); else size=fine; opts=(--size fine --backend riccati --chunk-size 64); fi
+    sweep . --methods variable,fixed,search --weights search "${opts[@]}"
+    run python docs/experiments/nominal_walking.py --out "$scratch/walking.csv" --sizes "$size" ;;
   push_phase)
     for at in 0.0 0.1 0.2 0.3 0.4; do sweep "at$at" --push-at "$at"; done
     run python docs/experiments/summarise.py push-phase "$scratch" ;;

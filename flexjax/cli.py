@@ -343,6 +343,7 @@ def _add_scenario_arguments(s):
 
 def build_parser() -> argparse.ArgumentParser:
     from flexjax.scenarios import NAMES, SIZES
+    from flexjax.sweep import METHODS
 
     p = argparse.ArgumentParser(prog="flexjax", description="Flexible MPC gait generation (Dong et al. 2020) in JAX")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -393,7 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_sweep)
     r = sub.add_parser("replay", help="one push trial of a sweep, simulated in full next to its unpushed run, "
                                       "with why it is or is not recovered")
-    r.add_argument("--method", default="variable", choices=["variable", "fixed"])
+    r.add_argument("--method", default="variable", choices=sorted(METHODS))
     r.add_argument("--direction", type=float, required=True, help="push direction, deg (90 = +x, 0 = -y)")
     r.add_argument("--push", type=float, required=True, help="push size, m/s (e.g. a sweep row's max_push_mps; sweep.csv rounds to 6 digits, "
                                                          "the chunk files under DIR/chunks/ hold it in full)")

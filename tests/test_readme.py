@@ -96,6 +96,7 @@ def test_readme_headline_table_matches_the_result_files():
 LABELS = {  # docs/results.md row label -> (methods, sweep.csv column)
     "variable [m/s]": (("variable",), "max_push_mps"),
     "fixed [m/s]": (("fixed",), "max_push_mps"),
+    "search [m/s]": (("search",), "max_push_mps"),
     "max push, both methods [m/s]": (("variable", "fixed"), "max_push_mps"),
     "capture limit [m/s]": (("variable", "fixed"), "capture_limit_mps"),
     "fixed timing's own limit [m/s]": (("fixed",), "timing_limit_mps"),

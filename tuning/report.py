@@ -22,13 +22,17 @@ WALK_S = 8.0  # [s] simulated; the last half is measured
 
 
 def walking(weights, problem: metric.Problem) -> list:
-    """Nominal walking of one weight setting at each `WALK_V_REF` (forward): the mean distance
-    between the CoM velocity, averaged over two nominal steps, and the reference over the second
-    half of an 8 s walk from standing [m/s], and the mean duration of the steps completed in it [s]."""
+    """`nominal_walking` of one weight setting with the problem's config and params."""
+    return nominal_walking(problem.config(), problem.params(weights))
+
+
+def nominal_walking(config, params) -> list:
+    """Nominal walking at each `WALK_V_REF` (forward): the mean distance between the CoM velocity,
+    averaged over two nominal steps, and the reference over the second half of an 8 s walk from
+    standing [m/s], and the mean duration of the steps completed in it [s]."""
     out = []
-    config = problem.config()
     for v in WALK_V_REF:
-        p = problem.params(weights).replace(v_ref=jnp.asarray([v, 0.0]))
+        p = params.replace(v_ref=jnp.asarray([v, 0.0]))
         init = initial_state(p, config, com_vel=(0.0, 0.0), dtype=jnp.float64)
         K = int(round(WALK_S / config.T))
         tr = simulate(init, p, config, K)
