@@ -103,3 +103,19 @@ def test_nominal_walking_keeps_the_nominal_step_and_a_push_changes_it():
 def test_search_refuses_durations_beyond_its_grid():
     with pytest.raises(fj.ParamsError, match="timing 'search' plans step durations up to"):
         fj.plan(fj.initial_state(P, CFG), P.replace(t_step_max=np.array(1.2)), CFG)
+
+
+def test_gradients_are_those_of_the_chosen_plan():
+    """Differentiated through the search, a plan's CoP has the gradient of the chosen candidate's
+    plan alone (fixed timing on its schedule; those gradients are checked against finite
+    differences in test_qp.py), in the weights and in the initial CoM state."""
+    st = jax.tree_util.tree_map(lambda a: a[3], random_states(np.random.default_rng(2), P, CFG, 4))
+    n = int(round(float(mpc.plan_unchecked(st, P, CFG).step_duration) / CFG.T))
+    chosen = dict(state=st.replace(n_step=jnp.asarray(n, jnp.int32)), config=CFG.replace(timing="fixed"))
+    for name, f in (("weights", lambda w, s, c: mpc.plan_unchecked(s, P.replace(weights=w), c)),
+                    ("com", lambda x, s, c: mpc.plan_unchecked(s.replace(com=x), P, c))):
+        x0 = P.weights if name == "weights" else st.com
+        g_search = jax.grad(lambda x: jnp.sum(f(x, st, CFG).cop[:5] ** 2))(jnp.asarray(x0))
+        g_chosen = jax.grad(lambda x: jnp.sum(f(x, chosen["state"], chosen["config"]).cop[:5] ** 2))(jnp.asarray(x0))
+        assert np.all(np.isfinite(g_search)) and np.any(np.asarray(g_search) != 0), name
+        np.testing.assert_allclose(g_search, g_chosen, rtol=1e-7, atol=1e-9 * float(np.max(np.abs(g_chosen))), err_msg=name)
