@@ -176,8 +176,8 @@ def _plan_stagewise(state: GaitState, params: Params, config: MPCConfig, init=No
         status = jnp.where((params.t_step_min > params.t_step_max) & (status != Status.BAD_INPUT),
                            Status.PRIMAL_INFEASIBLE, status).astype(status.dtype)
     tr = stagewise.trajectory(qp, z, params.omega, config)
-    return Plan(z=stagewise.to_paper(tr["u"], tr["footholds"], Ts, config), cop=tr["cop"], com=tr["com"],
-                com_vel=tr["com_vel"], com_acc=tr["com_acc"], footholds=tr["footholds"], step_durations=Ts,
+    return Plan(z=stagewise.to_paper(tr.u, tr.footholds, Ts, config), cop=tr.cop, com=tr.com,
+                com_vel=tr.com_vel, com_acc=tr.com_acc, footholds=tr.footholds, step_durations=Ts,
                 step_duration=jnp.min(Ts), status=status, schedule=sched)
 
 

@@ -20,6 +20,9 @@ fixed timing), computed in closed form here rather than carried through the recu
 
 from __future__ import annotations
 
+import dataclasses
+
+import jax
 import jax.numpy as jnp
 
 from flexjax import constraints, lip, objectives
@@ -153,10 +156,23 @@ def build(state, params: Params, config: MPCConfig):
     return qp, sched, jnp.stack(step_T)
 
 
-def trajectory(qp: StageQP, z, omega, config: MPCConfig) -> dict:
-    """Plan quantities from a solution z of `build`'s QP: cop (N, 2) [m], com, com_vel (N, 2) at
-    t = T..NT, com_acc (N, 2) (the left limit omega^2 (c_{j+1} - p_j) at t_{j+1}), footholds
-    (M, 2), and u (N, 2). Differentiable in qp, z and omega."""
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class StageTrajectory:
+    """The plan quantities of a solution of `build`'s QP: u (N, 2) the CoP changes, cop (N, 2) [m],
+    com, com_vel (N, 2) at t = T..NT, com_acc (N, 2) (the left limit omega^2 (c_{j+1} - p_j) at
+    t_{j+1}), footholds (M, 2)."""
+
+    u: jax.Array
+    cop: jax.Array
+    com: jax.Array
+    com_vel: jax.Array
+    com_acc: jax.Array
+    footholds: jax.Array
+
+
+def trajectory(qp: StageQP, z, omega, config: MPCConfig) -> StageTrajectory:
+    """The `StageTrajectory` of a solution z of `build`'s QP. Differentiable in qp, z and omega."""
     M = config.M
     na = state_size(M)
     u, f = split_z(qp, z)
@@ -166,14 +182,8 @@ def trajectory(qp: StageQP, z, omega, config: MPCConfig) -> dict:
     # the CoM, and stays finite when the measured CoM is not
     cop = jnp.stack([qp.x0[2], qp.x0[na + 2]]) + jnp.cumsum(u, axis=0)
     com = pick(x[1:], 0)
-    return {
-        "u": u,
-        "cop": cop,
-        "com": com,
-        "com_vel": pick(x[1:], 1),
-        "com_acc": omega**2 * (com - cop),
-        "footholds": jnp.stack([f[:M], f[M:]], axis=-1),
-    }
+    return StageTrajectory(u=u, cop=cop, com=com, com_vel=pick(x[1:], 1), com_acc=omega**2 * (com - cop),
+                           footholds=jnp.stack([f[:M], f[M:]], axis=-1))
 
 
 def to_paper(u, footholds, step_durations, config: MPCConfig):

@@ -197,7 +197,7 @@ def test_riccati_gradients_match_finite_differences(block):
                 qp, _, Ts = stagewise.build(s, p, cfg)
                 z, lam, sl, status = riccati.solve(qp, rec=rec)
                 tr = stagewise.trajectory(qp, z, p.omega, cfg)
-            val = jnp.sum(tr["cop"] * w_cop) + jnp.sum(tr["footholds"] * w_feet) + jnp.sum(jnp.asarray(Ts) * w_T)
+            val = jnp.sum(tr.cop * w_cop) + jnp.sum(tr.footholds * w_feet) + jnp.sum(jnp.asarray(Ts) * w_T)
             return val, lam > sl, jnp.any((lam < 1e-9) & (sl < 1e-9)), status
 
         eps = 1e-6
