@@ -3,6 +3,7 @@ sweep's key, written atomically, so an interrupted sweep resumes where it stoppe
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -13,7 +14,9 @@ import jax
 import numpy as np
 
 from flexjax.files import atomic_json, atomic_write, json_safe
-from flexjax.search import AT_PUSH_KEYS
+from flexjax.search import AtPush
+
+AT_FIELDS = tuple(f.name for f in dataclasses.fields(AtPush))  # stored as at_<field>
 
 
 def read_json(path):
@@ -84,7 +87,7 @@ def skipping(rounds, bar):
 
 def reference_store(out_dir, key, name, c):
     """The `batch_setup` references memo of chunk c of method `name`: the `trials.Pool` and
-    `_at_push` of its unpushed reference runs in out_dir/chunks/rounds/{name}_{c:04d}_reference.npz,
+    `AtPush` of its unpushed reference runs in out_dir/chunks/rounds/{name}_{c:04d}_reference.npz,
     written atomically once computed, under the sweep's key, and reused when the key and every
     array's shape and dtype match. So a resumed chunk does not simulate them again (on an H100 the
     paper-size reference run, 851 samples in a row, takes ~140 s of each resumed job)."""
@@ -98,7 +101,7 @@ def reference_store(out_dir, key, name, c):
                     got = [f[f"pool_{i}"] for i in range(len(like))]
                     if all(g.shape == l.shape and g.dtype == l.dtype for g, l in zip(got, like)):
                         return (treedef.unflatten([jax.device_put(g, sharding) for g in got]),
-                                {k: f[f"at_{k}"] for k in AT_PUSH_KEYS})
+                                AtPush(**{k: f[f"at_{k}"] for k in AT_FIELDS}))
         except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
             pass  # missing, partial or stale: computed again
         t0 = time.time()
@@ -106,7 +109,7 @@ def reference_store(out_dir, key, name, c):
         arrays = {f"pool_{i}": np.asarray(a) for i, a in enumerate(jax.tree_util.tree_leaves(pool))}
         elapsed = np.array(time.time() - t0)
         atomic_write(path, lambda f: np.savez(f, key=np.array(key), elapsed_s=elapsed, **arrays,
-                                              **{f"at_{k}": at_push[k] for k in AT_PUSH_KEYS}), "wb")
+                                              **{f"at_{k}": getattr(at_push, k) for k in AT_FIELDS}), "wb")
         return pool, at_push
 
     return cached

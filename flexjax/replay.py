@@ -39,7 +39,7 @@ class Replay:
         recovered: what the sweep counts: the pushed run passes `recovery.assess` and the reference
             passes its own tests (`reference_ok`). recovery_time_s: inf unless recovered.
         reference_ok: the unpushed run reached the push step, passed every sample test up to the
-            window's end, and its K samples hold the window (the sweep's `_at_push`).
+            window's end, and its K samples hold the window (the sweep's `AtPush`).
         window_complete: the K samples hold the whole window after the push (`recovery.window_complete`).
         deviation_mps: (K,) distance of the averaged CoM velocity from the reference's
             (`recovery.velocity_deviation`), tested against tol_mps at the window's end.
@@ -141,7 +141,7 @@ def replay(spec: SweepSpec, method: str, direction_deg: float, push_mps: float) 
     rec, rt = recovery.assess(tr, ref, row, config, crit)
     i0 = int(np.asarray(bt.pool.i0)[0])
     i_end, n_avg = recovery.window_end(i0, K, row, config, crit, np)
-    ref_ok = bool(bt.at_push["ok"][0])
+    ref_ok = bool(bt.at_push.ok[0])
     limit, own = (float(x[0]) for x in limits(bt)) if i0 < K else (math.nan, math.nan)
     recovered = bool(rec) and ref_ok
     return Replay(trajectory=tr, reference=ref, dv_mps=np.asarray(dv), T_s=config.T, push_index=i0,

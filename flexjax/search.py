@@ -52,7 +52,7 @@ def _shard_batch(tree, B_padded, mesh):
 class Batch:
     """One method's directions, validated and set up once: B directions padded to Bp rows (a
     multiple of the local device count), their `trials.TrialSpec`, params (Bp, ...), what the
-    search needs of the unpushed reference runs (`_at_push`) and the `trials.Pool` their push
+    search needs of the unpushed reference runs (`AtPush`) and the `trials.Pool` their push
     trials start from, the device mesh, push directions e (Bp, 2) and the float dtype."""
 
     dirs: np.ndarray
@@ -60,7 +60,7 @@ class Batch:
     Bp: int
     spec: trials.TrialSpec
     params: Params
-    at_push: dict
+    at_push: "AtPush"
     pool: trials.Pool
     mesh: Mesh
     e: np.ndarray
@@ -69,23 +69,36 @@ class Batch:
 
 
 def _references(init: GaitState, pb: Params, spec: trials.TrialSpec, keep_runs: bool = False):
-    """The unpushed reference runs of params rows pb (R, ...): (`trials.Pool`, `_at_push` dict), and
+    """The unpushed reference runs of params rows pb (R, ...): (`trials.Pool`, `AtPush`), and
     with `keep_runs` the runs themselves (`Trajectory` (R, K, ...)) third."""
     refs, pool = trials.references(init, pb, spec)
     out = pool, _at_push(refs, np.asarray(pool.i0), pb, spec)
     return out + (refs,) if keep_runs else out
 
 
-AT_PUSH_KEYS = ("capture_point", "stance", "other", "ok")  # `_at_push`'s keys
+@dataclasses.dataclass(frozen=True)
+class AtPush:
+    """What the search needs of R unpushed reference runs (numpy): the capture point, stance and other
+    foot at the push sample [m] ((R, 2) each), and `ok` (R,): up to the end of the window after the
+    push the run passed every test its pushed runs must pass (`recovery.sample_failed`: every solve
+    succeeded, the CoP was never saturated, the capture point stayed viable), it reached the push
+    step, and its K samples hold the whole window (`recovery.window_complete`). Where it is false
+    nothing counts as recovered."""
+
+    capture_point: np.ndarray
+    stance: np.ndarray
+    other: np.ndarray
+    ok: np.ndarray
+
+    def repeat_first(self, n: int) -> "AtPush":
+        """The first run's values for n rows."""
+        return AtPush(**{f.name: np.repeat(np.asarray(getattr(self, f.name))[:1], n, 0)
+                         for f in dataclasses.fields(self)})
 
 
-def _at_push(refs, i0, params: Params, spec: trials.TrialSpec) -> dict:
-    """What the search needs of the reference runs `refs` (R, K, ...) of params rows (R, ...)
-    (numpy, R rows): the capture point, stance and other foot at the push sample i0 (R,) [m]
-    ((R, 2) each), and `ok` (R,): up to the end of the window after the push the run passed every
-    test its pushed runs must pass (`recovery.sample_failed`: every solve succeeded, the CoP was never
-    saturated, the capture point stayed viable), it reached the push step, and its K samples hold
-    the whole window (`recovery.window_complete`). Where it is false nothing counts as recovered."""
+def _at_push(refs, i0, params: Params, spec: trials.TrialSpec) -> AtPush:
+    """The `AtPush` of the reference runs `refs` (R, K, ...) of params rows (R, ...) with push
+    samples i0 (R,)."""
     K = spec.K
     rows = np.arange(i0.shape[0])
     take = lambda a: np.asarray(a)[rows, np.minimum(i0, K - 1)]
@@ -94,19 +107,19 @@ def _at_push(refs, i0, params: Params, spec: trials.TrialSpec) -> dict:
     i_end, _ = recovery.window_end(i0, K, p, spec.config, spec.crit, np)
     failed = (np.asarray(recovery.sample_failed(refs.status, refs.cop_violation, refs.fallen))
               & (np.arange(K)[None, :] <= np.reshape(i_end, (-1, 1))))
-    return {"capture_point": take(refs.capture_point), "stance": take(refs.stance), "other": take(refs.other),
-            "ok": ~failed.any(axis=1) & whole}
+    return AtPush(capture_point=take(refs.capture_point), stance=take(refs.stance), other=take(refs.other),
+                  ok=~failed.any(axis=1) & whole)
 
 
-def capture_limits(directions_deg, at_push: dict, params: Params, T: float, timing: str = "variable",
+def capture_limits(directions_deg, at_push: AtPush, params: Params, T: float, timing: str = "variable",
                    t_elapsed: float = 0.0) -> np.ndarray:
     """(R,) capturability limit [m/s] (`flexjax.capture.capture_limit`) of R pushes along
     directions_deg (R,) [deg], each t_elapsed [s] after its step starts (the trials' push:
-    `RecoveryCriteria.push_at_s`) from its reference run's state at the push sample (`_at_push`'s capture point, stance and other foot, (R, 2) each [m]) with
+    `RecoveryCriteria.push_at_s`) from its reference run's state at the push sample (`AtPush`) with
     params rows (R, ...), for the loop's period T [s] (`capture.sampled`: its double support) and step
     timing ("variable": steps as soon as t_step_min, the limit of any controller; "fixed": every step
     t_step, the limit of a controller that keeps its step times)."""
-    xi, stance, other = (np.asarray(at_push[k]) for k in AT_PUSH_KEYS[:3])
+    xi, stance, other = (np.asarray(a) for a in (at_push.capture_point, at_push.stance, at_push.other))
     p = jax.tree_util.tree_map(np.asarray, params)
     return np.asarray(jax.vmap(lambda d, x, s, o, pr: capture.capture_limit(
         d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), capture.sampled(pr, T, timing), t_elapsed)[0])(
@@ -231,7 +244,7 @@ def search_batch(bt: Batch, resolution, v_max, refine_width, slots, progress, ro
     n_halvings = _halvings(resolution, v_max)
     B, Bp = bt.B, bt.Bp
     # capture limit from the unpushed state at the push
-    ref_ok = bt.at_push["ok"]
+    ref_ok = bt.at_push.ok
     limit, timing_limit = limits(bt)
     grids = [coarse_grid(resolution, v_max)]
     coarse = grids[0][0]

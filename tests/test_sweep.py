@@ -64,15 +64,16 @@ def _fake_search(v_star, resolution, v_max, width, ok=None, also=None):
     import types
 
     from flexjax.config import broadcast_params
+    from flexjax.recovery import RecoveryCriteria
 
     B = len(v_star)
     v_star = np.asarray(v_star, float)
     ok = np.ones(B, bool) if ok is None else np.asarray(ok, bool)
     bt = types.SimpleNamespace(
         B=B, Bp=B, dirs=np.full(B, 90.0), params=jax.tree_util.tree_map(np.asarray, broadcast_params(fj.Params(), (B,))),
-        spec=types.SimpleNamespace(config=fj.MPCConfig.herdt()),
-        at_push={"capture_point": np.zeros((B, 2)), "stance": np.zeros((B, 2)),
-                 "other": np.tile([0.0, 0.2], (B, 1)), "ok": ok})
+        spec=types.SimpleNamespace(config=fj.MPCConfig.herdt(), crit=RecoveryCriteria()),
+        at_push=search.AtPush(capture_point=np.zeros((B, 2)), stance=np.zeros((B, 2)),
+                              other=np.tile([0.0, 0.2], (B, 1)), ok=ok))
     calls = []
 
     def rounds(i, mags, want, compute):
@@ -218,7 +219,7 @@ def test_padding_rows_are_never_simulated(monkeypatch):
     monkeypatch.setattr(search, "capture_limits", lambda dirs, at_push, params, T, timing="variable", t_elapsed=0.0: np.ones(len(dirs)))
     bt = types.SimpleNamespace(B=3, Bp=4, dirs=np.array([0.0, 90.0, 180.0]), params=None,
                                spec=types.SimpleNamespace(config=fj.MPCConfig.herdt(), crit=RecoveryCriteria()),
-                               at_push={"ok": np.ones(4, bool)})
+                               at_push=search.AtPush(None, None, None, ok=np.ones(4, bool)))
     r = search.search_batch(bt, 0.01, 1.5, 1, None, None)
     np.testing.assert_allclose(r["max_push_mps"], 0.5, atol=0.01)
     assert len(seen) == search.n_rounds(0.01, 1.5) and all(w.tolist() == [True, True, True, False] for w in seen)

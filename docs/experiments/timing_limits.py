@@ -41,7 +41,7 @@ def main():
         dirs = np.array([float(r["direction_deg"]) for r in mine])
         config, params, crit = spec.config(method), spec.params(), spec.criteria()
         bt = batch_setup([90.0], params, config, spec.init(config), crit)
-        at = {k: np.repeat(np.asarray(v)[:1], len(dirs), 0) for k, v in bt.at_push.items()}
+        at = bt.at_push.repeat_first(len(dirs))
         pr = jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x)[:1], len(dirs), 0), bt.params)
         lim = {t: capture_limits(dirs, at, pr, config.T, t) for t in ("variable", "fixed")}
         table_lim = np.array([float(r["capture_limit_mps"]) for r in mine])
