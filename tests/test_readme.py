@@ -99,6 +99,7 @@ LABELS = {  # docs/results.md row label -> (methods, sweep.csv column)
     "search [m/s]": (("search",), "max_push_mps"),
     "max push, both methods [m/s]": (("variable", "fixed"), "max_push_mps"),
     "capture limit [m/s]": (("variable", "fixed"), "capture_limit_mps"),
+    "capture limit, search [m/s]": (("search",), "capture_limit_mps"),
     "fixed timing's own limit [m/s]": (("fixed",), "timing_limit_mps"),
     "recovery at the common push [s]": (("variable", "fixed"), "recovery_time_common_s"),
     "recovery at the common push, variable [s]": (("variable",), "recovery_time_common_s"),
