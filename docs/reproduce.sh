@@ -68,7 +68,10 @@ case $exp in
   search|search_fine)
     if [ "$exp" = search ]; then size=herdt; opts=(); else size=fine; opts=(--size fine --backend riccati --chunk-size 64); fi
     sweep . --methods variable,fixed,search --weights search "${opts[@]}"
-    run python docs/experiments/nominal_walking.py --out "$scratch/walking.csv" --sizes "$size" ;;
+    run python docs/experiments/nominal_walking.py --out "$scratch/walking.csv" --sizes "$size"
+    if [ "$exp" = search ]; then  # what each timing costs per solve, at both sizes
+      run python docs/experiments/timing_cost.py --out "$scratch/cost_cpu.json" --sizes herdt fine --batch 64
+    fi ;;
   push_phase)
     for at in 0.0 0.1 0.2 0.3 0.4; do sweep "at$at" --push-at "$at"; done
     run python docs/experiments/summarise.py push-phase "$scratch" ;;
