@@ -34,6 +34,14 @@ def _x0_state(params, config, com_vel):
     return initial_state(params, config, com=(0.0, 0.0), com_vel=com_vel, stance=(0.0, -0.1), other=(0.0, 0.1))
 
 
+def _search_a6(params: Params, timing: str) -> Params:
+    """With searched step timing, a6 from the "search" weight set (the price of a step duration away
+    from t_step, which only the search sees; `flexjax.step_search`); else `params` as they are."""
+    if timing != "search":
+        return params
+    return params.replace(weights=np.concatenate([np.asarray(params.weights, float)[:5], [WEIGHT_SETS["search"][5]]]))
+
+
 def make(name: str, *, size: str = "herdt", weights: str = "tracking") -> Scenario:
     """Build a named scenario.
 
@@ -45,7 +53,8 @@ def make(name: str, *, size: str = "herdt", weights: str = "tracking") -> Scenar
             the "search" weight set whatever `weights` names) (Figs. 8-11).
         recover_one / recover_multi: push recovery from an initial CoM velocity (0.5, 0.2) m/s with
             step limits (0.5, 0.3) m; one-step mode (Fig. 7a, Fig. 14) with the rotated double support,
-            multi-step mode (Fig. 7b, Fig. 15) with the midpoint box of eq. (22).
+            multi-step mode (Fig. 7b, Fig. 15) with the midpoint box of eq. (22); variable timing, or
+            searched with the suffix _search (recover_one_search, recover_multi_search).
     """
     if size not in SIZES:
         raise ConfigError(f"size {size!r} unknown; choose one of {sorted(SIZES)}")
@@ -54,20 +63,22 @@ def make(name: str, *, size: str = "herdt", weights: str = "tracking") -> Scenar
         timing = name.rsplit("_", 1)[1]
         config = base(timing=timing, ds_form="rotated", objective="walk")
         params = Params.with_weights(weights, v_ref=np.array([0.5, 0.1]))
-        if timing == "search":
-            params = params.replace(weights=np.concatenate([np.asarray(params.weights, float)[:5],
-                                                            [WEIGHT_SETS["search"][5]]]))
+        params = _search_a6(params, timing)
         init = _x0_state(params, config, (0.2, 0.0))
         push = Push(dv=np.array([0.3, 0.1]), step=np.asarray(4), k=np.asarray(0))
         return Scenario(name, f"walking push at the 5th step, {timing} timing", config, params, init, push, 8.0)
-    if name in ("recover_one", "recover_multi"):
-        one = name == "recover_one"
-        config = base(objective=name, ds_form="rotated" if one else "midpoint", timing="variable")
-        params = Params.with_weights(weights, v_ref=np.array([0.0, 0.0]), step_max=np.array([0.5, 0.3]))
+    if name in ("recover_one", "recover_multi", "recover_one_search", "recover_multi_search"):
+        one = name.startswith("recover_one")
+        timing = "search" if name.endswith("search") else "variable"
+        objective = "recover_one" if one else "recover_multi"
+        config = base(objective=objective, ds_form="rotated" if one else "midpoint", timing=timing)
+        params = _search_a6(Params.with_weights(weights, v_ref=np.array([0.0, 0.0]), step_max=np.array([0.5, 0.3])),
+                            timing)
         init = _x0_state(params, config, (0.5, 0.2))
-        return Scenario(name, f"push recovery from (0.5, 0.2) m/s, {'one' if one else 'multi'}-step mode",
-                        config, params, init, Push.none(), 5.0)
+        return Scenario(name, f"push recovery from (0.5, 0.2) m/s, {'one' if one else 'multi'}-step mode, "
+                              f"{timing} timing", config, params, init, Push.none(), 5.0)
     raise ConfigError(f"scenario {name!r} unknown; choose one of {NAMES}")
 
 
-NAMES = ("walk_push_variable", "walk_push_fixed", "walk_push_search", "recover_one", "recover_multi")
+NAMES = ("walk_push_variable", "walk_push_fixed", "walk_push_search", "recover_one", "recover_multi",
+         "recover_one_search", "recover_multi_search")

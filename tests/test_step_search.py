@@ -119,3 +119,21 @@ def test_gradients_are_those_of_the_chosen_plan():
         g_chosen = jax.grad(lambda x: jnp.sum(f(x, chosen["state"], chosen["config"]).cop[:5] ** 2))(jnp.asarray(x0))
         assert np.all(np.isfinite(g_search)) and np.any(np.asarray(g_search) != 0), name
         np.testing.assert_allclose(g_search, g_chosen, rtol=1e-7, atol=1e-9 * float(np.max(np.abs(g_chosen))), err_msg=name)
+
+
+@pytest.mark.parametrize("name", ["walk_push_search", "recover_multi_search"])
+def test_the_papers_pushes_are_recovered_with_searched_timing(name):
+    """The walking push of Figs. 8-11 (`flexjax walk`'s default) and the push recovery of Fig. 15 at
+    the Herdt size: the paper's rule falls (3.4 s, 0.4 s), the search walks on to the scenario's end
+    without a fall (the closed loop's fall test: the capture point leaving the viable region), and
+    after the push recovery it stands still."""
+    from flexjax import scenarios
+
+    sc = scenarios.make(name)
+    rule = scenarios.make(name.replace("_search", "_variable" if name.startswith("walk") else ""))
+    fell = np.asarray(fj.simulate(rule.init, rule.params, rule.config, rule.n_samples, rule.push).fallen)
+    assert fell.any()
+    tr = fj.simulate(sc.init, sc.params, sc.config, sc.n_samples, sc.push)
+    assert not np.asarray(tr.fallen).any() and np.all(np.asarray(tr.status) == Status.SOLVED)
+    if name.startswith("recover"):
+        assert np.all(np.abs(np.asarray(tr.com_vel)[-10:].mean(axis=0)) < 0.01)
