@@ -21,7 +21,7 @@ declare -A ABOUT=(
   [push_phase]="the default sweep with the push 0, 0.1, 0.2, 0.3 and 0.4 s into the 0.5 s step (~6 min)"
   [window_tolerance_fine]="7 directions, T = 0.05 s, 5 settings of the recovery window and tolerance (~17 min)"
   [paper]="the full paper-size sweep: 181 directions, T = 0.01 s, N = 150 (GPU: ~18 min on one H100)"
-  [walks]="the paper's walking-push and push-recovery scenarios at the Herdt and paper sizes, the searched timing's walking push at the Herdt and fine sizes (~6 min)"
+  [walks]="the paper's walking-push and push-recovery scenarios at the Herdt and paper sizes, the searched timing's at the Herdt and fine sizes (~8 min)"
   [replay]="one fine-size sweep trial in full, 80 deg at 0.759 m/s, both timings (~3 min)"
   [tune]="flexjax tune: gradient tuning of a1..a5, fine size, variable timing, against CMA-ES and random search (~30 min)"
   [tune_fixed]="flexjax tune for fixed timing, against the same baselines (~25-40 min)"
@@ -82,7 +82,9 @@ case $exp in
     for sc in walk_push_variable walk_push_fixed recover_one recover_multi; do
       for size in herdt paper; do run flexjax walk --scenario "$sc" --size "$size" --out "$scratch/${sc}_$size"; done
     done
-    for size in herdt fine; do run flexjax walk --scenario walk_push_search --size "$size" --out "$scratch/walk_push_search_$size"; done
+    for sc in walk_push_search recover_one_search recover_multi_search; do
+      for size in herdt fine; do run flexjax walk --scenario "$sc" --size "$size" --out "$scratch/${sc}_$size"; done
+    done
     run python docs/experiments/summarise.py walks "$scratch" ;;
   replay)
     for m in variable fixed; do
