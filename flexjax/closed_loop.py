@@ -229,7 +229,8 @@ def simulate(init: GaitState, params: Params, config: MPCConfig, n_samples: int,
         through the implicit gradients of each solve (the support switching is piecewise constant).
         Step durations reach the loop only as integer sample counts, so the gradients through the
         landing times are zero (t_step_max, t_double, and the step-time path of t_step_min and
-        eq. 25's bound); a6 changes nothing (the plan's T_step optimum does not depend on it).
+        eq. 25's bound); with variable or fixed timing a6 changes nothing (the plan's T_step optimum
+        does not depend on it), with searched timing it changes only which duration is chosen.
 
     Shapes, NaN and contradictory limits of concrete `init` and `params`, and a non-positive
     `n_samples`, raise `flexjax.FlexjaxError` here, before compilation.
