@@ -3,17 +3,20 @@ sample grid allows, each planned as its own QP under `vmap`, and the plan of low
 
 The paper's rule (eq. 25, `timing="variable"`) bounds the step duration by |c_dot_0| T_step <=
 Delta_d and reacts to one axis' speed at a time: it never chooses to step sooner where recovery
-needs it. A batched planner can instead evaluate the choices. At each solve the candidates are the
-durations n T of the current step (and, as the schedule reads the paper, of the steps after it;
-`flexjax.phases.schedule`) for every whole number of samples n from t_step_min to t_step_max
-(`config.step_samples`) that the step has not already outlasted; each is the fixed-timing QP on
-that schedule. The durations are the static grid 1 .. SEARCH_MAX_STEP_S / T samples, those outside
-the (possibly traced, batched) limits masked out. The plan whose objective (eq. 12 / eq. 26, with the a6 term on the candidate's
-duration: `plan_value`) is lowest among the SOLVED ones is returned, ties to the shorter duration;
-where none is solved, the candidate nearest the nominal duration, with its status.
+needs it. A batched planner can instead evaluate the choices.
 
-Cost: SEARCH_MAX_STEP_S / T QPs per solve (10 at the Herdt size, 20 at the fine size, 100 at the paper's),
-of which the limits leave n_max - n_min + 1 (8, 15, 71 with Table 2's 0.3-1.0 s) as choices.
+Candidates: the durations n T of the current step (and, as the schedule reads the paper, of the
+steps after it: `flexjax.phases.schedule`), for every whole number of samples n on the static grid
+1 .. SEARCH_MAX_STEP_S / T. Those outside t_step_min .. t_step_max (`config.step_samples`; the
+limits may be traced and batched) and those the step has already outlasted are masked out. Each
+candidate is the fixed-timing QP on its schedule.
+
+Choice: the SOLVED plan of least objective (eq. 12 / eq. 26 with the a6 term on the candidate's
+duration: `plan_value`), ties to the shorter duration; where none is solved, the candidate nearest
+the nominal duration, with its status.
+
+Cost: SEARCH_MAX_STEP_S / T QPs per solve (10 at the Herdt size, 20 at the fine size, 100 at the
+paper's), of which Table 2's 0.3-1.0 s leave 8, 15 and 71 as choices.
 """
 
 from __future__ import annotations
