@@ -21,8 +21,6 @@ from __future__ import annotations
 import dataclasses
 import os
 
-import numpy as np
-
 from flexjax.exceptions import ConfigError
 
 LEG_JOINTS = ("hip_yaw", "hip_roll", "hip_pitch", "knee", "ankle_pitch", "ankle_roll")

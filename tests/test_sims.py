@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 import flexjax as fj
-from flexjax.closed_loop import Push
 from sims import kinematics, robot
 from sims.plant import BipedPlant, BipedState, com_state
 from sims.walk import simulate

@@ -24,7 +24,6 @@ sample counts (`flexjax.closed_loop`): their path contributes nothing to the gra
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 
 import jax
