@@ -128,7 +128,8 @@ def capture_limits(directions_deg, at_push: AtPush, params: Params, T: float, ti
 
 def limits(bt: Batch) -> tuple[np.ndarray, np.ndarray]:
     """(Bp,) capture limit and (Bp,) limit of the batch's own step timing (`capture_limits`) of a
-    set-up batch; for variable timing they are the same, computed once."""
+    set-up batch, for its push time within the step; for every timing but "fixed" (variable and
+    searched timing may step as soon as t_step_min) they are the same, computed once."""
     config = bt.spec.config
     args = (_pad(bt.dirs, bt.Bp), bt.at_push, bt.params, config.T)
     t_elapsed = recovery.push_sample(config, bt.spec.crit) * config.T
