@@ -77,7 +77,7 @@ def sampled(params: Params, T: float, timing: str = "variable") -> Params:
     samples (`flexjax.config.step_samples`: t_double rounds to the nearest sample, so it can last
     longer than t_double; the minimum step rounds up, which only tightens the bound, and is left).
 
-    timing: the loop's step timing (`MPCConfig.timing`). "variable" (and "search") may step as soon as t_step_min
+    timing: the loop's step timing (`MPCConfig.timing`). "variable" (and "search", "exact") may step as soon as t_step_min
     allows: the limit any controller with these step limits has. "fixed" steps exactly every
     t_step (rounded to its samples, as the loop does), so its own limit takes that duration as the
     minimum step time: the bound no controller that keeps its steps at t_step can beat, however it

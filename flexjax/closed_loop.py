@@ -2,7 +2,7 @@
 
 Every control period T the MPC plans from the measured state, the first CoP of the plan is
 applied to the plant (saturated to the physical support region), and when the current step's
-duration has elapsed the swing foot lands at the plan's first foothold. With timing "variable" the
+duration has elapsed the swing foot lands at the plan's first foothold. With every timing but "fixed" the
 plan's step duration min(T_xstep, T_ystep) becomes the duration of the current step in the next
 solve (never shorter than the samples already spent in it, never below t_step_min); with "fixed"
 it stays t_step (Herdt et al. 2010).
@@ -167,7 +167,7 @@ def loop_step(s: LoopState, i, params: Params, config: MPCConfig, push: Push, pl
     )
     # timing (the paper: T = min(T_xstep, T_ystep) for the next QP)
     k_next = gs.k + 1
-    if config.timing in ("variable", "search"):
+    if config.timing != "fixed":
         n_plan = jnp.clip(jnp.round(pl.step_duration / T).astype(jnp.int32), n_min, n_max)
         n_next = jnp.where(pl.status == Status.SOLVED, n_plan, gs.n_step)
     else:

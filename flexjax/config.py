@@ -24,13 +24,13 @@ from flexjax.exceptions import ConfigError, ParamsError
 
 DSForm = Literal["rotated", "midpoint", "coincide", "hull"]
 Objective = Literal["walk", "recover_one", "recover_multi"]
-Timing = Literal["variable", "fixed", "search"]
+Timing = Literal["variable", "fixed", "search", "exact"]
 Discretisation = Literal["exact", "taylor"]
 CostScaling = Literal["time", "sample"]
 
 DS_FORMS = ("rotated", "midpoint", "coincide", "hull")
 OBJECTIVES = ("walk", "recover_one", "recover_multi")
-TIMINGS = ("variable", "fixed", "search")
+TIMINGS = ("variable", "fixed", "search", "exact")
 #: [s] the longest step duration `timing="search"` plans (its static grid of candidates, `flexjax.step_search`)
 SEARCH_MAX_STEP_S = 1.0
 DISCRETISATIONS = ("exact", "taylor")
@@ -44,14 +44,14 @@ PAPER_SAMPLE_PERIOD = 0.01
 #: (a3 = 0.3) dominates and nominal walking barely moves (measured: 0.01 m/s after 8 s for a 0.4 m/s
 #: reference, Herdt size). "tracking" raises the velocity weight and lowers the acceleration
 #: weight so that nominal walking reaches the reference (0.398 m/s, 90 % within 0.3 s). "search" is
-#: "tracking" with a6 = 10: a6 prices a step duration's distance from t_step, which only the step
+#: "tracking" with a6 = 30: a6 prices a step duration's distance from t_step, which only the step
 #: search (`timing="search"`) sees (the other timings' plans do not depend on it). With 1e-4 the
-#: search's walking terms take the shortest step even where nothing disturbs the gait; with 10 it
-#: keeps the nominal 0.5 s there (measured, Herdt size).
+#: search's walking terms take the shortest step even where nothing disturbs the gait; with 30 it
+#: keeps the nominal 0.5 s there at the Herdt and the fine size (docs/results/search*).
 WEIGHT_SETS = {
     "paper": (1e-2, 1e-2, 0.3, 1e-3, 1e-2, 1e-4),
     "tracking": (1e-2, 1.0, 1e-3, 1e-3, 1e-2, 1e-4),
-    "search": (1e-2, 1.0, 1e-3, 1e-3, 1e-2, 10.0),
+    "search": (1e-2, 1.0, 1e-3, 1e-3, 1e-2, 30.0),
 }
 
 
@@ -132,7 +132,8 @@ class MPCConfig:
         timing: "variable" (the paper: the optimised step duration sets the next schedule),
             "fixed" (Herdt et al. 2010: step duration pinned to t_step) or "search" (every duration
             on the sample grid from t_step_min to t_step_max planned at once, the plan of lowest
-            cost taken: `flexjax.step_search`).
+            cost taken: `flexjax.step_search`) or "exact" (the duration from a convex QP in the next
+            foothold and exp(omega T_step), exact for the LIP: `flexjax.dcm_timing`).
         discretisation: "exact" (matrix exponential, default) or "taylor" (the paper's eq. 3).
         cost_scaling: "time" scales per-sample terms by T / 0.01 s so that Table 2's weights mean the
             same at any sample period (identical to "sample" at T = 0.01 s); "sample" sums literally.

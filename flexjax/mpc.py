@@ -189,6 +189,10 @@ def plan_unchecked(state: GaitState, params: Params, config: MPCConfig, init=Non
         from flexjax import step_search  # (it plans each candidate through this function)
 
         return step_search.plan(state, params, config, init)
+    if config.timing == "exact":
+        from flexjax import dcm_timing  # (it plans on its duration through this function)
+
+        return dcm_timing.plan(state, params, config, init)
     if config.solver.backend == "riccati":
         with jax.default_matmul_precision("highest"):
             return _plan_stagewise(state, params, config, init)

@@ -38,7 +38,7 @@ from flexjax.chunk_store import (cached_chunk, floats, foreign_sweep, jsonable, 
 from flexjax.search import (BOOL_KEYS, RESULT_KEYS, batch_setup, checked_refine_width, full_width, n_rounds,
                             search_batch, times_at)
 
-METHODS = {"variable": "variable", "fixed": "fixed", "search": "search"}
+METHODS = {"variable": "variable", "fixed": "fixed", "search": "search", "exact": "exact"}
 
 
 def _biped():
@@ -63,7 +63,8 @@ class SweepSpec:
 
     Attributes:
         directions_deg: push directions [deg] (90 = +x, 0 = -y).
-        methods: timing modes to compare ("variable": the paper; "fixed": Herdt et al. 2010).
+        methods: timing modes to compare ("variable": the paper; "fixed": Herdt et al. 2010; "search":
+            `flexjax.step_search`; "exact": `flexjax.dcm_timing`).
         size: "herdt" (T = 0.1 s, N = 16), "fine" (T = 0.05 s, N = 32) or "paper" (T = 0.01 s, N = 150).
         weights: 6 weights a1..a6.
         settings: optional K named weight settings ((name, (a1, .., a6)), ...) swept together in one

@@ -19,7 +19,7 @@ from flexjax.samples import random_states
 
 CFG = fj.MPCConfig.herdt(timing="search")  # T = 0.1 s: durations 0.3 .. 1.0 s, 8 choices
 # a6 prices a duration's distance from t_step: Table 2's 1e-4 lets the walking terms pick the
-# shortest step even at the nominal state; the "search" set's 10 keeps the nominal gait
+# shortest step even at the nominal state; the "search" set's 30 keeps the nominal gait
 P = fj.Params.with_weights("search", v_ref=np.array([0.4, 0.0]))
 
 

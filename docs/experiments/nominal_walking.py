@@ -1,6 +1,6 @@
 """Nominal walking of each step-timing mode (`tuning.report.nominal_walking`: velocity tracking error over the
 second half of an 8 s walk from standing, and the mean step duration, at v_ref = 0.2, 0.4, 0.6 m/s), with the
-"search" weights (a6 = 10; a6 changes no plan of the other two modes). Writes a CSV.
+"search" weights (a6 = 30; a6 changes only the searched timing's plans). Writes a CSV.
 
     python docs/experiments/nominal_walking.py --out walking.csv [--sizes herdt fine]
 """
@@ -29,7 +29,7 @@ def main():
     params = fj.Params.with_weights("search")
     rows = []
     for size in a.sizes:
-        for mode in ("variable", "fixed", "search"):
+        for mode in ("variable", "fixed", "search", "exact"):
             config = scenarios.SIZES[size](timing=mode, ds_form="hull")
             for r in nominal_walking(config, params):
                 rows.append({"size": size, "mode": mode, **r})

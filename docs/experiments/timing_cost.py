@@ -1,7 +1,7 @@
 """What each step-timing mode costs per solve, measured in one run: the latency of one compiled `flexjax.plan`
 (median over random states) and the throughput of `jit(vmap(plan))` over a batch of random states, per size
 and mode (variable: the paper's rule, one QP; fixed: one QP; search: one QP per candidate duration,
-`flexjax.step_search`). Writes JSON.
+`flexjax.step_search`; exact: a timing QP of 6 variables and one MPC QP, `flexjax.dcm_timing`). Writes JSON.
 
     python docs/experiments/timing_cost.py --out cost.json [--sizes herdt fine] [--batch 256] [--repeats 5]
 """
@@ -38,7 +38,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", required=True)
     ap.add_argument("--sizes", nargs="+", default=["herdt", "fine"])
-    ap.add_argument("--modes", nargs="+", default=["variable", "fixed", "search"])
+    ap.add_argument("--modes", nargs="+", default=["variable", "fixed", "search", "exact"])
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--backend", default="auto", help="ipm, riccati, or auto (riccati for the paper size)")
