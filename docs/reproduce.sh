@@ -16,12 +16,12 @@ declare -A ABOUT=(
   [herdt181]="181 directions at 1 deg, Herdt size (~5 min)"
   [rotated]="the default sweep with the paper's rotated double-support box (~1-2 min)"
   [window_tolerance]="5 directions, Herdt size, 5 settings of the recovery window and tolerance (~5 min)"
-  [search]="the default sweep with the step search (timing 'search') beside both timings, and their nominal walking (~8 min)"
-  [search_fine]="the same at T = 0.05 s, N = 32 (~30 min)"
+  [search]="the default sweep with every step timing (fixed, the paper's rule, 'search', 'exact'), their nominal walking and cost (~10 min)"
+  [search_fine]="the same at T = 0.05 s, N = 32 (~35 min)"
   [push_phase]="the default sweep with the push 0, 0.1, 0.2, 0.3 and 0.4 s into the 0.5 s step (~6 min)"
   [window_tolerance_fine]="7 directions, T = 0.05 s, 5 settings of the recovery window and tolerance (~17 min)"
   [paper]="the full paper-size sweep: 181 directions, T = 0.01 s, N = 150 (GPU: ~18 min on one H100)"
-  [walks]="the paper's walking-push and push-recovery scenarios at the Herdt and paper sizes, the searched timing's at the Herdt and fine sizes (~8 min)"
+  [walks]="the paper's walking-push and push-recovery scenarios for every timing at the Herdt, fine and paper sizes (the search's: Herdt and fine) (~25 min)"
   [replay]="one fine-size sweep trial in full, 80 deg at 0.759 m/s, both timings (~3 min)"
   [tune]="flexjax tune: gradient tuning of a1..a5, fine size, variable timing, against CMA-ES and random search (~30 min)"
   [tune_fixed]="flexjax tune for fixed timing, against the same baselines (~25-40 min)"
@@ -67,7 +67,7 @@ case $exp in
     run python docs/experiments/summarise.py window-tolerance "$scratch" ;;
   search|search_fine)
     if [ "$exp" = search ]; then size=herdt; opts=(); else size=fine; opts=(--size fine --backend riccati --chunk-size 64); fi
-    sweep . --methods variable,fixed,search --weights search "${opts[@]}"
+    sweep . --methods variable,fixed,search,exact --weights search "${opts[@]}"
     run python docs/experiments/nominal_walking.py --out "$scratch/walking.csv" --sizes "$size"
     if [ "$exp" = search ]; then  # what each timing costs per solve, at both sizes
       run python docs/experiments/timing_cost.py --out "$scratch/cost_cpu.json" --sizes herdt fine --batch 64
@@ -79,8 +79,9 @@ case $exp in
     sweep . --size paper --backend riccati --dir-step 1 --chunk-size 181 --slots 1024 --unroll 5 --block 10 \
       --refine-width full --concurrent-methods ;;
   walks)
-    for sc in walk_push_variable walk_push_fixed recover_one recover_multi; do
-      for size in herdt paper; do run flexjax walk --scenario "$sc" --size "$size" --out "$scratch/${sc}_$size"; done
+    for sc in walk_push_variable walk_push_fixed walk_push_exact recover_one recover_multi recover_one_exact \
+              recover_multi_exact; do
+      for size in herdt fine paper; do run flexjax walk --scenario "$sc" --size "$size" --out "$scratch/${sc}_$size"; done
     done
     for sc in walk_push_search recover_one_search recover_multi_search; do
       for size in herdt fine; do run flexjax walk --scenario "$sc" --size "$size" --out "$scratch/${sc}_$size"; done
@@ -113,7 +114,10 @@ rm -rf "$out"; mkdir -p "$out"
 case $exp in  # keep the docs small: table.png summarises the settings, the paper-size walks show the scenarios
   window_tolerance*) rm -f "$out"/w*_t*/*.png ;;
   push_phase) rm -f "$out"/at*/*.png ;;
-  walks) rm -f "$out"/*_herdt/*.png ;;
+  walks)  # plots of the paper-size runs and of the searched timing's fine-size recoveries
+    for d in "$out"/*_herdt "$out"/*_fine; do
+      case $d in *recover_*_search_fine) ;; *) rm -f "$d"/*.png ;; esac
+    done ;;
   replay) rm -f "$out"/*/walk_xy.png "$out"/*/walk_time.png ;;
   tune*) rm -f "$out"/checkpoint.json ;;  # the resume state (summary.json holds the results)
   mjx_sweep) rm -f "$out"/*/*.png ;;  # polar.png compares the two
