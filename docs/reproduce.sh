@@ -16,7 +16,7 @@ declare -A ABOUT=(
   [herdt181]="181 directions at 1 deg, Herdt size (~5 min)"
   [rotated]="the default sweep with the paper's rotated double-support box (~1-2 min)"
   [window_tolerance]="5 directions, Herdt size, 5 settings of the recovery window and tolerance (~5 min)"
-  [search]="the default sweep with every step timing (fixed, the paper's rule, 'search', 'exact'), their nominal walking and cost (~10 min)"
+  [search]="the default sweep with every step decision mode (fixed, the paper's rule, 'search' with and without the swing choice, 'exact'), their nominal walking and cost (~20 min)"
   [search_fine]="the same at T = 0.05 s, N = 32 (~35 min)"
   [push_phase]="the default sweep with the push 0, 0.1, 0.2, 0.3 and 0.4 s into the 0.5 s step (~6 min)"
   [window_tolerance_fine]="7 directions, T = 0.05 s, 5 settings of the recovery window and tolerance (~17 min)"
@@ -66,8 +66,10 @@ case $exp in
     done
     run python docs/experiments/summarise.py window-tolerance "$scratch" ;;
   search|search_fine)
-    if [ "$exp" = search ]; then size=herdt; opts=(); else size=fine; opts=(--size fine --backend riccati --chunk-size 64); fi
-    sweep . --methods variable,fixed,search,exact --weights search "${opts[@]}"
+    # the swing choice (search_swing) doubles the search's QPs: at the Herdt size only on a CPU
+    if [ "$exp" = search ]; then size=herdt; opts=(--methods variable,fixed,search,search_swing,exact)
+    else size=fine; opts=(--methods variable,fixed,search,exact --size fine --backend riccati --chunk-size 64); fi
+    sweep . --weights search "${opts[@]}"
     run python docs/experiments/nominal_walking.py --out "$scratch/walking.csv" --sizes "$size"
     if [ "$exp" = search ]; then  # what each timing costs per solve, at both sizes
       run python docs/experiments/timing_cost.py --out "$scratch/cost_cpu.json" --sizes herdt fine --batch 64

@@ -148,6 +148,9 @@ def loop_step(s: LoopState, i, params: Params, config: MPCConfig, push: Push, pl
     com, vel = plant.measure(ps)
     gs = gs.replace(com=com, com_vel=vel)
     pl = plan_unchecked(gs, params, config, init=z_prev if config.solver.warm_start else None)
+    if config.swing_choice:  # the plan steps with the other foot: the feet exchange their roles now
+        sw = pl.swapped & (pl.status == Status.SOLVED)
+        gs = gs.replace(stance=jnp.where(sw, gs.other, gs.stance), other=jnp.where(sw, gs.stance, gs.other))
     double = gs.k < n_ds
     cop_cmd = pl.cop[0]
     cop = support.project_cop(cop_cmd, gs.stance, gs.other, double, params)

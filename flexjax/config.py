@@ -138,6 +138,9 @@ class MPCConfig:
         cost_scaling: "time" scales per-sample terms by T / 0.01 s so that Table 2's weights mean the
             same at any sample period (identical to "sample" at T = 0.01 s); "sample" sums literally.
         solver: `SolverConfig`.
+        swing_choice: with timing "search" only: while both feet are on the ground (the double support
+            at a step's start), also plan every duration with the other foot stepping, and take the
+            best of both (`flexjax.step_search`). The feet then need not alternate.
     """
 
     N: int = 16
@@ -149,6 +152,7 @@ class MPCConfig:
     discretisation: str = "exact"
     cost_scaling: str = "time"
     solver: SolverConfig = SolverConfig()
+    swing_choice: bool = False
 
     def __post_init__(self):
         for name, value, allowed in (
@@ -166,6 +170,9 @@ class MPCConfig:
             raise ConfigError(f"number of planned steps M must be an integer >= 1, got {self.M!r}")
         if not (isinstance(self.T, (int, float)) and math.isfinite(self.T) and self.T > 0):
             raise ConfigError(f"sample period T must be a positive finite number of seconds, got {self.T!r}")
+        if self.swing_choice is not False and (self.swing_choice is not True or self.timing != "search"):
+            raise ConfigError(f"swing_choice must be True or False and needs timing 'search', got "
+                              f"swing_choice={self.swing_choice!r} with timing {self.timing!r}")
         if self.N % self.solver.block:
             raise ConfigError(f"solver block {self.solver.block} must divide the horizon N = {self.N} "
                               f"(stages merged into blocks of equal length)")

@@ -37,6 +37,9 @@ class Plan:
         step_duration: () min(T_xstep, T_ystep) [s], the duration the next solve schedules.
         status: () int32 `flexjax.Status` code of the solve.
         schedule: the support `Schedule` the QP was built on.
+        swapped: () bool, the plan steps with the foot `state.stance` and stands on `state.other` (both
+            on the ground in the double support; only `MPCConfig.swing_choice` plans so): its
+            footholds, CoP and no-crossing sides are those of the exchanged feet.
     """
 
     z: jax.Array
@@ -49,6 +52,7 @@ class Plan:
     step_duration: jax.Array
     status: jax.Array
     schedule: Schedule
+    swapped: jax.Array
 
 
 def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates: str = "paper"):
@@ -178,7 +182,8 @@ def _plan_stagewise(state: GaitState, params: Params, config: MPCConfig, init=No
     tr = stagewise.trajectory(qp, z, params.omega, config)
     return Plan(z=stagewise.to_paper(tr.u, tr.footholds, Ts, config), cop=tr.cop, com=tr.com,
                 com_vel=tr.com_vel, com_acc=tr.com_acc, footholds=tr.footholds, step_durations=Ts,
-                step_duration=jnp.min(Ts), status=status, schedule=sched)
+                step_duration=jnp.min(Ts), status=status, schedule=sched,
+                swapped=jnp.zeros((), bool))
 
 
 def plan_unchecked(state: GaitState, params: Params, config: MPCConfig, init=None) -> Plan:
@@ -217,7 +222,8 @@ def plan_unchecked(state: GaitState, params: Params, config: MPCConfig, init=Non
         feet = jnp.stack([zx[N : N + M], zy[N : N + M]], axis=-1)
         Ts = jnp.stack([zx[N + M], zy[N + M]])
     return Plan(z=to_paper(sol.z, (mx, my), config), cop=cop, com=com, com_vel=vel, com_acc=acc, footholds=feet,
-                step_durations=Ts, step_duration=jnp.min(Ts), status=sol.status, schedule=sched)
+                step_durations=Ts, step_duration=jnp.min(Ts), status=sol.status, schedule=sched,
+                swapped=jnp.zeros((), bool))
 
 
 def plan(state: GaitState, params: Params, config: MPCConfig, init=None) -> Plan:

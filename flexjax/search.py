@@ -112,29 +112,44 @@ def _at_push(refs, i0, params: Params, spec: trials.TrialSpec) -> AtPush:
 
 
 def capture_limits(directions_deg, at_push: AtPush, params: Params, T: float, timing: str = "variable",
-                   t_elapsed: float = 0.0) -> np.ndarray:
+                   t_elapsed: float = 0.0, swing_choice: bool = False) -> np.ndarray:
     """(R,) capturability limit [m/s] (`flexjax.capture.capture_limit`) of R pushes along
     directions_deg (R,) [deg], each t_elapsed [s] after its step starts (the trials' push:
     `RecoveryCriteria.push_at_s`) from its reference run's state at the push sample (`AtPush`) with
     params rows (R, ...), for the loop's period T [s] (`capture.sampled`: its double support) and step
-    timing ("variable": steps as soon as t_step_min, the limit of any controller; "fixed": every step
-    t_step, the limit of a controller that keeps its step times)."""
+    timing ("variable": steps as soon as t_step_min, the limit of any controller that alternates its
+    feet; "fixed": every step t_step, the limit of a controller that keeps its step times). With
+    `swing_choice` (a controller that may step with either foot while both are on the ground,
+    `MPCConfig.swing_choice`), a push inside the double support has the larger of the two feet's
+    limits: the union of their viable regions, either foot standing."""
     xi, stance, other = (np.asarray(a) for a in (at_push.capture_point, at_push.stance, at_push.other))
     p = jax.tree_util.tree_map(np.asarray, params)
-    return np.asarray(jax.vmap(lambda d, x, s, o, pr: capture.capture_limit(
-        d[None], x - s, o - s, jnp.where(o[1] >= s[1], 1.0, -1.0), capture.sampled(pr, T, timing), t_elapsed)[0])(
-        np.asarray(directions_deg, float), xi, stance, other, p))
+
+    def one(d, x, s, o, pr):
+        lim = capture.sampled(pr, T, timing)
+        side = jnp.where(o[1] >= s[1], 1.0, -1.0)
+        v = capture.capture_limit(d[None], x - s, o - s, side, lim, t_elapsed)[0]
+        if swing_choice:
+            v_other = capture.capture_limit(d[None], x - o, s - o, -side, lim, t_elapsed)[0]
+            v = jnp.where(t_elapsed < lim.t_double - 1e-9 * T, jnp.maximum(v, v_other), v)
+        return v
+
+    return np.asarray(jax.vmap(one)(np.asarray(directions_deg, float), xi, stance, other, p))
 
 
 def limits(bt: Batch) -> tuple[np.ndarray, np.ndarray]:
-    """(Bp,) capture limit and (Bp,) limit of the batch's own step timing (`capture_limits`) of a
-    set-up batch, for its push time within the step; for every timing but "fixed" (variable and
-    searched timing may step as soon as t_step_min) they are the same, computed once."""
+    """(Bp,) capture limit and (Bp,) limit of the batch's own step decisions (`capture_limits`) of a
+    set-up batch, for its push time within the step; for every timing but "fixed" (which keeps its
+    step times) and the swing choice (which need not alternate its feet) they are the same, computed once."""
     config = bt.spec.config
     args = (_pad(bt.dirs, bt.Bp), bt.at_push, bt.params, config.T)
     t_elapsed = recovery.push_sample(config, bt.spec.crit) * config.T
     limit = capture_limits(*args, t_elapsed=t_elapsed)
-    return limit, (capture_limits(*args, "fixed", t_elapsed) if config.timing == "fixed" else limit)
+    if config.timing == "fixed":
+        return limit, capture_limits(*args, "fixed", t_elapsed)
+    if config.swing_choice:
+        return limit, capture_limits(*args, t_elapsed=t_elapsed, swing_choice=True)
+    return limit, limit
 
 
 def batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitState,

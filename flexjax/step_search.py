@@ -11,12 +11,17 @@ steps after it: `flexjax.phases.schedule`), for every whole number of samples n 
 limits may be traced and batched) and those the step has already outlasted are masked out. Each
 candidate is the fixed-timing QP on its schedule.
 
+With `MPCConfig.swing_choice`, while both feet are on the ground at a step's start, each duration
+is also planned with the other foot stepping (`swapped`), so that a push towards the stance foot's
+side can be caught by that foot, which the alternating order would hold back until the next step.
+
 Choice: the SOLVED plan of least objective (eq. 12 / eq. 26 with the a6 term on the candidate's
 duration: `plan_value`), ties to the shorter duration; where none is solved, the candidate nearest
 the nominal duration, with its status.
 
 Cost: SEARCH_MAX_STEP_S / T QPs per solve (10 at the Herdt size, 20 at the fine size, 100 at the
-paper's), of which Table 2's 0.3-1.0 s leave 8, 15 and 71 as choices.
+paper's), of which Table 2's 0.3-1.0 s leave 8, 15 and 71 as choices; twice as many with the
+swing choice.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ import jax.numpy as jnp
 
 from flexjax import objectives
 from flexjax.config import SEARCH_MAX_STEP_S, MPCConfig, Params, step_samples
-from flexjax.gait import GaitState, axis_setup
+from flexjax.gait import GaitState, axis_setup, nominal_feet_plan
 from flexjax.qp import Status
 
 
@@ -76,21 +81,43 @@ def plan(state: GaitState, params: Params, config: MPCConfig, init=None):
     """The search's plan (a `flexjax.mpc.Plan` whose step_duration is the chosen duration) for one
     instance; arguments as `flexjax.plan`, config.timing == "search". Jittable and vmappable over
     states and params (the durations' limits must be concrete: they fix the number of QPs).
-    Differentiable with respect to the float leaves of state and params through the chosen plan."""
+    Differentiable with respect to the float leaves of state and params through the chosen plan.
+
+    With `config.swing_choice`, while both feet are on the ground (k below the double support's
+    samples) every duration is also planned with the feet's roles exchanged (`swapped`: the stance
+    foot steps, no crossing now relative to the other foot), and the plan of least objective over
+    both taken (ties to the alternating order)."""
     from flexjax.mpc import plan_unchecked  # (mpc dispatches timing "search" here)
 
     T = config.T
-    fixed = config.replace(timing="fixed")
+    fixed = config.replace(timing="fixed", swing_choice=False)
     n, valid = candidate_samples(state, params, config)
+    swap = jnp.zeros(n.shape, bool)
+    other_state = state
+    if config.swing_choice:
+        other_state = swapped(state, params, config)
+        n_ds = step_samples(params, T)[1]
+        n, valid = jnp.concatenate([n, n]), jnp.concatenate([valid, valid & (state.k < n_ds)])
+        swap = jnp.concatenate([swap, ~swap])
 
-    def one(n_c):
-        pl = plan_unchecked(state.replace(n_step=n_c), params, fixed, init)
+    def one(n_c, sw):
+        s = jax.tree_util.tree_map(lambda a, b: jnp.where(sw, b, a), state, other_state)
+        pl = plan_unchecked(s.replace(n_step=n_c), params, fixed, init)
         Ts = jnp.full((2,), n_c * T, pl.com.dtype)
-        return dataclasses.replace(pl, step_durations=Ts, step_duration=Ts[0])
+        pl = dataclasses.replace(pl, step_durations=Ts, step_duration=Ts[0], swapped=sw)
+        return pl, plan_value(pl, s, params, config)
 
-    plans = jax.vmap(one)(n)
-    value = jax.vmap(lambda p: plan_value(p, state, params, config))(plans)
+    plans, value = jax.vmap(one)(n, swap)
     ok = valid & (plans.status == Status.SOLVED) & jnp.isfinite(value)
     nominal = jnp.argmin(jnp.where(valid, jnp.abs(n * T - params.t_step), jnp.inf))
     best = jnp.where(jnp.any(ok), jnp.argmin(jnp.where(ok, value, jnp.inf)), nominal)
     return jax.tree_util.tree_map(lambda a: a[best], plans)
+
+
+def swapped(state: GaitState, params: Params, config: MPCConfig) -> GaitState:
+    """`state` with its feet's roles exchanged: the other foot becomes the stance foot and the stance
+    foot the one that steps next (only meaningful while both are on the ground), with a nominal
+    previous plan from the exchanged feet (`gait.nominal_feet_plan`; it fixes the rotated double
+    support box's rotation, eq. 20)."""
+    feet = nominal_feet_plan(state.other, state.stance, params, config.M).astype(state.feet_plan.dtype)
+    return state.replace(stance=state.other, other=state.stance, feet_plan=feet)

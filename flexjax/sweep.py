@@ -38,7 +38,9 @@ from flexjax.chunk_store import (cached_chunk, floats, foreign_sweep, jsonable, 
 from flexjax.search import (BOOL_KEYS, RESULT_KEYS, batch_setup, checked_refine_width, full_width, n_rounds,
                             search_batch, times_at)
 
-METHODS = {"variable": "variable", "fixed": "fixed", "search": "search", "exact": "exact"}
+#: The sweep's methods: the `MPCConfig` fields each sets (its step decisions).
+METHODS = {"variable": {"timing": "variable"}, "fixed": {"timing": "fixed"}, "search": {"timing": "search"},
+           "search_swing": {"timing": "search", "swing_choice": True}, "exact": {"timing": "exact"}}
 
 
 def _biped():
@@ -64,7 +66,8 @@ class SweepSpec:
     Attributes:
         directions_deg: push directions [deg] (90 = +x, 0 = -y).
         methods: timing modes to compare ("variable": the paper; "fixed": Herdt et al. 2010; "search":
-            `flexjax.step_search`; "exact": `flexjax.dcm_timing`).
+            `flexjax.step_search`; "search_swing": the same with the choice of the swing foot;
+            "exact": `flexjax.dcm_timing`).
         size: "herdt" (T = 0.1 s, N = 16), "fine" (T = 0.05 s, N = 32) or "paper" (T = 0.01 s, N = 150).
         weights: 6 weights a1..a6.
         settings: optional K named weight settings ((name, (a1, .., a6)), ...) swept together in one
@@ -131,6 +134,9 @@ class SweepSpec:
                 raise ConfigError(f"method {m!r} unknown; choose from {sorted(METHODS)}")
         if self.plant not in PLANTS:
             raise ConfigError(f"plant {self.plant!r} unknown; choose from {sorted(PLANTS)}")
+        if self.plant != "lip" and any(METHODS[m].get("swing_choice") for m in self.methods):
+            raise ConfigError("the swing choice (method search_swing) runs on the LIP only: the biped's walker "
+                              "swings the foot that alternation gives it")
         if self.size not in scenarios.SIZES:
             raise ConfigError(f"size {self.size!r} unknown; choose one of {sorted(scenarios.SIZES)}")
         for w in (self.weights, *(w for _, w in self.settings)):
@@ -244,7 +250,7 @@ class SweepSpec:
                             block=self.block)
 
     def config(self, method: str) -> MPCConfig:
-        return scenarios.SIZES[self.size](timing=METHODS[method], ds_form=self.ds_form, objective="walk",
+        return scenarios.SIZES[self.size](**METHODS[method], ds_form=self.ds_form, objective="walk",
                                           solver=self.solver())
 
     def params(self) -> Params:

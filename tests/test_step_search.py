@@ -137,3 +137,49 @@ def test_the_papers_pushes_are_recovered_with_searched_timing(name):
     assert not np.asarray(tr.fallen).any() and np.all(np.asarray(tr.status) == Status.SOLVED)
     if name.startswith("recover"):
         assert np.all(np.abs(np.asarray(tr.com_vel)[-10:].mean(axis=0)) < 0.01)
+
+
+HULL = CFG.replace(ds_form="hull")  # the sweep's double-support form
+SWING = HULL.replace(swing_choice=True)
+
+
+def test_swing_choice_needs_the_search():
+    with pytest.raises(fj.ConfigError, match="swing_choice"):
+        fj.MPCConfig.herdt(timing="variable", swing_choice=True)
+
+
+def test_swing_choice_alternates_in_walking_and_steps_with_the_other_foot_after_a_push():
+    """Walking unpushed, the swing choice keeps the alternating feet and plans what the search plans.
+    Pushed towards the swing side at a step's start (180 deg, 0.44 m/s: above the alternating feet's
+    capture limit of this state), the search falls and the swing choice recovers: it stands on the
+    foot the push moves it towards and steps with the other, each step within the limits and
+    without crossing; its push stays below the limit of its own decisions (either foot standing,
+    `search.capture_limits(..., swing_choice=True)`)."""
+    from flexjax.search import AtPush, capture_limits
+
+    init = fj.initial_state(P, HULL)
+    plain = fj.simulate(init, P, HULL, 40)
+    swing = fj.simulate(init, P, SWING, 40)
+    np.testing.assert_allclose(np.asarray(swing.cop), np.asarray(plain.cop), atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(swing.stance), np.asarray(plain.stance))
+
+    dv = 0.44 * np.asarray(fj.capture.push_direction(180.0))
+    push = fj.Push(dv=dv, step=np.asarray(4), k=np.asarray(0))
+    at = int(np.flatnonzero(np.asarray(plain.step_index) == 4)[0])
+    ref = fj.simulate(init, P, HULL, 80)
+    at_push = AtPush(capture_point=np.asarray(ref.capture_point)[at][None], stance=np.asarray(ref.stance)[at][None],
+                     other=np.asarray(ref.other)[at][None], ok=np.ones(1, bool))
+    rows = jax.tree_util.tree_map(lambda a: np.asarray(a)[None], P)  # one params row per push
+    alternating = float(capture_limits([180.0], at_push, rows, HULL.T)[0])
+    either = float(capture_limits([180.0], at_push, rows, HULL.T, swing_choice=True)[0])
+    assert alternating < 0.44 < either
+    assert np.asarray(fj.simulate(init, P, HULL, 80, push).fallen).any()
+    tr = fj.simulate(init, P, SWING, 80, push)
+    assert not np.asarray(tr.fallen).any() and np.all(np.asarray(tr.status) == Status.SOLVED)
+    stance, other = np.asarray(tr.stance), np.asarray(tr.other)
+    assert np.array_equal(stance[at], np.asarray(ref.other)[at])  # the feet exchanged at the push
+    for i in range(len(stance)):  # the swing foot's target never crosses to the stance foot's other side
+        side = 1.0 if other[i, 1] >= stance[i, 1] else -1.0
+        f1 = np.asarray(tr.footholds)[i, 0]
+        assert side * (f1[1] - stance[i, 1]) >= float(P.lateral_min) - 1e-7
+        assert abs(f1[0] - stance[i, 0]) <= float(P.step_max[0]) + 1e-7

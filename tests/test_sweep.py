@@ -181,7 +181,8 @@ def test_sweep_spec_is_checked_and_keyed_by_what_it_resolves_to(monkeypatch):
                        (dict(chunk_size=2.5), "chunk_size must be an integer"), (dict(push_step=4.0), "push_step"),
                        (dict(directions_deg="0,90"), "directions_deg"), (dict(window_s="6"), "window_s"),
                        (dict(window_s=0.04), "whole number >= 1 of samples"), (dict(window_s=6.04), "whole number"),
-                       (dict(weights=(0.01, 1.0, 0.001, 0.0, 0.01, 1e-4)), "a4, a5, a6 must be positive")):
+                       (dict(weights=(0.01, 1.0, 0.001, 0.0, 0.01, 1e-4)), "a4, a5, a6 must be positive"),
+                       (dict(methods=("search_swing",), plant="mjx"), "runs on the LIP only")):
         with pytest.raises(fj.FlexjaxError, match=match):
             SweepSpec(**bad)
     a = SweepSpec(directions_deg=(0, 90), weights=(0.01, 1, 0.001, 0.001, 0.01, 0.0001), push_step=np.int64(4))
