@@ -3,17 +3,20 @@ small convex QP in the next step and tau = exp(omega T_step) (after Khadiv et al
 the flexible MPC's plan (eqs. 4-24) on that duration.
 
 The divergent component of motion xi = c + c_dot / omega of the LIP (eq. 4) moves away from the CoP
-p as xi_dot = omega (xi - p). With the CoP going from where it is linearly to the stance foot u_0
-over the double support still ahead and staying there, the DCM at the landing is exactly
+p as xi_dot = omega (xi - p). With the CoP at the stance foot u_0 once the double support is over,
+the DCM at the landing is exactly
 
-    xi(T_step) = u_0 + G tau,        tau = exp(omega T_step)         (`landing_gain`: G)
+    xi(T_step) = u_0 + tau (a - beta P),        tau = exp(omega T_step)          (`landing_terms`)
 
-for any T_step past the double support: linear in tau, and so is the offset b = xi(T_step) - u_1
-of the landing DCM from the next foothold u_1 = u_0 + d. The QP, in (d, tau, v):
+for any T_step past the double support, with P the CoP over the double support still under way
+(free in the feet's box; beta = 0 once it is over): linear in tau and in w = tau P, and so is the
+offset b = xi(T_step) - u_1 of the landing DCM from the next foothold u_1 = u_0 + d. The QP, in
+(d, tau, w, v) (`timing_qp`):
 
-    min  W_FOOT |d - s|^2 + W_TAU (tau - tau_nom)^2 + PENALTY v + v^2
+    min  W_FOOT |d - s|^2 + W_TAU (tau - tau_nom)^2 + PENALTY v + v^2 (+ W_REG |w|^2)
     s.t. the first step's limits on d (eqs. 23-24: |dx| <= Delta_dx; laterally no crossing),
          exp(omega max(t_step_min, (k + 1) T)) <= tau <= exp(omega t_step_max),
+         tau P_lo <= w <= tau P_hi,
          e_j . b <= h_j + v for the sides j of the viable region's polygon,  v >= 0,
 
 with s the walking reference's step (eq. 12) and tau_nom = exp(omega t_step). The polygon holds
@@ -23,14 +26,14 @@ Delta_dx / (exp(omega t_step_min) - 1)). So the nominal step and duration are ke
 landing DCM is viable with them; otherwise the QP changes the step and the duration (priced by
 W_FOOT and W_TAU) as little as keeps it viable, and where no step and duration can, takes the
 smallest violation (the penalty is exact). Unlike the paper's rule (eq. 25) it shortens the step
-when that is what capture needs, along both axes at once. The CoP is held at the foot's centre in
-this prediction, so the MPC keeps the CoP's reach within the foot as its margin.
+when that is what capture needs, along both axes at once. The single support's CoP is held at the
+foot's centre in this prediction, so the MPC keeps the CoP's reach within the foot as its margin.
 
 The MPC then plans on the chosen duration rounded to the sample grid (and clipped to the limits
 and to k + 1), as fixed timing on that schedule: its CoM / CoP plan is the one of the duration it
 reports. The step d of the timing QP only sets the duration; the MPC places the feet itself.
 
-Cost per solve: one QP of 4 variables and 23 rows, and one MPC QP.
+Cost per solve: one QP of 6 variables and 27 rows, and one MPC QP.
 """
 
 from __future__ import annotations
@@ -98,16 +101,18 @@ def landing_region(state: GaitState, params: Params, config: MPCConfig):
 
 
 def landing_terms(state: GaitState, params: Params, config: MPCConfig):
-    """The LIP's DCM at the landing (eq. 4: xi_dot = omega (xi - p)), exactly, relative to the stance
-    foot u_0: xi(T_step) - u_0 = a tau - beta tau P, tau = exp(omega T_step), for a CoP held at P - u_0
-    ... see below.
+    """The LIP's DCM at the landing, exactly (eq. 4: xi_dot = omega (xi - p), the CoP held over each
+    sample): with the CoP at P (relative to the stance foot u_0; its mean over the double support still
+    ahead, weighted by the exponential) until the double support ends at t_ds (on the sample grid, as
+    the loop keeps it) and at the stance foot's centre after it,
 
-    Returns (a (2,) [m], beta (), P_lo (2,), P_hi (2,) [m]): with the CoP anywhere in the box
-    [P_lo, P_hi] (relative to u_0: both feet's eq. 14 boxes, per axis) over the double support still
-    ahead (its end t_ds on the sample grid, as the loop keeps it) and at the stance foot's centre after
-    it, xi(T_step) - u_0 = tau (a - beta P) for the double support's mean CoP P (weighted by the
-    exponential), a = exp(-omega t) (xi_t - u_0), beta = exp(-omega t) - exp(-omega t_ds), t = k T;
-    for any T_step past t_ds."""
+        xi(T_step) - u_0 = tau (a - beta P),   tau = exp(omega T_step), for any T_step >= t_ds,
+
+    a = exp(-omega t) (xi_t - u_0) from the measured DCM xi_t at t = k T, beta = exp(-omega t) -
+    exp(-omega t_ds) (0 once the double support is over).
+
+    Returns (a (2,) [m], beta (), P_lo (2,), P_hi (2,) [m]): P's range, per axis the box of both feet's
+    eq. (14) boxes relative to u_0."""
     omega = params.omega
     T = config.T
     _, n_ds, _, _ = step_samples(params, T)

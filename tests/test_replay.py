@@ -146,9 +146,10 @@ def test_a_push_inside_the_step(tmp_path):
     replay of a row's maximum push is pushed once, at that sample, and recovers."""
     from flexjax import capture
 
-    spec = sweep.SweepSpec(directions_deg=(0.0, 90.0), window_s=3.0, resolution_mps=0.05, push_at_s=0.3)
+    spec = sweep.SweepSpec(directions_deg=(0.0, 90.0), methods=("variable",), window_s=3.0, resolution_mps=0.05,
+                           push_at_s=0.3)
     rows = sweep.run_sweep(spec, str(tmp_path), progress=False)
-    assert len(rows) == 4 and all(r["push_at_s"] == 0.3 for r in rows)
+    assert len(rows) == 2 and all(r["push_at_s"] == 0.3 for r in rows)
     for r in rows:
         assert 0 < r["max_push_mps"] <= r["timing_limit_mps"] <= r["capture_limit_mps"] + 1e-12, r
     r = next(r for r in rows if r["method"] == "variable" and r["direction_deg"] == 90.0)
@@ -162,6 +163,6 @@ def test_a_push_inside_the_step(tmp_path):
                                   params, 0.3)[0]
     np.testing.assert_allclose(r["capture_limit_mps"], limit, rtol=1e-9)  # the batched reference: rounding
     assert np.isclose(rp.capture_limit_mps, limit, rtol=1e-9)
-    start = sweep.run_sweep(dataclasses.replace(spec, push_at_s=0.0, methods=("variable",), directions_deg=(90.0,)),
+    start = sweep.run_sweep(dataclasses.replace(spec, push_at_s=0.0, directions_deg=(90.0,)),
                             str(tmp_path / "start"), progress=False)[0]
     assert start["capture_limit_mps"] != r["capture_limit_mps"]  # the elapsed time reaches the limit

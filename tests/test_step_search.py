@@ -51,11 +51,14 @@ def _each_candidate(state, params, config):
     n, valid = (np.asarray(a) for a in step_search.candidate_samples(state, params, config))
     out = []
     for c, ok in zip(n, valid):
-        pl = mpc.plan_unchecked(state.replace(n_step=jnp.asarray(c, jnp.int32)), params, config.replace(timing="fixed"))
+        pl = _alone(state.replace(n_step=jnp.asarray(c, jnp.int32)), params, config.replace(timing="fixed"))
         pl = dataclasses.replace(pl, step_durations=jnp.full((2,), c * config.T), step_duration=c * config.T)
-        out.append((c * config.T, float(step_search.plan_value(pl, state, params, config)) if ok else np.inf,
-                    int(pl.status), pl))
+        out.append((c * config.T, float(_value(pl, state, params, config)) if ok else np.inf, int(pl.status), pl))
     return out
+
+
+_alone = jax.jit(mpc.plan_unchecked, static_argnums=2)  # one compile for every candidate's schedule
+_value = jax.jit(step_search.plan_value, static_argnums=3)
 
 
 def test_search_takes_the_best_of_its_candidates():

@@ -1,7 +1,8 @@
 """What each step-timing mode costs per solve, measured in one run: the latency of one compiled `flexjax.plan`
 (median over random states) and the throughput of `jit(vmap(plan))` over a batch of random states, per size
 and mode (variable: the paper's rule, one QP; fixed: one QP; search: one QP per candidate duration,
-`flexjax.step_search`; exact: a timing QP of 6 variables and one MPC QP, `flexjax.dcm_timing`). Writes JSON.
+`flexjax.step_search`; search_swing: twice as many, either foot stepping; exact: a timing QP of 6 variables
+and one MPC QP, `flexjax.dcm_timing`). Writes JSON.
 
     python docs/experiments/timing_cost.py --out cost.json [--sizes herdt fine] [--batch 256] [--repeats 5]
 """
@@ -22,6 +23,7 @@ import flexjax as fj  # noqa: E402
 from flexjax import mpc, scenarios  # noqa: E402
 from flexjax.machine import device_info  # noqa: E402
 from flexjax.samples import random_states  # noqa: E402
+from flexjax.sweep import METHODS  # noqa: E402
 
 
 def _time(f, *args, repeats):
@@ -38,7 +40,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", required=True)
     ap.add_argument("--sizes", nargs="+", default=["herdt", "fine"])
-    ap.add_argument("--modes", nargs="+", default=["variable", "fixed", "search", "exact"])
+    ap.add_argument("--modes", nargs="+", default=list(METHODS), help="the sweep's methods (flexjax.sweep.METHODS)")
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--backend", default="auto", help="ipm, riccati, or auto (riccati for the paper size)")
@@ -49,7 +51,7 @@ def main():
         backend = a.backend if a.backend != "auto" else ("riccati" if size == "paper" else "ipm")
         solver = fj.SolverConfig(backend=backend, block=10 if size == "paper" else 1)
         for mode in a.modes:
-            config = scenarios.SIZES[size](timing=mode, ds_form="hull", solver=solver)
+            config = scenarios.SIZES[size](**METHODS[mode], ds_form="hull", solver=solver)
             states = random_states(np.random.default_rng(0), params, config, a.batch)
             one = jax.jit(lambda s: mpc.plan_unchecked(s, params, config))
             single = [jax.tree_util.tree_map(lambda x: x[i], states) for i in range(min(8, a.batch))]
