@@ -21,7 +21,7 @@ declare -A ABOUT=(
   [push_phase]="the default sweep with the push 0, 0.1, 0.2, 0.3 and 0.4 s into the 0.5 s step (~6 min)"
   [window_tolerance_fine]="7 directions, T = 0.05 s, 5 settings of the recovery window and tolerance (~17 min)"
   [paper]="the full paper-size sweep: 181 directions, T = 0.01 s, N = 150 (GPU: ~18 min on one H100)"
-  [walks]="the paper's walking-push and push-recovery scenarios for every timing at the Herdt, fine and paper sizes (the search's: Herdt and fine) (~25 min)"
+  [walks]="the paper's walking-push and push-recovery scenarios for every timing at the Herdt, fine and paper sizes (the search's: Herdt and fine) (~10 min)"
   [replay]="one fine-size sweep trial in full, 80 deg at 0.759 m/s, both timings (~3 min)"
   [tune]="flexjax tune: gradient tuning of a1..a5, fine size, variable timing, against CMA-ES and random search (~30 min)"
   [tune_fixed]="flexjax tune for fixed timing, against the same baselines (~25-40 min)"
