@@ -136,3 +136,19 @@ def test_the_papers_pushes_are_recovered_with_exact_timing(name):
     assert not np.asarray(tr.fallen).any() and np.all(np.asarray(tr.status) == Status.SOLVED)
     if name == "recover_one":
         assert np.all(np.abs(np.asarray(tr.com_vel)[-10:].mean(axis=0)) < 0.01)
+
+
+def test_a_bad_instance_does_not_poison_the_batch():
+    """A NaN state in a batch of exact-timing plans comes back unsolved with finite outputs; the other
+    instances are the plans they get in a batch without it."""
+    clean = random_states(np.random.default_rng(8), P, CFG, 3)
+    com = np.array(clean.com)
+    com[1, 0] = np.nan
+    batch = jax.jit(jax.vmap(lambda s: mpc.plan_unchecked(s, P, CFG)))
+    plans, good = batch(clean.replace(com=com)), batch(clean)
+    status = np.asarray(plans.status)
+    assert status[1] != Status.SOLVED and status[0] == status[2] == Status.SOLVED
+    assert np.all(np.isfinite(np.asarray(plans.cop))) and np.all(np.isfinite(np.asarray(plans.step_duration)))
+    for i in (0, 2):
+        np.testing.assert_allclose(np.asarray(plans.cop[i]), np.asarray(good.cop[i]), atol=1e-12)
+        assert float(plans.step_duration[i]) == float(good.step_duration[i])
