@@ -39,6 +39,7 @@ Cost per solve: one QP of 6 variables and 27 rows, and one MPC QP.
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -133,6 +134,24 @@ def _tau_limits(state: GaitState, params: Params, config: MPCConfig):
     return tau_lo, jnp.maximum(jnp.exp(omega * params.t_step_max), tau_lo)
 
 
+class _Terms(NamedTuple):
+    """What the timing QP and its answer are built from: tau's limits, `landing_terms`, `landing_region`."""
+
+    tau_lo: jax.Array
+    tau_hi: jax.Array
+    a: jax.Array
+    beta: jax.Array
+    P_lo: jax.Array
+    P_hi: jax.Array
+    e: jax.Array
+    h_region: jax.Array
+
+
+def _terms(state: GaitState, params: Params, config: MPCConfig) -> _Terms:
+    return _Terms(*_tau_limits(state, params, config), *landing_terms(state, params, config),
+                  *landing_region(state, params, config))
+
+
 def timing_qp(state: GaitState, params: Params, config: MPCConfig):
     """The timing QP of the module docstring for one instance, as (H (6, 6), g (6,), G (m, 6), h (m,),
     S (6,)): min 1/2 y^T H y + g^T y s.t. G y <= h in the scaled variables y = z / S, z = (d_x, d_y, tau,
@@ -141,12 +160,13 @@ def timing_qp(state: GaitState, params: Params, config: MPCConfig):
     violation of the viable region [m]. tau and w are scaled by tau_nom so that the QP is well
     conditioned. Rows: the step limits (4), w's box (4), the region's sides (`REGION_DIRECTIONS`),
     v >= 0, tau's limits (2)."""
-    omega = params.omega
+    return _qp(_terms(state, params, config), state, params, config)
+
+
+def _qp(t: _Terms, state: GaitState, params: Params, config: MPCConfig):
     dtype = jnp.result_type(state.com, state.com_vel, params.weights, float)
-    tau_lo, tau_hi = _tau_limits(state, params, config)
-    tau_nom = jnp.exp(omega * params.t_step)
-    a, beta, P_lo, P_hi = (jnp.asarray(x, dtype) for x in landing_terms(state, params, config))
-    e, h_region = landing_region(state, params, config)
+    tau_nom = jnp.exp(params.omega * params.t_step)
+    a, beta, P_lo, P_hi = (jnp.asarray(x, dtype) for x in (t.a, t.beta, t.P_lo, t.P_hi))
     lims = [axis_setup(state, params, config, i) for i in range(2)]
     s_nom = jnp.stack([lim.offsets[0] for lim in lims]).astype(dtype)
     eye = jnp.eye(6, dtype=dtype)
@@ -155,11 +175,11 @@ def timing_qp(state: GaitState, params: Params, config: MPCConfig):
     g = jnp.concatenate([-2 * W_FOOT * s_nom, jnp.stack([-2 * W_TAU * tau_nom, 0.0, 0.0, PENALTY]).astype(dtype)])
     # the landing offset b = xi(T_step) - u_1 = a tau - beta w - d: e_j . b - v <= h_j
     b_rows = a[:, None] * TAU[None] - beta * W - D  # (2, 6): b = b_rows @ z
-    region = e @ b_rows - V[None]
+    region = t.e @ b_rows - V[None]
     w_box = jnp.concatenate([W - P_hi[:, None] * TAU[None], P_lo[:, None] * TAU[None] - W])
     G = jnp.concatenate([D, -D, w_box, region, -V[None], TAU[None], -TAU[None]])
     h = jnp.concatenate([jnp.stack([lims[0].hi_step[0], lims[1].hi_step[0], -lims[0].lo_step[0], -lims[1].lo_step[0]]),
-                         jnp.zeros((4,)), h_region, jnp.zeros((1,)), jnp.stack([tau_hi, -tau_lo])]).astype(dtype)
+                         jnp.zeros((4,)), t.h_region, jnp.zeros((1,)), jnp.stack([t.tau_hi, -t.tau_lo])]).astype(dtype)
     S = jnp.stack([1.0, 1.0, tau_nom, tau_nom, tau_nom, 1.0]).astype(dtype)
     return H * jnp.outer(S, S), g * S, G * S, h, S
 
@@ -170,22 +190,21 @@ def solve_timing(state: GaitState, params: Params, config: MPCConfig) -> Timing:
     `samples` is a whole number and has no gradient. Where the QP is not solved, `samples` is the
     nominal duration within the limits (the MPC's own status then tells)."""
     T = config.T
-    H, g, G, h, S = timing_qp(state, params, config)
+    t = _terms(state, params, config)
+    H, g, G, h, S = _qp(t, state, params, config)
     sol = solve_qp(H, g, G, h, _SETTINGS)
     z = sol.z * S
-    tau = jnp.clip(z[2], *_tau_limits(state, params, config))
+    tau = jnp.clip(z[2], t.tau_lo, t.tau_hi)
     duration = jnp.log(tau) / params.omega
     n_nom, _, n_min, n_max = step_samples(params, T)
     n_lo = jnp.maximum(n_min, state.k + 1)
     n_hi = jnp.maximum(n_max, n_lo)
     samples = jnp.where(sol.status == Status.SOLVED, jnp.round(jax.lax.stop_gradient(duration) / T), n_nom)
     samples = jnp.clip(samples.astype(jnp.int32), n_lo, n_hi)
-    a, beta, _, _ = landing_terms(state, params, config)
     d = z[:2]
-    b = a * tau - beta * z[3:5] - d
-    e, h_region = landing_region(state, params, config)
+    b = t.a * tau - t.beta * z[3:5] - d
     return Timing(duration=duration, samples=samples, foothold=state.stance + d, offset=b,
-                  violation=jnp.maximum(jnp.max(e @ b - h_region), 0.0), status=sol.status)
+                  violation=jnp.maximum(jnp.max(t.e @ b - t.h_region), 0.0), status=sol.status)
 
 
 def plan(state: GaitState, params: Params, config: MPCConfig, init=None):
@@ -194,9 +213,6 @@ def plan(state: GaitState, params: Params, config: MPCConfig, init=None):
     and vmappable over states and params. Differentiable with respect to the float leaves of state
     and params through the MPC's plan on the chosen duration (the duration is a whole number of
     samples: no gradient flows through it)."""
-    from flexjax.mpc import plan_unchecked  # (mpc dispatches timing "exact" here)
+    from flexjax.mpc import plan_on_duration  # (mpc dispatches timing "exact" here)
 
-    timing = solve_timing(state, params, config)
-    pl = plan_unchecked(state.replace(n_step=timing.samples), params, config.replace(timing="fixed"), init)
-    Ts = jnp.full((2,), timing.samples * config.T, pl.com.dtype)
-    return dataclasses.replace(pl, step_durations=Ts, step_duration=Ts[0])
+    return plan_on_duration(state, solve_timing(state, params, config).samples, params, config, init)

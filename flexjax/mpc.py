@@ -226,6 +226,16 @@ def plan_unchecked(state: GaitState, params: Params, config: MPCConfig, init=Non
                 swapped=jnp.zeros((), bool))
 
 
+def plan_on_duration(state: GaitState, n_samples, params: Params, config: MPCConfig, init=None) -> Plan:
+    """The fixed-timing plan with the current step lasting n_samples (() int) samples of config.T, its
+    step durations reported as n_samples T [s]: how the timings that choose a duration themselves
+    (`flexjax.step_search`, `flexjax.dcm_timing`) plan on it. Arguments otherwise as `plan_unchecked`."""
+    pl = plan_unchecked(state.replace(n_step=n_samples), params, config.replace(timing="fixed", swing_choice=False),
+                        init)
+    Ts = jnp.full((2,), n_samples * config.T, pl.com.dtype)
+    return dataclasses.replace(pl, step_durations=Ts, step_duration=Ts[0])
+
+
 def plan(state: GaitState, params: Params, config: MPCConfig, init=None) -> Plan:
     """One solve of the flexible MPC (eqs. 4-25) for one instance.
 

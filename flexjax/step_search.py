@@ -87,10 +87,9 @@ def plan(state: GaitState, params: Params, config: MPCConfig, init=None):
     samples) every duration is also planned with the feet's roles exchanged (`swapped`: the stance
     foot steps, no crossing now relative to the other foot), and the plan of least objective over
     both taken (ties to the alternating order)."""
-    from flexjax.mpc import plan_unchecked  # (mpc dispatches timing "search" here)
+    from flexjax.mpc import plan_on_duration  # (mpc dispatches timing "search" here)
 
     T = config.T
-    fixed = config.replace(timing="fixed", swing_choice=False)
     n, valid = candidate_samples(state, params, config)
     swap = jnp.zeros(n.shape, bool)
     other_state = state
@@ -102,9 +101,7 @@ def plan(state: GaitState, params: Params, config: MPCConfig, init=None):
 
     def one(n_c, sw):
         s = jax.tree_util.tree_map(lambda a, b: jnp.where(sw, b, a), state, other_state)
-        pl = plan_unchecked(s.replace(n_step=n_c), params, fixed, init)
-        Ts = jnp.full((2,), n_c * T, pl.com.dtype)
-        pl = dataclasses.replace(pl, step_durations=Ts, step_duration=Ts[0], swapped=sw)
+        pl = dataclasses.replace(plan_on_duration(s, n_c, params, config, init), swapped=sw)
         return pl, plan_value(pl, s, params, config)
 
     plans, value = jax.vmap(one)(n, swap)
