@@ -79,6 +79,8 @@ def test_bad_tuning_input_is_refused_before_any_work():
         tune.TuneSpec(tuned=(7,))
     with pytest.raises(ConfigError, match="start"):
         tune.TuneSpec(start=(1.0, -1.0, 1.0, 1.0, 1.0, 1.0))
+    with pytest.raises(ConfigError, match="method"):
+        metric.Problem(method="guess")
     with pytest.raises(ConfigError, match="theta"):
         spec, params, init, theta = _setup()
         surrogate.critical_push(np.full((1, 6), np.nan), [0.0], params, init, spec)

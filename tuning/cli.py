@@ -11,6 +11,7 @@ def _degrees(text: str) -> tuple:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from flexjax.sweep import METHODS
     from tuning.tune import TuneSpec
 
     d = TuneSpec()
@@ -19,7 +20,8 @@ def build_parser() -> argparse.ArgumentParser:
                                             "CMA-ES and random search on the same number of closed-loop rollouts")
     p.add_argument("--out", default="runs/tune", help="output folder (resumes the run it holds)")
     p.add_argument("--size", default=d.problem.size, choices=["herdt", "fine", "paper"])
-    p.add_argument("--method", default=d.problem.method, choices=["variable", "fixed"], help="step timing")
+    p.add_argument("--method", default=d.problem.method, choices=sorted(METHODS),
+                   help="step decisions (the sweep's methods)")
     p.add_argument("--v-ref", type=float, default=d.problem.v_ref[0], help="forward velocity reference m/s")
     p.add_argument("--train", default=",".join(f"{x:g}" for x in d.train_deg), help="training directions, deg")
     p.add_argument("--heldout", default=",".join(f"{x:g}" for x in d.heldout_deg), help="held-out directions, deg")

@@ -13,7 +13,7 @@ from flexjax import recovery, search
 from flexjax.config import Params
 from flexjax.exceptions import ConfigError
 from flexjax.gait import GaitState
-from flexjax.sweep import SweepSpec
+from flexjax.sweep import METHODS, SweepSpec
 
 
 @dataclasses.dataclass(frozen=True)
@@ -23,7 +23,8 @@ class Problem:
 
     Attributes:
         size: "herdt", "fine" or "paper" (`flexjax.scenarios.SIZES`).
-        method: step timing, "variable" or "fixed".
+        method: the step decisions, a method of `flexjax.sweep.METHODS` ("variable", "fixed",
+            "search", "search_swing", "exact").
         v_ref: (2,) walking velocity reference [m/s].
         window_s, tol_mps, push_step: `flexjax.recovery.RecoveryCriteria`.
         resolution_mps, v_max_mps: the search's resolution and upper end [m/s].
@@ -39,8 +40,8 @@ class Problem:
     v_max_mps: float = 1.5
 
     def __post_init__(self):
-        if self.method not in ("variable", "fixed"):
-            raise ConfigError(f"method must be 'variable' or 'fixed', got {self.method!r}")
+        if self.method not in METHODS:
+            raise ConfigError(f"method must be one of {sorted(METHODS)}, got {self.method!r}")
         object.__setattr__(self, "v_ref", tuple(float(v) for v in self.v_ref))
         self.sweep  # validates the size, the reference and the recovery test as the sweep does
 
@@ -73,7 +74,9 @@ class Evaluation:
 
     Attributes:
         max_push: (K, D) maximum recoverable push [m/s]. limit: (K, D) capture limit [m/s] of each
-            run's own state at the push. rollouts: closed-loop trials simulated.
+            run's own state at the push, for the decisions the method may take (with the swing choice,
+            either foot stepping; otherwise the alternating feet's limit, also for fixed timing).
+            rollouts: closed-loop trials simulated.
     """
 
     max_push: np.ndarray
@@ -99,5 +102,5 @@ def evaluate(weights, directions_deg, problem: Problem, progress=None) -> Evalua
         return compute()
 
     r = search.search_batch(bt, problem.resolution_mps, problem.v_max_mps, 1, None, progress, rounds=rounds)
-    return Evaluation(max_push=r["max_push_mps"].reshape(K, D), limit=r["capture_limit_mps"].reshape(K, D),
-                      rollouts=count[0])
+    limit = r["timing_limit_mps" if problem.config().swing_choice else "capture_limit_mps"]
+    return Evaluation(max_push=r["max_push_mps"].reshape(K, D), limit=limit.reshape(K, D), rollouts=count[0])
