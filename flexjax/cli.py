@@ -41,25 +41,25 @@ def trajectory_arrays(tr, T: float, push_index: int = -1) -> dict:
 
 
 BACKEND_HELP = ("QP solver: ipm (interior point on the condensed QP), riccati (the same method stage-wise, "
-                "O(N) per iteration) or auto (default: riccati for --size paper, whose long horizon favours the "
-                "stage-wise form, and for --dtype float32, whose stage-wise data round better than the condensed "
-                "QP's; else ipm). On a GPU prefer --dtype float64")
+                "O(N) per iteration) or auto (default: riccati in blocks of 10 for --size paper, whose long horizon "
+                "favours the stage-wise form, and riccati for --dtype float32, whose stage-wise data round better "
+                "than the condensed QP's; else ipm). On a GPU prefer --dtype float64")
 
 
 def add_recursion_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """`--unroll` and `--block` (the riccati backend's `SolverConfig.unroll` and `block`), shared by
     the sweep and bench command lines."""
     ap.add_argument("--unroll", type=int, default=1, help="riccati backend: stages per scan iteration")
-    ap.add_argument("--block", type=int, default=1,
-                    help="riccati backend: stages merged into one (partial condensing; must divide the horizon N)")
+    ap.add_argument("--block", type=int, default=None,
+                    help="riccati backend: stages merged into one (partial condensing; must divide the horizon N; "
+                         "default 1, or 10 where --backend auto chooses riccati for the horizon)")
     return ap
 
 
 def _backend(a) -> str:
-    """The solver backend the CLI options choose (`BACKEND_HELP`)."""
-    if a.backend != "auto":
-        return a.backend
-    return "riccati" if a.size == "paper" or a.dtype == "float32" else "ipm"
+    """The solver backend the CLI options choose (`BACKEND_HELP`; "auto" for the horizon is
+    `flexjax.SolverConfig.resolved`'s)."""
+    return "riccati" if a.backend == "auto" and a.dtype == "float32" else a.backend
 
 
 def _refine_width(a) -> int:
@@ -107,7 +107,7 @@ def cmd_walk(a) -> int:
         raise ConfigError(f"--duration {a.duration} s is shorter than one sample ({sc.config.T} s)")
     _make_out(a.out)
     config = sc.config.replace(solver=dataclasses.replace(sc.config.solver, warm_start=a.warm_start,
-                                                          backend=_backend(a)))
+                                                          backend=_backend(a), block=None, unroll=1))
     tr = simulate(sc.init, sc.params, config, K, sc.push)
     pi = int(recovery.push_index(tr, int(sc.push.step), int(sc.push.k))) if int(sc.push.step) >= 0 else -1
     arrs = trajectory_arrays(tr, sc.config.T, pi if pi < K else -1)

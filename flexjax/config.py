@@ -36,6 +36,10 @@ SEARCH_MAX_STEP_S = 1.0
 DISCRETISATIONS = ("exact", "taylor")
 COST_SCALINGS = ("time", "sample")
 SOLVERS = ("ipm", "osqp", "riccati")
+#: `SolverConfig(backend="auto")`: horizons of at least this many samples solve stage-wise, in blocks of the
+#: largest divisor of N up to AUTO_BLOCK (`SolverConfig.resolved`)
+AUTO_RICCATI_N = 100
+AUTO_BLOCK = 10
 
 #: Sample period [s] at which the paper's weights (Table 2) are stated; used by cost_scaling="time".
 PAPER_SAMPLE_PERIOD = 0.01
@@ -61,9 +65,10 @@ class SolverConfig:
     """Static solver settings.
 
     Attributes:
-        backend: "ipm" (Mehrotra interior point on the condensed QP, default), "riccati" (the
-            same method on the stage-wise QP, O(N) per iteration: `flexjax.qp.riccati`; for long
-            horizons and large batches) or "osqp" (jaxopt's OSQP).
+        backend: "auto" (default: chosen from the horizon when an `MPCConfig` is built, `resolved`),
+            "ipm" (Mehrotra interior point on the condensed QP), "riccati" (the same method on the
+            stage-wise QP, O(N) per iteration: `flexjax.qp.riccati`; for long horizons and large
+            batches) or "osqp" (jaxopt's OSQP, a reference).
         iterations: cap on the interior-point iterations (the loop stops earlier at convergence).
         tol: convergence tolerance on scaled residuals and complementarity.
         warm_start: in the closed loop (`flexjax.closed_loop`), start each solve from the previous
@@ -78,20 +83,20 @@ class SolverConfig:
             condensing, `flexjax.qp.stage_qp.blocked`); it must divide the horizon N. N / block
             sequential stages of block x 2 inputs: ~the arithmetic of block 1 at block 5-10 on the
             paper's size, a tenth of the sequential depth (for a GPU). The same solutions up to
-            rounding.
-        A non-default unroll or block with another backend is a ConfigError.
+            rounding. None (default): 1, or what "auto" chooses.
+        A non-default unroll or block with a backend other than riccati is a ConfigError.
     """
 
-    backend: str = "ipm"
+    backend: str = "auto"
     iterations: int = 40
     tol: float = 1e-9
     warm_start: bool = False
     unroll: int = 1
-    block: int = 1
+    block: int | None = None
 
     def __post_init__(self):
-        if self.backend not in SOLVERS:
-            raise ConfigError(f"solver backend {self.backend!r} unknown; choose one of {SOLVERS}")
+        if self.backend not in SOLVERS + ("auto",):
+            raise ConfigError(f"solver backend {self.backend!r} unknown; choose one of {SOLVERS + ('auto',)}")
         if self.backend == "osqp":
             import importlib.util
 
@@ -105,13 +110,33 @@ class SolverConfig:
             raise ConfigError(f"solver warm_start must be True or False, got {self.warm_start!r}")
         for name in ("unroll", "block"):
             v = getattr(self, name)
-            if not isinstance(v, numbers.Integral) or isinstance(v, bool) or v < 1:
+            if (name == "unroll" or v is not None) and (
+                    not isinstance(v, numbers.Integral) or isinstance(v, bool) or v < 1):
                 raise ConfigError(f"solver {name} must be a positive integer, got {v!r}")
         # the settings of the stage recursions: an error for another backend, which has none to set
-        # (rather than a setting silently ignored)
-        for name, default in (("unroll", 1), ("block", 1)):
-            if getattr(self, name) != default and self.backend != "riccati":
+        # (rather than a setting silently ignored); with "auto" they apply where it chooses riccati
+        for name, default in (("unroll", 1), ("block", None)):
+            if getattr(self, name) not in (default, 1) and self.backend not in ("riccati", "auto"):
                 raise ConfigError(f"solver {name} applies to the riccati backend only (backend {self.backend!r})")
+
+    def resolved(self, N: int) -> "SolverConfig":
+        """The concrete solver for a horizon of N samples (what `MPCConfig` keeps).
+
+        "auto" is "riccati" in blocks of the largest divisor of N up to `AUTO_BLOCK` from
+        `AUTO_RICCATI_N` samples on, and "ipm" below: on one CPU core and on one H100 alike the dense
+        interior point solves the Herdt size (N = 16) fastest, singly and batched, and the stage-wise
+        form in blocks of 10 the paper size (N = 150) (docs/results.md, the solver benchmarks). An
+        unroll or block given with "auto" overrides its choice where it chooses "riccati"; where it
+        chooses "ipm" it is a ConfigError. `block` None becomes 1 for a named backend."""
+        backend, block = self.backend, self.block
+        if backend == "auto":
+            backend = "riccati" if N >= AUTO_RICCATI_N else "ipm"
+            if backend == "ipm" and (block not in (None, 1) or self.unroll != 1):
+                raise ConfigError(f"solver block / unroll apply to the riccati backend only, which 'auto' does not choose "
+                                  f"for a horizon of N = {N} (< {AUTO_RICCATI_N}): name backend='riccati'")
+            if backend == "riccati" and block is None:
+                block = max(b for b in range(1, AUTO_BLOCK + 1) if N % b == 0)
+        return dataclasses.replace(self, backend=backend, block=1 if block is None else block)
 
 
 @jax.tree_util.register_static
@@ -137,7 +162,8 @@ class MPCConfig:
         discretisation: "exact" (matrix exponential, default) or "taylor" (the paper's eq. 3).
         cost_scaling: "time" scales per-sample terms by T / 0.01 s so that Table 2's weights mean the
             same at any sample period (identical to "sample" at T = 0.01 s); "sample" sums literally.
-        solver: `SolverConfig`.
+        solver: `SolverConfig`, kept resolved for N (`SolverConfig.resolved`: "auto" chooses the
+            backend and block).
         swing_choice: with timing "search" only: while both feet are on the ground (the double support
             at a step's start), also plan every duration with the other foot stepping, and take the
             best of both (`flexjax.step_search`). The feet then need not alternate.
@@ -173,6 +199,7 @@ class MPCConfig:
         if self.swing_choice is not False and (self.swing_choice is not True or self.timing != "search"):
             raise ConfigError(f"swing_choice must be True or False and needs timing 'search', got "
                               f"swing_choice={self.swing_choice!r} with timing {self.timing!r}")
+        object.__setattr__(self, "solver", self.solver.resolved(self.N))
         if self.N % self.solver.block:
             raise ConfigError(f"solver block {self.solver.block} must divide the horizon N = {self.N} "
                               f"(stages merged into blocks of equal length)")

@@ -84,16 +84,18 @@ class SweepSpec:
         dtype: "float64" or "float32".
         warm_start: `SolverConfig.warm_start` in every closed loop (same table, fewer iterations;
             part of the key all the same, so chunks are never mixed across the two).
-        backend: `SolverConfig.backend`, "ipm" (condensed) or "riccati" (stage-wise, float64
-            or float32; the same QPs, much faster at the paper's size). Part of the key unless "ipm".
+        backend: `SolverConfig.backend`, "auto" (default: "riccati" at the paper's size, else "ipm";
+            stored as what it chooses, `SolverConfig.resolved`), "ipm" (condensed) or "riccati"
+            (stage-wise, float64 or float32; the same QPs, much faster at the paper's size). Part of
+            the key unless "ipm".
         refine_width: halvings per refinement round of `max_recoverable_push` (1: bisection, the
             cheapest on a CPU; `full_width`: one round, for a GPU). Widths beyond `full_width` are
             stored as it (the same search). Part of the key unless 1.
         unroll: the riccati backend's `SolverConfig.unroll` (stages per scan iteration: the same
             solutions up to rounding). Part of the key unless 1.
         block: the riccati backend's `SolverConfig.block` (stages merged into one before each
-            solve; must divide the size's horizon N). The same table up to rounding; part of the
-            key unless 1.
+            solve; must divide the size's horizon N; None: 1, or what "auto" chooses). The same table
+            up to rounding; part of the key unless 1.
         slots: closed loops in flight at once per round (`max_recoverable_push`; None: a third of
             the round's trials). The same table up to rounding; part of the key unless None.
         plant: "lip" (the exact LIP) or "mjx" (the 12-DoF biped of `sims`, MuJoCo MJX). Part of the
@@ -116,10 +118,10 @@ class SweepSpec:
     chunk_size: int = 64
     dtype: str = "float64"
     warm_start: bool = False
-    backend: str = "ipm"
+    backend: str = "auto"
     refine_width: int = 1
     unroll: int = 1
-    block: int = 1
+    block: int | None = None
     slots: int | None = None
     plant: str = "lip"
 
@@ -158,9 +160,13 @@ class SweepSpec:
             raise ConfigError(f"dtype must be float64 or float32, got {self.dtype!r}")
         if not isinstance(self.warm_start, bool):
             raise ConfigError(f"warm_start must be True or False, got {self.warm_start!r}")
-        if self.backend not in ("ipm", "riccati"):
-            raise ConfigError(f"backend must be 'ipm' or 'riccati', got {self.backend!r}")
-        solver = self.solver()  # validates unroll and block (riccati only)
+        if self.backend not in ("auto", "ipm", "riccati"):
+            raise ConfigError(f"backend must be 'auto', 'ipm' or 'riccati', got {self.backend!r}")
+        chosen = SolverConfig(backend=self.backend, unroll=self.unroll, block=self.block).resolved(
+            scenarios.SIZES[self.size]().N)  # validates unroll and block (riccati only)
+        object.__setattr__(self, "backend", chosen.backend)
+        object.__setattr__(self, "block", chosen.block)
+        solver = self.solver()
         scenarios.SIZES[self.size](solver=solver)  # and block against the size's horizon N
         trials.slot_count(1, self.slots)  # validates it
         object.__setattr__(self, "refine_width", min(checked_refine_width(self.refine_width),

@@ -87,6 +87,15 @@ def test_recursion_settings_are_validated():
     assert Recursion.of(fj.SolverConfig(backend="riccati", block=4)).block == 4
     with pytest.raises(fj.ConfigError, match="unroll"):
         fj.SolverConfig(backend="riccati", unroll=0)
+    # "auto" (the default) chooses by the horizon: the dense interior point for the Herdt and fine
+    # sizes, the stage-wise form in blocks of 10 for the paper's; a block given with it overrides that
+    assert fj.SolverConfig().backend == "auto"
+    assert fj.MPCConfig.herdt().solver == fj.SolverConfig(backend="ipm", block=1)
+    assert fj.MPCConfig.fine().solver.backend == "ipm"
+    assert fj.MPCConfig.paper().solver == fj.SolverConfig(backend="riccati", block=10)
+    assert fj.MPCConfig.paper(solver=fj.SolverConfig(block=5)).solver.block == 5
+    assert SweepSpec(size="paper").key() == SweepSpec(size="paper", backend="riccati", block=10).key()
+    assert SweepSpec().key() == SweepSpec(backend="ipm", block=1).key()
     with pytest.raises(fj.ConfigError, match="unroll"):
         fj.SolverConfig(backend="riccati", unroll=2.0)
 

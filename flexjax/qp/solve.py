@@ -34,7 +34,7 @@ class QPSolution:
 
 
 def _backend_solve(H, g, G, h, cfg, layout: Layout, init=None):
-    if cfg.backend == "ipm":
+    if cfg.backend in ("ipm", "auto"):  # "auto" (`flexjax.SolverConfig`'s default): the dense QP's interior point
         return ipm.solve(H, g, G, h, iterations=cfg.iterations, tol=cfg.tol, init=init, layout=layout)
     if cfg.backend == "osqp":
         from flexjax.qp import osqp
