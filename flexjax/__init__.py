@@ -11,13 +11,13 @@ from flexjax.mpc import Plan, advance_solution, build_qp, plan
 from flexjax.qp import Status, solve_qp
 from flexjax.capture import capture_limit
 from flexjax.closed_loop import Push, Trajectory, simulate
-from flexjax.search import max_recoverable_push
+from flexjax.search import MaxPush, max_recoverable_push
 
 __all__ = [
     "MPCConfig", "Params", "SolverConfig", "validate_params",
     "FlexjaxError", "ConfigError", "ParamsError", "StateError",
     "GaitState", "Plan", "advance_solution", "build_qp", "initial_state", "plan",
     "Push", "Trajectory", "simulate",
-    "Status", "solve_qp", "capture_limit", "max_recoverable_push",
+    "Status", "solve_qp", "capture_limit", "MaxPush", "max_recoverable_push",
 ]
 __version__ = "0.1.0"

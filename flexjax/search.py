@@ -26,9 +26,37 @@ from flexjax.closed_loop import Trajectory
 from flexjax.plants import LIPPlant
 
 
-#: The keys of `max_recoverable_push`'s result (B,) arrays; the last three are bools.
-BOOL_KEYS = ("saturated", "reference_ok", "recovers_above_max")
-RESULT_KEYS = ("max_push_mps", "recovery_time_s", "capture_limit_mps", "timing_limit_mps") + BOOL_KEYS
+@dataclasses.dataclass(frozen=True)
+class MaxPush:
+    """The largest recoverable push of B directions (`max_recoverable_push`; numpy arrays (B,)).
+
+    Attributes:
+        max_push_mps: the largest push recovered contiguously from zero [m/s].
+        recovery_time_s: the recovery time at max_push_mps [s] (inf where none).
+        capture_limit_mps: the capturability limit (`flexjax.capture`) of any controller with these
+            step limits that alternates its feet [m/s].
+        timing_limit_mps: the same for the method's step decisions [m/s]: for fixed timing (every step
+            t_step) the bound no controller that keeps its step times can beat; with the swing choice
+            that of either foot stepping; otherwise capture_limit_mps.
+        saturated: recovered even at v_max.
+        reference_ok: the unpushed run itself passed the tests of recovery up to the window's end,
+            and its samples held the window (where false, nothing is recovered).
+        recovers_above_max: some larger coarse-grid push was recovered again (the recoverable set
+            is not an interval).
+    """
+
+    max_push_mps: np.ndarray
+    recovery_time_s: np.ndarray
+    capture_limit_mps: np.ndarray
+    timing_limit_mps: np.ndarray
+    saturated: np.ndarray
+    reference_ok: np.ndarray
+    recovers_above_max: np.ndarray
+
+
+#: `MaxPush`'s fields (the names of the sweep's stored chunks); the last three are bools.
+RESULT_KEYS = tuple(f.name for f in dataclasses.fields(MaxPush))
+BOOL_KEYS = RESULT_KEYS[-3:]
 
 SEGMENT_S = 0.2  # [s] closed-loop time between two refills of the trial slots (`flexjax.trials`)
 
@@ -203,7 +231,7 @@ def _reference_pool(init, pb, spec):
 def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init: GaitState, *,
                          criteria: recovery.RecoveryCriteria = recovery.RecoveryCriteria(),
                          resolution: float = 0.01, v_max: float = 1.5, refine_width: int = 1,
-                         slots: int | None = None, progress=None, plant=LIPPlant()) -> dict:
+                         slots: int | None = None, progress=None, plant=LIPPlant()) -> MaxPush:
     """Largest recoverable push per direction, by a batched grid refined around the boundary.
 
     A coarse grid (spacing `coarse_step`) over (0, v_max] is simulated for every direction at once;
@@ -237,14 +265,7 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
             MJX biped).
 
     Returns:
-        dict of numpy arrays (B,): max_push_mps, recovery_time_s (at max_push; inf if none),
-        capture_limit_mps (`flexjax.capture`: any controller with these step limits),
-        timing_limit_mps (the same for config.timing: for "fixed" every step t_step, the bound no
-        controller that keeps its step times can beat; for "variable" capture_limit_mps),
-        saturated (recovered even at v_max),
-        reference_ok (the unpushed run itself passed the tests of recovery up to the window's end,
-        and its samples held the window; where false, nothing is recovered), recovers_above_max
-        (some larger coarse-grid push was recovered again: the recoverable set is not an interval).
+        `MaxPush` of numpy arrays (B,).
     """
     _halvings(resolution, v_max)  # validates them before any compilation
     refine_width = checked_refine_width(refine_width)
@@ -253,7 +274,7 @@ def max_recoverable_push(directions_deg, params: Params, config: MPCConfig, init
     return search_batch(bt, resolution, v_max, refine_width, slots, progress)
 
 
-def search_batch(bt: Batch, resolution, v_max, refine_width, slots, progress, rounds=None) -> dict:
+def search_batch(bt: Batch, resolution, v_max, refine_width, slots, progress, rounds=None) -> MaxPush:
     """`max_recoverable_push` on a set-up batch. `rounds`: optional memo of the search's rounds,
     rounds(i, mags, want, compute) -> (recovered, recovery time) of round i (0: the coarse grid),
     `compute()` where it has none (`flexjax.chunk_store.round_store`)."""
@@ -311,15 +332,9 @@ def search_batch(bt: Batch, resolution, v_max, refine_width, slots, progress, ro
     # a direction whose unpushed run fell, or did not hold the window, recovers nothing
     lo, rt_lo = np.where(ref_ok, lo, 0.0), np.where(ref_ok, rt_lo, np.inf)
     saturated, above = saturated & ref_ok, above & ref_ok
-    return {
-        "max_push_mps": np.round(lo[:B], 12),
-        "recovery_time_s": rt_lo[:B],
-        "capture_limit_mps": limit[:B],
-        "timing_limit_mps": timing_limit[:B],
-        "saturated": saturated[:B],
-        "reference_ok": ref_ok[:B],
-        "recovers_above_max": above[:B],
-    }
+    return MaxPush(max_push_mps=np.round(lo[:B], 12), recovery_time_s=rt_lo[:B], capture_limit_mps=limit[:B],
+                   timing_limit_mps=timing_limit[:B], saturated=saturated[:B], reference_ok=ref_ok[:B],
+                   recovers_above_max=above[:B])
 
 
 def push_velocities(bt: Batch, mags) -> np.ndarray:

@@ -402,7 +402,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                 if bar:
                     bar.set((c, m), n_iter)
                 return {"method": m, "chunk": c, "directions_deg": d.tolist(), "process": index,
-                        **{k: jsonable(v) for k, v in r.items()}}
+                        **{k: jsonable(getattr(r, k)) for k in RESULT_KEYS}}
 
             return cached_chunk(path(m, c), key, compute)
 

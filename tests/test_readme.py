@@ -19,8 +19,8 @@ def test_python_example_runs_as_written(capsys):
     exec(compile(code, str(README), "exec"), namespace)
     r = namespace["r"]
     # the example's sweep: three directions, each below the capturability limit and above zero
-    assert (r["max_push_mps"] > 0).all()
-    assert (r["max_push_mps"] <= r["capture_limit_mps"]).all()
+    assert (r.max_push_mps > 0).all()
+    assert (r.max_push_mps <= r.capture_limit_mps).all()
     assert not namespace["traj"].fallen.any()
     assert capsys.readouterr().out.count("\n") >= 4  # every print ran
 

@@ -64,4 +64,4 @@ def test_sweep_search_does_not_retrace(events):
                                             resolution=0.1, v_max=0.4))
         counts = dict(events)
     assert counts.get(TRACE, 0) == 0 and counts.get(COMPILE, 0) == 0, counts
-    assert all(np.all(np.isfinite(r["max_push_mps"])) for r in runs)
+    assert all(np.all(np.isfinite(r.max_push_mps)) for r in runs)

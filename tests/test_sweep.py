@@ -13,7 +13,7 @@ import pytest
 
 import flexjax as fj
 from flexjax import search
-from flexjax.search import max_recoverable_push
+from flexjax.search import RESULT_KEYS, max_recoverable_push
 from flexjax.sweep import SweepSpec, run_sweep
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -43,15 +43,15 @@ def test_bisection_boundary_is_consistent():
     slots = 4  # one slot count in every call: one compiled trial program for all of them (2 rows each)
     kw = dict(criteria=RecoveryCriteria(window_s=3.0), slots=slots)  # a shorter window: shorter trials
     r = max_recoverable_push(dirs, p, cfg, init, resolution=0.02, **kw)
-    assert np.all(r["max_push_mps"] > 0) and not r["saturated"].any()  # a boundary inside (0, v_max) to test
-    rec, _ = recovery_times(dirs, r["max_push_mps"], p, cfg, init, **kw)
+    assert np.all(r.max_push_mps > 0) and not r.saturated.any()  # a boundary inside (0, v_max) to test
+    rec, _ = recovery_times(dirs, r.max_push_mps, p, cfg, init, **kw)
     assert rec.all()
-    rec, _ = recovery_times(dirs, r["max_push_mps"] + 0.02, p, cfg, init, **kw)
+    rec, _ = recovery_times(dirs, r.max_push_mps + 0.02, p, cfg, init, **kw)
     assert not rec.any()
     assert full_width(0.02, 1.5) == 3
     wide = max_recoverable_push(dirs, p, cfg, init, resolution=0.02, refine_width=3, **kw)
-    for k in r:
-        np.testing.assert_array_equal(wide[k], r[k], err_msg=k)
+    for k in RESULT_KEYS:
+        np.testing.assert_array_equal(getattr(wide, k), getattr(r, k), err_msg=k)
     with pytest.raises(fj.ConfigError, match="refine_width"):
         max_recoverable_push(dirs, p, cfg, init, refine_width=0)
 
@@ -109,26 +109,26 @@ def test_search_finds_a_known_boundary(resolution, v_max):
         coarse = calls[0][1]
         assert coarse[0, -1] == pytest.approx(v_max, abs=1e-12) and coarse[0, 0] >= 2 * resolution - 1e-12
         assert max(float(c[1].max()) for c in calls) <= v_max + 1e-12  # never a push above v_max
-        m, sat = r["max_push_mps"], r["saturated"]
+        m, sat = r.max_push_mps, r.saturated
         live = ok.copy()
         live[0] = False  # the non-interval direction: below
         assert np.all(m[live] <= v_star[live] + 1e-9)
         assert np.all(sat[live] == (v_star[live] >= v_max - 1e-12))
         assert np.all((v_star[live] - m[live] <= resolution * (1 + 1e-9)) | sat[live])
         assert np.all(m[sat] == pytest.approx(v_max))
-        assert np.all(np.isfinite(r["recovery_time_s"][live & (m > 0)]))
-        np.testing.assert_allclose(r["recovery_time_s"][live & (m > 0)], 10.0 * m[live & (m > 0)])
+        assert np.all(np.isfinite(r.recovery_time_s[live & (m > 0)]))
+        np.testing.assert_allclose(r.recovery_time_s[live & (m > 0)], 10.0 * m[live & (m > 0)])
         smallest = min(float(c[1][c[2]].min()) for c in calls if c[2].any())
         nothing = live & (v_star < smallest)  # below every simulated push (v* = 0 and 1e-4 among them)
-        assert nothing[40:42].all() and np.all(m[nothing] == 0.0) and np.all(np.isinf(r["recovery_time_s"][nothing]))
-        assert m[-1] == 0.0 and np.isinf(r["recovery_time_s"][-1]) and not sat[-1] and not r["reference_ok"][-1]
-        assert not r["recovers_above_max"][-1]
+        assert nothing[40:42].all() and np.all(m[nothing] == 0.0) and np.all(np.isinf(r.recovery_time_s[nothing]))
+        assert m[-1] == 0.0 and np.isinf(r.recovery_time_s[-1]) and not sat[-1] and not r.reference_ok[-1]
+        assert not r.recovers_above_max[-1]
         if coarse.shape[1] > 2:  # a recovery at v_max beyond the failures between: flagged, not counted
-            assert r["recovers_above_max"][0] and m[0] <= v_star[0] + 1e-9
-        assert not r["recovers_above_max"][1:-1].any()
+            assert r.recovers_above_max[0] and m[0] <= v_star[0] + 1e-9
+        assert not r.recovers_above_max[1:-1].any()
     for other in results[1:]:  # the same points up to the rounding of the dyadic fractions
-        for k in results[0]:
-            np.testing.assert_allclose(other[k], results[0][k], rtol=0, atol=1e-9, err_msg=k)
+        for k in RESULT_KEYS:
+            np.testing.assert_allclose(getattr(other, k), getattr(results[0], k), rtol=0, atol=1e-9, err_msg=k)
 
 
 def test_sweep_refuses_float64_without_x64(tmp_path):
@@ -222,7 +222,7 @@ def test_padding_rows_are_never_simulated(monkeypatch):
                                spec=types.SimpleNamespace(config=fj.MPCConfig.herdt(), crit=RecoveryCriteria()),
                                at_push=search.AtPush(None, None, None, ok=np.ones(4, bool)))
     r = search.search_batch(bt, 0.01, 1.5, 1, None, None)
-    np.testing.assert_allclose(r["max_push_mps"], 0.5, atol=0.01)
+    np.testing.assert_allclose(r.max_push_mps, 0.5, atol=0.01)
     assert len(seen) == search.n_rounds(0.01, 1.5) and all(w.tolist() == [True, True, True, False] for w in seen)
     seen.clear()
     for want in (None, np.array([True, False, True])):
@@ -381,13 +381,13 @@ def test_sharded_over_four_cpu_devices_matches_single_device(tmp_path):
 
     code = (
         "import jax; jax.config.update('jax_enable_x64', True)\n"
-        "import numpy as np, flexjax as fj, json, sys\n"
+        "import dataclasses, numpy as np, flexjax as fj, json, sys\n"
         "from flexjax.search import max_recoverable_push\n"
         "assert len(jax.local_devices()) == int(sys.argv[1])\n"
         "p = fj.Params.with_weights('tracking', v_ref=np.array([0.4, 0.0]))\n"
         "cfg = fj.MPCConfig.herdt()\n"
         "r = max_recoverable_push(np.array([0.0, 45.0, 90.0, 135.0, 180.0]), p, cfg, fj.initial_state(p, cfg), resolution=0.1, v_max=1.0)\n"
-        "print(json.dumps({k: [float(x) for x in v] for k, v in r.items()}))\n"
+        "print(json.dumps({f.name: [float(x) for x in getattr(r, f.name)] for f in dataclasses.fields(r)}))\n"
     )
     outs = []
     for n in (1, 4):

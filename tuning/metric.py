@@ -102,5 +102,5 @@ def evaluate(weights, directions_deg, problem: Problem, progress=None) -> Evalua
         return compute()
 
     r = search.search_batch(bt, problem.resolution_mps, problem.v_max_mps, 1, None, progress, rounds=rounds)
-    limit = r["timing_limit_mps" if problem.config().swing_choice else "capture_limit_mps"]
-    return Evaluation(max_push=r["max_push_mps"].reshape(K, D), limit=limit.reshape(K, D), rollouts=count[0])
+    limit = r.timing_limit_mps if problem.config().swing_choice else r.capture_limit_mps
+    return Evaluation(max_push=r.max_push_mps.reshape(K, D), limit=limit.reshape(K, D), rollouts=count[0])
