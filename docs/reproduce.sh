@@ -18,6 +18,7 @@ declare -A ABOUT=(
   [window_tolerance]="5 directions, Herdt size, 5 settings of the recovery window and tolerance (~5 min)"
   [search]="the default sweep with every step decision mode (fixed, the paper's rule, 'search' with and without the swing choice, 'exact'), their nominal walking and cost (~20 min)"
   [search_fine]="the same at T = 0.05 s, N = 32, without the swing choice (~35 min)"
+  [search_swing_fine]="the search with the swing choice at T = 0.05 s, N = 32 (GPU: ~3 min on one H200; CPU: over 8 h)"
   [push_phase]="the default sweep with the push 0, 0.1, 0.2, 0.3 and 0.4 s into the 0.5 s step (~6 min)"
   [window_tolerance_fine]="7 directions, T = 0.05 s, 5 settings of the recovery window and tolerance (~17 min)"
   [paper]="the full paper-size sweep: 181 directions, T = 0.01 s, N = 150 (GPU: ~18 min on one H100)"
@@ -74,6 +75,7 @@ case $exp in
     if [ "$exp" = search ]; then  # what each timing costs per solve, at both sizes
       run python docs/experiments/timing_cost.py --out "$scratch/cost_cpu.json" --sizes herdt fine --batch 64
     fi ;;
+  search_swing_fine) sweep . --weights search --methods search_swing --size fine --backend riccati --chunk-size 64 ;;
   push_phase)
     for at in 0.0 0.1 0.2 0.3 0.4; do sweep "at$at" --push-at "$at"; done
     run python docs/experiments/summarise.py push-phase "$scratch" ;;
