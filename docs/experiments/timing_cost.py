@@ -43,13 +43,12 @@ def main():
     ap.add_argument("--modes", nargs="+", default=list(METHODS), help="the sweep's methods (flexjax.sweep.METHODS)")
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--backend", default="auto", help="ipm, riccati, or auto (riccati for the paper size)")
+    ap.add_argument("--backend", default="auto", help="ipm, riccati, or auto (SolverConfig's choice for the horizon)")
     a = ap.parse_args()
     params = fj.Params.with_weights("search", v_ref=np.array([0.4, 0.0]))
     rows = []
     for size in a.sizes:
-        backend = a.backend if a.backend != "auto" else ("riccati" if size == "paper" else "ipm")
-        solver = fj.SolverConfig(backend=backend, block=10 if size == "paper" else 1)
+        solver = fj.SolverConfig(backend=a.backend)
         for mode in a.modes:
             config = scenarios.SIZES[size](**METHODS[mode], ds_form="hull", solver=solver)
             states = random_states(np.random.default_rng(0), params, config, a.batch)
@@ -60,7 +59,7 @@ def main():
             many = jax.jit(jax.vmap(lambda s: mpc.plan_unchecked(s, params, config)))
             t = _time(many, states, repeats=a.repeats)
             solved = float(np.mean(np.asarray(many(states).status) == 0))
-            rows.append({"size": size, "mode": mode, "backend": backend, "latency_ms": 1e3 * lat,
+            rows.append({"size": size, "mode": mode, "backend": config.solver.backend, "block": config.solver.block, "latency_ms": 1e3 * lat,
                          "batch": a.batch, "batch_s": t, "plans_per_s": a.batch / t, "solved_fraction": solved})
             print(rows[-1], flush=True)
             with open(a.out, "w") as f:
