@@ -73,7 +73,7 @@ def bench_trials(out_path: str, *, size: str = "paper", recursions=("sequential"
                                segment=int(segment), repeats=int(repeats), timing=timing, dtype=dtype),
               "results": []}
     t0 = time.perf_counter()
-    configs = {name: scenarios.SIZES[size](timing=timing, ds_form="rotated", objective="walk",  # validated here
+    configs = {name: scenarios.SIZES[size](timing=timing, ds_form=spec0.ds_form, objective="walk",  # validated here
                                            solver=SolverConfig(backend="riccati", **RECURSIONS[name]))
                for name in recursions}
     for name, cfg in configs.items():
