@@ -22,7 +22,8 @@ declare -A ABOUT=(
   [push_phase]="the default sweep with the push 0, 0.1, 0.2, 0.3 and 0.4 s into the 0.5 s step (~6 min)"
   [window_tolerance_fine]="7 directions, T = 0.05 s, 5 settings of the recovery window and tolerance (~17 min)"
   [paper]="the full paper-size sweep: 181 directions, T = 0.01 s, N = 150 (GPU: ~18 min on one H100)"
-  [walks]="the paper's walking-push and push-recovery scenarios for every timing at the Herdt, fine and paper sizes (the search's: Herdt and fine) (~10 min)"
+  [paper_exact]="exact DCM timing at the paper size, 19 directions 10 deg apart (GPU: ~6 min on one H200)"
+  [walks]="the paper's walking-push and push-recovery scenarios for every timing at the Herdt, fine and paper sizes (~10 min, and the search at the paper size: GPU, ~4 min on one H200)"
   [replay]="one fine-size sweep trial in full, 80 deg at 0.759 m/s, both timings (~3 min)"
   [tune]="flexjax tune: gradient tuning of a1..a5, fine size, variable timing, against CMA-ES and random search (~30 min)"
   [tune_fixed]="flexjax tune for fixed timing, against the same baselines (~25-40 min)"
@@ -82,13 +83,14 @@ case $exp in
   paper)
     sweep . --size paper --backend riccati --dir-step 1 --chunk-size 181 --slots 1024 --unroll 5 --block 10 \
       --refine-width full --concurrent-methods ;;
+  paper_exact) sweep . --size paper --methods exact --dir-step 10 --unroll 5 --refine-width full --slots 1024 --chunk-size 19 ;;
   walks)
     for sc in walk_push_variable walk_push_fixed walk_push_exact recover_one recover_multi recover_one_exact \
               recover_multi_exact; do
       for size in herdt fine paper; do run flexjax walk --scenario "$sc" --size "$size" --out "$scratch/${sc}_$size"; done
     done
     for sc in walk_push_search recover_one_search recover_multi_search; do
-      for size in herdt fine; do run flexjax walk --scenario "$sc" --size "$size" --out "$scratch/${sc}_$size"; done
+      for size in herdt fine paper; do run flexjax walk --scenario "$sc" --size "$size" --out "$scratch/${sc}_$size"; done
     done
     run python docs/experiments/summarise.py walks "$scratch" ;;
   replay)

@@ -104,6 +104,7 @@ LABELS = {  # docs/results.md row label -> (methods, sweep.csv column)
     "capture limit, search [m/s]": (("search",), "capture_limit_mps"),
     "capture limit, either foot stepping [m/s]": (("search_swing",), "timing_limit_mps"),
     "capture limit, alternating feet [m/s]": (("search_swing",), "capture_limit_mps"),
+    "capture limit, exact [m/s]": (("exact",), "capture_limit_mps"),
     "fixed timing's own limit [m/s]": (("fixed",), "timing_limit_mps"),
     "recovery at the common push [s]": (("variable", "fixed"), "recovery_time_common_s"),
     "recovery at the common push, variable [s]": (("variable",), "recovery_time_common_s"),
