@@ -188,3 +188,32 @@ def test_sim_render_writes_its_pictures(tmp_path):
     assert summary["robot_fall_time_s"] == -1.0
     for name in ("walk.gif", "robot_vs_lip.png", "trajectory.npz"):
         assert (tmp_path / name).stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_gradient_through_the_robots_closed_loop_against_finite_differences():
+    """d(measured CoM velocity after two samples)/d(push): reverse mode through the planner's QP solves
+    and 50 MJX physics steps under the walking controller, against central differences of the same loop.
+    MJX's constraint solver is reverse-differentiable with one Newton iteration (more run in a while_loop)."""
+    import dataclasses
+
+    from flexjax.closed_loop import loop_init, loop_step
+
+    plant = BipedPlant(spec=dataclasses.replace(PLANT.spec, iterations=1))
+    params = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))
+    config = fj.MPCConfig.fine()
+    init = fj.initial_state(params, config)
+
+    def velocity(dv_x):
+        push = fj.Push(dv=jnp.stack([dv_x, 0.02]), step=jnp.asarray(0), k=jnp.asarray(0))
+        s = loop_init(init, config, plant)
+        for i in range(2):
+            s, _ = loop_step(s, i, params, config, push, plant)
+        return plant.measure(s.plant)[1]
+
+    f = jax.jit(velocity)
+    J = np.asarray(jax.jit(jax.jacrev(velocity))(0.1))
+    h = 1e-5
+    fd = (np.asarray(f(0.1 + h)) - np.asarray(f(0.1 - h))) / (2 * h)
+    assert np.all(np.isfinite(J)) and abs(J[0]) > 0.1  # a forward push speeds the CoM up
+    np.testing.assert_allclose(J, fd, rtol=1e-3, atol=1e-4)
