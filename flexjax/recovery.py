@@ -121,8 +121,11 @@ def _centred_average(v, n: int):
 def velocity_deviation(com_vel, ref_com_vel, n_avg):
     """(K,) |v_avg - v_ref_avg| [m/s]: the Euclidean distance between the centred moving averages
     over n_avg samples of a run's CoM velocity and its reference's ((K, 2) each), which the
-    recovery test holds against `tol_mps`."""
-    return jnp.linalg.norm(_centred_average(com_vel, n_avg) - _centred_average(ref_com_vel, n_avg), axis=-1)
+    recovery test holds against `tol_mps`. Differentiable where the runs coincide too (zero gradient
+    there, where the norm's own would be NaN)."""
+    sq = jnp.sum((_centred_average(com_vel, n_avg) - _centred_average(ref_com_vel, n_avg)) ** 2, axis=-1)
+    pos = sq > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
 
 
 def push_index(ref: Trajectory, push_step: int, push_k: int = 0):

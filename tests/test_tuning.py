@@ -22,7 +22,7 @@ PROBLEM = metric.Problem(size="herdt", method="fixed", resolution_mps=0.05, wind
 
 
 def _setup():
-    spec = surrogate.SurrogateSpec(PROBLEM.config(), t_step=0.5)
+    spec = tune.TuneSpec(problem=PROBLEM).surrogate_spec()  # the problem's window and tolerance
     return spec, PROBLEM.params(), PROBLEM.init(), np.log(np.asarray(WEIGHT_SETS["tracking"]))
 
 
@@ -48,7 +48,7 @@ def test_critical_push_gradient_matches_central_differences_and_stays_under_the_
     dirs = np.array([90.0])
     th = theta[None]
     c = surrogate.critical_push(th, dirs, params, init, spec)
-    assert c.smooth[0] and abs(c.g[0]) < 1e-5  # the bisection's root
+    assert c.smooth[0] and abs(c.g[0] / c.dg_dv[0]) < 1e-6  # the bisection's root, to 1e-6 m/s
     ev = metric.evaluate(np.exp(th), dirs, PROBLEM)
     assert c.v[0] <= ev.limit[0, 0]
     assert abs(c.v[0] - ev.max_push[0, 0]) < 0.06  # the surrogate's v* is near the true metric's

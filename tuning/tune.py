@@ -115,7 +115,7 @@ class TuneSpec:
     def surrogate_spec(self) -> surrogate.SurrogateSpec:
         p = self.problem
         return surrogate.SurrogateSpec(p.config(), t_step=float(p.params().t_step), push_step=p.push_step,
-                                       v_max=p.v_max_mps)
+                                       window_s=p.window_s, tol_mps=p.tol_mps, v_max=p.v_max_mps)
 
 
 def _bar(stage, i, n, text, stream=sys.stderr):

@@ -26,7 +26,7 @@ import scipy.stats  # noqa: E402
 from flexjax.config import WEIGHT_SETS  # noqa: E402
 from flexjax.files import atomic_json, atomic_write  # noqa: E402
 from flexjax.machine import device_info  # noqa: E402
-from tuning import metric, surrogate  # noqa: E402
+from tuning import metric, surrogate, tune  # noqa: E402
 
 
 def spearman(a, b) -> float:
@@ -53,8 +53,7 @@ def main(argv=None) -> int:
     theta[:, :5] += rng.uniform(-a.spread, a.spread, size=(a.settings, 5))
     K, D = a.settings, dirs.size
     t0 = time.time()
-    sspec = surrogate.SurrogateSpec(problem.config(), t_step=float(problem.params().t_step),
-                                    push_step=problem.push_step, v_max=problem.v_max_mps)
+    sspec = tune.TuneSpec(problem=problem).surrogate_spec()
     c = surrogate.critical_push(np.repeat(theta, D, axis=0), np.tile(dirs, K), problem.params(), problem.init(), sspec)
     t_sur = time.time() - t0
     t0 = time.time()
