@@ -146,9 +146,15 @@ def test_malformed_weights_files_and_durations_are_refused(tmp_path, capsys):
 
 
 def test_backend_auto_picks_riccati_for_the_paper_size():
-    parse = lambda *a: cli._backend(cli.build_parser().parse_args(["sweep", *a]))
-    assert parse() == "ipm" and parse("--size", "fine") == "ipm"
-    assert parse("--size", "paper") == "riccati"
-    assert parse("--size", "paper", "--dtype", "float32") == "riccati"
-    assert parse("--dtype", "float32") == "riccati" and parse("--dtype", "float32", "--backend", "ipm") == "ipm"
-    assert parse("--size", "paper", "--backend", "ipm") == "ipm" and parse("--backend", "riccati") == "riccati"
+    from flexjax.sweep import SweepSpec
+
+    def chosen(*a):
+        args = cli.build_parser().parse_args(["sweep", *a])
+        spec = SweepSpec(size=args.size, dtype=args.dtype, backend=cli._backend(args), block=args.block)
+        return spec.backend, spec.block
+
+    assert chosen() == ("ipm", 1) and chosen("--size", "fine") == ("ipm", 1)
+    assert chosen("--size", "paper") == ("riccati", 10)
+    assert chosen("--size", "paper", "--dtype", "float32")[0] == "riccati"
+    assert chosen("--dtype", "float32")[0] == "riccati" and chosen("--dtype", "float32", "--backend", "ipm")[0] == "ipm"
+    assert chosen("--size", "paper", "--backend", "ipm")[0] == "ipm" and chosen("--backend", "riccati")[0] == "riccati"
