@@ -78,11 +78,17 @@ class SurrogateSpec:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < low:
                 raise ConfigError(f"surrogate {name} must be an integer >= {low}, got {v!r}")
+        self.window  # the window against T, as the sweep's recovery test takes it
+
+    @property
+    def criteria(self) -> recovery.RecoveryCriteria:
+        """The recovery test whose verdict the surrogate smooths (window, tolerance, push step)."""
+        return recovery.RecoveryCriteria(window_s=self.window_s, tol_mps=self.tol_mps, push_step=self.push_step)
 
     @property
     def window(self) -> int:
-        """Samples of the window after the push."""
-        return max(1, int(round(self.window_s / self.config.T)))
+        """Samples of the window after the push (`flexjax.recovery.window_samples`)."""
+        return recovery.window_samples(self.config, self.criteria)
 
     @property
     def n_avg(self) -> int:
@@ -133,10 +139,9 @@ def margin_against(theta, v, e, params: Params, init: GaitState, spec: Surrogate
     tr = simulate_unchecked(init, p, spec.config, K, push)
     per = sample_margins(tr, p, spec.config.T)
     i0 = recovery.push_index(tr, spec.push_step)
-    idx = jnp.arange(K)
-    i_end = jnp.minimum(i0 + spec.window, K - 1 - spec.n_avg // 2)
-    inside = (idx >= i0) & (idx <= i_end)
-    dev = recovery.velocity_deviation(tr.com_vel, ref_vel, spec.n_avg)[i_end]
+    i_end, n_avg = recovery.window_end(i0, K, p, spec.config, spec.criteria)
+    inside = recovery.window_mask(i0, K, p, spec.config, spec.criteria)
+    dev = recovery.velocity_deviation(tr.com_vel, ref_vel, n_avg)[i_end]
     settle = (spec.tol_mps - dev) / p.omega
     tau = spec.temperature
     terms = jnp.concatenate([jnp.where(inside[:, None], -per / tau, -jnp.inf).reshape(-1), (-settle / tau)[None]])
