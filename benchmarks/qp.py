@@ -1,15 +1,17 @@
 """QP benchmark: latency, batched throughput and accuracy of the flexjax solvers on flexjax's own QPs.
 
 `bench_qp(out_path)` builds the QPs of random gait states (`build_qp`) for the "herdt" size
-(T = 0.1 s, N = 16: n = 40 variables, m = 144 constraints) and the "paper" size (T = 0.01 s,
-N = 150: n = 308, m = 1216) and measures, in one run, on the current default JAX device:
+(T = 0.1 s, N = 16: n = 40 variables, m = 144 constraints), the "fine" size (T = 0.05 s, N = 32) and
+the "paper" size (T = 0.01 s, N = 150: n = 308, m = 1216) and measures, in one run, on the current
+default JAX device, for the backend `plan` picks per size (or those named):
 
   * single-instance latency after jit of each JAX backend (ipm, riccati, osqp), median over
     repeats, with the layout of G (`flexjax.mpc.qp_layout`) exploited, as `flexjax.plan` solves
     them (riccati: the stage-wise form of the same QPs, `flexjax.stagewise`);
   * the CPU reference solvers (proxqp, osqp, daqp, quadprog through qpsolvers) on the identical QP;
   * batched throughput jit(vmap(solve)) at each batch size in solves/s (compile time excluded and
-    reported separately; block_until_ready around every timed call);
+    reported separately; block_until_ready around every timed call), over distinct states, and beside
+    it what a user's jit(vmap(plan)) costs on the same states (problem built and solved);
   * accuracy: max |z - z_ref| against quadprog (ProxQP at eps 1e-12 where quadprog fails), and the
     statuses;
   * the closed loop (walking push, Herdt size) with and without `SolverConfig.warm_start`;
@@ -25,7 +27,7 @@ from the previous batch size, once that size's call took at least `max_seconds` 
 `max_seconds`, are recorded as skipped with the reason. Results go to a JSON
 file with device and version information and timestamps.
 
-CLI: `flexjax bench qp --out FILE.json [--quick]` (or `python -m benchmarks.qp --out FILE.json`).
+CLI: `flexjax bench qp --out FILE.json [--quick | --full]` (or `python -m benchmarks.qp --out FILE.json`).
 """
 
 from __future__ import annotations
@@ -55,17 +57,20 @@ from flexjax.qp.stage_solve import solve_stage_qp
 from flexjax.qp.status import Status
 from flexjax.samples import random_states, stage_qps
 
-SIZES = {"herdt": MPCConfig.herdt, "paper": MPCConfig.paper}
-BACKENDS = ("ipm", "riccati", "osqp")
+SIZES = {"herdt": MPCConfig.herdt, "fine": MPCConfig.fine, "paper": MPCConfig.paper}
+#: "auto": per size the backend (and block) `flexjax.plan` picks (`SolverConfig.resolved`), reported under its name.
+BACKENDS = ("auto", "ipm", "riccati", "osqp")
 REFERENCE_SOLVERS = ("proxqp", "osqp", "daqp", "quadprog")
 #: Solver settings of the benchmark (osqp: ADMM to 1e-5 then polishing, see flexjax.qp.osqp; it needs the
 #: optional jaxopt, so its settings are made only when asked for).
 SOLVER_SETTINGS = {"ipm": dict(backend="ipm"), "riccati": dict(backend="riccati"), "osqp": dict(backend="osqp", tol=1e-5)}
-#: The backends a run measures unless told (the optional osqp reference only when named).
-DEFAULT_BACKENDS = ("ipm", "riccati")
+#: The backends a run measures unless told: the one `plan` uses per size (the optional osqp reference only when named).
+DEFAULT_BACKENDS = ("auto",)
+#: The long matrix (`--full`): every size, both interior-point backends, more repeats and time per measurement.
+FULL = dict(sizes=("herdt", "fine", "paper"), backends=("ipm", "riccati"), repeats=10, max_seconds=60.0)
 #: The riccati backend's stages per block unless told, per size: the fastest measured (paper size: blocks of
 #: 10, 1.9x a single solve's speed on a 2-core CPU and 5.9x on an H100; Herdt size: blocks of 4 no faster).
-DEFAULT_BLOCK = {"herdt": 1, "paper": 10}
+DEFAULT_BLOCK = {"herdt": 1, "fine": 1, "paper": 10}
 
 
 def solver_config(backend: str) -> SolverConfig:
@@ -257,16 +262,38 @@ def _status_counts(status) -> dict:
     return {Status(i).name: int(c[i]) for i in range(len(Status))}
 
 
+def _time_plans(states, params: Params, config: MPCConfig, dtype, qp_s: float, repeats: int, max_seconds: float):
+    """What a user's jit(vmap(plan)) costs on the batch `states` (problem built and solved, `Plan` out),
+    beside the QP alone (`qp_s`: the same batch's solve [s])."""
+    states = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype) if np.asarray(a).dtype == np.float64
+                                    else jnp.asarray(a), states)
+    planner = jax.jit(jax.vmap(lambda s: plan_unchecked(s, params, config)))
+    first_s, out = first_call(planner, states)
+    med, mn, cnt = timed(planner, states, repeats=repeats, budget_s=max_seconds)
+    b = int(np.shape(out.status)[0])
+    return {"median_s": med, "min_s": mn, "repeats": cnt, "compile_s": max(first_s - med, 0.0),
+            "plans_per_s": b / med, "plan_over_qp": med / qp_s, "statuses": _status_counts(out.status)}
+
+
 def _bench_size(size: str, *, dtypes, configs, batches, repeats, reference_solvers, n_problems,
                 max_seconds, memory_budget, seed, log) -> dict:
     config = SIZES[size]()
     params = Params().astype(jnp.float64)
     rng = np.random.default_rng(seed)
-    states = random_states(rng, params, config, n_problems)
-    def build(coordinates):
+    # every instance of a batch is a distinct state (the first n_problems are the accuracy problems):
+    # under vmap a batch iterates until its slowest instance converges, so copies of a few problems
+    # would understate its cost
+    all_states = random_states(rng, params, config, max(n_problems, max(batches)))
+    first = lambda k: jax.tree_util.tree_map(lambda a: a[:k], all_states)
+    states = first(n_problems)
+
+    def qps_of(coordinates, st):
         f = jax.jit(jax.vmap(lambda s: build_qp(s, params, config, coordinates=coordinates)[:4]))
         with jax.default_matmul_precision("highest"):
-            qps = [np.asarray(a) for a in f(states)]
+            return [np.asarray(a) for a in f(st)]
+
+    def build(coordinates):
+        qps = qps_of(coordinates, states)
         return qps, [reference_solve(*(a[i] for a in qps)) for i in range(n_problems)]
 
     # float64 solves the QP in the paper's coordinates and float32 the one in DCM coordinates,
@@ -291,21 +318,27 @@ def _bench_size(size: str, *, dtypes, configs, batches, repeats, reference_solve
         for backend in configs:
             log(f"[{size} {dtype_name} {backend}] single-instance latency and accuracy")
             cfg = configs[backend]
+            plan_config = config.replace(solver=cfg)
+            plan_params = params.astype(dtype)
             entry = {"solver_config": {"backend": cfg.backend, "iterations": cfg.iterations, "tol": cfg.tol,
                                        **({"unroll": cfg.unroll,
                                            "block": cfg.block}
-                                          if backend == "riccati" else {})}}
-            if backend == "riccati":
+                                          if cfg.backend == "riccati" else {})}}
+            cast = lambda tree: jax.tree_util.tree_map(
+                lambda a: jnp.asarray(a, dtype) if np.asarray(a).dtype == np.float64 else jnp.asarray(a), tree)
+            if cfg.backend == "riccati":
                 # the same QPs in stage-wise form (paper coordinates, built in float64 and rounded
                 # for float32), against the float64 paper-coordinate references at its variables
                 if stage64 is None:
                     stage64 = stage_qps(states, params, config)
-                data = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype) if a.dtype == np.float64 else a, stage64)
+                data = cast(stage64)
+                batch_data = lambda b: cast(stage_qps(first(b), params, config))
                 to_ref = lambda ref: np.asarray(stagewise.from_paper(jnp.asarray(ref), config))
                 refs_b, coords_b = refs, "paper, stage-wise"
                 entry["form"] = "stage-wise (flexjax.stagewise), step durations in closed form"
             else:
                 data, to_ref, refs_b, coords_b = tuple(qps), np.asarray, dtype_refs, coordinates
+                batch_data = lambda b: tuple(cast(qps_of(coordinates, first(b))))
             refs_b = [None if r is None else to_ref(r) for r in refs_b]  # in the solver's variables
             take = lambda i: jax.tree_util.tree_map(lambda a: a[i], data)
             single = _single_solver(cfg, qp_layout(config))
@@ -344,7 +377,7 @@ def _bench_size(size: str, *, dtypes, configs, batches, repeats, reference_solve
             rate, prev_call_s = None, 0.0
             batched = _batched_solver(cfg, qp_layout(config))
             for b in batches:
-                need = b * _bytes_per_instance(n, m, itemsize, backend, config)
+                need = b * _bytes_per_instance(n, m, itemsize, cfg.backend, config)
                 if need > memory_budget:
                     bres.append({"batch": b, "skipped": f"memory: needs ~{need / 2**30:.1f} GiB, "
                                                          f"budget {memory_budget / 2**30:.1f} GiB"})
@@ -354,21 +387,24 @@ def _bench_size(size: str, *, dtypes, configs, batches, repeats, reference_solve
                     bres.append({"batch": b, "skipped": reason})
                     continue
                 log(f"[{size} {dtype_name} {backend}] batch {b}")
-                idx = np.arange(b) % n_problems
-                bdata = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[idx], data)
+                k = min(b, n_problems)  # the instances with a reference
                 try:
+                    bdata = batch_data(b)
                     first_s, (zb, st) = first_call(batched, bdata)
                     med, mn, cnt = timed(batched, bdata, repeats=repeats, budget_s=max_seconds)
+                    del bdata
+                    plan_entry = _time_plans(first(b), plan_params, plan_config, dtype, med, repeats, max_seconds)
                 except Exception as e:  # e.g. RESOURCE_EXHAUSTED on the device
                     bres.append({"batch": b, "error": f"{type(e).__name__}: {str(e)[:300]}"})
                     continue
                 rate, prev_call_s = b / med, med
                 bres.append({"batch": b, "median_s": med, "min_s": mn, "repeats": cnt,
                              "compile_s": max(first_s - med, 0.0), "solves_per_s": rate,
-                             "statuses": _status_counts(st), "accuracy": _batch_accuracy(zb, idx, refs_b)})
-                del bdata
+                             "statuses": _status_counts(st),
+                             "accuracy": _batch_accuracy(np.asarray(zb)[:k], np.arange(k), refs_b),
+                             "plan": plan_entry})
             entry["batched"] = bres
-            dres[backend] = entry
+            dres[cfg.backend] = entry
         res["dtypes"][dtype_name] = dres
     return res
 
@@ -460,36 +496,39 @@ def bench_gradients(size: str, solvers=None, batch: int = 64, repeats: int = 5, 
     return out
 
 
-def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 64), repeats: int = 10, *,
+def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 64), repeats: int = 5, *,
              dtypes=("float64",), backends=DEFAULT_BACKENDS, reference_solvers=REFERENCE_SOLVERS,
-             n_problems: int | None = None, max_seconds: float = 60.0, memory_budget: int | None = None,
+             n_problems: int | None = None, max_seconds: float = 20.0, memory_budget: int | None = None,
              seed: int = 0, quick: bool = False, unroll: int = 1,
              block: int | None = None, grad_batch: int = 8, verbose: bool = True) -> dict:
     """Run the QP benchmark and write JSON to `out_path` (parent folders are created).
 
     Args:
         out_path: JSON file to write.
-        sizes: problem sizes, a subset of ("herdt", "paper").
-        batches: batch sizes of the jit(vmap(solve)) throughput runs.
+        sizes: problem sizes, a subset of ("herdt", "fine", "paper").
+        batches: batch sizes of the throughput runs: jit(vmap(solve)) of the QPs alone, and
+            jit(vmap(plan)) (problem built and solved) on the same states; every instance of a
+            batch is a distinct random state.
         repeats: timed repetitions per measurement (median reported; fewer when a measurement
             exceeds its time budget).
         dtypes: "float64" and/or "float32".
-        backends: JAX backends, a subset of ("ipm", "riccati", "osqp") (riccati: on the
-            stage-wise form of the same QPs, `flexjax.stagewise`, in both dtypes).
+        backends: JAX backends, a subset of ("auto", "ipm", "riccati", "osqp") (auto: the one
+            `plan` picks per size, reported under its name; riccati: on the stage-wise form of the same
+            QPs, `flexjax.stagewise`, in both dtypes).
         reference_solvers: qpsolvers back-ends timed on the same QP.
-        n_problems: distinct random QPs per size (accuracy; batches cycle through them). Default
-            32 for herdt and 8 for paper.
+        n_problems: random QPs per size solved against the reference (the first instances of every
+            batch). Default 32 for herdt, 16 for fine and 8 for paper.
         max_seconds: time budget of one measurement; a batch size predicted to exceed it from
             the previous one is skipped.
         memory_budget: bytes for batched data and work (default: half the accelerator memory, or a
             quarter of the host's on CPU).
         seed: random seed of the gait states.
-        quick: smoke-test settings (herdt only, batches (1, 8), 3 repeats, 4 problems, float64,
+        quick: smoke-test settings (herdt only, batches (1, 8), 3 repeats, 8 problems, float64,
             10 s budget) overriding the above.
         unroll: the riccati backend's `SolverConfig.unroll` (stages per scan iteration).
         block: the riccati backend's `SolverConfig.block` (stages merged into one before each
-            solve); it must divide the horizon N of every size (16 herdt, 150 paper). None: per size,
-            `DEFAULT_BLOCK`.
+            solve); it must divide the horizon N of every size (16 herdt, 32 fine, 150 paper). None:
+            auto's own, or per size `DEFAULT_BLOCK` for a named riccati.
         grad_batch: batch of the gradient timing (`bench_gradients`, per size, for the ipm and
             riccati backends among `backends`).
         verbose: print progress to stderr.
@@ -501,7 +540,7 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 64), repeats: int =
         jax.config.update("jax_enable_x64", True)  # float64 results need it; float32 is cast explicitly
     if quick:
         sizes, batches, repeats, dtypes, max_seconds = ("herdt",), (1, 8), 3, ("float64",), 10.0
-        n_problems = n_problems or 4
+        n_problems = n_problems or 8
         grad_batch = min(grad_batch, 4)
     unknown = set(sizes) - set(SIZES)
     if unknown:
@@ -515,11 +554,15 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 64), repeats: int =
         raise ConfigError("batches: need at least one batch size")
     for b in batches:
         _require_positive_int("every batch", b)
-    def configs_of(size):  # in the order asked
-        configs = {k: solver_config(k) for k in backends}
-        if "riccati" in configs:
+    def configs_of(size):  # in the order asked; "auto" under the name of the backend it picks
+        configs = {}
+        for k in backends:
+            cfg = SIZES[size]().solver if k == "auto" else solver_config(k)
+            configs.setdefault(cfg.backend, cfg)
+        if "riccati" in configs:  # a named riccati without --block: DEFAULT_BLOCK; auto's keeps its own
+            own = DEFAULT_BLOCK[size] if "riccati" in backends else configs["riccati"].block
             configs["riccati"] = dataclasses.replace(configs["riccati"], unroll=unroll,  # validated there
-                                                     block=DEFAULT_BLOCK[size] if block is None else block)
+                                                     block=own if block is None else block)
             SIZES[size](solver=configs["riccati"])  # block must divide the size's N (ConfigError)
         return configs
 
@@ -540,7 +583,7 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 64), repeats: int =
     }
     os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
     for size in sizes:
-        npb = n_problems or (32 if size == "herdt" else 8)
+        npb = n_problems or {"herdt": 32, "fine": 16, "paper": 8}[size]
         result["results"].append(_bench_size(
             size, dtypes=dtypes, configs=configs[size], batches=batches, repeats=repeats,
             reference_solvers=reference_solvers, n_problems=npb, max_seconds=max_seconds,
@@ -564,18 +607,23 @@ def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 64), repeats: int =
 
 def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The benchmark's command-line options (`flexjax bench qp`, `python -m benchmarks.qp`). The defaults
-    run in a few minutes on a 2-core CPU; a GPU's long matrix is, e.g., `--batches 1 1024 4096 16384
+    run in a few minutes on a 2-core CPU (the backend `plan` picks at the Herdt and paper sizes); `--full` measures
+    both backends at every size, and a GPU's long matrix is, e.g., `--full --batches 1 1024 4096 16384
     --dtypes float64 float32`."""
     ap.add_argument("--out", default="runs/bench_qp.json")
     ap.add_argument("--quick", action="store_true", help="smoke-test sizes")
-    ap.add_argument("--sizes", nargs="+", default=["herdt", "paper"], choices=sorted(SIZES))
+    ap.add_argument("--full", action="store_true",
+                    help="the long matrix: sizes herdt fine paper, backends ipm riccati, 10 repeats, 60 s per "
+                         "measurement (each unless given)")
+    ap.add_argument("--sizes", nargs="+", default=None, choices=sorted(SIZES), help="default herdt paper")
     ap.add_argument("--batches", nargs="+", type=int, default=[1, 64],
                     help="batch sizes of the throughput runs (default 1 64; on a GPU e.g. 1 1024 4096 16384)")
-    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--repeats", type=int, default=None, help="default 5")
     ap.add_argument("--dtypes", nargs="+", default=["float64"], choices=["float64", "float32"])
-    ap.add_argument("--backends", nargs="+", default=list(DEFAULT_BACKENDS), choices=list(BACKENDS),
-                    help="JAX backends to measure (osqp, the optional jaxopt reference, only when named)")
-    ap.add_argument("--max-seconds", type=float, default=60.0)
+    ap.add_argument("--backends", nargs="+", default=None, choices=list(BACKENDS),
+                    help="JAX backends to measure (default auto: the one plan picks per size; osqp, the optional "
+                         "jaxopt reference, only when named)")
+    ap.add_argument("--max-seconds", type=float, default=None, help="time budget of one measurement (default 20)")
     ap.add_argument("--grad-batch", type=int, default=8,
                     help="batch of the gradient timing (value and gradient of plans in the weights)")
     add_recursion_arguments(ap)
@@ -584,9 +632,12 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def run_from_args(a) -> int:
-    """Run `bench_qp` with parsed `add_arguments` options."""
-    bench_qp(a.out, sizes=tuple(a.sizes), batches=tuple(a.batches), repeats=a.repeats, dtypes=tuple(a.dtypes),
-             backends=tuple(a.backends), max_seconds=a.max_seconds, quick=a.quick, unroll=a.unroll,
+    """Run `bench_qp` with parsed `add_arguments` options (`--full`: the unset ones from `FULL`)."""
+    base = FULL if a.full else dict(sizes=("herdt", "paper"), backends=DEFAULT_BACKENDS, repeats=5, max_seconds=20.0)
+    pick = lambda name: base[name] if getattr(a, name) is None else getattr(a, name)
+    bench_qp(a.out, sizes=tuple(pick("sizes")), batches=tuple(a.batches), repeats=pick("repeats"),
+             dtypes=tuple(a.dtypes), backends=tuple(pick("backends")), max_seconds=pick("max_seconds"),
+             quick=a.quick, unroll=a.unroll,
              block=a.block, grad_batch=a.grad_batch)
     print(f"wrote {a.out}")
     return 0

@@ -62,7 +62,7 @@ def test_bench_qp_quick_writes_json(tmp_path):
         entry = res["dtypes"]["float64"][backend]
         assert entry["single"]["median_s"] > 0 and entry["single"]["compile_s"] >= 0
         acc = entry["accuracy"]
-        assert acc["n_problems"] == 4 and acc["max_abs_dz"] is not None
+        assert acc["n_problems"] == 8 and acc["max_abs_dz"] is not None
         assert set(acc["statuses"]) == {"SOLVED", "MAX_ITERATIONS", "PRIMAL_INFEASIBLE", "BAD_INPUT"}
         batches = {b["batch"]: b for b in entry["batched"]}
         assert set(batches) == {1, 8}
@@ -71,9 +71,12 @@ def test_bench_qp_quick_writes_json(tmp_path):
             assert b["accuracy"]["n_compared"] == b["batch"] and b["accuracy"]["max_rel_dz"] is not None, b
             if backend != "osqp":  # the interior-point backends solve every batched instance to the reference
                 assert b["accuracy"]["max_rel_dz"] < 1e-6 and b["accuracy"]["n_rel_above_1e-4"] == 0, b
+                # and plan (problem built and solved) on the same states: timed, all solved
+                assert b["plan"]["plans_per_s"] > 0 and b["plan"]["plan_over_qp"] > 0, b
+                assert b["plan"]["statuses"]["SOLVED"] == b["batch"], b
     for backend in ("ipm", "riccati"):  # the interior-point backends solve to the reference
         acc = res["dtypes"]["float64"][backend]["accuracy"]
-        assert acc["max_abs_dz"] < 1e-6 and acc["statuses"]["SOLVED"] == 4, (backend, acc)
+        assert acc["max_abs_dz"] < 1e-6 and acc["statuses"]["SOLVED"] == 8, (backend, acc)
     loop = data["closed_loop"]  # warm and cold closed loops: timed, solved, the same trajectory
     for key in ("cold", "warm"):
         assert loop[key]["median_s"] > 0 and loop[key]["statuses"]["SOLVED"] == loop["n_samples"], loop

@@ -1,0 +1,54 @@
+"""What jit(vmap(plan)) costs beside the QP alone, on the same batch of distinct random states, per size
+(the backend `plan` picks): building the QP, solving it, and the whole plan, timed apart (median of repeats).
+
+    python docs/experiments/gpu/plan_cost.py --out plan_cost.json [--sizes herdt fine paper] [--batches 4096]
+
+`flexjax bench qp` reports the same comparison (its `plan` entries) with accuracy and reference solvers.
+"""
+import argparse, json, time
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp, numpy as np
+from flexjax import mpc, stagewise, scenarios
+from flexjax.config import Params, SolverConfig
+from flexjax.machine import device_info
+from flexjax.qp import solve_qp
+from flexjax.qp.stage_qp import Recursion
+from flexjax.qp.stage_solve import solve_stage_qp
+from flexjax.samples import random_states
+
+def timeit(f, x, repeats):
+    t = time.perf_counter(); jax.block_until_ready(f(x)); first = time.perf_counter() - t
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter(); jax.block_until_ready(f(x)); ts.append(time.perf_counter() - t)
+    return float(np.median(ts)), first
+
+ap = argparse.ArgumentParser(); ap.add_argument("--out"); ap.add_argument("--sizes", nargs="+", default=["herdt", "fine", "paper"])
+ap.add_argument("--batches", nargs="+", type=int, default=[4096]); ap.add_argument("--repeats", type=int, default=5)
+a = ap.parse_args()
+params = Params().astype(jnp.float64)
+rows = []
+for size in a.sizes:
+    config = scenarios.SIZES[size](solver=SolverConfig())
+    cfg = config.solver
+    for B in a.batches:
+        states = jax.tree_util.tree_map(jnp.asarray, random_states(np.random.default_rng(0), params, config, B))
+        with jax.default_matmul_precision("highest"):
+            if cfg.backend == "riccati":
+                build = jax.jit(jax.vmap(lambda s: stagewise.build(s, params, config)[0]))
+                qp = build(states)
+                solve = jax.jit(jax.vmap(lambda q: solve_stage_qp(q, iterations=cfg.iterations, tol=cfg.tol, rec=Recursion.of(cfg))[0]))
+            else:
+                build = jax.jit(jax.vmap(lambda s: mpc.build_qp(s, params, config)[:4]))
+                qp = build(states)
+                solve = jax.jit(jax.vmap(lambda q: solve_qp(*q, cfg, layout=mpc.qp_layout(config)).z))
+        plan = jax.jit(jax.vmap(lambda s: mpc.plan_unchecked(s, params, config).z))
+        tb, fb = timeit(build, states, a.repeats)
+        tq, fq = timeit(solve, qp, a.repeats)
+        tp, fp = timeit(plan, states, a.repeats)
+        row = dict(size=size, backend=cfg.backend, block=cfg.block, batch=B, build_s=tb, qp_s=tq, plan_s=tp,
+                   qp_per_s=B / tq, plans_per_s=B / tp, plan_over_qp=tp / tq, compile_plan_s=fp - tp)
+        rows.append(row); print(row, flush=True)
+        if a.out:
+            json.dump({"device": device_info(), "rows": rows}, open(a.out, "w"), indent=1)
