@@ -26,9 +26,10 @@ def timeit(f, x, repeats):
 
 ap = argparse.ArgumentParser(); ap.add_argument("--out"); ap.add_argument("--sizes", nargs="+", default=["herdt", "fine", "paper"])
 ap.add_argument("--batches", nargs="+", type=int, default=[4096]); ap.add_argument("--repeats", type=int, default=5)
+ap.add_argument("--save-z", help="also write every plan's z and status to this .npz (to compare two versions)")
 a = ap.parse_args()
 params = Params().astype(jnp.float64)
-rows = []
+rows, saved = [], {}
 for size in a.sizes:
     config = scenarios.SIZES[size](solver=SolverConfig())
     cfg = config.solver
@@ -47,6 +48,10 @@ for size in a.sizes:
         tb, fb = timeit(build, states, a.repeats)
         tq, fq = timeit(solve, qp, a.repeats)
         tp, fp = timeit(plan, states, a.repeats)
+        if a.save_z:
+            pl = jax.jit(jax.vmap(lambda s: mpc.plan_unchecked(s, params, config)))(states)
+            saved[f"{size}_{B}_z"], saved[f"{size}_{B}_status"] = np.asarray(pl.z), np.asarray(pl.status)
+            np.savez(a.save_z, **saved)
         row = dict(size=size, backend=cfg.backend, block=cfg.block, batch=B, build_s=tb, qp_s=tq, plan_s=tp,
                    qp_per_s=B / tq, plans_per_s=B / tp, plan_over_qp=tp / tq, compile_plan_s=fp - tp)
         rows.append(row); print(row, flush=True)
