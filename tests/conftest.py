@@ -111,6 +111,16 @@ def cast_tree(tree, dtype):
     return jax.tree_util.tree_map(cast, tree)
 
 
+@jax.custom_vjp
+def nan_cotangent(x):
+    """The identity, whose cotangent is NaN: what a caller's bug (e.g. the gradient of a norm at zero)
+    sends back into a solve while its value stays finite."""
+    return x
+
+
+nan_cotangent.defvjp(lambda x: (x, None), lambda _, ct: (jnp.full_like(ct, jnp.nan),))
+
+
 def reference_solve(H, g, G, h):
     """CPU reference solution of  min 1/2 z'Hz + g'z  s.t.  Gz <= h  (float64 numpy).
 

@@ -19,7 +19,7 @@ from flexjax.mpc import plan_unchecked, build_qp, qp_layout
 from flexjax.qp import ipm, osqp, solve_qp
 from flexjax.qp.status import Status
 
-from conftest import assert_plan_obeys_lip, cast_tree, index, random_states, reference_solve
+from conftest import assert_plan_obeys_lip, cast_tree, index, nan_cotangent, random_states, reference_solve
 
 P64 = fj.Params().astype(jnp.float64)
 
@@ -444,6 +444,30 @@ def test_solve_qp_gradient_through_z_lam_s():
             args[k] = jnp.asarray(x - d)
             fd[idx] = (fp - f(*args)) / (2 * eps)
         np.testing.assert_allclose(np.asarray(gx), fd, rtol=1e-5, atol=1e-6 * np.max(np.abs(fd)))
+
+
+def test_solve_qp_passes_a_downstream_nan_cotangent_on():
+    """A NaN cotangent from the caller's side comes out of the implicit VJP as NaN, for a solved and
+    for an infeasible instance alike, instead of being zeroed as the gradients of failed solves are
+    (which would hide the caller's NaN); finite cotangents still give finite gradients, zero for the
+    infeasible instance."""
+    rng = np.random.default_rng(11)
+    A = rng.normal(size=(5, 5))
+    solved = (jnp.asarray(A @ A.T + 0.5 * np.eye(5)), jnp.asarray(rng.normal(size=5)),
+              jnp.asarray(rng.normal(size=(12, 5))), jnp.asarray(rng.uniform(-0.2, 0.5, 12)))
+    G = np.zeros((2, 5))
+    G[0, 0], G[1, 0] = 1.0, -1.0  # z_0 <= -1 and z_0 >= 1
+    infeasible = (solved[0], solved[1], jnp.asarray(G), jnp.asarray([-1.0, -1.0]))
+    for (H, g, G, h), status in ((solved, Status.SOLVED), (infeasible, Status.PRIMAL_INFEASIBLE)):
+        assert int(jax.jit(solve_qp)(H, g, G, h).status) == status
+        for wrap, expect in ((lambda z: z, "finite"), (nan_cotangent, "nan")):
+            grads = jax.jit(jax.grad(lambda g, h, G: jnp.sum(wrap(solve_qp(H, g, G, h).z)), argnums=(0, 1, 2)))(g, h, G)
+            for d in grads:
+                d = np.asarray(d)
+                if expect == "nan":
+                    assert np.all(np.isnan(d)), (status, d)
+                else:
+                    assert np.all(np.isfinite(d)) and (status == Status.SOLVED or np.all(d == 0.0)), (status, d)
 
 
 # --------------------------------------------------------------------------------------------

@@ -20,7 +20,7 @@ from flexjax.mpc import plan_unchecked, build_qp
 from flexjax.qp import riccati, stage_qp, stage_solve
 from flexjax.qp.status import Status
 
-from conftest import assert_plan_obeys_lip, cast_tree, index, random_states, reference_solve
+from conftest import assert_plan_obeys_lip, cast_tree, index, nan_cotangent, random_states, reference_solve
 from test_qp import (CONFIGS, P64, _GROUPS, _NTHETA, _perturbed, batch_params, check_gradient_groups, group_errors,
                      v_ref_batch)
 
@@ -374,6 +374,18 @@ def test_riccati_gradients_through_lam_and_s():
             worst = max(worst, _rel_tree(*_grads_new_and_dense(qp, cz, cl, cs)))
     print(f"\n[riccati gradients through z, lam, s] max rel vs dense {worst:.1e}")
     assert worst < 1e-7, worst
+
+
+def test_riccati_gradient_passes_a_downstream_nan_cotangent_on():
+    """The stage-wise implicit VJP, as the dense one: a NaN cotangent of z from the caller's side gives
+    NaN in every StageQP leaf (not the zeros of a failed solve), a finite one finite gradients."""
+    config = fj.MPCConfig.herdt(ds_form="hull")
+    qp, _, _ = _build(index(random_states(np.random.default_rng(13), P64, config, 1), 0), P64, config)
+    for wrap, nan in ((lambda z: z, False), (nan_cotangent, True)):
+        ct = jax.jit(jax.grad(lambda q: jnp.sum(wrap(stage_solve.solve_stage_qp(q)[0]))))(qp)
+        for leaf in jax.tree_util.tree_leaves(ct):
+            leaf = np.asarray(leaf)
+            assert np.all(np.isnan(leaf)) if nan else np.all(np.isfinite(leaf)), leaf
 
 
 def test_riccati_gradient_with_an_active_pure_state_row():

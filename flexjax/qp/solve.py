@@ -60,8 +60,10 @@ def _solve_fwd(H, g, G, h, init, cfg, layout):
 def kkt_cotangents(H, G, z, lam, s, status, v_z, v_lam, v_s):
     """Cotangents (dH, dg, dG, dh) of the QP data from those of the solution (v_z (n,), v_lam (m,),
     v_s (m,)) at (z, lam, s): the transposed linearised KKT system of the module docstring, by LU.
-    Zero where the solve did not succeed (status not SOLVED) or the system is singular."""
+    Zero where the solve did not succeed (status not SOLVED) or the system is singular; NaN where a
+    cotangent of the solution is not finite (`downstream_nan`)."""
     n = z.shape[0]
+    bad = downstream_nan(v_z, v_lam, v_s)
     # The slack is s = h - G z at the solution: its cotangent enters through z and directly.
     v_z = v_z - jnp.matmul(G.T, v_s, precision=jax.lax.Precision.HIGHEST)
     K = jnp.block([[H, G.T], [-lam[:, None] * G, jnp.diag(s)]])
@@ -76,7 +78,14 @@ def kkt_cotangents(H, G, z, lam, s, status, v_z, v_lam, v_s):
     dH = -0.5 * (jnp.outer(wz, z) + jnp.outer(z, wz))
     dh = -lw + v_s
     dG = -jnp.outer(lam, wz) + jnp.outer(lw, z) - jnp.outer(v_s, z)
-    return dH, dg, dG, dh
+    return tuple(jnp.where(bad, jnp.nan, c) for c in (dH, dg, dG, dh))
+
+
+def downstream_nan(*cotangents):
+    """() bool: some cotangent of a solution is not finite. The implicit VJPs zero the gradients of a
+    solve that failed, but a NaN arriving from the caller's side is the caller's (e.g. the gradient of
+    a norm at zero): they pass it on as NaN instead, so that zeroing cannot hide it."""
+    return ~functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(c)) for c in cotangents])
 
 
 def _solve_bwd(cfg, layout, res, cts):

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 
 from flexjax.qp.riccati import solve
+from flexjax.qp.solve import downstream_nan, kkt_cotangents
 from flexjax.qp.stage_eqp import refined_eqp
 from flexjax.qp.stage_qp import (SEQUENTIAL, Recursion, StageQP, blocked, condense, lagrangian_gradient, rollout,
                                  row_bounds, row_values, split_rows, split_z)
@@ -84,7 +85,8 @@ def _solve_bwd(iterations, tol, rec, res, cts):
     was measured). x0's direct part (through s) is the vjp's open-loop sum.
     Where complementarity is not strict (a row active with a zero multiplier) the derivative is
     that of the active set (net multiplier > slack), one of the one-sided derivatives.
-    Zero for instances that are not SOLVED (or whose adjoint is not finite)."""
+    Zero for instances that are not SOLVED (or whose adjoint is not finite); NaN where a cotangent
+    of the solution is not finite (`flexjax.qp.solve.downstream_nan`)."""
     qp, (z, lam, s, status), init = res
     v_z, v_lam, v_s, _ = cts
     dtype = qp.Q.dtype
@@ -133,7 +135,8 @@ def _solve_bwd(iterations, tol, rec, res, cts):
                                                             _dense_cotangents(*args))
 
     ct = jax.lax.while_loop(lambda carry: carry[0], fallback, (solved & ~ok, ct))[1]
-    return ct, jnp.zeros_like(init)
+    bad = downstream_nan(v_z, v_lam, v_s)
+    return jax.tree_util.tree_map(lambda c: jnp.where(bad, jnp.nan, c), ct), jnp.zeros_like(init)
 
 
 #: Relative residual of the adjoint EQP (to its right-hand side) above which `_solve_bwd` takes the
@@ -149,8 +152,6 @@ def _dense_cotangents(qp: StageQP, z, lam, s, status, v_z, v_lam, v_s):
     """The cotangents of qp by the dense implicit-function system on the condensed QP (`condense`,
     then `flexjax.qp.solve.kkt_cotangents`, pulled back through `condense`): exact for any active
     set, at the dense cost. `_solve_bwd`'s fallback."""
-    from flexjax.qp.solve import kkt_cotangents
-
     dense, pullback = jax.vjp(condense, qp)
     H, _, G, _ = dense
     (ct,) = pullback(kkt_cotangents(H, G, z, lam, s, status, v_z, v_lam, v_s))
