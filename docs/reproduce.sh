@@ -27,6 +27,7 @@ declare -A ABOUT=(
   [replay]="one fine-size sweep trial in full, 80 deg at 0.759 m/s, both timings (~3 min)"
   [tune]="flexjax tune: gradient tuning of a1..a5, fine size, variable timing, against CMA-ES and random search (~30 min)"
   [tune_fixed]="flexjax tune for fixed timing, against the same baselines (~25-40 min)"
+  [tune_exact]="flexjax tune for exact DCM timing, against the same baselines (~30 min)"
   [surrogate_rank]="the tuning surrogate's v* against the sweep's for 50 random weight settings x 3 directions (~70 min)"
   [mjx_sweep]="the sweep on the MJX biped beside the LIP's: 5 directions, Herdt size, 0.05 m/s, 3 s window (~25 min)"
   [bench_cpu]="flexjax bench qp on the CPU: latency, throughput and accuracy against the reference solvers (~10 min)"
@@ -99,6 +100,7 @@ case $exp in
     done ;;
   tune) run flexjax tune --out "$scratch" ;;
   tune_fixed) run flexjax tune --method fixed --out "$scratch" ;;
+  tune_exact) run flexjax tune --method exact --out "$scratch" ;;
   surrogate_rank)
     run python docs/experiments/surrogate_rank.py --out "$scratch" --size fine --method variable --settings 50 \
       --directions 0,90,135 ;;
