@@ -348,6 +348,15 @@ def _grads_new_and_dense(qp, cz, cl, cs):
     return tuple(jax.grad(lambda q: _scalar_of(f, q, cz, cl, cs))(qp) for f in (stage_solve.solve_stage_qp, _dense_zls))
 
 
+@jax.jit
+def _grad_and_status(qp, cz):
+    """jax.grad in the StageQP of c_z.z through `solve_stage_qp`, and that solve's status."""
+    def value(q):
+        z, _, _, status = stage_solve.solve_stage_qp(q)
+        return jnp.dot(cz, z), status
+    return jax.grad(value, has_aux=True)(qp)
+
+
 def _rel_tree(a, b):
     """max |a - b| / max |b| over every leaf of two StageQP cotangents (Q, R, Hf symmetrised: only
     their symmetric part is a derivative, the stage QP being symmetric in them)."""
@@ -411,7 +420,10 @@ def test_riccati_gradient_with_an_active_pure_state_row():
         _, lam, s, status = jax.jit(riccati.solve)(qp)
         assert float(lam[j * k + c]) > float(s[j * k + c])  # the row is active
         cz = jnp.asarray(rng.standard_normal(qp.n_var))
-        g, ref = _grads_new_and_dense(qp, cz, jnp.zeros_like(lam), jnp.zeros_like(s))
+        _, ref = _grads_new_and_dense(qp, cz, jnp.zeros_like(lam), jnp.zeros_like(s))
+        # the status of the very solve the gradient went through (this QP is fragile: another
+        # compiled program of the same solve may round it to another status)
+        g, status = _grad_and_status(qp, cz)
         if int(status) != Status.SOLVED:
             assert all(np.all(np.asarray(a) == 0.0) for a in jax.tree_util.tree_leaves(g))
             continue

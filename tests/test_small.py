@@ -90,3 +90,29 @@ def test_solve_matches_numpy_and_pivots(dtype):
         assert res <= tol * (np.max(np.abs(M)) * np.max(np.abs(X)) + np.max(np.abs(B))) * n, (n, res)
         ref = np.linalg.solve(M, B)
         assert np.max(np.abs(X - ref)) <= 10 * tol * np.linalg.cond(M) * np.max(np.abs(ref)), n
+
+
+def test_lower_solve_single_and_batched_match_numpy():
+    """`lower_solve` for one instance (on the CPU one LAPACK triangular solve) and under vmap (the
+    unrolled `lower_substitution`, bit for bit) against numpy's solve, on lower factors of SPD matrices
+    from well to badly conditioned (n = 20: a paper-size block of 10 stages), several right-hand sides;
+    also with L shared by the batch."""
+    rng = np.random.default_rng(7)
+    Ls, Bs = [], []
+    for scale in (1e-4, 1.0, 1e6):
+        for _ in range(6):
+            D = rng.normal(size=(24, 20)) * rng.uniform(0.1, 10.0, size=20)
+            Ls.append(np.linalg.cholesky(scale * (D.T @ D) + 1e-3 * np.eye(20)))
+            Bs.append(rng.normal(size=(20, 7)))
+    L, B = jnp.asarray(np.stack(Ls)), jnp.asarray(np.stack(Bs))
+    batched = np.asarray(jax.jit(jax.vmap(small.lower_solve))(L, B))
+    np.testing.assert_array_equal(batched, np.asarray(jax.jit(jax.vmap(small.lower_substitution))(L, B)))
+    single = jax.jit(small.lower_solve)
+    shared = np.asarray(jax.jit(jax.vmap(small.lower_solve, in_axes=(None, 0)))(L[0], B))
+    for i, (Li, Bi) in enumerate(zip(Ls, Bs)):
+        ref = np.linalg.solve(Li, Bi)
+        tol = 1e-13 * np.linalg.cond(Li) * np.max(np.abs(ref))
+        for x in (batched[i], np.asarray(single(L[i], B[i]))):
+            assert np.max(np.abs(x - ref)) <= tol, np.max(np.abs(x - ref))
+        ref0 = np.linalg.solve(Ls[0], Bi)
+        assert np.max(np.abs(shared[i] - ref0)) <= 1e-13 * np.linalg.cond(Ls[0]) * np.max(np.abs(ref0))

@@ -60,7 +60,7 @@ def _factor(qp: StageQP, w, reg, rec: Recursion = SEQUENTIAL):
         # eps cond(Quu) |Quu^-1|, times |Qux|^2: with weights ~1e13 late in the iterations
         # that makes P indefinite and the next factor NaN on 0.2-3 % of blocked Herdt-size and
         # paper-size QPs (`blocked`; measured), where this form solves all
-        # (L^-1 of both by one forward substitution: `small.lower_solve` says why)
+        # (L^-1 of both in one triangular solve: `small.lower_solve` says how)
         L = jnp.linalg.cholesky(0.5 * (Quu + Quu.T))
         X = small.lower_solve(L, jnp.concatenate([Qux, jnp.eye(nu, dtype=A.dtype)], axis=1))
         Y, Linv = X[:, :-nu], X[:, -nu:]

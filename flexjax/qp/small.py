@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax import custom_batching
 
 
 def _sym(M):
@@ -110,17 +111,37 @@ def solve(M, B):
     return W[:, n:]
 
 
-def lower_solve(L, B):
+def lower_substitution(L, B):
     """L^-1 B for a lower-triangular L (n, n) with a nonzero diagonal and B (n, m), by forward
-    substitution in n unrolled steps of elementwise operations (no LAPACK / cuSOLVER call).
-
-    For the sequential Riccati factorisation's square-root form (`riccati._factor`), which needs
-    L^-1 of two right-hand sides per stage: two batched `trsm` custom calls that do not depend on
-    each other run concurrently on the CPU and, like the batched LU of `solve`, can deadlock the
-    thread pool (measured on a 2-core machine: every thread waiting, two of them inside
-    `lapack_dtrsm_ffi`'s `ParallelBatchMap`). On a GPU the steps fuse with the stage's arithmetic.
-    The cost is n^2 m / 2 per matrix, as trsm's, in n sequential steps."""
+    substitution in n unrolled steps of elementwise operations (no LAPACK / cuSOLVER call); the cost
+    is n^2 m / 2 per matrix, as trsm's, in n sequential steps."""
     X = B
     for k in range(L.shape[-1]):  # rows k..n-1 of X still hold B's
         X = X.at[k].set((X[k] - jnp.matmul(L[k, :k], X[:k], precision=jax.lax.Precision.HIGHEST)) / L[k, k])
     return X
+
+
+def _trsm(L, B):
+    return jax.lax.linalg.triangular_solve(L, B, left_side=True, lower=True)
+
+
+@custom_batching.custom_vmap
+def lower_solve(L, B):
+    """L^-1 B for a lower-triangular L (n, n) with a nonzero diagonal and B (n, m): one LAPACK triangular
+    solve for a single instance on the CPU, `lower_substitution` under `vmap` and on other platforms.
+
+    For the sequential Riccati factorisation's square-root form (`riccati._factor`), which needs
+    L^-1 of two right-hand sides per stage. Batched, two `trsm` custom calls that do not depend on each
+    other run concurrently on the CPU and, like the batched LU of `solve`, can deadlock the thread pool
+    (measured on a 2-core machine: every thread waiting, two of them inside `lapack_dtrsm_ffi`'s
+    `ParallelBatchMap`), so batches substitute in unrolled steps. A single instance (a real-time
+    controller's one plan per sample) has no batch to split, and there the call is faster than the
+    unrolled steps (one paper-size plan, blocks of 10, 2-core CPU: 6.9 ms against 11.7 ms median over 8
+    states). On a GPU the unrolled steps stay (one `trsm` per stage measured slower on an H100)."""
+    return jax.lax.platform_dependent(L, B, cpu=_trsm, default=lower_substitution)
+
+
+@lower_solve.def_vmap
+def _lower_solve_batched(axis_size, in_batched, L, B):
+    L, B = (x if batched else jnp.broadcast_to(x, (axis_size,) + x.shape) for x, batched in zip((L, B), in_batched))
+    return jax.vmap(lower_substitution)(L, B), True
