@@ -136,8 +136,9 @@ def lower_solve(L, B):
     (measured on a 2-core machine: every thread waiting, two of them inside `lapack_dtrsm_ffi`'s
     `ParallelBatchMap`), so batches substitute in unrolled steps. A single instance (a real-time
     controller's one plan per sample) has no batch to split, and there the call is faster than the
-    unrolled steps (one paper-size plan, blocks of 10, 2-core CPU: 6.9 ms against 11.7 ms median over 8
-    states). On a GPU the unrolled steps stay (one `trsm` per stage measured slower on an H100)."""
+    unrolled steps (one paper-size solve, blocks of 10, 2-core CPU, 9 interleaved runs of 40 solves:
+    median 7.8 ms against 10.5 ms, fastest 4.8 against 6.4 ms). On a GPU the unrolled steps stay (one
+    `trsm` per stage measured slower on an H100)."""
     return jax.lax.platform_dependent(L, B, cpu=_trsm, default=lower_substitution)
 
 
