@@ -64,8 +64,9 @@ REFERENCE_SOLVERS = ("proxqp", "osqp", "daqp", "quadprog")
 #: Solver settings of the benchmark (osqp: ADMM to 1e-5 then polishing, see flexjax.qp.osqp; it needs the
 #: optional jaxopt, so its settings are made only when asked for).
 SOLVER_SETTINGS = {"ipm": dict(backend="ipm"), "riccati": dict(backend="riccati"), "osqp": dict(backend="osqp", tol=1e-5)}
-#: The backends a run measures unless told: the one `plan` uses per size (the optional osqp reference only when named).
-DEFAULT_BACKENDS = ("auto",)
+#: What a run measures unless told: the backend `plan` uses per size ("auto"; the optional osqp reference only
+#: when named) at two sizes, in a few minutes on a 2-core CPU.
+DEFAULTS = dict(sizes=("herdt", "paper"), backends=("auto",), repeats=5, max_seconds=20.0)
 #: The long matrix (`--full`): every size, both interior-point backends, more repeats and time per measurement.
 FULL = dict(sizes=("herdt", "fine", "paper"), backends=("ipm", "riccati"), repeats=10, max_seconds=60.0)
 #: The riccati backend's stages per block unless told, per size: the fastest measured (paper size: blocks of
@@ -262,11 +263,16 @@ def _status_counts(status) -> dict:
     return {Status(i).name: int(c[i]) for i in range(len(Status))}
 
 
+def _cast(tree, dtype):
+    """The float64 leaves of `tree` in `dtype` (the others as they are), as jax arrays."""
+    return jax.tree_util.tree_map(
+        lambda a: jnp.asarray(a, dtype) if np.asarray(a).dtype == np.float64 else jnp.asarray(a), tree)
+
+
 def _time_plans(states, params: Params, config: MPCConfig, dtype, qp_s: float, repeats: int, max_seconds: float):
     """What a user's jit(vmap(plan)) costs on the batch `states` (problem built and solved, `Plan` out),
     beside the QP alone (`qp_s`: the same batch's solve [s])."""
-    states = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype) if np.asarray(a).dtype == np.float64
-                                    else jnp.asarray(a), states)
+    states = _cast(states, dtype)
     planner = jax.jit(jax.vmap(lambda s: plan_unchecked(s, params, config)))
     first_s, out = first_call(planner, states)
     med, mn, cnt = timed(planner, states, repeats=repeats, budget_s=max_seconds)
@@ -324,8 +330,7 @@ def _bench_size(size: str, *, dtypes, configs, batches, repeats, reference_solve
                                        **({"unroll": cfg.unroll,
                                            "block": cfg.block}
                                           if cfg.backend == "riccati" else {})}}
-            cast = lambda tree: jax.tree_util.tree_map(
-                lambda a: jnp.asarray(a, dtype) if np.asarray(a).dtype == np.float64 else jnp.asarray(a), tree)
+            cast = lambda tree: _cast(tree, dtype)
             if cfg.backend == "riccati":
                 # the same QPs in stage-wise form (paper coordinates, built in float64 and rounded
                 # for float32), against the float64 paper-coordinate references at its variables
@@ -496,9 +501,10 @@ def bench_gradients(size: str, solvers=None, batch: int = 64, repeats: int = 5, 
     return out
 
 
-def bench_qp(out_path, sizes=("herdt", "paper"), batches=(1, 64), repeats: int = 5, *,
-             dtypes=("float64",), backends=DEFAULT_BACKENDS, reference_solvers=REFERENCE_SOLVERS,
-             n_problems: int | None = None, max_seconds: float = 20.0, memory_budget: int | None = None,
+def bench_qp(out_path, sizes=DEFAULTS["sizes"], batches=(1, 64), repeats: int = DEFAULTS["repeats"], *,
+             dtypes=("float64",), backends=DEFAULTS["backends"], reference_solvers=REFERENCE_SOLVERS,
+             n_problems: int | None = None, max_seconds: float = DEFAULTS["max_seconds"],
+             memory_budget: int | None = None,
              seed: int = 0, quick: bool = False, unroll: int = 1,
              block: int | None = None, grad_batch: int = 8, verbose: bool = True) -> dict:
     """Run the QP benchmark and write JSON to `out_path` (parent folders are created).
@@ -615,15 +621,17 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--full", action="store_true",
                     help="the long matrix: sizes herdt fine paper, backends ipm riccati, 10 repeats, 60 s per "
                          "measurement (each unless given)")
-    ap.add_argument("--sizes", nargs="+", default=None, choices=sorted(SIZES), help="default herdt paper")
+    ap.add_argument("--sizes", nargs="+", default=None, choices=sorted(SIZES),
+                    help=f"default {' '.join(DEFAULTS['sizes'])}")
     ap.add_argument("--batches", nargs="+", type=int, default=[1, 64],
                     help="batch sizes of the throughput runs (default 1 64; on a GPU e.g. 1 1024 4096 16384)")
-    ap.add_argument("--repeats", type=int, default=None, help="default 5")
+    ap.add_argument("--repeats", type=int, default=None, help=f"default {DEFAULTS['repeats']}")
     ap.add_argument("--dtypes", nargs="+", default=["float64"], choices=["float64", "float32"])
     ap.add_argument("--backends", nargs="+", default=None, choices=list(BACKENDS),
                     help="JAX backends to measure (default auto: the one plan picks per size; osqp, the optional "
                          "jaxopt reference, only when named)")
-    ap.add_argument("--max-seconds", type=float, default=None, help="time budget of one measurement (default 20)")
+    ap.add_argument("--max-seconds", type=float, default=None,
+                    help=f"time budget of one measurement (default {DEFAULTS['max_seconds']:g})")
     ap.add_argument("--grad-batch", type=int, default=8,
                     help="batch of the gradient timing (value and gradient of plans in the weights)")
     add_recursion_arguments(ap)
@@ -632,8 +640,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def run_from_args(a) -> int:
-    """Run `bench_qp` with parsed `add_arguments` options (`--full`: the unset ones from `FULL`)."""
-    base = FULL if a.full else dict(sizes=("herdt", "paper"), backends=DEFAULT_BACKENDS, repeats=5, max_seconds=20.0)
+    """Run `bench_qp` with parsed `add_arguments` options (the unset ones from `DEFAULTS`, or `FULL`)."""
+    base = FULL if a.full else DEFAULTS
     pick = lambda name: base[name] if getattr(a, name) is None else getattr(a, name)
     bench_qp(a.out, sizes=tuple(pick("sizes")), batches=tuple(a.batches), repeats=pick("repeats"),
              dtypes=tuple(a.dtypes), backends=tuple(pick("backends")), max_seconds=pick("max_seconds"),

@@ -5,10 +5,11 @@
 
 `flexjax bench qp` reports the same comparison (its `plan` entries) with accuracy and reference solvers.
 """
-import argparse, json, time
+import argparse, json
 import jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp, numpy as np
+from benchmarks.qp import first_call, timed
 from flexjax import mpc, stagewise, scenarios
 from flexjax.config import Params, SolverConfig
 from flexjax.machine import device_info
@@ -18,11 +19,9 @@ from flexjax.qp.stage_solve import solve_stage_qp
 from flexjax.samples import random_states
 
 def timeit(f, x, repeats):
-    t = time.perf_counter(); jax.block_until_ready(f(x)); first = time.perf_counter() - t
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter(); jax.block_until_ready(f(x)); ts.append(time.perf_counter() - t)
-    return float(np.median(ts)), first
+    """(median time of f(x) [s] over `repeats` calls after the first, the first call's time, its output)."""
+    first, out = first_call(f, x)
+    return timed(f, x, repeats=repeats, budget_s=float("inf"))[0], first, out
 
 ap = argparse.ArgumentParser(); ap.add_argument("--out"); ap.add_argument("--sizes", nargs="+", default=["herdt", "fine", "paper"])
 ap.add_argument("--batches", nargs="+", type=int, default=[4096]); ap.add_argument("--repeats", type=int, default=5)
@@ -44,13 +43,12 @@ for size in a.sizes:
                 build = jax.jit(jax.vmap(lambda s: mpc.build_qp(s, params, config)[:4]))
                 qp = build(states)
                 solve = jax.jit(jax.vmap(lambda q: solve_qp(*q, cfg, layout=mpc.qp_layout(config)).z))
-        plan = jax.jit(jax.vmap(lambda s: mpc.plan_unchecked(s, params, config).z))
-        tb, fb = timeit(build, states, a.repeats)
-        tq, fq = timeit(solve, qp, a.repeats)
-        tp, fp = timeit(plan, states, a.repeats)
+        plan = jax.jit(jax.vmap(lambda s: (lambda pl: (pl.z, pl.status))(mpc.plan_unchecked(s, params, config))))
+        tb = timeit(build, states, a.repeats)[0]
+        tq = timeit(solve, qp, a.repeats)[0]
+        tp, fp, (z, status) = timeit(plan, states, a.repeats)
         if a.save_z:
-            pl = jax.jit(jax.vmap(lambda s: mpc.plan_unchecked(s, params, config)))(states)
-            saved[f"{size}_{B}_z"], saved[f"{size}_{B}_status"] = np.asarray(pl.z), np.asarray(pl.status)
+            saved[f"{size}_{B}_z"], saved[f"{size}_{B}_status"] = np.asarray(z), np.asarray(status)
             np.savez(a.save_z, **saved)
         row = dict(size=size, backend=cfg.backend, block=cfg.block, batch=B, build_s=tb, qp_s=tq, plan_s=tp,
                    qp_per_s=B / tq, plans_per_s=B / tp, plan_over_qp=tp / tq, compile_plan_s=fp - tp)

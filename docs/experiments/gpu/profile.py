@@ -89,8 +89,8 @@ def source_map(hlo_text: str) -> dict:
 
 
 def device_events(path):
-    """(name, duration [ns]) of every kernel event on the device planes of a trace (the XLA CPU thunks
-    where there is no accelerator)."""
+    """(duration [ns], HLO instruction) of every kernel event on the device planes of a trace (the XLA CPU
+    thunks where there is no accelerator)."""
     pd = jax.profiler.ProfileData.from_file(path)
     planes = [p for p in pd.planes if p.name.startswith("/device:")]
     events = []
@@ -98,12 +98,12 @@ def device_events(path):
         for p in planes:
             for line in p.lines:
                 if "Kernel" in line.name or "Stream" in line.name or line.name.startswith("XLA Ops"):
-                    events += [(e.name, e.duration_ns, dict(e.stats).get("hlo_op", e.name)) for e in line.events]
+                    events += [(e.duration_ns, dict(e.stats).get("hlo_op", e.name)) for e in line.events]
     else:
         for p in pd.planes:
             for line in p.lines:
                 if "XLA" in line.name or "CpuClient" in line.name:
-                    events += [(e.name, e.duration_ns, dict(e.stats)["hlo_op"]) for e in line.events
+                    events += [(e.duration_ns, dict(e.stats)["hlo_op"]) for e in line.events
                                if "hlo_op" in dict(e.stats)]
     return events
 
@@ -127,12 +127,12 @@ def profile_size(size: str, batch: int, calls: int) -> dict:
     events = device_events(path)
     by_file, by_line = collections.Counter(), collections.Counter()
     n_line = collections.Counter()
-    for _, dur, op in events:
+    for dur, op in events:
         file, where = smap.get(op, ("(other)", op))
         by_file[file] += dur
         by_line[where] += dur
         n_line[where] += 1
-    busy = sum(d for _, d, _ in events) / calls
+    busy = sum(d for d, _ in events) / calls
     return {"size": size, "backend": config.solver.backend, "block": config.solver.block, "batch": batch,
             "first_call_s": compile_s, "wall_per_call_s": wall, "device_busy_per_call_s": busy * 1e-9,
             "kernels_per_call": len(events) / calls,
