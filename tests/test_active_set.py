@@ -1,4 +1,4 @@
-"""flexjax.qp.active_set: the cycle guard of the polishes' active-set step.
+"""flexjax.qp.active_set: the polish driver's cycle guard (the driver itself is tested through both solvers).
 
 The step it guards is tested through the solvers (test_qp.py and test_riccati.py solve bench states
 whose float32 polish cycles without the guard); here the guard's own contract: it leaves the step

@@ -23,6 +23,8 @@ uses precision HIGHEST (no TF32 on GPU).
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 
@@ -167,7 +169,7 @@ def solve(H, g, G, h, *, iterations: int = 40, tol: float = 1e-9, init=None, lay
                                             iterations=iterations, fraction=0.95 if single else 0.99,
                                             centrality=single)
     certificate = interior_point.infeasible(lam_last, rows.rmv, h, G_max)
-    z, s, lam = polish(H, g, G, h, *best[:3], layout=layout)
+    z, s, lam = polish(H, g, G, h, *best[:3], accept=tol, layout=layout)
     if single:  # back to the original problem: z = D x, lam = E lam_s, s = s_s / E
         z, s, lam = dvar * z, s / drow, drow * lam
         H, g, G, h = H0, g0, G0, h0
@@ -217,33 +219,138 @@ def kkt_error(H, g, G, h, z, s, lam, *, layout: Layout = Layout()):
     return jnp.where(ok, scaled_error(rd, rp, mu, dscale, pscale), jnp.inf)
 
 
-def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30, delta=None, delta_max=1e-7,
-           layout: Layout = Layout()):
-    """Active-set polishing of an approximate solution (z (n,), s (m,), lam (m,)) of the QP.
+def equality_qp(Hs, gs, Gs, hs, active, delta=1e-9, *, refine: int = 30, layout: Layout = Layout()):
+    """The equality-constrained QP (EQP)  min 1/2 x^T Hs x + gs^T x  s.t.  Gs_A x = hs_A  on the rows
+    `active` (m,) bool of an equilibrated problem (`equilibrated`: unit diagonal of Hs, unit rows of Gs):
+    its KKT system  Hs x + Gs_A^T y = -gs,  Gs_A x = hs_A.
+
+    float64: the regularised system (Hs + Gs_A^T Gs_A / delta) x = ... (one Cholesky) and up to
+    `refine` + 1 steps of iterative refinement on the unregularised KKT residual, stopping once a
+    correction is at rounding level or has stalled at a floor of at most 1e-10 relative. float32:
+    an LU of the exact KKT system with up to `refine` steps of refinement (delta unused).
+
+    Returns (x (n,), y (m,) the multipliers, zero off A, converged ()): converged is False where the
+    float64 refinement did not converge (the regularised matrix too badly conditioned for its
+    Cholesky: a larger delta may do). Rows of A that contradict each other are met in the
+    least-squares sense of the regularisation.
+    """
+    if Hs.dtype == jnp.float32:
+        return _eqp_lu(Hs, gs, Gs, hs, active, refine, layout)
+    return _eqp_cholesky(Hs, gs, Gs, hs, active, delta, refine, layout)
+
+
+def _eqp_cholesky(Hs, gs, Gs, hs, active, delta, refine, layout):
+    """`equality_qp` in float64."""
+    dtype = Hs.dtype
+    srows = Rows(Gs, layout)
+    tiny = 10.0 * float(jnp.finfo(dtype).eps)
+    a = active.astype(dtype)
+    L = jnp.linalg.cholesky(Hs + srows.gram(a) / delta)  # G_A^T G_A = G_s^T diag(a) G_s
+
+    def refinement(carry):
+        i, x, y, _, _, prev = carry
+        r1 = -gs - _mv(Hs, x) - srows.rmv(a * y)
+        r2 = a * (hs - srows.mv(x))
+        dx = jax.scipy.linalg.cho_solve((L, True), r1 + srows.rmv(a * r2) / delta)
+        dy = a * (a * srows.mv(dx) - r2) / delta
+        x_n, y_n = x + dx, y + dy
+        # the correction's size relative to the iterate; converged once it is at rounding level,
+        # or once it has stalled at a floor above that (at most 1e-10 and not half the last
+        # one); stop then, or when it stops being finite. Measured (64 random Herdt-size QPs,
+        # 97 EQPs), with rounding level alone: 78 of them contracted to a floor of 1e-13..1e-12
+        # within 4-12 steps and wandered there until the cap (31 steps, 26.8 on average); and
+        # 10 of the 64 polishes, whose first set lacked one row (a candidate worse than the
+        # IPM point), took such an unconverged pass for a failed Cholesky and retried the set
+        # with delta 1e-8 and 1e-7 (31 slowly contracting steps) before adding the row. With
+        # the stall test: 9.1 steps per EQP on average (max 15), 1.17 passes (max 2, against 4).
+        size = jnp.maximum(jnp.max(jnp.abs(dx)) / (1.0 + jnp.max(jnp.abs(x_n))),
+                           jnp.max(jnp.abs(dy)) / (1.0 + jnp.max(jnp.abs(y_n))))
+        small = size <= tiny
+        stalled = (size <= 1e-10) & (size >= 0.5 * prev)
+        ok = jnp.all(jnp.isfinite(x_n)) & jnp.all(jnp.isfinite(y_n))
+        done = small | stalled
+        return i + 1, jnp.where(ok, x_n, x), jnp.where(ok, y_n, y), done | ~ok, done & ok, size
+
+    def more(carry):
+        i, _, _, stop, _, _ = carry
+        return (i <= refine) & ~stop
+
+    zero = jnp.zeros((), jnp.int32)
+    init = (zero, jnp.zeros_like(gs), jnp.zeros_like(hs), False, False, jnp.asarray(jnp.inf, dtype))
+    _, x, y, _, converged, _ = jax.lax.while_loop(more, refinement, init)
+    return x, y, converged
+
+
+def _eqp_lu(Hs, gs, Gs, hs, active, refine, layout):
+    """`equality_qp` in float32."""
+    dtype = Hs.dtype
+    srows = Rows(Gs, layout)
+    tiny = 10.0 * float(jnp.finfo(dtype).eps)
+    # float32: the regularised Cholesky + refinement of `eqp` contracts at delta / (delta +
+    # sigma) with sigma down to ~1e-8, i.e. not at all for delta = 1e-5; an LU of the exact
+    # KKT system (inactive rows pinned to y_i = 0) plus iterative refinement is accurate. On
+    # nearly dependent active rows (multipliers ~1e5) the refinement contracts slowly: with 2
+    # steps a float32 plan's step duration was off by 1.3e-4 s, with 5 by < 1e-5 s (measured),
+    # so it runs to rounding level (at most `refine` steps; no stall test, unlike `eqp`).
+    # Two-sided rows (mirrored layout, G_s = [A_s; -A_s]): one KKT row per pair, signed by its
+    # active side (the upper one if both are; that happens only for lo = hi, where the two rows
+    # are dependent), so the system has n + m/2 rows instead of n + m: a quarter of the LU's
+    # work (measured at the Herdt size under vmap: with n + m rows the polish took 10.5 of 11.9 ms
+    # per instance).
+    if layout.mirrored:
+        k = srows.k
+        up, low = active[:k], active[k:] & ~active[:k]
+        a = (up | low).astype(dtype)
+        Ga = jnp.where(up, 1.0, -1.0)[:, None] * srows.B * a[:, None]
+        ha = jnp.where(up, hs[:k], hs[k:])
+    else:
+        a = active.astype(dtype)
+        Ga, ha = Gs * a[:, None], hs
+    K = jnp.block([[Hs, Ga.T], [Ga, -jnp.diag(1.0 - a)]])
+    rhs = jnp.concatenate([-gs, a * ha])
+    lu = jax.scipy.linalg.lu_factor(K)
+
+    def refinement(carry):
+        i, w, _ = carry
+        dw = jax.scipy.linalg.lu_solve(lu, rhs - _mv(K, w))
+        w_n = w + dw
+        ok = jnp.all(jnp.isfinite(w_n))
+        small = jnp.max(jnp.abs(dw)) <= tiny * (1.0 + jnp.max(jnp.abs(w_n)))
+        return i + 1, jnp.where(ok, w_n, w), small | ~ok
+
+    def more(carry):
+        i, _, stop = carry
+        return (i < refine) & ~stop
+
+    w0 = jax.scipy.linalg.lu_solve(lu, rhs)
+    _, w, _ = jax.lax.while_loop(more, refinement, (jnp.zeros((), jnp.int32), w0, False))
+    n_ = Hs.shape[0]
+    y = w[n_:]
+    if layout.mirrored:  # back to one multiplier per row of G
+        y = jnp.concatenate([jnp.where(up, y, 0.0), jnp.where(low, y, 0.0)])
+    return w[:n_], y, jnp.array(True)  # no delta to retry with
+
+
+def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30, delta: float = 1e-9,
+           delta_max: float = 1e-7, accept=0.0, layout: Layout = Layout()):
+    """Active-set polishing of an approximate solution (z (n,), s (m,), lam (m,)) of the QP: the
+    driver `flexjax.qp.active_set.polish` over this module's EQP solve.
 
     Starting from the active set A = {i : lam_i - lam_i' > s_i} (i' the other side of a two-sided
-    row, lam_i' = 0 without one), each of the `passes` (static) solves
+    row, lam_i' = 0 without one), each of the `passes` (static) solves the EQP on A
+    (`equality_qp`, in the Jacobi-scaled space of `equilibrated`), then updates
+    A <- {i : y_i + (G x - h)_i > 0} (a primal-dual active-set step: add violated rows, drop
+    negative multipliers); a pass that leaves A unchanged is the last. In float32 the update is
+    guarded against cycles (`flexjax.qp.active_set`). A pass whose refinement does not converge
+    and whose candidate is no better than the best so far is repeated on the same A with delta
+    ten times larger, up to `delta_max`. Candidates get s_i = 0 on the rows of A with y_i > 0
+    (exact complementarity) and lam_i = max(y_i, 0).
 
-        min 1/2 x^T H x + g^T x   s.t.   G_A x = h_A
-
-    in a Jacobi-scaled space (unit diagonal of H, unit inf-norm rows of G) through the regularised
-    system (H + G_A^T G_A / delta) x = ... (one Cholesky) and up to `refine` + 1 steps of iterative
-    refinement on the unregularised KKT residual (stopping once a correction is at rounding level,
-    or has stalled at a floor of at most 1e-10 relative), then updates A <- {i : y_i + (G x - h)_i > 0}
-    (a primal-dual active-set step: add violated rows, drop negative multipliers); a pass that leaves
-    A unchanged is the last. In float32, once the update would return to a set an earlier pass
-    solved, each later pass changes only the row that is most wrong (`flexjax.qp.active_set`: the
-    simultaneous update can cycle). A pass whose refinement does not converge (the
-    regularised matrix too badly conditioned for its Cholesky) and whose candidate is no better than
-    the best so far is repeated on the same A with delta ten times larger, up to `delta_max`.
-    Candidates get s_i = 0 on the rows of A with y_i > 0 (exact complementarity) and
-    lam_i = max(y_i, 0). float32 solves the exact KKT system by LU instead (no delta).
-
-    Returns whichever of the input and the candidates has the smallest `kkt_error`, so polishing
-    never makes a solution worse (a wrong active set, a failed factorisation or an infeasible
-    problem just keep the input); in float32 a fixed point of the update is returned instead
-    whenever its error is at most the input's (the float32 error cannot tell a set with one
-    wrong row from the optimum's).
+    Returns (z, s, lam): whichever of the input and the candidates has the smallest `kkt_error`, so
+    polishing never makes a solution worse (a wrong active set, a failed factorisation or an
+    infeasible problem just keep the input), except that a fixed point of the update is returned
+    whenever its error is at most max(the input's, `accept`) (the float32 error cannot tell a set
+    with one wrong row from the optimum's). `delta`, `delta_max`: static floats.
     """
     dtype = H.dtype
     single = dtype == jnp.float32
@@ -260,146 +367,36 @@ def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30
         # float32 breaks the step's cycles (below); of the 3 bench states (Herdt size) whose step
         # cycles without that, one reaches its fixed point only in the 12th pass: 16 leave room.
         passes = 8 if dtype == jnp.float64 else 16
-    if delta is None:
-        # float64: small enough that refinement contracts (rate ~ delta / (delta + sigma) with
-        # sigma the smallest eigenvalue of the scaled G_A H^-1 G_A^T, down to ~1e-8 on the flexjax
-        # QPs), large enough for a stable Cholesky (1e-10 breaks down now and then under vmap).
-        # On one paper-size QP (240 active rows, sigma 2.9e-7) 1e-9 leaves the Cholesky too
-        # inexact for refinement to converge and 1e-8 or 1e-7 solve it: the retries above.
-        delta = 1e-9
+    # delta (float64): small enough that refinement contracts (rate ~ delta / (delta + sigma) with
+    # sigma the smallest eigenvalue of the scaled G_A H^-1 G_A^T, down to ~1e-8 on the flexjax
+    # QPs), large enough for a stable Cholesky (1e-10 breaks down now and then under vmap).
+    # On one paper-size QP (240 active rows, sigma 2.9e-7) 1e-9 leaves the Cholesky too
+    # inexact for refinement to converge and 1e-8 or 1e-7 solve it: the retries above.
     floor = eps * (1.0 + jnp.max(jnp.abs(h)))
     (Hs, gs, Gs, hs), (d, e) = equilibrated(H, g, G, h)
     rows = Rows(G, layout)
     srows = Rows(Gs, layout)  # G_s = diag(e) G diag(d); G_A = diag(a) G_s for the active set a
 
-    tiny = 10.0 * eps
-
-    def eqp(active, delta):
-        """(x, y, converged): the EQP on `active`; converged: the refinement reached rounding level
-        or stalled at most 1e-10 above it."""
-        a = active.astype(dtype)
-        L = jnp.linalg.cholesky(Hs + srows.gram(a) / delta)  # G_A^T G_A = G_s^T diag(a) G_s
-
-        def refinement(carry):
-            i, x, y, _, _, prev = carry
-            r1 = -gs - _mv(Hs, x) - srows.rmv(a * y)
-            r2 = a * (hs - srows.mv(x))
-            dx = jax.scipy.linalg.cho_solve((L, True), r1 + srows.rmv(a * r2) / delta)
-            dy = a * (a * srows.mv(dx) - r2) / delta
-            x_n, y_n = x + dx, y + dy
-            # the correction's size relative to the iterate; converged once it is at rounding level,
-            # or once it has stalled at a floor above that (at most 1e-10 and not half the last
-            # one); stop then, or when it stops being finite. Measured (64 random Herdt-size QPs,
-            # 97 EQPs), with rounding level alone: 78 of them contracted to a floor of 1e-13..1e-12
-            # within 4-12 steps and wandered there until the cap (31 steps, 26.8 on average); and
-            # 10 of the 64 polishes, whose first set lacked one row (a candidate worse than the
-            # IPM point), took such an unconverged pass for a failed Cholesky and retried the set
-            # with delta 1e-8 and 1e-7 (31 slowly contracting steps) before adding the row. With
-            # the stall test: 9.1 steps per EQP on average (max 15), 1.17 passes (max 2, against 4).
-            size = jnp.maximum(jnp.max(jnp.abs(dx)) / (1.0 + jnp.max(jnp.abs(x_n))),
-                               jnp.max(jnp.abs(dy)) / (1.0 + jnp.max(jnp.abs(y_n))))
-            small = size <= tiny
-            stalled = (size <= 1e-10) & (size >= 0.5 * prev)
-            ok = jnp.all(jnp.isfinite(x_n)) & jnp.all(jnp.isfinite(y_n))
-            done = small | stalled
-            return i + 1, jnp.where(ok, x_n, x), jnp.where(ok, y_n, y), done | ~ok, done & ok, size
-
-        def more(carry):
-            i, _, _, stop, _, _ = carry
-            return (i <= refine) & ~stop
-
-        zero = jnp.zeros((), jnp.int32)
-        init = (zero, jnp.zeros_like(gs), jnp.zeros_like(hs), False, False, jnp.asarray(jnp.inf, dtype))
-        _, x, y, _, converged, _ = jax.lax.while_loop(more, refinement, init)
-        return x, y, converged
-
-    def eqp_lu(active, delta):
-        # float32: the regularised Cholesky + refinement of `eqp` contracts at delta / (delta +
-        # sigma) with sigma down to ~1e-8, i.e. not at all for delta = 1e-5; an LU of the exact
-        # KKT system (inactive rows pinned to y_i = 0) plus iterative refinement is accurate. On
-        # nearly dependent active rows (multipliers ~1e5) the refinement contracts slowly: with 2
-        # steps a float32 plan's step duration was off by 1.3e-4 s, with 5 by < 1e-5 s (measured),
-        # so it runs to rounding level (at most `refine` steps; no stall test, unlike `eqp`).
-        # Two-sided rows (mirrored layout, G_s = [A_s; -A_s]): one KKT row per pair, signed by its
-        # active side (the upper one if both are; that happens only for lo = hi, where the two rows
-        # are dependent), so the system has n + m/2 rows instead of n + m: a quarter of the LU's
-        # work (measured at the Herdt size under vmap: with n + m rows the polish took 10.5 of 11.9 ms
-        # per instance).
-        if layout.mirrored:
-            k = srows.k
-            up, low = active[:k], active[k:] & ~active[:k]
-            a = (up | low).astype(dtype)
-            Ga = jnp.where(up, 1.0, -1.0)[:, None] * srows.B * a[:, None]
-            ha = jnp.where(up, hs[:k], hs[k:])
-        else:
-            a = active.astype(dtype)
-            Ga, ha = Gs * a[:, None], hs
-        K = jnp.block([[Hs, Ga.T], [Ga, -jnp.diag(1.0 - a)]])
-        rhs = jnp.concatenate([-gs, a * ha])
-        lu = jax.scipy.linalg.lu_factor(K)
-
-        def refinement(carry):
-            i, w, _ = carry
-            dw = jax.scipy.linalg.lu_solve(lu, rhs - _mv(K, w))
-            w_n = w + dw
-            ok = jnp.all(jnp.isfinite(w_n))
-            small = jnp.max(jnp.abs(dw)) <= tiny * (1.0 + jnp.max(jnp.abs(w_n)))
-            return i + 1, jnp.where(ok, w_n, w), small | ~ok
-
-        def more(carry):
-            i, _, stop = carry
-            return (i < refine) & ~stop
-
-        w0 = jax.scipy.linalg.lu_solve(lu, rhs)
-        _, w, _ = jax.lax.while_loop(more, refinement, (jnp.zeros((), jnp.int32), w0, False))
-        n_ = Hs.shape[0]
-        y = w[n_:]
-        if layout.mirrored:  # back to one multiplier per row of G
-            y = jnp.concatenate([jnp.where(up, y, 0.0), jnp.where(low, y, 0.0)])
-        return w[:n_], y, jnp.array(True)  # no delta to retry with
-
-    def step(carry):
-        i, active, best, _, delta, seen, cycling = carry
-        xs, ys, converged = (eqp_lu if single else eqp)(active, delta)
+    def solve_set(code, attempt):
+        active = code.astype(bool)
+        # a retried set (its refinement did not converge) takes delta ten times larger per retry
+        xs, ys, converged = equality_qp(Hs, gs, Gs, hs, active, delta * 10.0 ** attempt.astype(dtype),
+                                        refine=refine, layout=layout)
         zp = d * xs
         lp = jnp.maximum(e * ys, 0.0)
-        on = active & (ys > 0)
-        sp = jnp.where(on, 0.0, jnp.maximum(h - rows.mv(zp), floor))
-        cand = (zp, sp, lp, kkt_error(H, g, rows, h, zp, sp, lp))
-        better = cand[3] < best[3]
-        # unconverged and no better than the best so far: the same active set again with a
-        # larger delta, while one is left; else the usual update from this candidate, and the
-        # next set starts at the base delta again
-        retry = ~converged & ~better & (10.0 * delta <= delta_max * (1 + 1e-6))
+        sp = jnp.where(active & (ys > 0), 0.0, jnp.maximum(h - rows.mv(zp), floor))
         excess = srows.mv(xs) - hs  # the scaled rows' violation
-        new_active = jnp.where(retry, active, (ys + excess) > 0)
-        if single:  # the step's cycles broken (flexjax.qp.active_set); float32 has no delta retries
-            wrong = jnp.where(active, jnp.abs(ys), excess)
-            new_active, seen, cycling = active_set.guarded_step(i, active, new_active, wrong, seen, cycling)
-        delta_n = jnp.where(retry, 10.0 * delta, delta0)
-        # a fixed point of the active-set update is final
-        final = ~retry & jnp.all(new_active == active)
-        # float32 also takes a fixed point (the exact KKT point of its set) over a smaller error,
-        # unless it is worse than the input, as flexjax.qp.stage_eqp.polish does: its KKT error stops
-        # resolving the solution at ~1e-7 (measured: a state in a batch whose pass-1 candidate, one
-        # row wrongly active, had error 5.5e-8 and was 5.4e-4 off; the fixed point, 6.3e-8, 2.2e-6)
-        take = better | (final & (cand[3] <= err_in)) if single else better
-        best = tuple(jnp.where(take, a, b) for a, b in zip(cand, best))
-        return i + 1, new_active, best, final, delta_n, seen, cycling
+        return active_set.Candidate((zp, sp, lp), kkt_error(H, g, rows, h, zp, sp, lp),
+                                    ((ys + excess) > 0).astype(jnp.int8), jnp.where(active, jnp.abs(ys), excess),
+                                    converged)
 
-    def again(carry):
-        i, _, _, stable = carry[:4]
-        return (i < passes) & ~stable
-
-    err_in = kkt_error(H, g, rows, h, z, s, lam)
-    best = (z, s, lam, err_in)
     # Initial active set. Two-sided rows (mirrored layout) net their multipliers first: an IPM
     # stalled at a large mu (float32) can hold both sides of a pair at lam_i > s_i with lam_i
     # nearly equal, and both sides active make the KKT matrix singular (measured: up to 21
     # such pairs on a float32 state, whose polish then failed every pass).
     net = lam - rows.opposite(lam)
-    delta0 = jnp.asarray(delta, dtype)
-    seen, cycling = active_set.history(passes if single else 0, s.shape[0])
-    init = (jnp.zeros((), jnp.int32), net > s, best, False, delta0, seen, cycling)
-    best = jax.lax.while_loop(again, step, init)[2]
-    return best[:3]
+    # float32 solves the exact KKT system (no delta to retry with) and guards against cycles
+    retries = 0 if single else max(0, math.floor(math.log10(delta_max / delta) + 1e-6))
+    (z, s, lam), _ = active_set.polish(solve_set, (z, s, lam), kkt_error(H, g, rows, h, z, s, lam), net > s,
+                                       passes=passes, accept=accept, break_cycles=single, retries=retries)
+    return z, s, lam

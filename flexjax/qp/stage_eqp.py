@@ -123,30 +123,28 @@ def eqp(qp: StageQP, up, low, rec: Recursion = SEQUENTIAL):
 
 def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0, accept=0.0,
            break_cycles: bool = False, rec: Recursion = SEQUENTIAL):
-    """Active-set polishing of an IPM point (z (n,), s, lam (2 r,)), as `flexjax.qp.ipm.polish`
-    but with the stage-wise exact EQP (`eqp`, with `refine` rounds of refinement): from the
-    active set {net multiplier > slack}, each pass solves the EQP and updates the set by a
-    primal-dual active-set step (add violated rows, drop negative multipliers); a pass that leaves
-    the set unchanged is the last. With `break_cycles` (static), once the step would return to a
-    set an earlier pass solved, every later pass changes only the row that is most wrong
-    (`flexjax.qp.active_set`): in float32 the simultaneous step can cycle (measured on a
-    Herdt-size state: through 7 sets, none the optimum's, the solve ending on one 7.9e-2 off with
-    a float32 KKT error of 1.0e-7; with the cycles broken, 1.9e-6).
+    """Active-set polishing of an IPM point (z (n,), s, lam (2 r,)): the driver
+    `flexjax.qp.active_set.polish` (as `flexjax.qp.ipm.polish`) over the stage-wise exact EQP
+    (`eqp`, with `refine` rounds of refinement). The set codes each of the r rows as 0 (inactive),
+    1 (upper side active) or 2 (lower side); it starts from {net multiplier > slack}, and each pass
+    solves the EQP and moves the set by the primal-dual active-set step (add violated rows, drop
+    negative multipliers). `break_cycles` (static): the driver's cycle guard, which float32 needs
+    (measured on a Herdt-size state: the simultaneous step went through 7 sets, none the
+    optimum's, the solve ending on one 7.9e-2 off with a float32 KKT error of 1.0e-7; with the
+    cycles broken, 1.9e-6).
 
     `error_of(z, s, lam, x=None)`: the KKT error of a point; x (N + 1, nx) its states where known
     (each candidate's come from its EQP's forward pass: no rollout beyond the EQP solves).
-    Returns the candidate of smallest error (ties to the later one), except that
-    a fixed point of the active-set step (the exact KKT point of its active set) is taken whenever
-    its error is at most max(the input's, `accept`). In float32 the KKT error stops resolving the
-    solution at ~1e-6: IPM points and wrong active sets with that error were measured 1e-2 to 0.3
-    (relative) off, while the fixed point was within 3e-5."""
+    Returns (z, s, lam, err) as the driver chooses them (`accept` as there). In float32 the KKT
+    error stops resolving the solution at ~1e-6: IPM points and wrong active sets with that error
+    were measured 1e-2 to 0.3 (relative) off, while the fixed point was within 3e-5."""
     r = qp.n_rows
     dtype = qp.Q.dtype
     hi, lo = row_bounds(qp)
     floor = jnp.finfo(dtype).eps * (1.0 + jnp.maximum(jnp.max(jnp.abs(hi)), jnp.max(jnp.abs(lo))))
 
-    def step(carry):
-        i, up, low, best, _, seen, cycling = carry
+    def solve_set(code, _):
+        up, low = code == 1, code == 2
         zc, y, xc, _ = refined_eqp(qp, up, low, refine, rec)
         uc, fc = split_z(qp, zc)
         a = row_values(qp, xc, uc, fc)
@@ -154,26 +152,14 @@ def polish(qp: StageQP, z, s, lam, error_of, *, passes: int = 4, refine: int = 0
         lam_c = jnp.concatenate([jnp.where(up, jnp.maximum(y, 0.0), 0.0), jnp.where(low, jnp.maximum(-y, 0.0), 0.0)])
         s_c = jnp.concatenate([jnp.where(on_up, 0.0, jnp.maximum(hi - a, floor)),
                                jnp.where(on_low, 0.0, jnp.maximum(a - lo, floor))])
-        err = error_of(zc, s_c, lam_c, xc)
         up_n = jnp.where(up, y, 0.0) + (a - hi) > 0
         low_n = (jnp.where(low, -y, 0.0) + (lo - a) > 0) & ~up_n
-        if break_cycles:  # sets coded per row as 0 (inactive), 1 (upper side), 2 (lower side)
-            code = lambda u_, l_: u_.astype(jnp.int8) + 2 * l_.astype(jnp.int8)
-            wrong = jnp.maximum(jnp.abs(jnp.where(up | low, y, 0.0)), jnp.maximum(a - hi, lo - a))
-            nxt, seen, cycling = active_set.guarded_step(i, code(up, low), code(up_n, low_n), wrong, seen, cycling)
-            up_n, low_n = nxt == 1, nxt == 2
-        final = jnp.all(up_n == up) & jnp.all(low_n == low)
-        better = jnp.isfinite(err) & ((err <= best[3]) | (final & (err <= jnp.maximum(err_in, accept))))
-        best = tuple(jnp.where(better, c, b) for c, b in zip((zc, s_c, lam_c, err), best))
-        return i + 1, up_n, low_n, best, final, seen, cycling
-
-    def again(carry):
-        return (carry[0] < passes) & ~carry[4]
+        wrong = jnp.maximum(jnp.abs(jnp.where(up | low, y, 0.0)), jnp.maximum(a - hi, lo - a))
+        proposed = up_n.astype(jnp.int8) + 2 * low_n.astype(jnp.int8)
+        return active_set.Candidate((zc, s_c, lam_c), error_of(zc, s_c, lam_c, xc), proposed, wrong, jnp.array(True))
 
     net = lam[:r] - lam[r:]
-    err_in = error_of(z, s, lam)
-    best = (z, s, lam, err_in)
-    seen, cycling = active_set.history(passes if break_cycles else 0, r)
-    init = (jnp.zeros((), jnp.int32), net > s[:r], -net > s[r:], best, jnp.array(False), seen, cycling)
-    best = jax.lax.while_loop(again, step, init)[3]
-    return best
+    start = (net > s[:r]).astype(jnp.int8) + 2 * (-net > s[r:]).astype(jnp.int8)
+    (z, s, lam), err = active_set.polish(solve_set, (z, s, lam), error_of(z, s, lam), start, passes=passes,
+                                         accept=accept, break_cycles=break_cycles)
+    return z, s, lam, err
