@@ -1,11 +1,8 @@
-"""Backend dispatch and implicit differentiation of the QP solve.
+"""Backend dispatch and implicit differentiation of the dense QP solve.
 
-Gradients: at the solution (z, lam, s) the KKT conditions
-    H z + g + G^T lam = 0,   lam_i s_i = 0 (relaxed: = mu),   s = h - G z
-are differentiated (implicit function theorem). The linearised system
-    [[H, G^T], [-diag(lam) G, diag(s)]] [dz; dlam] = [-(dH z + dg + dG^T lam); -diag(lam)(dh - dG z)]
-is solved (transposed) in the backward pass with an LU factorisation of the (n + m) system, which
-stays well conditioned when complementarity is nearly exact (no 1/s blow-up).
+Gradients: the implicit function theorem on the solution's active set (`flexjax.qp.implicit`), whose
+adjoint system is solved by the polish's equality-constrained solve (`flexjax.qp.ipm.equality_qp`,
+in the polish's equilibrated space).
 """
 
 from __future__ import annotations
@@ -16,7 +13,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from flexjax.qp import ipm
+from flexjax.qp import implicit, ipm
 from flexjax.qp.rows import Layout
 from flexjax.qp.status import Status
 
@@ -54,44 +51,51 @@ def _solve(H, g, G, h, init, cfg, layout):
 
 def _solve_fwd(H, g, G, h, init, cfg, layout):
     z, lam, s, status = _backend_solve(H, g, G, h, cfg, layout, init)
-    return (z, lam, s, status), (H, G, z, lam, s, status, init)
+    return (z, lam, s, status), (H, g, G, h, z, lam, s, status, init)
 
 
-def kkt_cotangents(H, G, z, lam, s, status, v_z, v_lam, v_s):
+def kkt_cotangents(H, g, G, h, z, lam, s, status, v_z, v_lam, v_s, *, layout: Layout = Layout()):
     """Cotangents (dH, dg, dG, dh) of the QP data from those of the solution (v_z (n,), v_lam (m,),
-    v_s (m,)) at (z, lam, s): the transposed linearised KKT system of the module docstring, by LU.
-    Zero where the solve did not succeed (status not SOLVED) or the system is singular; NaN where a
-    cotangent of the solution is not finite (`downstream_nan`)."""
-    n = z.shape[0]
-    bad = downstream_nan(v_z, v_lam, v_s)
-    # The slack is s = h - G z at the solution: its cotangent enters through z and directly.
-    v_z = v_z - jnp.matmul(G.T, v_s, precision=jax.lax.Precision.HIGHEST)
-    K = jnp.block([[H, G.T], [-lam[:, None] * G, jnp.diag(s)]])
-    rhs = jnp.concatenate([v_z, v_lam])
-    w = jnp.linalg.solve(K.T, rhs)
-    ok = (status == Status.SOLVED) & jnp.all(jnp.isfinite(w))
-    w = jnp.where(ok, w, 0.0)
-    v_s = jnp.where(ok, v_s, 0.0)
-    wz, wl = w[:n], w[n:]
-    lw = lam * wl
-    dg = -wz
-    dH = -0.5 * (jnp.outer(wz, z) + jnp.outer(z, wz))
-    dh = -lw + v_s
-    dG = -jnp.outer(lam, wz) + jnp.outer(lw, z) - jnp.outer(v_s, z)
-    return tuple(jnp.where(bad, jnp.nan, c) for c in (dH, dg, dG, dh))
+    v_s (m,)) at (z, lam, s) (s = h - G z), by `flexjax.qp.implicit.cotangents` on the active set
+    {lam > s}. Zero where the solve did not succeed (status not SOLVED) or the adjoint system
+    could not be solved; NaN where a cotangent of the solution is not finite."""
+    active = lam > s
+    y = jnp.where(active, lam, 0.0)
+    mv = lambda A, x: jnp.matmul(A, x, precision=jax.lax.Precision.HIGHEST)
 
+    def outputs(data, z_, y_):
+        _, _, G_, h_ = data
+        return z_, jnp.where(active, y_, 0.0), h_ - mv(G_, z_)
 
-def downstream_nan(*cotangents):
-    """() bool: some cotangent of a solution is not finite. The implicit VJPs zero the gradients of a
-    solve that failed, but a NaN arriving from the caller's side is the caller's (e.g. the gradient of
-    a norm at zero): they pass it on as NaN instead, so that zeroing cannot hide it."""
-    return ~functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(c)) for c in cotangents])
+    def residual(data, z_, y_):  # dense products: every entry of G gets its cotangent; H's is symmetric
+        H_, g_, G_, h_ = data
+        return (mv(0.5 * (H_ + H_.T), z_) + g_ + mv(G_.T, jnp.where(active, y_, 0.0)),
+                jnp.where(active, mv(G_, z_) - h_, 0.0))
+
+    def adjoint(vz, vy):
+        # K w = (vz, vy) in the polish's scaled space: x = w_z / d, y_s = w_y / e
+        d, e = ipm.equilibrate(H, G)
+        Hs, Gs = d[:, None] * H * d[None, :], e[:, None] * G * d[None, :]
+
+        def attempt(carry):  # delta ten times larger while the refinement does not converge
+            i, _, _, _ = carry
+            x, ys, conv = ipm.equality_qp(Hs, -d * vz, Gs, e * vy, active, 1e-9 * 10.0 ** i.astype(H.dtype),
+                                          layout=layout)
+            return i + 1, x, ys, conv
+
+        zero = jnp.zeros((), jnp.int32)
+        init = (zero, jnp.zeros_like(vz), jnp.zeros_like(vy), jnp.array(False))
+        _, x, ys, conv = jax.lax.while_loop(lambda c: (c[0] < 3) & ~c[3], attempt, init)
+        return d * x, e * ys, conv, None
+
+    return implicit.cotangents((H, g, G, h), z, y, active, status == Status.SOLVED, (v_z, v_lam, v_s),
+                               outputs=outputs, residual=residual, adjoint=adjoint)[0]
 
 
 def _solve_bwd(cfg, layout, res, cts):
-    H, G, z, lam, s, status, init = res
+    H, g, G, h, z, lam, s, status, init = res
     v_z, v_lam, v_s, _ = cts
-    dH, dg, dG, dh = kkt_cotangents(H, G, z, lam, s, status, v_z, v_lam, v_s)
+    dH, dg, dG, dh = kkt_cotangents(H, g, G, h, z, lam, s, status, v_z, v_lam, v_s, layout=layout)
     return dH, dg, dG, dh, jnp.zeros_like(init)  # the solution does not depend on the start
 
 

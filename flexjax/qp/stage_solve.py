@@ -5,8 +5,8 @@
 polish's exact O(N) EQP (`flexjax.qp.stage_eqp`), and its solution is pulled back to the stage data
 through one `jax.vjp` of the stage-wise KKT residual, except for x0, whose cotangent is the adjoint
 EQP's costate at stage 0 from its Riccati recursion (the vjp's open-loop sum amplifies float32
-rounding as e^{omega t}). No condensed matrix is formed. Against a dense backward pass (condense,
-then an LU of the dense KKT system): the same float64 gradients to 3e-11 (relative), 4.8x faster at
+rounding as e^{omega t}). No condensed matrix is formed. Against a backward pass on the condensed QP (an
+LU of its linearised KKT system): the same float64 gradients to 3e-11 (relative), 4.8x faster at
 the paper size (value and gradient of a batch of 4 plans, 2-core CPU: 0.085 against 0.407 s), and
 float32 gradients in the weights, step limits and CoP margins within 1.1e-4 of float64 where the
 dense pass's are up to 8.7e-2 off, and in the initial CoM state within 7.9e-4 of the group's size
@@ -22,7 +22,9 @@ import jax
 import jax.numpy as jnp
 
 from flexjax.qp.riccati import solve
-from flexjax.qp.solve import downstream_nan, kkt_cotangents
+from flexjax.qp import implicit
+from flexjax.qp.rows import Layout
+from flexjax.qp.solve import kkt_cotangents
 from flexjax.qp.stage_eqp import refined_eqp
 from flexjax.qp.stage_qp import (SEQUENTIAL, Recursion, StageQP, blocked, condense, lagrangian_gradient, rollout,
                                  row_bounds, row_values, split_rows, split_z)
@@ -70,23 +72,16 @@ def _solution_outputs(qp: StageQP, z, y, up, low, rec: Recursion = SEQUENTIAL):
 
 
 def _solve_bwd(iterations, tol, rec, res, cts):
-    """Implicit-function-theorem VJP on the solution's active set, stage-wise in O(N).
-
-    At a solution with strict complementarity the solution is that of the equality-constrained QP
-    on its active set A, F(z, y; qp) = 0 (`_kkt_residual`), whose Jacobian in (z, y) is the
-    symmetric K = [[H, G_A^T], [G_A, 0]]. The cotangents (v_z, v_y) of (z, y) (those of lam and s
-    pulled back through `_solution_outputs`, which also gives s's direct dependence on qp) then
-    give qp's as  direct - (dF/dqp)^T w  with  K w = (v_z, v_y).  K w = rhs is itself an EQP on A
-    (the same Q, S, R, Hf; linear terms -rhs_z, zero initial state, active bounds rhs_y), solved by the
-    same exact Riccati EQP as the polish (`refined_eqp`, with its float32 refinement round), and
-    (dF/dqp)^T w is one `jax.vjp` of the stage-wise residual, except in x0, where it is the adjoint
-    EQP's Riccati costate at stage 0 (the same number, through the closed loop): no condensed matrix
-    is formed, and float32 keeps the stage data's conditioning (see the module docstring for what
-    was measured). x0's direct part (through s) is the vjp's open-loop sum.
-    Where complementarity is not strict (a row active with a zero multiplier) the derivative is
-    that of the active set (net multiplier > slack), one of the one-sided derivatives.
-    Zero for instances that are not SOLVED (or whose adjoint is not finite); NaN where a cotangent
-    of the solution is not finite (`flexjax.qp.solve.downstream_nan`)."""
+    """Implicit-function-theorem VJP on the solution's active set (`flexjax.qp.implicit`), stage-wise
+    in O(N): the outputs are `_solution_outputs`, the residual F is `_kkt_residual`, and the
+    adjoint K w = (v_z, v_y) is an EQP on A (the same Q, S, R, Hf; linear terms -v_z, zero initial
+    state, active bounds v_y), solved by the same exact Riccati EQP as the polish (`refined_eqp`,
+    with its float32 refinement round). (dF/dqp)^T w is one `jax.vjp` of the stage-wise residual,
+    except in x0, where it is the adjoint EQP's Riccati costate at stage 0 (the same number, through
+    the closed loop): no condensed matrix is formed, and float32 keeps the stage data's conditioning
+    (see the module docstring for what was measured). x0's direct part (through s) is the vjp's
+    open-loop sum. An instance whose adjoint the stage-wise EQP cannot solve exactly takes the
+    dense cotangents (`_dense_cotangents`)."""
     qp, (z, lam, s, status), init = res
     v_z, v_lam, v_s, _ = cts
     dtype = qp.Q.dtype
@@ -94,34 +89,33 @@ def _solve_bwd(iterations, tol, rec, res, cts):
     up, low = _active_sides(qp, lam, s)
     act = up | low
     y = jnp.where(act, lam[:qp.n_rows] - lam[qp.n_rows:], 0.0)
-    _, out_vjp = jax.vjp(lambda z_, y_, q_: _solution_outputs(q_, z_, y_, up, low, rec), z, y, qp)
-    vz, vy, ct_direct = out_vjp((v_z, v_lam, v_s))
-    vy = jnp.where(act, vy, 0.0)  # only the active rows' multipliers vary
-    vu, vf = split_z(qp, vz)
-    vy_s, vy_f = split_rows(qp, vy)
-    adjoint = dataclasses.replace(qp, x0=jnp.zeros_like(qp.x0), q=jnp.zeros_like(qp.q), r=-vu, gf=-vf,
-                                  hi=vy_s, lo=vy_s, hif=vy_f, lof=vy_f)
-    wz, wy, _, wpsi0 = refined_eqp(adjoint, up, low, 1 if dtype != jnp.float64 else 0, rec)
-    wy = jnp.where(act, wy, 0.0)
     solved = status == Status.SOLVED
-    # The EQP meets each active row through its own stage's input; a row it cannot meet so (no
-    # input coefficient, or more active rows than inputs at a stage: not in flexjax's MPC QPs) is
-    # met in the least-squares sense only, and w would be wrong. Such an instance (adjoint residual
-    # above ADJOINT_TOL of the right-hand side) takes the dense cotangents instead (`_dense_cotangents`).
-    rd_w, rp_w = _kkt_residual(adjoint, wz, wy, up, low, rec)
-    rhs = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(vz)), jnp.max(jnp.abs(vy))), jnp.finfo(dtype).tiny)
-    exact = jnp.maximum(jnp.max(jnp.abs(rd_w)), jnp.max(jnp.abs(rp_w))) <= ADJOINT_TOL[dtype == jnp.float64] * rhs
-    ok = solved & exact & jnp.all(jnp.isfinite(wz)) & jnp.all(jnp.isfinite(wy))
-    wz, wy = jnp.where(ok, wz, 0.0), jnp.where(ok, wy, 0.0)
-    _, res_vjp = jax.vjp(lambda q_: _kkt_residual(q_, z, y, up, low, rec), qp)
-    (ct_implicit,) = res_vjp((wz, wy))
-    # x0 enters F only through the rollout, so its part is the adjoint's costate at stage 0: the
-    # vjp sums it through the open-loop LIP (sum_j (A^T)^j g_j, float32 rounding amplified as
-    # e^{omega t}); the adjoint EQP's Riccati value gradient is the same number through the closed
-    # loop (float64: equal to 6.6e-13; float32 gradients in the initial CoM state 5.1e-4 off, against
-    # 4.6e-2 through the vjp's sum)
-    ct_implicit = dataclasses.replace(ct_implicit, x0=wpsi0)
-    ct = jax.tree_util.tree_map(lambda d, i: jnp.where(ok, d - i, 0.0), ct_direct, ct_implicit)
+
+    def adjoint(vz, vy):
+        vu, vf = split_z(qp, vz)
+        vy_s, vy_f = split_rows(qp, vy)
+        adj = dataclasses.replace(qp, x0=jnp.zeros_like(qp.x0), q=jnp.zeros_like(qp.q), r=-vu, gf=-vf,
+                                  hi=vy_s, lo=vy_s, hif=vy_f, lof=vy_f)
+        wz, wy, _, wpsi0 = refined_eqp(adj, up, low, 1 if dtype != jnp.float64 else 0, rec)
+        wy = jnp.where(act, wy, 0.0)
+        # The EQP meets each active row through its own stage's input; a row it cannot meet so (no
+        # input coefficient, or more active rows than inputs at a stage: not in flexjax's MPC QPs) is
+        # met in the least-squares sense only, and w would be wrong: such an instance (adjoint
+        # residual above ADJOINT_TOL of the right-hand side) is not exact.
+        rd_w, rp_w = _kkt_residual(adj, wz, wy, up, low, rec)
+        rhs = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(vz)), jnp.max(jnp.abs(vy))), jnp.finfo(dtype).tiny)
+        exact = jnp.maximum(jnp.max(jnp.abs(rd_w)), jnp.max(jnp.abs(rp_w))) <= ADJOINT_TOL[dtype == jnp.float64] * rhs
+        # x0 enters F only through the rollout, so its part is the adjoint's costate at stage 0: the
+        # vjp sums it through the open-loop LIP (sum_j (A^T)^j g_j, float32 rounding amplified as
+        # e^{omega t}); the adjoint EQP's Riccati value gradient is the same number through the closed
+        # loop (float64: equal to 6.6e-13; float32 gradients in the initial CoM state 5.1e-4 off, against
+        # 4.6e-2 through the vjp's sum)
+        return wz, wy, exact, lambda ct: dataclasses.replace(ct, x0=wpsi0)
+
+    ct, ok = implicit.cotangents(qp, z, y, act, solved, (v_z, v_lam, v_s),
+                                 outputs=lambda q_, z_, y_: _solution_outputs(q_, z_, y_, up, low, rec),
+                                 residual=lambda q_, z_, y_: _kkt_residual(q_, z_, y_, up, low, rec),
+                                 adjoint=adjoint)
 
     # A while_loop of at most one pass, so that the dense cotangents are computed only when some
     # instance needs them (under vmap: when any instance of the batch does), not at every call. The
@@ -135,8 +129,7 @@ def _solve_bwd(iterations, tol, rec, res, cts):
                                                             _dense_cotangents(*args))
 
     ct = jax.lax.while_loop(lambda carry: carry[0], fallback, (solved & ~ok, ct))[1]
-    bad = downstream_nan(v_z, v_lam, v_s)
-    return jax.tree_util.tree_map(lambda c: jnp.where(bad, jnp.nan, c), ct), jnp.zeros_like(init)
+    return ct, jnp.zeros_like(init)
 
 
 #: Relative residual of the adjoint EQP (to its right-hand side) above which `_solve_bwd` takes the
@@ -149,12 +142,11 @@ ADJOINT_TOL = (1e-1, 1e-6)
 
 
 def _dense_cotangents(qp: StageQP, z, lam, s, status, v_z, v_lam, v_s):
-    """The cotangents of qp by the dense implicit-function system on the condensed QP (`condense`,
-    then `flexjax.qp.solve.kkt_cotangents`, pulled back through `condense`): exact for any active
-    set, at the dense cost. `_solve_bwd`'s fallback."""
+    """The cotangents of qp by the dense backward pass on the condensed QP (`condense`, then
+    `flexjax.qp.solve.kkt_cotangents`, pulled back through `condense`): its EQP meets any set of
+    independent active rows, at the dense cost. `_solve_bwd`'s fallback."""
     dense, pullback = jax.vjp(condense, qp)
-    H, _, G, _ = dense
-    (ct,) = pullback(kkt_cotangents(H, G, z, lam, s, status, v_z, v_lam, v_s))
+    (ct,) = pullback(kkt_cotangents(*dense, z, lam, s, status, v_z, v_lam, v_s, layout=Layout(mirrored=True)))
     return ct
 
 
