@@ -164,7 +164,8 @@ def test_swing_choice_alternates_in_walking_and_steps_with_the_other_foot_after_
     plain = fj.simulate(init, P, HULL, 40)
     swing = fj.simulate(init, P, SWING, 40)
     np.testing.assert_allclose(np.asarray(swing.cop), np.asarray(plain.cop), atol=1e-12)
-    np.testing.assert_array_equal(np.asarray(swing.stance), np.asarray(plain.stance))
+    # the same feet (another foot would be ~0.2 m off); the two programs' footholds differ by rounding
+    np.testing.assert_allclose(np.asarray(swing.stance), np.asarray(plain.stance), rtol=0, atol=1e-9)
 
     dv = 0.44 * np.asarray(fj.capture.push_direction(180.0))
     push = fj.Push(dv=dv, step=np.asarray(4), k=np.asarray(0))
