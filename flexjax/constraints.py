@@ -77,7 +77,7 @@ def cop_reference(sched: Schedule, *, ss_lo, ss_hi, ds_half, ds_form: str, M: in
     side ("hull"; the span from `feet_axis` (M + 2,), this axis' column of `fixed_feet`); no row
     ("rotated": the 2-D rows bound it); the new stance foot's box ("coincide").
 
-    Returns ref (N, M + 2), lo (N,), hi (N,), active (N,) bool (see `cop_axis`)."""
+    Returns ref (N, M + 2), lo (N,), hi (N,), active (N,) bool; `cop_axis` maps them to rows of z."""
     idx = jnp.arange(M + 2)
     newest = (idx[None, :] == sched.foot[:, None] + 1).astype(dtype)  # f_i
     previous = (idx[None, :] == sched.foot[:, None]).astype(dtype)  # f_{i-1}
@@ -101,17 +101,9 @@ def cop_reference(sched: Schedule, *, ss_lo, ss_hi, ds_half, ds_form: str, M: in
     return ref, lo.astype(dtype), hi.astype(dtype), active
 
 
-def cop_axis(maps: AxisMaps, sched: Schedule, *, ss_lo, ss_hi, ds_half, ds_form: str, M: int, feet_axis=None):
-    """CoP rows of one axis (2N rows).
-
-    Args:
-        ss_lo, ss_hi: single-support CoP box relative to the stance foot, e.g. (-Delta_1, Delta_2) [m].
-        ds_half: midpoint double-support half-width (Delta_x or Delta_y of eq. 22) [m].
-        ds_form: static double-support form.
-        feet_axis: (M + 2,) this axis' column of `fixed_feet` ("hull" only).
-    """
-    ref, lo, hi, active = cop_reference(sched, ss_lo=ss_lo, ss_hi=ss_hi, ds_half=ds_half, ds_form=ds_form, M=M,
-                                        dtype=maps.cop_A.dtype, feet_axis=feet_axis)
+def cop_axis(maps: AxisMaps, ref, lo, hi, active):
+    """CoP rows of one axis (2N rows) in the axis' decision variables: the rows `cop_reference`
+    describes (ref (N, M + 2), lo, hi (N,), active (N,) bool) through `maps`."""
     A = maps.cop_A - ref @ maps.feet_A
     b = maps.cop_b - ref @ maps.feet_b
     return _rows(A, b, lo, hi, active)
@@ -188,17 +180,11 @@ def coupled_geometry(sched: Schedule, feet_fixed, params, ds_form: str, M: int):
     return dirs, mid_w, sched.double
 
 
-def coupled_ds(maps_x: AxisMaps, maps_y: AxisMaps, sched: Schedule, feet_fixed, params, ds_form: str, M: int):
-    """The 2-D double-support rows (`coupled_geometry`), 2N rows per direction over the stacked
-    [z_x, z_y]: eqs. (17)-(20) ("rotated") or the hull's slab across the foot line ("hull").
-
-    Args:
-        feet_fixed: (M + 2, 2) `fixed_feet` (f_{-1}, f_0 exact; f_1..f_M from the previous plan).
-        params: `Params` (ds_rotated, cop_margins).
-
-    Rows are active only at double-support samples.
+def coupled_ds(maps_x: AxisMaps, maps_y: AxisMaps, dirs, mid_w, active):
+    """The 2-D double-support rows that `coupled_geometry` describes (dirs, mid_w (N, M + 2),
+    active (N,)), 2N rows per direction over the stacked [z_x, z_y]: eqs. (17)-(20) ("rotated") or
+    the hull's slab across the foot line ("hull"). Rows are active only at double-support samples.
     """
-    dirs, mid_w, active = coupled_geometry(sched, feet_fixed, params, ds_form, M)
     # CoP minus box centre, per axis: A_a z_a + b_a
     Ax = maps_x.cop_A - mid_w @ maps_x.feet_A
     bx = maps_x.cop_b - mid_w @ maps_x.feet_b

@@ -16,8 +16,9 @@ from flexjax import constraints, objectives, stagewise
 from flexjax.condensed import axis_maps, axis_maps_dcm
 from flexjax.config import MPCConfig, Params, validate_params
 from flexjax.exceptions import StateError
-from flexjax.gait import GaitState, axis_setup, sample_counts, validate_state
-from flexjax.phases import Schedule, schedule
+from flexjax.gait import GaitState, validate_state
+from flexjax.phases import Schedule
+from flexjax.problem import describe
 from flexjax.qp import Layout, Status, solve_qp
 from flexjax.qp.stage_qp import Recursion
 from flexjax.qp.stage_solve import solve_stage_qp
@@ -74,36 +75,25 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
         raise ValueError(f"coordinates {coordinates!r} unknown; choose 'paper' or 'dcm'")
     make_maps = axis_maps if coordinates == "paper" else axis_maps_dcm
     N, M, T = config.N, config.M, config.T
-    omega = params.omega
-    n_nom, n_ds, _, _ = sample_counts(params, T)
-    sched = schedule(state.k, state.n_step, n_ds, N, M)
     fixed = config.timing == "fixed"
+    maps = [make_maps(jnp.stack([state.com[a], state.com_vel[a]]), state.cop[a], state.other[a], state.stance[a],
+                      params.omega, T, N, M, config.discretisation) for a in range(2)]
+    prob = describe(state, params, config, maps[0].cop_A.dtype)
     axes, sizes = [], []  # sizes: row counts of the two-sided blocks [A; -A], in order
-    feet_fixed = constraints.fixed_feet(state)
-    for a in range(2):
-        maps = make_maps(
-            jnp.stack([state.com[a], state.com_vel[a]]), state.cop[a], state.other[a],
-            state.stance[a], omega, T, N, M, config.discretisation,
-        )
-        lim = axis_setup(state, params, config, a)
-        offsets, rec_off, lo_step, hi_step = lim.offsets, lim.rec_off, lim.lo_step, lim.hi_step
-        ss_lo, ss_hi, ds_half, t_hi = lim.ss_lo, lim.ss_hi, lim.ds_half, lim.t_hi
-        H, g = objectives.axis_cost(
-            maps, weights=params.weights, v_ref=params.v_ref[a], foot_offsets=offsets,
-            recovery_offset=rec_off, t_step=params.t_step, T=T, N=N, M=M,
-            objective=config.objective, cost_scaling=config.cost_scaling,
-        )
+    for mp, ax in zip(maps, prob.axes):
+        H, g = objectives.axis_cost(mp, ax.terms, N=N, M=M)
         blocks = [
-            constraints.cop_axis(maps, sched, ss_lo=ss_lo, ss_hi=ss_hi, ds_half=ds_half,
-                                 ds_form=config.ds_form, M=M, feet_axis=feet_fixed[:, a]),
-            constraints.steps_axis(maps, lo=lo_step, hi=hi_step),
-            constraints.step_time_axis(maps, lo=params.t_step_min, hi=t_hi, active=not fixed, N=N, M=M),
+            constraints.cop_axis(mp, ax.cop.ref, ax.cop.lo, ax.cop.hi, ax.cop.active),
+            constraints.steps_axis(mp, lo=ax.limits.lo_step, hi=ax.limits.hi_step),
+            constraints.step_time_axis(mp, lo=params.t_step_min, hi=ax.limits.t_hi, active=not fixed, N=N, M=M),
         ]
         Ga = jnp.concatenate([b[0] for b in blocks], axis=0)
         ha = jnp.concatenate([b[1] for b in blocks])
         sizes += [b[0].shape[0] for b in blocks]
-        axes.append((maps, H, g, Ga, ha))
-    (mx, Hx, gx, Gx, hx), (my, Hy, gy, Gy, hy) = axes
+        axes.append((H, g, Ga, ha))
+    (Hx, gx, Gx, hx), (Hy, gy, Gy, hy) = axes
+    mx, my = maps
+    sched = prob.sched
     n_a = config.n_axis
     Z = jnp.zeros((n_a, n_a), Hx.dtype)
     H = jnp.block([[Hx, Z], [Z, Hy]])
@@ -111,12 +101,11 @@ def build_qp(state: GaitState, params: Params, config: MPCConfig, *, coordinates
     G = jnp.block([[Gx, jnp.zeros((Gx.shape[0], n_a), Gx.dtype)],
                    [jnp.zeros((Gy.shape[0], n_a), Gy.dtype), Gy]])
     h = jnp.concatenate([hx, hy])
-    n_dirs = constraints.coupled_directions(config.ds_form)
-    if n_dirs:
-        Gr, hr = constraints.coupled_ds(mx, my, sched, feet_fixed, params, config.ds_form, M)
+    if prob.coupled:
+        Gr, hr = constraints.coupled_ds(mx, my, *prob.coupled)
         G = jnp.concatenate([G, Gr], axis=0)
         h = jnp.concatenate([h, hr])
-        sizes += [2 * N] * n_dirs
+        sizes += [2 * N] * len(prob.coupled[0])
     # Every block is two-sided, [A_b; -A_b]: order the rows as [A; -A] over all blocks, so the
     # solver can work with A alone (`qp_layout`).
     order = constraints.mirrored_order(sizes)

@@ -63,7 +63,19 @@ class AxisTerms:
 
 def axis_terms(*, weights, v_ref, foot_offsets, recovery_offset, t_step, T: float, N: int, M: int,
                objective: str, cost_scaling: str, dtype) -> AxisTerms:
-    """`AxisTerms` of one axis (arguments as `axis_cost`). Differentiable in every array argument."""
+    """`AxisTerms` of one axis.
+
+    Args:
+        weights: (6,) a1..a6.
+        v_ref: reference CoM velocity of this axis [m/s].
+        foot_offsets: (M,) walking reference f_i - f_{i-1} [m] (v_ref t_step, plus the alternating
+            lateral width d on y; references after eq. 12).
+        recovery_offset: push-recovery foothold reference relative to f_0 [m] (0 on x,
+            0.2 sign(y_s0 - y_f0) on y; eq. 26).
+        t_step: target step duration [s].
+        T, N, M, objective, cost_scaling: static; dtype: the terms' float dtype.
+
+    Differentiable in every array argument."""
     ws, wu = sample_scales(T, cost_scaling)
     a1, a2, a3, a4, a5, a6 = (weights[i] for i in range(6))
     t = T * jnp.arange(1, N + 1, dtype=dtype)
@@ -96,39 +108,14 @@ def axis_terms(*, weights, v_ref, foot_offsets, recovery_offset, t_step, T: floa
     )
 
 
-def axis_cost(
-    maps: AxisMaps,
-    *,
-    weights,
-    v_ref,
-    foot_offsets,
-    recovery_offset,
-    t_step,
-    T: float,
-    N: int,
-    M: int,
-    objective: str,
-    cost_scaling: str,
-):
-    """Hessian and gradient of one axis's cost (the `axis_terms` residuals in z_a).
-
-    Args:
-        maps: `AxisMaps` of this axis.
-        weights: (6,) a1..a6.
-        v_ref: reference CoM velocity of this axis [m/s].
-        foot_offsets: (M,) walking reference f_i - f_{i-1} [m] (v_ref t_step, plus the alternating
-            lateral width d on y; references after eq. 12).
-        recovery_offset: push-recovery foothold reference relative to f_0 [m] (0 on x,
-            0.2 sign(y_s0 - y_f0) on y; eq. 26).
-        t_step: target step duration [s].
-        T, N, M, objective, cost_scaling: static.
+def axis_cost(maps: AxisMaps, tm: AxisTerms, *, N: int, M: int):
+    """Hessian and gradient of one axis's cost: the residuals `tm` (`axis_terms`: eq. 12 or 26) in the
+    axis' decision variables z_a through `maps` (this axis' `AxisMaps`). N, M static.
 
     Returns:
-        H_a (n_a, n_a), g_a (n_a,). Differentiable in every array argument.
+        H_a (n_a, n_a), g_a (n_a,). Differentiable in maps and tm.
     """
     dtype = maps.cop_A.dtype
-    tm = axis_terms(weights=weights, v_ref=v_ref, foot_offsets=foot_offsets, recovery_offset=recovery_offset,
-                    t_step=t_step, T=T, N=N, M=M, objective=objective, cost_scaling=cost_scaling, dtype=dtype)
     E, F0 = maps.feet_A, maps.feet_b
     R_pos = maps.com_A - jnp.outer(jnp.ones((N,), dtype), tm.pos_feet @ E)
     t_pos = tm.pos_target + tm.pos_feet @ F0 - maps.com_b

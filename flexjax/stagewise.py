@@ -9,8 +9,7 @@ at t = jT (p: the CoP applied during the previous sample, p_{j-1}; f: the planne
 constant over the horizon and free at j = 0), the input u_j = [u_x, u_y] (the CoP changes of
 eq. 13, p_j = p_{j-1} + u_j) and the footholds as free parameters. The dynamics are the sampled
 LIP (eq. 3, `lip.discretise`) with the CoP held over each sample. Costs and limits come from the
-same definitions as the condensed form (`objectives.axis_terms`, `constraints.cop_reference`,
-`constraints.coupled_geometry`, `gait.axis_setup`), so both forms are one QP: its optimum is the
+same description as the condensed form (`flexjax.problem.GaitProblem`), so both forms are one QP: its optimum is the
 same (tested against quadprog on `build_qp`'s QP).
 
 The step durations T_xstep, T_ystep enter no other term of the QP (eq. 25 bounds them, a6 pulls
@@ -25,10 +24,9 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from flexjax import constraints, lip, objectives
+from flexjax import lip
 from flexjax.config import MPCConfig, Params
-from flexjax.gait import axis_setup, sample_counts
-from flexjax.phases import schedule
+from flexjax.problem import describe
 from flexjax.qp.stage_qp import StageQP, rollout, split_z
 
 
@@ -51,8 +49,8 @@ def build(state, params: Params, config: MPCConfig):
     N, M, T = config.N, config.M, config.T
     dtype = jnp.result_type(state.com, state.com_vel, params.weights, float)
     omega = params.omega
-    _, n_ds, _, _ = sample_counts(params, T)
-    sched = schedule(state.k, state.n_step, n_ds, N, M)
+    prob = describe(state, params, config, dtype)
+    sched = prob.sched
     na = state_size(M)
     nx, nu, nf = 2 * na, 2, 2 * M
     Al, Bl = (v.astype(dtype) for v in lip.discretise(omega, T, config.discretisation))
@@ -77,8 +75,7 @@ def build(state, params: Params, config: MPCConfig):
         sel = jnp.zeros((M, nx), dtype).at[jnp.arange(M), a * na + 3 + jnp.arange(M)].set(1.0)
         return w[..., 2:] @ sel
 
-    known = [jnp.stack([state.other[a], state.stance[a]]).astype(dtype) for a in range(2)]  # f_{-1}, f_0
-    feet_fixed = constraints.fixed_feet(state, dtype)
+    known = [ax.known for ax in prob.axes]  # f_{-1}, f_0
     Q = jnp.zeros((nx, nx), dtype)
     S = jnp.zeros((nu, nx), dtype)
     R = jnp.zeros((nu, nu), dtype)
@@ -92,11 +89,7 @@ def build(state, params: Params, config: MPCConfig):
     fixed = config.timing == "fixed"
     for a in range(2):
         o = a * na
-        lim = axis_setup(state, params, config, a)
-        tm = objectives.axis_terms(
-            weights=params.weights, v_ref=params.v_ref[a], foot_offsets=lim.offsets,
-            recovery_offset=lim.rec_off, t_step=params.t_step, T=T, N=N, M=M,
-            objective=config.objective, cost_scaling=config.cost_scaling, dtype=dtype)
+        lim, tm = prob.axes[a].limits, prob.axes[a].terms
         # residuals rho_x . x_j + rho_u . u_j - target_j (objectives.AxisTerms)
         terms = [
             (A[o] - feet_x(a, tm.pos_feet), B[o], tm.pos_target + tm.pos_feet[:2] @ known[a], tm.w_pos),
@@ -119,9 +112,8 @@ def build(state, params: Params, config: MPCConfig):
         # step duration: min w_T (T - t_step)^2 on [t_min, t_hi] (variable timing)
         step_T.append(tm.t_target if fixed else jnp.clip(tm.t_target, params.t_step_min, lim.t_hi))
         # CoP rows (eqs. 16, 22): p_j - ref_j . F in [lo_j, hi_j]; p_j = x_j[p] + u_j
-        ref, lo, hi, active = constraints.cop_reference(
-            sched, ss_lo=lim.ss_lo, ss_hi=lim.ss_hi, ds_half=lim.ds_half, ds_form=config.ds_form,
-            M=M, dtype=dtype, feet_axis=feet_fixed[:, a])
+        cop = prob.axes[a].cop
+        ref, lo, hi, active = cop.ref, cop.lo, cop.hi, cop.active
         act = active.astype(dtype)[:, None]
         c0 = ref[:, :2] @ known[a]
         C_rows.append(act * (e_x(o + 2)[None, :] - feet_x(a, ref)))
@@ -135,9 +127,9 @@ def build(state, params: Params, config: MPCConfig):
         Cf_rows.append(D_f)
         lof.append(lim.lo_step + shift)
         hif.append(lim.hi_step + shift)
-    if constraints.coupled_directions(config.ds_form):
+    if prob.coupled:
         # eqs. (17)-(20) or the hull's slab: u_hat . (p_j - mid_j . F) in [lo, hi] at double-support samples
-        dirs, mid, active = constraints.coupled_geometry(sched, feet_fixed, params, config.ds_form, M)
+        dirs, mid, active = prob.coupled
         act = active.astype(dtype)[:, None]
         for u_hat, lo, hi in dirs:
             Cr = sum(u_hat[:, a:a + 1] * (e_x(a * na + 2)[None, :] - feet_x(a, mid)) for a in range(2))

@@ -31,9 +31,9 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from flexjax import objectives
 from flexjax.config import SEARCH_MAX_STEP_S, MPCConfig, Params, step_samples
-from flexjax.gait import GaitState, axis_setup, nominal_feet_plan
+from flexjax.gait import GaitState, nominal_feet_plan
+from flexjax.problem import describe
 from flexjax.qp import Status
 
 
@@ -57,13 +57,9 @@ def plan_value(plan, state: GaitState, params: Params, config: MPCConfig):
     (`objectives.AxisTerms`), the value of the QP's 1/2 z^T H z + g^T z plus its constant. The same
     number whatever the support schedule, so plans on different schedules compare by it."""
     total = 0.0
-    N, M, T = config.N, config.M, config.T
+    prob = describe(state, params, config, plan.com.dtype)
     for a in range(2):
-        lim = axis_setup(state, params, config, a)
-        tm = objectives.axis_terms(weights=params.weights, v_ref=params.v_ref[a], foot_offsets=lim.offsets,
-                                   recovery_offset=lim.rec_off, t_step=params.t_step, T=T, N=N, M=M,
-                                   objective=config.objective, cost_scaling=config.cost_scaling,
-                                   dtype=plan.com.dtype)
+        tm = prob.axes[a].terms
         F = jnp.concatenate([jnp.stack([state.other[a], state.stance[a]]), plan.footholds[:, a]])
         cop = plan.cop[:, a]
         du = cop - jnp.concatenate([jnp.reshape(state.cop[a], (1,)), cop[:-1]])
