@@ -38,7 +38,6 @@ import functools
 import os
 import sys
 import time
-import warnings
 
 import jax
 import jax.numpy as jnp
@@ -57,10 +56,13 @@ from flexjax.qp.stage_solve import solve_stage_qp
 from flexjax.qp.status import Status
 from flexjax.samples import random_states, stage_qps
 
+from benchmarks import measure
+from benchmarks.measure import (REFERENCE_SOLVERS, bytes_per_instance, first_call, reference_solve,
+                                reference_timing, require_positive_int, time_skip_reason, timed)
+
 SIZES = {"herdt": MPCConfig.herdt, "fine": MPCConfig.fine, "paper": MPCConfig.paper}
 #: "auto": per size the backend (and block) `flexjax.plan` picks (`SolverConfig.resolved`), reported under its name.
 BACKENDS = ("auto", "ipm", "riccati", "osqp")
-REFERENCE_SOLVERS = ("proxqp", "osqp", "daqp", "quadprog")
 #: Solver settings of the benchmark (osqp: ADMM to 1e-5 then polishing, see flexjax.qp.osqp; it needs the
 #: optional jaxopt, so its settings are made only when asked for).
 SOLVER_SETTINGS = {"ipm": dict(backend="ipm"), "riccati": dict(backend="riccati"), "osqp": dict(backend="osqp", tol=1e-5)}
@@ -77,142 +79,6 @@ DEFAULT_BLOCK = {"herdt": 1, "fine": 1, "paper": 10}
 def solver_config(backend: str) -> SolverConfig:
     """The benchmark's `SolverConfig` of `backend`."""
     return SolverConfig(**SOLVER_SETTINGS[backend])
-
-
-#: Settings passed to the qpsolvers back-ends.
-REFERENCE_SETTINGS = {
-    "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0},
-    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 100000, "verbose": False},
-    "daqp": {},
-    "quadprog": {},
-}
-
-
-# ----------------------------------------------------------------------------------------------
-# Timing, reference solves, limits and device information
-# ----------------------------------------------------------------------------------------------
-
-
-def timed(fn, *args, repeats: int, budget_s: float):
-    """Median wall time of fn(*args) (block_until_ready), at least 1 and at most `repeats` runs,
-    stopping early once `budget_s` seconds have been spent. Returns (median, min, count)."""
-    times = []
-    t_start = time.perf_counter()
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-        if time.perf_counter() - t_start > budget_s:
-            break
-    return float(np.median(times)), float(np.min(times)), len(times)
-
-
-def _require_positive_int(name: str, value) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ConfigError(f"{name} must be a positive integer, got {value!r}")
-
-
-def first_call(fn, *args):
-    """Time of the first call (compilation plus one run) and its output."""
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(fn(*args))
-    return time.perf_counter() - t0, out
-
-
-def reference_solve(H, g, G, h):
-    """quadprog solution (ProxQP at eps 1e-12 if quadprog fails), float64; None if both fail."""
-    import qpsolvers
-
-    H, g, G, h = (np.array(a, dtype=np.float64, copy=True) for a in (H, g, G, h))
-    problem = qpsolvers.Problem(0.5 * (H + H.T), g, G, h)
-    for solver, kw in (("quadprog", {}), ("proxqp", {"eps_abs": 1e-12, "eps_rel": 0.0})):
-        try:
-            sol = qpsolvers.solve_problem(problem, solver=solver, **kw)
-        except Exception:
-            continue
-        if sol.found and sol.x is not None and np.all(np.isfinite(sol.x)):
-            return sol.x
-    return None
-
-
-def _reference_timing(H, g, G, h, solvers, repeats: int, budget_s: float, z_ref):
-    """Median time of each qpsolvers back-end on one QP, and its max |z - z_ref|."""
-    import qpsolvers
-    import scipy.sparse as sp
-
-    out = {}
-    # Copies: qpsolvers' back-ends reject read-only buffers (np.asarray of a jax.Array is one).
-    H, g, G, h = (np.array(a, dtype=np.float64, copy=True) for a in (H, g, G, h))
-    H = 0.5 * (H + H.T)
-    for name in solvers:
-        if name not in qpsolvers.available_solvers:
-            out[name] = {"skipped": "not installed"}
-            continue
-        P, A = (sp.csc_matrix(H), sp.csc_matrix(G)) if name == "osqp" else (H, G)
-        kw = REFERENCE_SETTINGS.get(name, {})
-        run = lambda: qpsolvers.solve_qp(P, g, A, h, solver=name, **kw)
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                x = run()
-                times = []
-                t_start = time.perf_counter()
-                for _ in range(max(1, repeats)):
-                    t0 = time.perf_counter()
-                    run()
-                    times.append(time.perf_counter() - t0)
-                    if time.perf_counter() - t_start > budget_s:
-                        break
-        except Exception as e:  # a back-end failing is a result, not a crash of the benchmark
-            out[name] = {"error": f"{type(e).__name__}: {e}"}
-            continue
-        entry = {"median_s": float(np.median(times)), "min_s": float(np.min(times)), "repeats": len(times),
-                 "settings": kw}
-        if x is not None and z_ref is not None:
-            entry["max_abs_dz"] = float(np.max(np.abs(np.asarray(x) - z_ref)))
-        else:
-            entry["max_abs_dz"] = None
-        out[name] = entry
-    return out
-
-
-def time_skip_reason(batch: int, rate, prev_call_s: float, max_seconds: float):
-    """Why a batch size is skipped for time, or None. The estimate is linear in the batch from the
-    previous batch size's rate (solves/s; None for the first size), and two calls (compilation's run
-    and one timed) must fit `max_seconds`. Linear extrapolation overestimates where a call is
-    latency-bound (a GPU at batch 1 takes ~6 ms for 1 instance or for 1000), so a size is skipped
-    only once the previous call itself (`prev_call_s` [s]) took a sixteenth of the budget."""
-    if rate is None or 2.0 * batch / rate <= max_seconds or prev_call_s < max_seconds / 16:
-        return None
-    return f"time: ~{batch / rate:.0f} s per call at the measured {rate:.3g} solves/s, limit {max_seconds:.0f} s"
-
-
-def _bytes_per_instance(n: int, m: int, itemsize: int, backend: str, config=None) -> int:
-    """Rough working memory of one solve (data, KKT matrices, iterates, temporaries)."""
-    if backend == "riccati":  # per stage: data, the factorisation's Q~, S~, R~, K and temporaries
-        nx, k = 2 * (3 + config.M), 4
-        return int((config.N * (8 * nx * nx + 6 * k * nx) + 30 * (n + m)) * itemsize)
-    per = 4 * n * n + 3 * m * n + 30 * (n + m)
-    if backend == "osqp":
-        per += 2 * m * n  # Ruiz-scaled copies
-    return int(per * itemsize)
-
-
-def _memory_budget() -> int:
-    """Bytes the batched runs may use: half the accelerator's memory, else a quarter of the host's."""
-    dev = jax.devices()[0]
-    try:
-        stats = dev.memory_stats() or {}
-        limit = stats.get("bytes_limit")
-        if limit:
-            return int(0.5 * limit)
-    except Exception:
-        pass
-    try:
-        host = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-        return int(0.25 * host)
-    except (ValueError, OSError, AttributeError):
-        return 4 << 30
 
 
 # ----------------------------------------------------------------------------------------------
@@ -312,7 +178,7 @@ def _bench_size(size: str, *, dtypes, configs, batches, repeats, reference_solve
                                     "objective": config.objective, "timing": config.timing},
            "n": int(n), "m": int(m), "n_problems": n_problems,
            "n_reference_failed": int(sum(r is None for r in refs)),
-           "reference": _reference_timing(*(a[0] for a in qps64), reference_solvers, repeats, max_seconds / 4, refs[0]),
+           "reference": reference_timing(*(a[0] for a in qps64), reference_solvers, repeats, max_seconds / 4, refs[0]),
            "dtypes": {}}
     for dtype_name in dtypes:
         dtype = jnp.float64 if dtype_name == "float64" else jnp.float32
@@ -382,7 +248,7 @@ def _bench_size(size: str, *, dtypes, configs, batches, repeats, reference_solve
             rate, prev_call_s = None, 0.0
             batched = _batched_solver(cfg, qp_layout(config))
             for b in batches:
-                need = b * _bytes_per_instance(n, m, itemsize, cfg.backend, config)
+                need = b * bytes_per_instance(n, m, itemsize, cfg.backend, config)
                 if need > memory_budget:
                     bres.append({"batch": b, "skipped": f"memory: needs ~{need / 2**30:.1f} GiB, "
                                                          f"budget {memory_budget / 2**30:.1f} GiB"})
@@ -461,7 +327,7 @@ def bench_gradients(size: str, solvers=None, batch: int = 64, repeats: int = 5, 
     solvers = {k: solver_config(k) for k in ("ipm", "riccati")} if solvers is None else dict(solvers)
     if not solvers:
         return {}
-    _require_positive_int("batch", batch)
+    require_positive_int("batch", batch)
     config = SIZES[size]()
     params = Params().astype(jnp.float64)
     rng = np.random.default_rng(seed)
@@ -554,12 +420,12 @@ def bench_qp(out_path, sizes=DEFAULTS["sizes"], batches=(1, 64), repeats: int = 
     unknown = set(backends) - set(BACKENDS)
     if unknown:
         raise ConfigError(f"unknown backend(s) {sorted(unknown)}; choose from {BACKENDS}")
-    _require_positive_int("grad_batch", grad_batch)  # before any work (the gradients run last)
-    _require_positive_int("repeats", repeats)
+    require_positive_int("grad_batch", grad_batch)  # before any work (the gradients run last)
+    require_positive_int("repeats", repeats)
     if not batches:
         raise ConfigError("batches: need at least one batch size")
     for b in batches:
-        _require_positive_int("every batch", b)
+        require_positive_int("every batch", b)
     def configs_of(size):  # in the order asked; "auto" under the name of the backend it picks
         configs = {}
         for k in backends:
@@ -574,7 +440,7 @@ def bench_qp(out_path, sizes=DEFAULTS["sizes"], batches=(1, 64), repeats: int = 
 
     configs = {size: configs_of(size) for size in sizes}  # before any work
     log = (lambda msg: print(msg, file=sys.stderr, flush=True)) if verbose else (lambda msg: None)
-    budget = memory_budget or _memory_budget()
+    budget = memory_budget or measure.memory_budget()
     t0 = time.perf_counter()
     result = {
         "benchmark": "flexjax qp",

@@ -25,7 +25,7 @@ from flexjax.exceptions import ConfigError
 from flexjax.files import atomic_json
 from flexjax.machine import device_info, utc_now
 from flexjax.closed_loop import loop_init
-from flexjax.sweep import SweepSpec
+from flexjax.sweep_spec import SweepSpec
 
 RECURSIONS = {
     "sequential": {},

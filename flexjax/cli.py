@@ -169,7 +169,7 @@ def _weights(a) -> tuple:
 
 def _spec(a, **kw):
     """The `SweepSpec` of the scenario options (`_add_scenario_arguments`) and `kw`."""
-    from flexjax.sweep import SweepSpec
+    from flexjax.sweep_spec import SweepSpec
 
     weights, settings = _weight_file(a)
     return SweepSpec(size=a.size, weights=weights, settings=settings, v_ref=(a.v_ref, a.v_ref_y), ds_form=a.ds_form,
@@ -343,7 +343,7 @@ def _add_scenario_arguments(s):
 
 def build_parser() -> argparse.ArgumentParser:
     from flexjax.scenarios import NAMES, SIZES
-    from flexjax.sweep import METHODS
+    from flexjax.sweep_spec import METHODS
 
     p = argparse.ArgumentParser(prog="flexjax", description="Flexible MPC gait generation (Dong et al. 2020) in JAX")
     sub = p.add_subparsers(dest="cmd", required=True)

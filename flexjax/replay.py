@@ -24,7 +24,7 @@ from flexjax.exceptions import ConfigError
 from flexjax.qp import Status
 from flexjax.closed_loop import Trajectory, simulate
 from flexjax.search import batch_setup, limits, push_velocities
-from flexjax.sweep import METHODS, SweepSpec
+from flexjax.sweep_spec import METHODS, SweepSpec
 
 
 @dataclasses.dataclass(frozen=True)

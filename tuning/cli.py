@@ -11,7 +11,7 @@ def _degrees(text: str) -> tuple:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from flexjax.sweep import METHODS
+    from flexjax.sweep_spec import METHODS
     from tuning.tune import TuneSpec
 
     d = TuneSpec()

@@ -13,7 +13,7 @@ from flexjax import recovery, search
 from flexjax.config import Params
 from flexjax.exceptions import ConfigError
 from flexjax.gait import GaitState
-from flexjax.sweep import METHODS, SweepSpec
+from flexjax.sweep_spec import METHODS, SweepSpec
 
 
 @dataclasses.dataclass(frozen=True)
@@ -23,7 +23,7 @@ class Problem:
 
     Attributes:
         size: "herdt", "fine" or "paper" (`flexjax.scenarios.SIZES`).
-        method: the step decisions, a method of `flexjax.sweep.METHODS` ("variable", "fixed",
+        method: the step decisions, a method of `flexjax.sweep_spec.METHODS` ("variable", "fixed",
             "search", "search_swing", "exact").
         v_ref: (2,) walking velocity reference [m/s].
         window_s, tol_mps, push_step: `flexjax.recovery.RecoveryCriteria`.

@@ -23,7 +23,7 @@ import flexjax as fj  # noqa: E402
 from flexjax import mpc, scenarios  # noqa: E402
 from flexjax.machine import device_info  # noqa: E402
 from flexjax.samples import random_states  # noqa: E402
-from flexjax.sweep import METHODS  # noqa: E402
+from flexjax.sweep_spec import METHODS  # noqa: E402
 
 
 def _time(f, *args, repeats):
@@ -40,7 +40,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", required=True)
     ap.add_argument("--sizes", nargs="+", default=["herdt", "fine"])
-    ap.add_argument("--modes", nargs="+", default=list(METHODS), help="the sweep's methods (flexjax.sweep.METHODS)")
+    ap.add_argument("--modes", nargs="+", default=list(METHODS), help="the sweep's methods (flexjax.sweep_spec.METHODS)")
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--backend", default="auto", help="ipm, riccati, or auto (SolverConfig's choice for the horizon)")

@@ -23,7 +23,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 from flexjax.search import batch_setup, capture_limits  # noqa: E402
-from flexjax.sweep import SweepSpec  # noqa: E402
+from flexjax.sweep_spec import SweepSpec  # noqa: E402
 
 
 def main():

@@ -33,7 +33,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from benchmarks.qp import first_call, timed  # noqa: E402
+from benchmarks.measure import first_call, timed  # noqa: E402
 from flexjax.machine import device_info, utc_now  # noqa: E402
 from flexjax.samples import random_states  # noqa: E402
 from flexjax.config import MPCConfig, Params, SolverConfig  # noqa: E402

@@ -9,7 +9,7 @@ import argparse, json
 import jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp, numpy as np
-from benchmarks.qp import first_call, timed
+from benchmarks.measure import first_call, timed
 from flexjax import mpc, stagewise, scenarios
 from flexjax.config import Params, SolverConfig
 from flexjax.machine import device_info
