@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 
 from flexjax import constraints, objectives
 from flexjax.config import MPCConfig, Params
@@ -48,12 +47,11 @@ class CopRows:
 @dataclasses.dataclass(frozen=True)
 class AxisProblem:
     """One axis of a `GaitProblem`: limits (eqs. 23-25 and the CoP boxes' sizes), cost terms (eq. 12 or
-    26) and CoP rows (eqs. 14-16, 22), plus known (2,) the feet on the ground f_{-1}, f_0 on this axis [m]."""
+    26) and CoP rows (eqs. 14-16, 22)."""
 
     limits: AxisLimits
     terms: AxisTerms
     cop: CopRows
-    known: jax.Array
 
 
 @jax.tree_util.register_dataclass
@@ -64,8 +62,8 @@ class GaitProblem:
     Attributes:
         sched: the support `Schedule` over the horizon (eq. 21).
         axes: (x, y) `AxisProblem`s.
-        feet_fixed: (M + 2, 2) `constraints.fixed_feet`: the feet on the ground and the previous
-            plan's footholds, which fix the coupled rows' foot line (eq. 20).
+        feet_fixed: (M + 2, 2) `constraints.fixed_feet`: the feet on the ground f_{-1}, f_0 (rows 0, 1)
+            and the previous plan's footholds, which fix the coupled rows' foot line (eq. 20).
         coupled: the coupled double-support rows `constraints.coupled_geometry` returns (dirs, mid
             (N, M + 2), active (N,)), or () for the double-support forms without them.
     """
@@ -93,8 +91,7 @@ def describe(state: GaitState, params: Params, config: MPCConfig, dtype) -> Gait
         cop = CopRows(*constraints.cop_reference(
             sched, ss_lo=lim.ss_lo, ss_hi=lim.ss_hi, ds_half=lim.ds_half, ds_form=config.ds_form, M=M, dtype=dtype,
             feet_axis=feet_fixed[:, a]))
-        known = jnp.stack([state.other[a], state.stance[a]]).astype(dtype)
-        axes.append(AxisProblem(limits=lim, terms=terms, cop=cop, known=known))
+        axes.append(AxisProblem(limits=lim, terms=terms, cop=cop))
     coupled = ()
     if constraints.coupled_directions(config.ds_form):
         coupled = constraints.coupled_geometry(sched, feet_fixed, params, config.ds_form, M)

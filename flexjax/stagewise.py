@@ -75,7 +75,7 @@ def build(state, params: Params, config: MPCConfig):
         sel = jnp.zeros((M, nx), dtype).at[jnp.arange(M), a * na + 3 + jnp.arange(M)].set(1.0)
         return w[..., 2:] @ sel
 
-    known = [ax.known for ax in prob.axes]  # f_{-1}, f_0
+    known = [prob.feet_fixed[:2, a] for a in range(2)]  # f_{-1}, f_0
     Q = jnp.zeros((nx, nx), dtype)
     S = jnp.zeros((nu, nx), dtype)
     R = jnp.zeros((nu, nu), dtype)

@@ -28,9 +28,9 @@ def test_describe_shapes_and_dtype_per_form(ds_form, dtype):
     assert prob.sched.double.shape == (8, N) and prob.feet_fixed.shape == (8, M + 2, 2)
     for ax in prob.axes:
         assert ax.cop.ref.shape == (8, N, M + 2) and ax.cop.lo.shape == ax.cop.hi.shape == (8, N)
-        assert ax.cop.active.dtype == jnp.bool_ and ax.known.shape == (8, 2)
+        assert ax.cop.active.dtype == jnp.bool_
         assert ax.terms.pos_feet.shape == (8, M + 2) and ax.terms.feet_rows.shape == (8, M, M + 2)
-        assert ax.cop.ref.dtype == ax.terms.pos_target.dtype == ax.known.dtype == dtype
+        assert ax.cop.ref.dtype == ax.terms.pos_target.dtype == prob.feet_fixed.dtype == dtype
         assert np.all(np.asarray(ax.cop.lo) <= np.asarray(ax.cop.hi))
     n_dirs = {"rotated": 2, "hull": 1}.get(ds_form, 0)
     if n_dirs:
@@ -40,8 +40,9 @@ def test_describe_shapes_and_dtype_per_form(ds_form, dtype):
     else:
         assert prob.coupled == ()
     # the feet on the ground are the state's, axis by axis
-    for a, ax in enumerate(prob.axes):
-        np.testing.assert_array_equal(np.asarray(ax.known), np.stack([states.other[:, a], states.stance[:, a]], -1))
+    for a in range(2):
+        np.testing.assert_array_equal(np.asarray(prob.feet_fixed[:, :2, a]),
+                                      np.stack([states.other[:, a], states.stance[:, a]], -1))
 
 
 def test_step_bounds_are_eqs_23_to_25():

@@ -219,7 +219,14 @@ def kkt_error(H, g, G, h, z, s, lam, *, layout: Layout = Layout()):
     return jnp.where(ok, scaled_error(rd, rp, mu, dscale, pscale), jnp.inf)
 
 
-def equality_qp(Hs, gs, Gs, hs, active, delta=1e-9, *, refine: int = 30, layout: Layout = Layout()):
+#: The dense EQP's regularisation (`equality_qp`'s delta): the first try, and the largest that a set whose
+#: refinement does not converge is retried with, ten times larger per retry (`polish`, and the backward pass
+#: of `flexjax.qp.solve`).
+EQP_DELTA = 1e-9
+EQP_DELTA_MAX = 1e-7
+
+
+def equality_qp(Hs, gs, Gs, hs, active, delta=EQP_DELTA, *, refine: int = 30, layout: Layout = Layout()):
     """The equality-constrained QP (EQP)  min 1/2 x^T Hs x + gs^T x  s.t.  Gs_A x = hs_A  on the rows
     `active` (m,) bool of an equilibrated problem (`equilibrated`: unit diagonal of Hs, unit rows of Gs):
     its KKT system  Hs x + Gs_A^T y = -gs,  Gs_A x = hs_A.
@@ -331,8 +338,8 @@ def _eqp_lu(Hs, gs, Gs, hs, active, refine, layout):
     return w[:n_], y, jnp.array(True)  # no delta to retry with
 
 
-def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30, delta: float = 1e-9,
-           delta_max: float = 1e-7, accept=0.0, layout: Layout = Layout()):
+def polish(H, g, G, h, z, s, lam, *, passes: int | None = None, refine: int = 30, delta: float = EQP_DELTA,
+           delta_max: float = EQP_DELTA_MAX, accept=0.0, layout: Layout = Layout()):
     """Active-set polishing of an approximate solution (z (n,), s (m,), lam (m,)) of the QP: the
     driver `flexjax.qp.active_set.polish` over this module's EQP solve.
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -73,19 +74,20 @@ def kkt_cotangents(H, g, G, h, z, lam, s, status, v_z, v_lam, v_s, *, layout: La
                 jnp.where(active, mv(G_, z_) - h_, 0.0))
 
     def adjoint(vz, vy):
-        # K w = (vz, vy) in the polish's scaled space: x = w_z / d, y_s = w_y / e
-        d, e = ipm.equilibrate(H, G)
-        Hs, Gs = d[:, None] * H * d[None, :], e[:, None] * G * d[None, :]
+        # K w = (vz, vy) is the EQP with linear term -vz and active bounds vy, solved in the polish's
+        # scaled space (`ipm.equilibrated`: w_z = d x, w_y = e y_s)
+        (Hs, gs, Gs, hs), (d, e) = ipm.equilibrated(H, -vz, G, vy)
+        tries = 1 + round(math.log10(ipm.EQP_DELTA_MAX / ipm.EQP_DELTA))
 
         def attempt(carry):  # delta ten times larger while the refinement does not converge
             i, _, _, _ = carry
-            x, ys, conv = ipm.equality_qp(Hs, -d * vz, Gs, e * vy, active, 1e-9 * 10.0 ** i.astype(H.dtype),
+            x, ys, conv = ipm.equality_qp(Hs, gs, Gs, hs, active, ipm.EQP_DELTA * 10.0 ** i.astype(H.dtype),
                                           layout=layout)
             return i + 1, x, ys, conv
 
         zero = jnp.zeros((), jnp.int32)
         init = (zero, jnp.zeros_like(vz), jnp.zeros_like(vy), jnp.array(False))
-        _, x, ys, conv = jax.lax.while_loop(lambda c: (c[0] < 3) & ~c[3], attempt, init)
+        _, x, ys, conv = jax.lax.while_loop(lambda c: (c[0] < tries) & ~c[3], attempt, init)
         return d * x, e * ys, conv, None
 
     return implicit.cotangents((H, g, G, h), z, y, active, status == Status.SOLVED, (v_z, v_lam, v_s),
