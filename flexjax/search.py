@@ -223,6 +223,21 @@ def batch_setup(directions_deg, params: Params, config: MPCConfig, init: GaitSta
                   jnp.asarray(init.com).dtype, runs)
 
 
+def on_plant(bt: Batch, plant) -> Batch:
+    """The batch `bt` with its trials run on another plant (static) from the same states: every
+    trial starts from the planner state, feet and measured CoM state of `bt`'s unpushed run at the
+    push sample (`trials.continued`), and is judged against that run continued on `plant`. The
+    capture limits of the two batches are therefore the same, and their maximum recoverable pushes
+    compare the plants alone. `bt` must keep its reference runs (`batch_setup(...,
+    keep_reference_runs=True)`)."""
+    if bt.reference_runs is None:
+        raise ValueError("on_plant needs the batch's reference runs: set it up with keep_reference_runs=True")
+    spec = dataclasses.replace(bt.spec, plant=plant)
+    runs, pool = trials.continued(bt.pool, bt.reference_runs, bt.spec.plant, spec)
+    return dataclasses.replace(bt, spec=spec, pool=pool, at_push=_at_push(runs, np.asarray(pool.i0), bt.params, spec),
+                               reference_runs=runs)
+
+
 def _reference_pool(init, pb, spec):
     """The `trials.Pool` of `trials.references` (under `jax.eval_shape`: what a stored pool must match)."""
     return trials.references(init, pb, spec)[1]

@@ -23,6 +23,7 @@ samples that running every trial to the end would (the sweep's wall times in the
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -121,6 +122,45 @@ def references(init: GaitState, params: Params, spec: TrialSpec):
         (`Trajectory` (R, K, ...) of the unpushed runs (as `simulate` with no push), `Pool` (R rows)).
     """
     return jax.vmap(_reference, in_axes=(None, 0, None))(init, params, spec)
+
+
+def _continued(start: LoopState, params: Params, i0, run: Trajectory, source, spec: TrialSpec):
+    com, vel = source.measure(start.plant)
+    gait = start.gait.replace(com=com, com_vel=vel)
+    s0 = start.replace(gait=gait, plant=spec.plant.init(gait))
+    none = Push.none(com.dtype)
+
+    def body(s, i):
+        s_next, rec = loop_step(s, i, params, spec.config, none, spec.plant)
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(i >= i0, a, b), s_next, s), rec
+
+    _, rec = jax.lax.scan(body, s0, jnp.arange(spec.K))
+    after = jnp.arange(spec.K) >= i0
+    tr = jax.tree_util.tree_map(lambda a, b: jnp.where(after.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+                                Trajectory(**rec), run)
+    return tr, Pool(start=s0, params=params, ref_vel=tr.com_vel, i0=i0)
+
+
+@functools.partial(jax.jit, static_argnums=(2,))
+def continued(pool: Pool, runs: Trajectory, source, spec: TrialSpec):
+    """The trials of `pool` moved to another plant (`spec.plant`) at their push samples.
+
+    Each row starts from the loop state its unpushed run had at the push sample, with that plant's
+    state made by `spec.plant.init` from the CoM position and velocity the run's own plant
+    (`source`, static) measured there; its unpushed reference is continued on `spec.plant` from
+    that sample. So both plants' trials start from the same planner state, feet and CoM state.
+
+    Args:
+        pool: `Pool` (R rows) of `references` on `source`. runs: the same references' `Trajectory`
+            (R, K, ...). source: the plant they ran on. spec: `TrialSpec` of the other plant (the
+            same K, config and criteria).
+
+    Returns:
+        (`Trajectory` (R, K, ...): `runs` before each push sample and the continued run from it,
+        `Pool` (R rows) of trials on `spec.plant`).
+    """
+    return jax.vmap(_continued, in_axes=(0, 0, 0, 0, None, None))(pool.start, pool.params, pool.i0, runs, source,
+                                                                    spec)
 
 
 def _take(tree, rows):

@@ -97,3 +97,30 @@ def test_bad_trial_input_is_rejected(setup):
         trials.run(pool, np.zeros(2, int), np.zeros((2, 2)), spec, slots=0)
     assert trials.slot_count(10, None) == 4 and trials.slot_count(10, 64) == 10
     assert trials.slot_count(1, None, n_devices=4) == 4
+
+
+def test_continued_on_the_same_plant_is_the_same_run(setup):
+    """Trials moved to a plant at the push sample (`trials.continued`, `search.on_plant`) start from the
+    state the reference run measured there: on the same plant, the same runs, pool and verdicts."""
+    from flexjax import search
+
+    p, cfg, init, rows_p, spec, refs, pool = setup
+    runs, moved = trials.continued(pool, refs, spec.plant, spec)
+    for name in ("com", "com_vel", "cop", "stance", "footholds", "capture_point"):
+        np.testing.assert_allclose(np.asarray(getattr(runs, name)), np.asarray(getattr(refs, name)), rtol=0,
+                                   atol=1e-9, err_msg=name)
+    np.testing.assert_array_equal(np.asarray(runs.status), np.asarray(refs.status))
+    np.testing.assert_array_equal(np.asarray(moved.i0), np.asarray(pool.i0))
+    np.testing.assert_allclose(np.asarray(moved.start.plant[1]), np.asarray(pool.start.plant[1]), rtol=0, atol=0)
+    rows = np.array([0, 1, 0, 1])
+    dv = np.array([[0.0, 0.2], [0.3, -0.1], [0.0, 0.8], [-0.5, 0.0]])
+    for a, b in zip(trials.run(moved, rows, dv, spec, slots=4), trials.run(pool, rows, dv, spec, slots=4)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+    bt = search.batch_setup([0.0, 90.0], p, cfg, init, CRIT)
+    with pytest.raises(ValueError, match="keep_reference_runs"):
+        search.on_plant(bt, spec.plant)
+    bt = search.batch_setup([0.0, 90.0], p, cfg, init, CRIT, keep_reference_runs=True)
+    other = search.on_plant(bt, spec.plant)
+    np.testing.assert_array_equal(other.at_push.ok, bt.at_push.ok)
+    np.testing.assert_allclose(other.at_push.capture_point, bt.at_push.capture_point, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(search.limits(other)[0], search.limits(bt)[0], rtol=0, atol=1e-12)

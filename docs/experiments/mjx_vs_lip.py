@@ -1,6 +1,12 @@
 """The biped's sweep beside the LIP's: per method and direction the maximum recoverable push of each, their
 ratio and the capture limit, from two `flexjax sweep` outputs with the same options but `--plant`.
 
+The two plants walk differently before the push, so each sweep's row starts from its own state, with its own
+capture limit. The third column removes that difference: the LIP's maximum push from the robot's own state at the
+push (`flexjax.search.on_plant`: the robot's planner state, feet and measured CoM state at the push sample, the
+unpushed LIP continued from there as the reference), searched here with the MJX sweep's options. Its capture limit
+is the robot's.
+
     python docs/experiments/mjx_vs_lip.py --mjx DIR --lip DIR --out DIR    # writes table.csv and polar.png
 """
 
@@ -8,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 
 import numpy as np
@@ -16,6 +23,32 @@ import numpy as np
 def rows_of(path):
     with open(os.path.join(path, "sweep.csv")) as f:
         return {(r["method"], float(r["direction_deg"])): r for r in csv.DictReader(f)}
+
+
+def lip_from_robot_states(mjx_dir):
+    """{(method, direction): LIP max push from the robot's state at the push [m/s]} and the same rows' capture limits,
+    for the MJX sweep in mjx_dir (its sweep.json's spec)."""
+    import jax
+
+    with open(os.path.join(mjx_dir, "sweep.json")) as f:
+        spec_d = json.load(f)["spec"]
+    jax.config.update("jax_enable_x64", spec_d.get("dtype", "float64") == "float64")
+    from flexjax import search
+    from flexjax.plants import LIPPlant
+    from flexjax.sweep_spec import SweepSpec
+
+    spec = SweepSpec(**spec_d)
+    out, limit = {}, {}
+    for m in spec.methods:
+        cfg = spec.config(m)
+        robot = search.batch_setup(spec.row_directions(), spec.params(), cfg, spec.init(cfg), spec.criteria(),
+                                   keep_reference_runs=True, plant=spec.plant_model())
+        lip = search.on_plant(robot, LIPPlant())
+        r = search.search_batch(lip, spec.resolution_mps, spec.v_max_mps, spec.refine_width, spec.slots, None)
+        for i, d in enumerate(robot.dirs):
+            out[(m, float(d))] = float(r.max_push_mps[i])
+            limit[(m, float(d))] = float(r.capture_limit_mps[i])
+    return out, limit
 
 
 def main():
@@ -28,12 +61,16 @@ def main():
     if set(mjx) != set(lip):
         raise SystemExit("the two sweeps have different methods or directions")
     os.makedirs(a.out, exist_ok=True)
+    same, same_limit = lip_from_robot_states(a.mjx)
     table = []
     for key in sorted(mjx):
         r, l = mjx[key], lip[key]
         vr, vl = float(r["max_push_mps"]), float(l["max_push_mps"])
         table.append({"method": key[0], "direction_deg": key[1], "robot_max_push_mps": vr, "lip_max_push_mps": vl,
-                      "ratio": vr / vl if vl > 0 else float("nan"), "capture_limit_mps": float(r["capture_limit_mps"]),
+                      "ratio": vr / vl if vl > 0 else float("nan"), "lip_from_robot_state_mps": same[key],
+                      "ratio_same_state": vr / same[key] if same[key] > 0 else float("nan"),
+                      "capture_limit_mps": float(r["capture_limit_mps"]),
+                      "limit_agrees": abs(same_limit[key] - float(r["capture_limit_mps"])) < 1e-3,
                       "robot_reference_ok": r["reference_ok"], "robot_saturated": r["saturated"]})
     with open(os.path.join(a.out, "table.csv"), "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(table[0]))
@@ -53,6 +90,8 @@ def main():
         th = np.deg2rad([t["direction_deg"] for t in rows])
         ax.plot(th, [t["lip_max_push_mps"] for t in rows], "--o", color=colour, ms=3, label=f"LIP, {method}")
         ax.plot(th, [t["robot_max_push_mps"] for t in rows], "-o", color=colour, ms=4, label=f"robot, {method}")
+        ax.plot(th, [t["lip_from_robot_state_mps"] for t in rows], ":s", color=colour, ms=3,
+                label=f"LIP from the robot's state, {method}")
     th = np.deg2rad([t["direction_deg"] for t in table if t["method"] == table[0]["method"]])
     ax.plot(th, [t["capture_limit_mps"] for t in table if t["method"] == table[0]["method"]], ":", color="k",
             label="capture limit")
