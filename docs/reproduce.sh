@@ -83,7 +83,7 @@ case $exp in
     run python docs/experiments/summarise.py push-phase "$scratch" ;;
   paper)
     sweep . --size paper --backend riccati --dir-step 1 --chunk-size 181 --slots 1024 --unroll 5 --block 10 \
-      --refine-width full --concurrent-methods ;;
+      --refine-width full ;;
   paper_exact) sweep . --size paper --methods exact --dir-step 10 --unroll 5 --refine-width full --slots 1024 --chunk-size 19 ;;
   walks)
     for sc in walk_push_variable walk_push_fixed walk_push_exact recover_one recover_multi recover_one_exact \

@@ -218,10 +218,10 @@ def cmd_sweep(a) -> int:
                  v_max_mps=a.v_max, chunk_size=a.chunk_size, refine_width=_refine_width(a), slots=a.slots)
     # with --distributed, run_sweep takes the process's place from jax; without it, from the options
     shard = {} if a.distributed else {"process_index": a.process_id, "process_count": a.num_processes}
-    check_run(shard.get("process_index"), shard.get("process_count"), a.concurrent_methods)
+    check_run(shard.get("process_index"), shard.get("process_count"))
     # only once the options are valid: a rejected command leaves the process's JAX settings alone
     _enable_x64(a.dtype)
-    rows = run_sweep(spec, a.out, progress=not a.quiet, concurrent=a.concurrent_methods, **shard)
+    rows = run_sweep(spec, a.out, progress=not a.quiet, **shard)
     if rows is None:
         print(f"process {a.process_id}: chunks written to {a.out}/chunks; process 0 writes the table")
         return 0
@@ -378,10 +378,6 @@ def build_parser() -> argparse.ArgumentParser:
                         "a trial stops when it fails and its slot takes the next one. The same table; on a GPU, "
                         "where a batch's time hardly grows with its size, more slots (e.g. all of a round's trials)")
     s.add_argument("--quiet", action="store_true")
-    s.add_argument("--concurrent-methods", action="store_true",
-                   help="run the methods of a chunk at once, one thread each, on the same devices (the same "
-                        "table; for a GPU, which a paper-size closed loop leaves mostly idle; refused on the CPU, where "
-                        "two executions at once can wedge XLA's thread pool)")
     s.add_argument("--distributed", action="store_true",
                    help="several processes (hosts) share the sweep through a shared --out: calls "
                         "jax.distributed.initialize (arguments below, or auto-detected on SLURM/Cloud TPU)")

@@ -15,7 +15,6 @@ import csv
 import dataclasses
 import os
 import sys
-import threading
 import time
 
 import jax
@@ -30,13 +29,13 @@ from flexjax.search import BOOL_KEYS, RESULT_KEYS, batch_setup, n_rounds, search
 from flexjax.sweep_spec import SweepSpec
 
 class _Progress:
-    """Progress bar with an ETA on stderr: the sum of named parts' progress (`set`), thread-safe.
+    """Progress bar with an ETA on stderr: the sum of named parts' progress (`set`).
     Work found stored (`skip`: a resumed sweep's finished rounds) fills the bar but not the rate
     the ETA extrapolates, which only the work computed in this run sets."""
 
     def __init__(self, total: int, stream=sys.stderr):
         self.total, self.t0, self.stream = max(total, 1), time.time(), stream
-        self.parts, self.skipped, self.lock = {}, 0.0, threading.Lock()
+        self.parts, self.skipped = {}, 0.0
 
     @property
     def done(self) -> float:
@@ -44,41 +43,35 @@ class _Progress:
 
     def skip(self, amount: float = 1.0):
         """`amount` of the progress set next was loaded, not computed."""
-        with self.lock:
-            self.skipped += amount
+        self.skipped += amount
 
     def set(self, part, value):
-        with self.lock:
-            self.parts[part] = value
-            done = self.done
-            el = time.time() - self.t0
-            computed = done - self.skipped
-            eta = el / computed * (self.total - done) if computed > 0 else float("nan")
-            w = 30
-            f = int(w * min(done / self.total, 1.0))
-            shown = f"{done:.1f}" if done % 1 else f"{int(done)}"
-            self.stream.write(f"\r[{'#' * f}{'.' * (w - f)}] {shown}/{self.total}  elapsed {el:6.1f}s  ETA {eta:6.1f}s")
-            self.stream.flush()
+        self.parts[part] = value
+        done = self.done
+        el = time.time() - self.t0
+        computed = done - self.skipped
+        eta = el / computed * (self.total - done) if computed > 0 else float("nan")
+        w = 30
+        f = int(w * min(done / self.total, 1.0))
+        shown = f"{done:.1f}" if done % 1 else f"{int(done)}"
+        self.stream.write(f"\r[{'#' * f}{'.' * (w - f)}] {shown}/{self.total}  elapsed {el:6.1f}s  ETA {eta:6.1f}s")
+        self.stream.flush()
 
     def close(self):
         self.stream.write("\n")
 
 
-def check_run(process_index: int | None, process_count: int | None, concurrent: bool) -> tuple[int, int]:
-    """`run_sweep`'s process place (index, count) and concurrency, validated (`ConfigError`)."""
+def check_run(process_index: int | None, process_count: int | None) -> tuple[int, int]:
+    """`run_sweep`'s process place (index, count), validated (`ConfigError`)."""
     index = jax.process_index() if process_index is None else int(process_index)
     count = jax.process_count() if process_count is None else int(process_count)
     if not (count >= 1 and 0 <= index < count):
         raise ConfigError(f"need 0 <= process_index < process_count, got {index} of {count}")
-    if concurrent and jax.default_backend() == "cpu":
-        raise ConfigError("concurrent methods need a GPU (or TPU): on the CPU two executions at once can "
-                          "wedge XLA's thread pool")
     return index, count
 
 
 def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_index: int | None = None,
-              process_count: int | None = None, wait_s: float = 24 * 3600.0, poll_s: float = 2.0,
-              concurrent: bool = False):
+              process_count: int | None = None, wait_s: float = 24 * 3600.0, poll_s: float = 2.0):
     """Run (or resume) the sweep and write sweep.csv, sweep.json and the plots into out_dir.
 
     The directions are split into chunks of `spec.chunk_size`; each chunk is computed for every
@@ -97,19 +90,12 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
         process_index, process_count: this process's place among the processes sharing the sweep
             (default `jax.process_index()`, `jax.process_count()`: 0 and 1 unless JAX's distributed
             runtime is initialised).
-        concurrent: run the methods of a chunk at once, one thread each, on the same devices. The
-            same table (each method computes what it would alone); for a GPU, where a paper-size closed
-            loop is bound by the latency of its sequential stage recursions and leaves the device
-            mostly idle, so two methods' kernels can share it. Not part of the key. Refused on the
-            CPU: there two executions at once can wedge XLA's CPU thread pool (measured: twice in
-            three tries, both threads waiting on their results forever), and they would share its
-            cores anyway.
 
     Returns:
         The table rows (list of dicts), one per method and direction, on process 0; None elsewhere.
     """
     t0 = time.time()
-    index, count = check_run(process_index, process_count, concurrent)
+    index, count = check_run(process_index, process_count)
     if spec.dtype == "float64" and not jax.config.jax_enable_x64:
         raise ConfigError("a float64 sweep needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) "
                           "first (the flexjax CLI does), or use dtype='float32'")
@@ -130,7 +116,6 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
     bar = _Progress(todo * n_iter + len(spec.methods) * len(mine)) if progress else None
     params = spec.params()
     methods = {m: (spec.config(m), spec.init(spec.config(m))) for m in spec.methods}
-    each = _in_threads if concurrent else (lambda f, ms: [f(m) for m in ms])
 
     def chunk(c):
         """(max-push parts per method, common-push parts per method) of chunk c, computed or loaded."""
@@ -158,7 +143,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
 
             return cached_chunk(path(m, c), key, compute)
 
-        first = dict(zip(methods, each(first_of, methods)))
+        first = {m: first_of(m) for m in methods}
         # recovery time of every method at the common recoverable push (Fig. 12c)
         common = np.min(np.stack([floats(first[m]["max_push_mps"]) for m in spec.methods]), axis=0)
 
@@ -182,7 +167,7 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
                 bar.set((c, "common", m), 1)
             return got
 
-        second = dict(zip(methods, each(second_of, methods)))
+        second = {m: second_of(m) for m in methods}
         return first, second, common
 
     parts = {c: chunk(c) for c in mine}
@@ -248,30 +233,6 @@ def run_sweep(spec: SweepSpec, out_dir: str, *, progress: bool = True, process_i
         meta["area_ratio_variable_over_fixed"] = area["variable"] / area["fixed"]
     atomic_json(os.path.join(out_dir, "sweep.json"), meta, indent=2, default=str)
     return rows
-
-
-def _in_threads(f, items) -> list:
-    """[f(x) for x in items], each call in a thread of its own; the first exception is raised
-    once all have ended. Daemon threads, joined in short waits: Ctrl-C stops the process at once
-    (every file is written atomically, so nothing finished is lost)."""
-    out, errors = [None] * len(items), [None] * len(items)
-
-    def run(i, x):
-        try:
-            out[i] = f(x)
-        except BaseException as e:  # noqa: BLE001  (re-raised in the calling thread)
-            errors[i] = e
-
-    threads = [threading.Thread(target=run, args=(i, x), daemon=True, name=f"sweep-{x}") for i, x in enumerate(items)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        while t.is_alive():
-            t.join(0.5)
-    for e in errors:
-        if e is not None:
-            raise e
-    return out
 
 
 def _polar_area(rows) -> float:

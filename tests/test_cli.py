@@ -98,8 +98,6 @@ def test_sweep_rejects_bad_options_before_simulating(tmp_path, capsys):
              ("--push-at", "0.5"): "before the nominal step", ("--push-at", "-1"): "push_at_s must be"}
     import jax
 
-    if jax.default_backend() == "cpu":  # concurrent methods are refused on the CPU (its thread pool wedged)
-        cases[("--concurrent-methods",)] = "concurrent methods need a GPU"
     for bad, message in cases.items():
         assert cli.main(["sweep", "--out", str(tmp_path / "x"), "--directions", "90", *bad]) == 2
         assert message in capsys.readouterr().err

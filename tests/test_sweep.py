@@ -411,27 +411,6 @@ def test_warm_started_sweep_gives_the_same_table(tmp_path, small_sweep_table, cl
     assert (tmp_path / "sweep.csv").read_text() == small_sweep_table
 
 
-def test_concurrent_methods_run_at_once_keep_order_and_raise():
-    """`--concurrent-methods` runs each method in a thread of its own (sweep._in_threads): the calls
-    really overlap (a two-party barrier would time out if they ran one after the other), results
-    keep the methods' order, and an exception in one reaches the caller. (The sweep itself refuses
-    the mode on the CPU: tests/test_cli.py.)"""
-    import threading
-
-    from flexjax.sweep import _in_threads
-
-    barrier = threading.Barrier(2, timeout=20)
-    assert _in_threads(lambda m: (barrier.wait(), m.upper())[1], ["variable", "fixed"]) == ["VARIABLE", "FIXED"]
-
-    def f(m):
-        if m == "fixed":
-            raise ValueError("fixed failed")
-        return m
-
-    with pytest.raises(ValueError, match="fixed failed"):
-        _in_threads(f, ["variable", "fixed"])
-
-
 def test_weight_settings_sweep_in_one_batched_run_equals_separate_sweeps(tmp_path, capsys, small_sweep_table):
     """`--weights` with a file of K named settings sweeps them in one run, with a setting column, and
     every row equals the same setting's own sweep; the single-setting key is unchanged by the option.

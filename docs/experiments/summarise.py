@@ -3,11 +3,14 @@
     python docs/experiments/summarise.py walks DIR             # DIR/<run>/trajectory.npz -> DIR/walks.csv
     python docs/experiments/summarise.py window-tolerance DIR  # DIR/w<W>_t<TOL>/sweep.csv -> DIR/table.csv, DIR/table.png
     python docs/experiments/summarise.py push-phase DIR        # DIR/at<S>/sweep.csv -> DIR/table.csv, DIR/table.png
+    python docs/experiments/summarise.py refine-width DIR      # DIR/rw_<W>/ (gpu/refine_width.sh W SECS --refine-width W)
+                                                               # -> DIR/rounds.csv, DIR/table.csv, DIR/table.png
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import pathlib
 import sys
 
@@ -107,6 +110,51 @@ def push_phase(root: pathlib.Path) -> None:
     fig.tight_layout(); fig.savefig(root / "table.png", dpi=100); plt.close(fig)
 
 
+def refine_width(root: pathlib.Path) -> None:
+    """Sweep folders of one spec but --refine-width (`gpu/refine_width.sh`, possibly stopped before the end):
+    rounds.csv, the compute time of every stored round and finished method chunk; table.csv, per method and
+    direction, the maximum push of every variant that finished that method (where any two differ); table.png."""
+    runs = {}
+    for d in sorted(root.glob("rw_*")):
+        tag = d.name[3:]
+        rounds = d / "chunks" / "rounds"
+        runs[tag] = {"rounds": {f.stem: json.loads(f.read_text())["elapsed_s"] for f in sorted(rounds.glob("*_round*.json"))},
+                     "chunks": {f.stem: json.loads(f.read_text()) for f in sorted((d / "chunks").glob("*_0000.json"))
+                                if not f.stem.startswith("common_")}}
+    if not runs:
+        raise SystemExit(f"no rw_*/ under {root}")
+    rows = []
+    for tag, r in runs.items():
+        for name, el in r["rounds"].items():
+            method, _, rnd = name.split("_")
+            rows.append({"variant": tag, "method": method, "part": rnd, "elapsed_s": round(el, 1)})
+        for name, c in r["chunks"].items():
+            rows.append({"variant": tag, "method": c["method"], "part": "chunk (references and every round)",
+                         "elapsed_s": round(c["elapsed_s"], 1)})
+    _write(root / "rounds.csv", rows)
+    table = []
+    for method in ("variable", "fixed"):
+        have = {t: r["chunks"][f"{method}_0000"] for t, r in runs.items() if f"{method}_0000" in r["chunks"]}
+        if len(have) < 2:
+            continue
+        first = next(iter(have.values()))
+        for i, d in enumerate(first["directions_deg"]):
+            v = {t: c["max_push_mps"][i] for t, c in have.items()}
+            if len(set(v.values())) > 1:
+                table.append({"method": method, "direction_deg": d, **{f"max_push_{t}_mps": x for t, x in v.items()},
+                              "capture_limit_mps": round(first["capture_limit_mps"][i], 4)})
+    if not table:
+        raise SystemExit("no two variants finished the same method, or every row is equal")
+    _write(root / "table.csv", table)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for method, marker in (("variable", "o"), ("fixed", "s")):
+        have = {t: r["chunks"][f"{method}_0000"] for t, r in runs.items() if f"{method}_0000" in r["chunks"]}
+        for t, c in have.items():
+            ax.plot(c["directions_deg"], c["max_push_mps"], marker=marker, ms=2, lw=0.8, label=f"{method}, --refine-width {t}")
+    ax.set_xlabel("push direction [deg]"); ax.set_ylabel("max recoverable push [m/s]"); ax.legend(fontsize=7)
+    fig.tight_layout(); fig.savefig(root / "table.png", dpi=100); plt.close(fig)
+
+
 def _write(path: pathlib.Path, rows: list) -> None:
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -115,7 +163,7 @@ def _write(path: pathlib.Path, rows: list) -> None:
 
 
 if __name__ == "__main__":
-    jobs = {"walks": walks, "window-tolerance": window_tolerance, "push-phase": push_phase}
+    jobs = {"walks": walks, "window-tolerance": window_tolerance, "push-phase": push_phase, "refine-width": refine_width}
     if len(sys.argv) != 3 or sys.argv[1] not in jobs:
         raise SystemExit(__doc__)
     jobs[sys.argv[1]](pathlib.Path(sys.argv[2]))

@@ -17,5 +17,5 @@ for w in jaxopt==0.8.5 matplotlib==3.11.2 contourpy==1.3.3 cycler==0.12.1 fontto
   python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp $plat -d .whl "$w"
 done
 mkdir -p .gpurun
-cp docs/experiments/gpu/{env,sweep,bench_qp,breakdown,headline,search,options}.sh .gpurun/
+cp docs/experiments/gpu/{env,sweep,bench_qp,breakdown,headline,search,refine_width,mjx}.sh .gpurun/
 du -sh .whl

@@ -11,7 +11,7 @@ export JAX_COMPILATION_CACHE_DIR=$PWD/.gpurun/pf/jaxcache
 python3 -c "import jax; print(jax.__version__, jax.devices())"
 start=$(date +%s)
 timeout -s INT -k 20 $SECS python3 -m flexjax.cli sweep --size paper --backend riccati --dir-step 1 \
-  --chunk-size 181 --slots 1024 --unroll 5 --block 10 --refine-width full --concurrent-methods --out .gpurun/pf \
+  --chunk-size 181 --slots 1024 --unroll 5 --block 10 --refine-width full --out .gpurun/pf \
   "$@" > $OUT/log.txt 2>&1
 rc=$?
 echo rc=$rc wall=$(( $(date +%s)-start ))
