@@ -29,7 +29,7 @@ declare -A ABOUT=(
   [tune_fixed]="flexjax tune for fixed timing, against the same baselines (~25-40 min)"
   [tune_exact]="flexjax tune for exact DCM timing, against the same baselines (~30 min)"
   [surrogate_rank]="the tuning surrogate's v* against the sweep's for 50 random weight settings x 3 directions (~70 min)"
-  [mjx_sweep]="the sweep on the MJX biped beside the LIP's: 5 directions, Herdt size, 0.05 m/s, 3 s window (~25 min)"
+  [mjx_sweep]="the sweep on the MJX biped beside the LIP's, and the LIP from the robot's states: 5 directions, Herdt size, 0.02 m/s, 3 s window (~12 min)"
   [bench_cpu]="flexjax bench qp on the CPU: latency, throughput and accuracy against the reference solvers (~10 min)"
 )
 
@@ -105,7 +105,7 @@ case $exp in
     run python docs/experiments/surrogate_rank.py --out "$scratch" --size fine --method variable --settings 50 \
       --directions 0,90,135 ;;
   mjx_sweep)
-    opts=(--directions 0,45,90,135,180 --resolution 0.05 --v-max 0.8 --window 3)
+    opts=(--directions 0,45,90,135,180 --resolution 0.02 --v-max 0.8 --window 3)
     sweep mjx --plant mjx "${opts[@]}"
     sweep lip "${opts[@]}"
     run python docs/experiments/mjx_vs_lip.py --mjx "$scratch/mjx" --lip "$scratch/lip" --out "$scratch" ;;

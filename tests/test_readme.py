@@ -174,7 +174,7 @@ def test_tuning_tables_match_their_summaries():
 
 
 def test_biped_table_matches_its_result_file():
-    """The README's robot / LIP table is docs/results/mjx_sweep/table.csv, rounded."""
+    """The README's robot / LIP / LIP-from-the-robot's-state table is docs/results/mjx_sweep/table.csv, rounded."""
     import csv
 
     with open(ROOT / "docs" / "results" / "mjx_sweep" / "table.csv") as f:
@@ -184,13 +184,14 @@ def test_biped_table_matches_its_result_file():
     directions = [float(c) for c in header.strip().strip("|").split("|")[1:]]
     checked = 0
     for ln in lines:
-        m = re.match(r"\s*\| robot / LIP, (\w+) \[m/s\] \|", ln)
+        m = re.match(r"\s*\| robot / LIP / LIP from the robot's state, (\w+) \[m/s\] \|", ln)
         if not m:
             continue
         cells = [c.strip() for c in ln.strip().strip("|").split("|")[1:]]
         for d, cell in zip(directions, cells, strict=True):
-            robot, lip = (c.strip() for c in cell.split("/"))
+            robot, lip, same = (c.strip() for c in cell.split("/"))
             row = table[(m.group(1), d)]
             assert _same(robot, row["robot_max_push_mps"]) and _same(lip, row["lip_max_push_mps"]), (m.group(1), d)
+            assert _same(same, row["lip_from_robot_state_mps"]), (m.group(1), d)
         checked += 1
     assert checked == 2

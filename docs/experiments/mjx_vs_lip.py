@@ -26,8 +26,8 @@ def rows_of(path):
 
 
 def lip_from_robot_states(mjx_dir):
-    """{(method, direction): LIP max push from the robot's state at the push [m/s]} and the same rows' capture limits,
-    for the MJX sweep in mjx_dir (its sweep.json's spec)."""
+    """{(method, direction): LIP max push from the robot's state at the push [m/s]} and the same rows' (capture
+    limit, own timing's limit) [m/s], for the MJX sweep in mjx_dir (its sweep.json's spec)."""
     import jax
 
     with open(os.path.join(mjx_dir, "sweep.json")) as f:
@@ -47,7 +47,7 @@ def lip_from_robot_states(mjx_dir):
         r = search.search_batch(lip, spec.resolution_mps, spec.v_max_mps, spec.refine_width, spec.slots, None)
         for i, d in enumerate(robot.dirs):
             out[(m, float(d))] = float(r.max_push_mps[i])
-            limit[(m, float(d))] = float(r.capture_limit_mps[i])
+            limit[(m, float(d))] = float(r.capture_limit_mps[i]), float(r.timing_limit_mps[i])
     return out, limit
 
 
@@ -69,8 +69,10 @@ def main():
         table.append({"method": key[0], "direction_deg": key[1], "robot_max_push_mps": vr, "lip_max_push_mps": vl,
                       "ratio": vr / vl if vl > 0 else float("nan"), "lip_from_robot_state_mps": same[key],
                       "ratio_same_state": vr / same[key] if same[key] > 0 else float("nan"),
-                      "capture_limit_mps": float(r["capture_limit_mps"]),
-                      "limit_agrees": abs(same_limit[key] - float(r["capture_limit_mps"])) < 1e-3,
+                      "capture_limit_mps": float(r["capture_limit_mps"]), "timing_limit_mps": float(r["timing_limit_mps"]),
+                      # the LIP's rows start from the robot's states: the same limits (to the stored digits)
+                      "limits_agree": (abs(same_limit[key][0] - float(r["capture_limit_mps"])) < 1e-5
+                                       and abs(same_limit[key][1] - float(r["timing_limit_mps"])) < 1e-5),
                       "robot_reference_ok": r["reference_ok"], "robot_saturated": r["saturated"]})
     with open(os.path.join(a.out, "table.csv"), "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(table[0]))
