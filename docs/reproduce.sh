@@ -30,6 +30,7 @@ declare -A ABOUT=(
   [tune_exact]="flexjax tune for exact DCM timing, against the same baselines (~30 min)"
   [surrogate_rank]="the tuning surrogate's v* against the sweep's for 50 random weight settings x 3 directions (~70 min)"
   [mjx_sweep]="the sweep on the MJX biped beside the LIP's, and the LIP from the robot's states: 5 directions, Herdt size, 0.02 m/s, 3 s window (~12 min)"
+  [mjx_why]="what the LIP leaves out, measured on the robot's pushed walks at its largest recovered push and the next (~2 min)"
   [bench_cpu]="flexjax bench qp on the CPU: latency, throughput and accuracy against the reference solvers (~10 min)"
 )
 
@@ -109,6 +110,9 @@ case $exp in
     sweep mjx --plant mjx "${opts[@]}"
     sweep lip "${opts[@]}"
     run python docs/experiments/mjx_vs_lip.py --mjx "$scratch/mjx" --lip "$scratch/lip" --out "$scratch" ;;
+  mjx_why)
+    run python docs/experiments/mjx_why.py --sweep docs/results/mjx_sweep/mjx --out "$scratch" \
+      --cases fixed:0:0,fixed:0:0.26,fixed:0:0.28,variable:90:0.44,variable:90:0.46,fixed:180:0.18,fixed:180:0.2 ;;
   bench_cpu)
     run flexjax bench qp --sizes herdt --backends ipm riccati --dtypes float64 --batches 1 256 --out "$scratch/bench_herdt.json"
     run flexjax bench qp --sizes paper --backends ipm riccati --block 10 --dtypes float64 --batches 1 16 \

@@ -47,6 +47,20 @@ def com_state(m, d):
     return c, jnp.sum(mass[:, None] * v, axis=0) / jnp.sum(mass)
 
 
+def angular_momentum(m, d):
+    """Centroidal angular momentum (3,) [kg m^2/s] of MJX data `d` (after its forward pass): the sum over the
+    bodies of R_i I_i R_i^T w_i + m_i (x_i - c) x v_i about the whole-robot CoM c (`com_state`). The LIP has none;
+    its rate moves the centroidal moment pivot away from the CoP by (-dL_y, dL_x) / (m g)."""
+    c, _ = com_state(m, d)
+    mass, inertia = m.body_mass[1:], m.body_inertia[1:]
+    rot, lin = d.cvel[1:, :3], d.cvel[1:, 3:]
+    r = d.xipos[1:] - d.subtree_com[m.body_rootid[1:]]
+    v = lin + jnp.cross(rot, r)
+    R = d.ximat[1:].reshape(-1, 3, 3)
+    spin = jnp.einsum("bij,bj,bkj,bk->bi", R, inertia, R, rot)  # R diag(I) R^T w
+    return jnp.sum(spin + mass[:, None] * jnp.cross(d.xipos[1:] - c, v), axis=0)
+
+
 def tilt(quat):
     """Roll and pitch (2,) [rad] of a unit quaternion (w, x, y, z) (rotations about world x and y)."""
     w, x, y, z = quat[0], quat[1], quat[2], quat[3]

@@ -12,7 +12,7 @@ from flexjax.closed_loop import Push, Trajectory, loop_init, loop_step
 from flexjax.config import MPCConfig, Params, validate_params
 from flexjax.exceptions import ConfigError
 from flexjax.gait import GaitState, validate_state
-from sims.plant import BipedPlant, tilt
+from sims.plant import BipedPlant, angular_momentum, com_state, tilt
 
 
 @jax.tree_util.register_dataclass
@@ -25,6 +25,9 @@ class BodyRecord:
         trunk: (K, 3) trunk frame position [m]. tilt: (K, 2) trunk roll and pitch [rad].
         bodies: (K, nbody, 3) every body's frame position [m] (for a stick figure).
         joints: (K, 12) joint angles [rad]. qpos: (K, 19) the whole MuJoCo position (for its renderer).
+        com_height: (K,) the whole-robot CoM's height [m]. angular_momentum: (K, 3) its centroidal angular
+            momentum [kg m^2/s] (`sims.plant.angular_momentum`). actuator_force: (K, 12) the joint servos'
+            torques [N m] (each within the model's forcerange).
     """
 
     cop: jax.Array
@@ -33,14 +36,19 @@ class BodyRecord:
     bodies: jax.Array
     joints: jax.Array
     qpos: jax.Array
+    com_height: jax.Array
+    angular_momentum: jax.Array
+    actuator_force: jax.Array
 
 
 def _run(init: GaitState, params: Params, config: MPCConfig, n_samples: int, push: Push, plant: BipedPlant):
     def one(s, i):
         s, rec = loop_step(s, i, params, config, push, plant)
         d = s.plant.data
+        m = plant.models[0]
         body = BodyRecord(cop=s.plant.cop, trunk=d.qpos[:3], tilt=tilt(d.qpos[3:7]), bodies=d.xpos,
-                          joints=d.qpos[7:], qpos=d.qpos)
+                          joints=d.qpos[7:], qpos=d.qpos, com_height=com_state(m, d)[0][2],
+                          angular_momentum=angular_momentum(m, d), actuator_force=d.actuator_force)
         return s, (rec, body)
 
     _, (rec, body) = jax.lax.scan(one, loop_init(init, config, plant), jnp.arange(n_samples))

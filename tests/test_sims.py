@@ -9,7 +9,7 @@ import pytest
 
 import flexjax as fj
 from sims import kinematics, robot
-from sims.plant import BipedPlant, BipedState, com_state
+from sims.plant import BipedPlant, BipedState, angular_momentum, com_state
 from sims.walk import simulate
 
 jax.config.update("jax_enable_x64", True)
@@ -87,6 +87,24 @@ def test_com_velocity_and_push_against_finite_differences():
     np.testing.assert_allclose(c1, c, atol=1e-12)
 
 
+def test_angular_momentum_against_mujoco():
+    """`angular_momentum` of MJX data equals MuJoCo's own centroidal angular momentum (`mj_subtreeVel`:
+    subtree_angmom of the trunk, about the whole robot's CoM) in a random moving pose."""
+    from mujoco import mjx
+
+    m, mx = PLANT.models
+    d = _standing(m, PLANT.spec)
+    rng = np.random.default_rng(2)
+    d.qpos[7:] += 0.2 * rng.standard_normal(12)
+    d.qvel[:] = 0.5 * rng.standard_normal(m.nv)
+    mujoco.mj_forward(m, d)
+    mujoco.mj_subtreeVel(m, d)
+    want = d.subtree_angmom[1].copy()
+    assert np.linalg.norm(want) > 0.1  # the pose really turns
+    got = np.asarray(angular_momentum(m, mjx.forward(mx, mjx.put_data(m, d))))
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * (1 + np.linalg.norm(want)))
+
+
 def mjx_integrate(mx, d, h):
     m = PLANT.models[0]
     q = np.asarray(d.qpos).copy()
@@ -134,6 +152,10 @@ def test_walks_20_s_at_0_4_mps_with_the_realised_cop_following_the_plan():
     single = tr.support > 0
     err = np.linalg.norm(body.cop - tr.cop, axis=1)[single]
     assert np.sqrt(np.mean(err ** 2)) < 0.03
+    # the record's CoM height and joint torques: about the standing height, within the servos' limits
+    assert np.all(np.abs(body.com_height - 1.0) < 0.05), (body.com_height.min(), body.com_height.max())
+    limit = PLANT.models[0].actuator_forcerange[:, 1]
+    assert np.all(np.abs(body.actuator_force) <= limit * (1 + 1e-9)) and body.angular_momentum.shape == (400, 3)
 
 
 def test_sweep_spec_names_its_plant():
