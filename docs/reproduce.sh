@@ -31,6 +31,8 @@ declare -A ABOUT=(
   [surrogate_rank]="the tuning surrogate's v* against the sweep's for 50 random weight settings x 3 directions (~70 min)"
   [mjx_sweep]="the sweep on the MJX biped beside the LIP's, and the LIP from the robot's states: 5 directions, Herdt size, 0.02 m/s, 3 s window (~12 min)"
   [mjx_why]="what the LIP leaves out, measured on the robot's pushed walks at its largest recovered push and the next (~2 min)"
+  [mjx_dcm_gain]="the walking controller's DCM feedback gain against the robot's and the LIP's maximum push (~15 min)"
+  [mjx_scenario]="the paper's walking push on the MJX biped against the LIP, and its picture (~5 min)"
   [bench_cpu]="flexjax bench qp on the CPU: latency, throughput and accuracy against the reference solvers (~10 min)"
 )
 
@@ -112,7 +114,14 @@ case $exp in
     run python docs/experiments/mjx_vs_lip.py --mjx "$scratch/mjx" --lip "$scratch/lip" --out "$scratch" ;;
   mjx_why)
     run python docs/experiments/mjx_why.py --sweep docs/results/mjx_sweep/mjx --out "$scratch" \
-      --cases fixed:0:0,fixed:0:0.26,fixed:0:0.28,variable:90:0.44,variable:90:0.46,fixed:180:0.18,fixed:180:0.2 ;;
+      --cases fixed:0:0,fixed:0:0.28,fixed:0:0.3,variable:90:0.46,variable:90:0.48,fixed:180:0.24,fixed:180:0.26 ;;
+  mjx_dcm_gain)
+    run python docs/experiments/mjx_dcm_gain.py --sweep docs/results/mjx_sweep/mjx --gains 0.5,1,2,3 \
+      --directions 0,90,180 --out "$scratch" ;;
+  mjx_scenario)
+    run python docs/experiments/mjx_gpu.py --out "$scratch" --parts scenario
+    mv "$scratch/mjx_gpu.json" "$scratch/scenario.json"
+    run flexjax sim render --scenario walk_push_variable --out "$scratch" ;;
   bench_cpu)
     run flexjax bench qp --sizes herdt --backends ipm riccati --dtypes float64 --batches 1 256 --out "$scratch/bench_herdt.json"
     run flexjax bench qp --sizes paper --backends ipm riccati --block 10 --dtypes float64 --batches 1 16 \

@@ -35,7 +35,7 @@ def _biped():
 
 
 PLANTS = {"lip": LIPPlant, "mjx": _biped}
-ALGORITHM_VERSION = 11  # part of the chunk key: a new version whenever the search, the QP, the plant, the fall
+ALGORITHM_VERSION = 12  # part of the chunk key: a new version whenever the search, the QP, the plant, the fall
 # test or the limits compute something else, so chunks computed by another version are never reused (the key also
 # holds the resolved Params, MPCConfigs and initial states, `SweepSpec._resolved`)
 

@@ -23,6 +23,9 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--push", type=float, default=0.2, help="push size m/s (0: no push)")
     r.add_argument("--push-step", type=int, default=4, help="0-based step at whose start the push is applied")
     r.add_argument("--duration", type=float, default=6.0, help="s")
+    r.add_argument("--scenario", default=None, choices=["walk_push_variable", "walk_push_fixed"],
+                   help="the walking push of `flexjax walk --scenario` instead (its params, state, push, timing and "
+                        "duration; --size still applies, the other walk options do not)")
     return ap
 
 
@@ -48,18 +51,24 @@ def _render(a) -> int:
 
     jax.config.update("jax_enable_x64", True)
     import flexjax as fj
+    from flexjax import scenarios
     from flexjax.scenarios import SIZES
     from sims import render
     from sims.plant import BipedPlant
     from sims.walk import simulate
 
-    config = SIZES[a.size](timing=a.method)
-    params = fj.Params.with_weights("tracking", v_ref=np.array([a.v_ref, 0.0]))
-    init = fj.initial_state(params, config)
-    th = np.deg2rad(a.direction)
-    push = fj.Push(dv=np.array([a.push * np.sin(th), -a.push * np.cos(th)]), step=np.asarray(a.push_step),
-                   k=np.asarray(0))
-    K = int(round(a.duration / config.T))
+    if a.scenario:
+        sc = scenarios.make(a.scenario, size=a.size)
+        config, params, init, push, K = sc.config, sc.params, sc.init, sc.push, sc.n_samples
+        a.push_step = int(sc.push.step)
+    else:
+        config = SIZES[a.size](timing=a.method)
+        params = fj.Params.with_weights("tracking", v_ref=np.array([a.v_ref, 0.0]))
+        init = fj.initial_state(params, config)
+        th = np.deg2rad(a.direction)
+        push = fj.Push(dv=np.array([a.push * np.sin(th), -a.push * np.cos(th)]), step=np.asarray(a.push_step),
+                       k=np.asarray(0))
+        K = int(round(a.duration / config.T))
     plant = BipedPlant()
     tr, body = jax.tree_util.tree_map(np.asarray, simulate(init, params, config, K, push, plant))
     lip = jax.tree_util.tree_map(np.asarray, fj.simulate(init, params, config, K, push))

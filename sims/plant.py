@@ -89,13 +89,14 @@ class BipedPlant:
     Attributes:
         spec: `sims.robot.BipedSpec` (dimensions, gains, physics settings).
         model_path: an MJCF file to load instead of the built-in model (same names; `sims.robot.load`).
-        swing_height: swing foot lift [m]. k_dcm: the controller's DCM feedback gain.
+        swing_height: swing foot lift [m]. k_dcm: the controller's DCM feedback gain (`sims.walker`); the
+            default recovers the largest pushes of the gains in docs/results/mjx_dcm_gain/.
     """
 
     spec: robot.BipedSpec = robot.BipedSpec()
     model_path: str | None = None
     swing_height: float = 0.05
-    k_dcm: float = 1.0
+    k_dcm: float = 2.0
 
     @property
     def feet(self):

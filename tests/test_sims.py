@@ -197,6 +197,8 @@ def test_sim_render_rejects_bad_options(capsys):
 
     assert main(["sim", "render", "--duration", "-1"]) == 2
     assert "error" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # argparse: only the walking pushes are robot scenarios
+        main(["sim", "render", "--scenario", "recover_one"])
 
 
 @pytest.mark.slow
