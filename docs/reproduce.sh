@@ -30,6 +30,7 @@ declare -A ABOUT=(
   [tune_exact]="flexjax tune for exact DCM timing, against the same baselines (~30 min)"
   [surrogate_rank]="the tuning surrogate's v* against the sweep's for 50 random weight settings x 3 directions (~70 min)"
   [mjx_sweep]="the sweep on the MJX biped beside the LIP's, and the LIP from the robot's states: 5 directions, Herdt size, 0.02 m/s, 3 s window (~12 min)"
+  [mjx_sweep_heldout]="the same at 22.5, 67.5, 112.5 and 157.5 deg, directions the controller's gain was not chosen on (~12 min)"
   [mjx_why]="what the LIP leaves out, measured on the robot's pushed walks at its largest recovered push and the next (~2 min)"
   [mjx_dcm_gain]="the walking controller's DCM feedback gain against the robot's and the LIP's maximum push (~15 min)"
   [mjx_scenario]="the paper's walking push on the MJX biped against the LIP, and its picture (~5 min)"
@@ -112,6 +113,11 @@ case $exp in
     sweep mjx --plant mjx "${opts[@]}"
     sweep lip "${opts[@]}"
     run python docs/experiments/mjx_vs_lip.py --mjx "$scratch/mjx" --lip "$scratch/lip" --out "$scratch" ;;
+  mjx_sweep_heldout)
+    opts=(--directions 22.5,67.5,112.5,157.5 --resolution 0.02 --v-max 0.8 --window 3)
+    sweep mjx --plant mjx "${opts[@]}"
+    sweep lip "${opts[@]}"
+    run python docs/experiments/mjx_vs_lip.py --mjx "$scratch/mjx" --lip "$scratch/lip" --out "$scratch" ;;
   mjx_why)
     run python docs/experiments/mjx_why.py --sweep docs/results/mjx_sweep/mjx --out "$scratch" \
       --cases fixed:0:0,fixed:0:0.28,fixed:0:0.3,variable:90:0.46,variable:90:0.48,fixed:180:0.24,fixed:180:0.26 ;;
@@ -141,7 +147,7 @@ case $exp in  # keep the docs small: table.png summarises the settings, the pape
     done ;;
   replay) rm -f "$out"/*/walk_xy.png "$out"/*/walk_time.png ;;
   tune*) rm -f "$out"/checkpoint.json ;;  # the resume state (summary.json holds the results)
-  mjx_sweep) rm -f "$out"/*/*.png ;;  # polar.png compares the two
+  mjx_sweep*) rm -f "$out"/*/*.png ;;  # polar.png compares the two
 esac
 { echo "# bash docs/reproduce.sh $exp   (\$S: a scratch folder; its tables, metadata and plots are copied here)"
   printf '%s\n' "${cmds[@]}"; } > "$out/command.txt"

@@ -14,8 +14,6 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import numpy as np  # noqa: E402
-
 import flexjax as fj  # noqa: E402
 from flexjax import scenarios  # noqa: E402
 from tuning.report import nominal_walking  # noqa: E402
