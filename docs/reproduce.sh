@@ -31,6 +31,7 @@ declare -A ABOUT=(
   [surrogate_rank]="the tuning surrogate's v* against the sweep's for 50 random weight settings x 3 directions (~70 min)"
   [mjx_sweep]="the sweep on the MJX biped beside the LIP's, and the LIP from the robot's states: 5 directions, Herdt size, 0.02 m/s, 3 s window (~12 min)"
   [mjx_sweep_heldout]="the same at 22.5, 67.5, 112.5 and 157.5 deg, directions the controller's gain was not chosen on (~12 min)"
+  [mjx_sweep_fine]="the MJX sweep beside the LIP's at the fine size (T = 0.05 s; ~11 min)"
   [mjx_why]="what the LIP leaves out, measured on the robot's pushed walks at its largest recovered push and the next (~2 min)"
   [mjx_dcm_gain]="the walking controller's DCM feedback gain against the robot's and the LIP's maximum push (~15 min)"
   [mjx_scenario]="the paper's walking push on the MJX biped against the LIP, and its picture (~5 min)"
@@ -115,6 +116,11 @@ case $exp in
     run python docs/experiments/mjx_vs_lip.py --mjx "$scratch/mjx" --lip "$scratch/lip" --out "$scratch" ;;
   mjx_sweep_heldout)
     opts=(--directions 22.5,67.5,112.5,157.5 --resolution 0.02 --v-max 0.8 --window 3)
+    sweep mjx --plant mjx "${opts[@]}"
+    sweep lip "${opts[@]}"
+    run python docs/experiments/mjx_vs_lip.py --mjx "$scratch/mjx" --lip "$scratch/lip" --out "$scratch" ;;
+  mjx_sweep_fine)
+    opts=(--size fine --directions 0,45,90,135,180 --resolution 0.02 --v-max 0.8 --window 3)
     sweep mjx --plant mjx "${opts[@]}"
     sweep lip "${opts[@]}"
     run python docs/experiments/mjx_vs_lip.py --mjx "$scratch/mjx" --lip "$scratch/lip" --out "$scratch" ;;
