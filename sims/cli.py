@@ -60,7 +60,6 @@ def _render(a) -> int:
     if a.scenario:
         sc = scenarios.make(a.scenario, size=a.size)
         config, params, init, push, K = sc.config, sc.params, sc.init, sc.push, sc.n_samples
-        a.push_step = int(sc.push.step)
     else:
         config = SIZES[a.size](timing=a.method)
         params = fj.Params.with_weights("tracking", v_ref=np.array([a.v_ref, 0.0]))
@@ -73,7 +72,7 @@ def _render(a) -> int:
     tr, body = jax.tree_util.tree_map(np.asarray, simulate(init, params, config, K, push, plant))
     lip = jax.tree_util.tree_map(np.asarray, fj.simulate(init, params, config, K, push))
     os.makedirs(a.out, exist_ok=True)
-    pushed = np.flatnonzero((tr.step_index == a.push_step) & (tr.k == 0))
+    pushed = np.flatnonzero((tr.step_index == int(np.asarray(push.step))) & (tr.k == np.asarray(push.k)))
     push_time = float(tr.t[pushed[0]]) if len(pushed) else None
     fall = lambda x: float(x.t[np.argmax(x.fallen)]) if x.fallen.any() else -1.0
     files = {"animation": render.stick_figure(os.path.join(a.out, "walk.gif"), body.bodies, tr.t, plant.spec,

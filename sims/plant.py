@@ -38,24 +38,27 @@ def _models(spec: robot.BipedSpec, path: str | None):
         return m, mjx.put_model(m, impl="jax")
 
 
+def _body_velocities(m, d):
+    """Every body's angular velocity (nbody - 1, 3) [rad/s] and the linear velocity of its CoM (nbody - 1, 3)
+    [m/s], in world axes, from MJX data `d`'s `cvel` (spatial velocities about the root's subtree CoM)."""
+    rot, lin = d.cvel[1:, :3], d.cvel[1:, 3:]
+    return rot, lin + jnp.cross(rot, d.xipos[1:] - d.subtree_com[m.body_rootid[1:]])
+
+
 def com_state(m, d):
     """Whole-robot CoM (3,) [m] and CoM velocity (3,) [m/s] of MJX data `d` (after its forward pass)."""
     mass = m.body_mass[1:]
-    c = d.subtree_com[1]
-    rot, lin = d.cvel[1:, :3], d.cvel[1:, 3:]
-    v = lin + jnp.cross(rot, d.xipos[1:] - d.subtree_com[m.body_rootid[1:]])
-    return c, jnp.sum(mass[:, None] * v, axis=0) / jnp.sum(mass)
+    _, v = _body_velocities(m, d)
+    return d.subtree_com[1], jnp.sum(mass[:, None] * v, axis=0) / jnp.sum(mass)
 
 
 def angular_momentum(m, d):
     """Centroidal angular momentum (3,) [kg m^2/s] of MJX data `d` (after its forward pass): the sum over the
     bodies of R_i I_i R_i^T w_i + m_i (x_i - c) x v_i about the whole-robot CoM c (`com_state`). The LIP has none;
     its rate moves the centroidal moment pivot away from the CoP by (-dL_y, dL_x) / (m g)."""
-    c, _ = com_state(m, d)
+    c = d.subtree_com[1]
     mass, inertia = m.body_mass[1:], m.body_inertia[1:]
-    rot, lin = d.cvel[1:, :3], d.cvel[1:, 3:]
-    r = d.xipos[1:] - d.subtree_com[m.body_rootid[1:]]
-    v = lin + jnp.cross(rot, r)
+    rot, v = _body_velocities(m, d)
     R = d.ximat[1:].reshape(-1, 3, 3)
     spin = jnp.einsum("bij,bj,bkj,bk->bi", R, inertia, R, rot)  # R diag(I) R^T w
     return jnp.sum(spin + mass[:, None] * jnp.cross(d.xipos[1:] - c, v), axis=0)

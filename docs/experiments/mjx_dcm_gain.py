@@ -9,20 +9,12 @@ sweep's other options (its sweep.json's spec), in the directions given.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 
 import jax
 
-
-def write(rows, path):
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        for row in rows:
-            w.writerow({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in row.items()})
+import csv_rows
 
 
 def main():
@@ -59,7 +51,7 @@ def main():
                          "timing_limit_mps": round(float(r.timing_limit_mps[i]), 4),
                          "robot_reference_ok": bool(r.reference_ok[i])})
             print(rows[-1], flush=True)
-        write(rows, os.path.join(a.out, "table.csv"))  # after every gain: a stopped scan keeps what it finished
+        csv_rows.write(os.path.join(a.out, "table.csv"), rows)  # after every gain: a stopped scan keeps what it finished
     import matplotlib
 
     matplotlib.use("Agg")

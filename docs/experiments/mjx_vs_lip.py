@@ -19,6 +19,8 @@ import os
 
 import numpy as np
 
+import csv_rows
+
 
 def rows_of(path):
     with open(os.path.join(path, "sweep.csv")) as f:
@@ -74,11 +76,7 @@ def main():
                       "limits_agree": (abs(same_limit[key][0] - float(r["capture_limit_mps"])) < 1e-5
                                        and abs(same_limit[key][1] - float(r["timing_limit_mps"])) < 1e-5),
                       "robot_reference_ok": r["reference_ok"], "robot_saturated": r["saturated"]})
-    with open(os.path.join(a.out, "table.csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(table[0]))
-        w.writeheader()
-        for t in table:
-            w.writerow({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in t.items()})
+    csv_rows.write(os.path.join(a.out, "table.csv"), table)
     import matplotlib
 
     matplotlib.use("Agg")

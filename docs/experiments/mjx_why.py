@@ -20,12 +20,13 @@ measured over the window after the push, up to its fall:
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 
 import jax
 import numpy as np
+
+import csv_rows
 
 
 def measures(tr, body, i0: int, i_end: int, omega: float, T: float, mass: float, torque_limit, joint_names):
@@ -89,12 +90,7 @@ def main():
                **measures(tr, body, i0, int(i_end), float(params.omega), cfg.T, mass, limit, names)}
         rows.append(row)
         print(row, flush=True)
-    os.makedirs(a.out, exist_ok=True)
-    with open(os.path.join(a.out, "why.csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{x:.4g}" if isinstance(x, float) else x) for k, x in r.items()})
+    csv_rows.write(os.path.join(a.out, "why.csv"), rows)
     import matplotlib
 
     matplotlib.use("Agg")
