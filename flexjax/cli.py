@@ -176,7 +176,7 @@ def _spec(a, **kw):
                      window_s=a.window, tol_mps=a.tol, push_step=a.push_step, push_at_s=a.push_at,
                      dtype=a.dtype,
                      warm_start=a.warm_start, backend=_backend(a), unroll=a.unroll,
-                     block=a.block, plant=a.plant, **kw)
+                     block=a.block, plant=a.plant, landing=a.landing, **kw)
 
 
 def _directions(a) -> tuple:
@@ -333,6 +333,9 @@ def _add_scenario_arguments(s):
     s.add_argument("--weights", default="tracking", help="'tracking', 'paper', 'search', or a JSON file: 6 weights (a list, or {\"weights\": [...]} as "
                         "flexjax tune writes), or several named settings ({\"settings\": {\"name\": [6 weights], ...}}), "
                         "swept in one batched run with a setting column")
+    s.add_argument("--landing", default="sample", choices=["sample", "exact"],
+                   help="when the swing foot lands: at the end of the sample its duration rounds to (default), or at "
+                        "the planned duration itself, inside its sample (methods variable and fixed, the LIP)")
     s.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     s.add_argument("--backend", default="auto", choices=["auto", "ipm", "riccati"], help=BACKEND_HELP)
     add_recursion_arguments(s)

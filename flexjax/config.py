@@ -35,6 +35,7 @@ TIMINGS = ("variable", "fixed", "search", "exact")
 SEARCH_MAX_STEP_S = 1.0
 DISCRETISATIONS = ("exact", "taylor")
 COST_SCALINGS = ("time", "sample")
+LANDINGS = ("sample", "exact")
 SOLVERS = ("ipm", "osqp", "riccati")
 #: `SolverConfig(backend="auto")`: horizons of at least this many samples solve stage-wise, in blocks of the
 #: largest divisor of N up to AUTO_BLOCK (`SolverConfig.resolved`)
@@ -167,6 +168,11 @@ class MPCConfig:
         swing_choice: with timing "search" only: while both feet are on the ground (the double support
             at a step's start), also plan every duration with the other foot stepping, and take the
             best of both (`flexjax.step_search`). The feet then need not alternate.
+        landing: when the closed loop's swing foot lands (`flexjax.closed_loop`). "sample": at the end
+            of the sample its planned duration rounds to. "exact" (timings "variable" and "fixed", the
+            exact LIP plant): at the planned duration itself, inside its sample, so that a step lasts
+            what was planned and landing times are differentiable (in the plan, t_step, t_step_min
+            and t_step_max).
     """
 
     N: int = 16
@@ -179,6 +185,7 @@ class MPCConfig:
     cost_scaling: str = "time"
     solver: SolverConfig = SolverConfig()
     swing_choice: bool = False
+    landing: str = "sample"
 
     def __post_init__(self):
         for name, value, allowed in (
@@ -187,6 +194,7 @@ class MPCConfig:
             ("timing", self.timing, TIMINGS),
             ("discretisation", self.discretisation, DISCRETISATIONS),
             ("cost_scaling", self.cost_scaling, COST_SCALINGS),
+            ("landing", self.landing, LANDINGS),
         ):
             if value not in allowed:
                 raise ConfigError(f"{name}={value!r} unknown; choose one of {allowed}")
@@ -199,6 +207,9 @@ class MPCConfig:
         if self.swing_choice is not False and (self.swing_choice is not True or self.timing != "search"):
             raise ConfigError(f"swing_choice must be True or False and needs timing 'search', got "
                               f"swing_choice={self.swing_choice!r} with timing {self.timing!r}")
+        if self.landing == "exact" and self.timing not in ("variable", "fixed"):
+            raise ConfigError(f"landing 'exact' needs timing 'variable' or 'fixed' (a duration that is not on the "
+                              f"sample grid), got timing {self.timing!r}, whose durations are whole samples")
         object.__setattr__(self, "solver", self.solver.resolved(self.N))
         if self.N % self.solver.block:
             raise ConfigError(f"solver block {self.solver.block} must divide the horizon N = {self.N} "

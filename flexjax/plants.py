@@ -9,6 +9,9 @@ hashable object with the same methods:
     push(plant_state, dv (2,)) -> plant_state           (a CoM velocity change [m/s])
     landed(plant_state, planned (2,)) -> (2,)           (where the swing foot is once it has landed)
     fallen(plant_state) -> () bool                      (a fall the capture test cannot see)
+
+A plant that integrates a landing inside a sample (`Command.touchdown`, `MPCConfig.landing = "exact"`)
+says so with a true class attribute `lands_inside_sample`; the closed loop refuses exact landing on others.
 """
 
 from __future__ import annotations
@@ -33,8 +36,12 @@ class Command:
         target: (2,) the plan's next foothold, where the swing foot lands [m].
         t: () time since the current step started [s]. t_double: () its double-support duration [s].
         t_land: () the planned landing time since the step started [s] (the end of this sample when
-            the swing foot lands in it).
+            the swing foot lands in it on the sample grid).
         left: () bool, the stance foot is the left foot.
+        touchdown: () time from the sample's start to the swing foot's landing inside it [s]; T where
+            it lands at the sample's end or not at all (`MPCConfig.landing`).
+        cop_after: (2,) the CoP to hold from the touchdown to the sample's end [m] (in the new double
+            support; unused where touchdown = T).
     """
 
     cop: jax.Array
@@ -45,28 +52,35 @@ class Command:
     t_double: jax.Array
     t_land: jax.Array
     left: jax.Array
+    touchdown: jax.Array
+    cop_after: jax.Array
 
 
 @jax.tree_util.register_static
 @dataclasses.dataclass(frozen=True)
 class LIPPlant:
-    """The linear inverted pendulum of eq. (1), integrated exactly (CoP constant over a sample).
+    """The linear inverted pendulum of eq. (1), integrated exactly: the CoP is `cmd.cop` up to the
+    touchdown and `cmd.cop_after` from it to the sample's end (a landing inside the sample).
 
     Attributes:
         method: "exact" (default) or "taylor" (the paper's truncated eq. 3, for comparison).
     """
 
     method: str = "exact"
+    lands_inside_sample = True
 
     def init(self, gait):
         return (jnp.asarray(gait.com), jnp.asarray(gait.com_vel))
 
     def step(self, plant_state, cmd: Command, params, T: float):
         com, vel = plant_state
-        A, B = lip.discretise(params.omega, T, self.method)
         x = jnp.stack([com, vel])  # (2 [pos, vel], 2 [axis])
-        x_next = A @ x + B[:, None] * cmd.cop[None, :]
-        return (x_next[0], x_next[1])
+        # two pieces of constant CoP; the second lasts 0 where the foot does not land inside the
+        # sample (A = I and B = 0 exactly there, so the result is the one-piece sample's)
+        for dt, cop in ((cmd.touchdown, cmd.cop), (T - cmd.touchdown, cmd.cop_after)):
+            A, B = lip.discretise(params.omega, dt, self.method)
+            x = A @ x + B[:, None] * cop[None, :]
+        return (x[0], x[1])
 
     def measure(self, plant_state):
         return plant_state

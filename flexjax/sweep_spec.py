@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from flexjax import recovery, scenarios, trials
-from flexjax.config import WEIGHT_SETS, MPCConfig, Params, SolverConfig, validate_params
+from flexjax.config import LANDINGS, WEIGHT_SETS, MPCConfig, Params, SolverConfig, validate_params
 from flexjax.exceptions import ConfigError
 from flexjax.gait import GaitState, initial_state
 from flexjax.plants import LIPPlant
@@ -81,6 +81,9 @@ class SweepSpec:
             the round's trials). The same table up to rounding; part of the key unless None.
         plant: "lip" (the exact LIP) or "mjx" (the 12-DoF biped of `sims`, MuJoCo MJX). Part of the
             key unless "lip".
+        landing: `MPCConfig.landing`: "sample" (default) or "exact" (methods "variable" and "fixed",
+            the LIP plant: the foot lands at the planned duration inside its sample). Part of the key
+            unless "sample".
     """
 
     directions_deg: tuple = tuple(float(d) for d in range(0, 181, 10))
@@ -105,6 +108,7 @@ class SweepSpec:
     block: int | None = None
     slots: int | None = None
     plant: str = "lip"
+    landing: str = "sample"
 
     def __post_init__(self):
         self._normalise()
@@ -120,6 +124,11 @@ class SweepSpec:
         if self.plant != "lip" and any(METHODS[m].get("swing_choice") for m in self.methods):
             raise ConfigError("the swing choice (method search_swing) runs on the LIP only: the biped's walker "
                               "swings the foot that alternation gives it")
+        if self.landing not in LANDINGS:
+            raise ConfigError(f"landing {self.landing!r} unknown; choose one of {LANDINGS}")
+        if self.landing == "exact" and (self.plant != "lip" or set(self.methods) - {"variable", "fixed"}):
+            raise ConfigError(f"landing 'exact' applies to the methods variable and fixed on the LIP plant, got methods "
+                              f"{self.methods} on plant {self.plant!r}")
         if self.size not in scenarios.SIZES:
             raise ConfigError(f"size {self.size!r} unknown; choose one of {sorted(scenarios.SIZES)}")
         for w in (self.weights, *(w for _, w in self.settings)):
@@ -198,7 +207,8 @@ class SweepSpec:
         if spec["settings"]:
             del spec["weights"]  # unused
         for name, default in (("refine_width", 1), ("unroll", 1), ("block", 1),
-                              ("slots", None), ("settings", []), ("plant", "lip"), ("push_at_s", 0.0)):
+                              ("slots", None), ("settings", []), ("plant", "lip"), ("push_at_s", 0.0),
+                              ("landing", "sample")):
             if spec[name] == default:
                 del spec[name]
         blob = json.dumps({"spec": spec, "resolved": self._resolved(), "algorithm": ALGORITHM_VERSION}, sort_keys=True)
@@ -213,7 +223,10 @@ class SweepSpec:
         for m in self.methods:
             config = self.config(m)
             init = self.init(config)
-            out[m] = {"config": dataclasses.asdict(config),
+            cfg = dataclasses.asdict(config)
+            if cfg["landing"] == "sample":
+                del cfg["landing"]  # the default keys a sweep as it did without the option
+            out[m] = {"config": cfg,
                       "init": {f.name: np.asarray(getattr(init, f.name)).tolist() for f in dataclasses.fields(init)}}
         if self.dtype == "float32":
             out["x64"] = bool(jax.config.jax_enable_x64)
@@ -238,7 +251,7 @@ class SweepSpec:
 
     def config(self, method: str) -> MPCConfig:
         return scenarios.SIZES[self.size](**METHODS[method], ds_form=self.ds_form, objective="walk",
-                                          solver=self.solver())
+                                          solver=self.solver(), landing=self.landing)
 
     def params(self) -> Params:
         """The sweep's `Params` (unbatched), in its dtype."""

@@ -349,3 +349,106 @@ def test_failed_solves_keep_the_last_plan():
     d = np.abs(landed - np.asarray(init.stance))
     assert d[0] <= float(p.step_max[0]) + 1e-12 and float(p.lateral_min) - 1e-12 <= d[1] <= float(p.step_max[1]) + 1e-12
     assert np.all(np.isfinite(np.asarray(tr.cop)))
+
+
+def _landing_times(tr):
+    """Times [s] at which the swing foot landed: the touchdown inside the sample before each new step."""
+    steps, t, td = np.asarray(tr.step_index), np.asarray(tr.t), np.asarray(tr.touchdown)
+    i = np.flatnonzero(np.diff(steps))
+    return t[i] + td[i]
+
+
+def _two_piece_lip(tr, omega, T, push_at, dv):
+    """Independent closed-form LIP per sample (cosh / sinh): `cop` up to the touchdown, `cop_after` from it."""
+    com, vel = np.asarray(tr.com), np.asarray(tr.com_vel)
+    cop, after, td = np.asarray(tr.cop), np.asarray(tr.cop_after), np.asarray(tr.touchdown)
+    c, v, cs, vs = com[0].copy(), vel[0].copy(), [], []
+    for j in range(len(td)):
+        if j == push_at:
+            v = v + dv
+        cs.append(c.copy()); vs.append(v.copy())
+        for dt, p in ((td[j], cop[j]), (T - td[j], after[j])):
+            ch, sh = np.cosh(omega * dt), np.sinh(omega * dt)
+            c, v = p + (c - p) * ch + v / omega * sh, (c - p) * omega * sh + v * ch
+    return np.array(cs), np.array(vs)
+
+
+@pytest.mark.parametrize("timing", ["fixed", "variable"])
+def test_exact_landing_steps_last_the_planned_duration_and_follows_the_lip(timing):
+    """With MPCConfig(landing="exact") the foot lands at the planned duration inside its sample (Herdt size,
+    T = 0.1 s): fixed timing with t_step = 0.473 s steps every 0.473 s; variable timing after a forward
+    push of 0.5 m/s shortens steps to durations off the sample grid, never below t_step_min. The CoM
+    follows the LIP with the CoP held piecewise constant around each touchdown, to 1e-9."""
+    cfg = fj.MPCConfig.herdt(timing=timing, ds_form="hull", landing="exact")
+    p = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]),
+                               t_step=np.array(0.473 if timing == "fixed" else 0.5))
+    dv = np.array([0.2, 0.05]) if timing == "fixed" else np.array([0.5, 0.0])
+    tr = simulate(fj.initial_state(p, cfg), p, cfg, 50, Push(dv=dv, step=np.asarray(4), k=np.asarray(0)))
+    assert not np.asarray(tr.fallen).any() and np.all(np.asarray(tr.status) == fj.Status.SOLVED)
+    durations = np.diff(_landing_times(tr))
+    td = np.asarray(tr.touchdown)
+    assert np.sum(td < cfg.T - 1e-9) >= 3  # landings inside samples
+    if timing == "fixed":
+        np.testing.assert_allclose(durations, 0.473, atol=1e-9)
+    else:
+        off_grid = np.abs(durations / cfg.T - np.round(durations / cfg.T)) > 1e-3
+        assert durations.min() < 0.45 and durations.min() >= 0.3 - 1e-9 and off_grid.any(), durations
+    push_at = int(np.flatnonzero((np.asarray(tr.step_index) == 4) & (np.asarray(tr.k) == 0))[0])
+    cs, vs = _two_piece_lip(tr, float(p.omega), cfg.T, push_at, dv)
+    np.testing.assert_allclose(np.asarray(tr.com), cs, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(tr.com_vel), vs, atol=1e-9)
+
+
+def test_exact_landing_on_the_grid_is_the_sample_landing():
+    """Nominal walking with steps of whole samples (t_step 0.5 s at T = 0.1 s): exact landing gives the
+    sample grid's run, to the solver's accuracy."""
+    p = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]))
+    cfg = fj.MPCConfig.herdt(ds_form="hull")
+    a = simulate(fj.initial_state(p, cfg), p, cfg, 40)
+    b = simulate(fj.initial_state(p, cfg), p, cfg.replace(landing="exact"), 40)
+    np.testing.assert_array_equal(np.asarray(a.step_index), np.asarray(b.step_index))
+    np.testing.assert_allclose(np.asarray(b.com), np.asarray(a.com), atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(a.touchdown), cfg.T)
+
+
+def test_exact_landing_gradient_through_the_landing_time_matches_finite_differences():
+    """d/dt_step of the CoM state after the first and second landings (fine size, fixed timing, t_step =
+    0.473 s, exact landing: the path runs through the touchdown inside the sample) against central
+    differences; each output on its own and their sum, since a backward pass that drops a solve for one
+    cotangent and not another is not linear (the dense QP's adjoint once zeroed a solve whose refinement
+    reached 1e-13 but not its stop test)."""
+    cfg = fj.MPCConfig.fine(timing="fixed", ds_form="hull", landing="exact")
+    p = fj.Params.with_weights("tracking", v_ref=np.array([0.4, 0.0]), t_step=np.array(0.473))
+    init = fj.initial_state(p, cfg)
+
+    def outs(ts):
+        tr = simulate_unchecked(init, p.replace(t_step=ts), cfg, 22)
+        return jnp.stack([tr.com[11, 0], tr.com_vel[11, 1], tr.com[21, 1], tr.com_vel[21, 0]])
+
+    f = jax.jit(outs)
+    h = 1e-4
+    fd = (np.asarray(f(jnp.asarray(0.473 + h))) - np.asarray(f(jnp.asarray(0.473 - h)))) / (2 * h)
+    grads = [float(jax.jit(jax.grad(lambda ts, i=i: outs(ts)[i]))(jnp.asarray(0.473))) for i in range(4)]
+    total = float(jax.jit(jax.grad(lambda ts: jnp.sum(outs(ts))))(jnp.asarray(0.473)))
+    assert np.max(np.abs(fd)) > 1e-2  # the landing time moves the state
+    np.testing.assert_allclose(grads, fd, rtol=1e-4, atol=1e-6 * np.max(np.abs(fd)))
+    np.testing.assert_allclose(total, np.sum(fd), rtol=1e-4)
+
+
+def test_exact_landing_is_refused_where_it_does_not_apply():
+    with pytest.raises(fj.FlexjaxError, match="landing"):
+        fj.MPCConfig(landing="sometimes")
+    with pytest.raises(fj.FlexjaxError, match="timing 'variable' or 'fixed'"):
+        fj.MPCConfig(timing="search", landing="exact")
+    with pytest.raises(fj.FlexjaxError, match="landing 'exact'"):
+        SweepSpec(methods=("variable", "exact"), landing="exact")
+
+    from flexjax.plants import LIPPlant
+
+    class Coarse(LIPPlant):
+        lands_inside_sample = False
+
+    p = fj.Params.with_weights("tracking")
+    cfg = fj.MPCConfig.herdt(landing="exact")
+    with pytest.raises(fj.FlexjaxError, match="inside a sample"):
+        simulate(fj.initial_state(p, cfg), p, cfg, 3, None, Coarse())

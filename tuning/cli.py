@@ -22,6 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", default=d.problem.size, choices=["herdt", "fine", "paper"])
     p.add_argument("--method", default=d.problem.method, choices=sorted(METHODS),
                    help="step decisions (the sweep's methods)")
+    p.add_argument("--landing", default=d.problem.landing, choices=["sample", "exact"],
+                   help="when the swing foot lands (flexjax sweep --landing): exact gives the gradient the landing times")
     p.add_argument("--v-ref", type=float, default=d.problem.v_ref[0], help="forward velocity reference m/s")
     p.add_argument("--train", default=",".join(f"{x:g}" for x in d.train_deg), help="training directions, deg")
     p.add_argument("--heldout", default=",".join(f"{x:g}" for x in d.heldout_deg), help="held-out directions, deg")
@@ -47,7 +49,7 @@ def main(argv=None) -> int:
 
     a = build_parser().parse_args(argv)
     baselines = () if a.baselines.strip() in ("", "none") else tuple(b.strip() for b in a.baselines.split(","))
-    spec = TuneSpec(problem=metric.Problem(size=a.size, method=a.method, v_ref=(a.v_ref, 0.0)),
+    spec = TuneSpec(problem=metric.Problem(size=a.size, method=a.method, v_ref=(a.v_ref, 0.0), landing=a.landing),
                     train_deg=_degrees(a.train), heldout_deg=_degrees(a.heldout), start=a.start, steps=a.steps,
                     lr=a.lr, baselines=baselines, popsize=a.popsize, eval_every=a.eval_every, seed=a.seed)
     s = tune(spec, a.out, progress=not a.quiet)

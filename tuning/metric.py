@@ -28,6 +28,8 @@ class Problem:
         v_ref: (2,) walking velocity reference [m/s].
         window_s, tol_mps, push_step: `flexjax.recovery.RecoveryCriteria`.
         resolution_mps, v_max_mps: the search's resolution and upper end [m/s].
+        landing: `MPCConfig.landing` ("sample", or "exact": the landing time, and so the step
+            duration, reaches the closed loop continuously; methods "variable" and "fixed").
     """
 
     size: str = "fine"
@@ -38,6 +40,7 @@ class Problem:
     push_step: int = 4
     resolution_mps: float = 0.01
     v_max_mps: float = 1.5
+    landing: str = "sample"
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -51,7 +54,7 @@ class Problem:
         scenario, criteria and initial state are the metric's, so the two cannot drift apart)."""
         return SweepSpec(methods=(self.method,), size=self.size, v_ref=self.v_ref, window_s=self.window_s,
                          tol_mps=self.tol_mps, push_step=self.push_step, resolution_mps=self.resolution_mps,
-                         v_max_mps=self.v_max_mps)
+                         v_max_mps=self.v_max_mps, landing=self.landing)
 
     def config(self):
         return self.sweep.config(self.method)

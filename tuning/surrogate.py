@@ -21,8 +21,10 @@ gradient is zero almost everywhere. The surrogate is a smooth margin of both tes
   gradients, `flexjax.qp.solve_qp`): the bisection is not differentiated.
 
 theta are the natural logarithms of the weights a1..a6 (`log_weights`), so every setting is legal
-(positive) and a step in theta is a relative change. Step durations reach the closed loop as whole
-sample counts (`flexjax.closed_loop`): their path contributes nothing to the gradient.
+(positive) and a step in theta is a relative change. With the default landing on the sample grid,
+step durations reach the closed loop as whole sample counts (`flexjax.closed_loop`) and their path
+contributes nothing to the gradient; with `MPCConfig.landing = "exact"` the foot lands at the planned
+duration inside its sample, and the gradient includes the path through the landing times.
 """
 
 from __future__ import annotations

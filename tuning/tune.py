@@ -109,7 +109,10 @@ class TuneSpec:
         return w
 
     def key(self) -> str:
-        blob = json.dumps(dataclasses.asdict(self), sort_keys=True, default=str)
+        d = dataclasses.asdict(self)
+        if d["problem"]["landing"] == "sample":
+            del d["problem"]["landing"]  # the default keys a run as it did without the option
+        blob = json.dumps(d, sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     def surrogate_spec(self) -> surrogate.SurrogateSpec:

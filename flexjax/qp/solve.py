@@ -15,8 +15,13 @@ import jax
 import jax.numpy as jnp
 
 from flexjax.qp import implicit, ipm
-from flexjax.qp.rows import Layout
+from flexjax.qp.rows import Layout, Rows
 from flexjax.qp.status import Status
+
+
+#: KKT residual, relative to 1 + the data's largest entry, at which a float64 adjoint solve of the backward
+#: pass counts as exact (float32's LU keeps its own test)
+_ADJOINT_TOL64 = 1e-10
 
 
 @jax.tree_util.register_dataclass
@@ -78,12 +83,19 @@ def kkt_cotangents(H, g, G, h, z, lam, s, status, v_z, v_lam, v_s, *, layout: La
         # scaled space (`ipm.equilibrated`: w_z = d x, w_y = e y_s)
         (Hs, gs, Gs, hs), (d, e) = ipm.equilibrated(H, -vz, G, vy)
         tries = 1 + round(math.log10(ipm.EQP_DELTA_MAX / ipm.EQP_DELTA))
+        rows, a = Rows(Gs, layout), active.astype(H.dtype)
+        scale = 1.0 + jnp.maximum(jnp.max(jnp.abs(gs)), jnp.max(jnp.abs(hs)))
 
-        def attempt(carry):  # delta ten times larger while the refinement does not converge
+        def attempt(carry):  # delta ten times larger while the solution is not accurate
             i, _, _, _ = carry
             x, ys, conv = ipm.equality_qp(Hs, gs, Gs, hs, active, ipm.EQP_DELTA * 10.0 ** i.astype(H.dtype),
                                           layout=layout)
-            return i + 1, x, ys, conv
+            # accurate also where the refinement's own stop test (a correction at rounding level, or
+            # stalled) did not fire: its KKT residual within _ADJOINT_TOL64 of the data (a well-conditioned
+            # adjoint can reach 1e-13 and still run into the refinement's cap at every delta)
+            r = jnp.maximum(jnp.max(jnp.abs(gs + mv(Hs, x) + rows.rmv(a * ys))), jnp.max(jnp.abs(a * (rows.mv(x) - hs))))
+            accurate = (r <= _ADJOINT_TOL64 * scale) if H.dtype == jnp.float64 else False
+            return i + 1, x, ys, conv | accurate
 
         zero = jnp.zeros((), jnp.int32)
         init = (zero, jnp.zeros_like(vz), jnp.zeros_like(vy), jnp.array(False))
