@@ -19,6 +19,7 @@ declare -A ABOUT=(
   [search]="the default sweep with every step decision mode (fixed, the paper's rule, 'search' with and without the swing choice, 'exact'), their nominal walking and cost (~20 min)"
   [search_fine]="the same at T = 0.05 s, N = 32, without the swing choice (~35 min)"
   [search_swing_fine]="the search with the swing choice at T = 0.05 s, N = 32 (GPU: ~3 min on one H200; CPU: over 8 h)"
+  [landing]="the default and fine sweeps with the foot landing on the sample grid and at the planned duration (--landing exact; ~12 min)"
   [push_phase]="the default sweep with the push 0, 0.1, 0.2, 0.3 and 0.4 s into the 0.5 s step (~6 min)"
   [window_tolerance_fine]="7 directions, T = 0.05 s, 5 settings of the recovery window and tolerance (~17 min)"
   [paper]="the full paper-size sweep: 181 directions, T = 0.01 s, N = 150 (GPU: ~18 min on one H100)"
@@ -31,7 +32,7 @@ declare -A ABOUT=(
   [surrogate_rank]="the tuning surrogate's v* against the sweep's for 50 random weight settings x 3 directions (~70 min)"
   [mjx_sweep]="the sweep on the MJX biped beside the LIP's, and the LIP from the robot's states: 5 directions, Herdt size, 0.02 m/s, 3 s window (~12 min)"
   [mjx_sweep_heldout]="the same at 22.5, 67.5, 112.5 and 157.5 deg, directions the controller's gain was not chosen on (~12 min)"
-  [mjx_sweep_fine]="the MJX sweep beside the LIP's at the fine size (T = 0.05 s; ~11 min)"
+  [mjx_sweep_fine]="the MJX sweep beside the LIP's at the fine size (T = 0.05 s), 19 directions (GPU: ~5.5 min on one H100, ~4.5 of them compiling; then ~13 min of LIP sweep and comparison on a 2-core CPU)"
   [mjx_why]="what the LIP leaves out, measured on the robot's pushed walks at its largest recovered push and the next (~2 min)"
   [mjx_dcm_gain]="the walking controller's DCM feedback gain against the robot's and the LIP's maximum push (~15 min)"
   [mjx_scenario]="the paper's walking push on the MJX biped against the LIP, and its picture (~5 min)"
@@ -83,6 +84,12 @@ case $exp in
       run python docs/experiments/timing_cost.py --out "$scratch/cost_cpu.json" --sizes herdt fine --batch 64
     fi ;;
   search_swing_fine) sweep . --weights search --methods search_swing --size fine --backend riccati --chunk-size 64 ;;
+  landing)
+    for l in sample exact; do
+      sweep "herdt_$l" --landing "$l"
+      sweep "fine_$l" --size fine --backend riccati --chunk-size 64 --landing "$l"
+    done
+    run python docs/experiments/summarise.py landing "$scratch" ;;
   push_phase)
     for at in 0.0 0.1 0.2 0.3 0.4; do sweep "at$at" --push-at "$at"; done
     run python docs/experiments/summarise.py push-phase "$scratch" ;;
@@ -120,8 +127,9 @@ case $exp in
     sweep lip "${opts[@]}"
     run python docs/experiments/mjx_vs_lip.py --mjx "$scratch/mjx" --lip "$scratch/lip" --out "$scratch" ;;
   mjx_sweep_fine)
-    opts=(--size fine --directions 0,45,90,135,180 --resolution 0.02 --v-max 0.8 --window 3)
-    sweep mjx --plant mjx "${opts[@]}"
+    opts=(--size fine --directions 0,10,20,30,40,50,60,70,80,90,100,110,120,130,140,150,160,170,180 --resolution 0.02
+          --v-max 0.8 --window 3)
+    sweep mjx --plant mjx "${opts[@]}" --chunk-size 19 --slots 190
     sweep lip "${opts[@]}"
     run python docs/experiments/mjx_vs_lip.py --mjx "$scratch/mjx" --lip "$scratch/lip" --out "$scratch" ;;
   mjx_why)
@@ -147,6 +155,7 @@ rm -rf "$out"; mkdir -p "$out"
 case $exp in  # keep the docs small: table.png summarises the settings, the paper-size walks show the scenarios
   window_tolerance*) rm -f "$out"/w*_t*/*.png ;;
   push_phase) rm -f "$out"/at*/*.png ;;
+  landing) rm -f "$out"/*/*.png ;;
   walks)  # plots of the paper-size runs and of the searched timing's fine-size recoveries
     for d in "$out"/*_herdt "$out"/*_fine; do
       case $d in *recover_*_search_fine) ;; *) rm -f "$d"/*.png ;; esac

@@ -23,7 +23,7 @@ def _enable_x64(dtype: str):
 def trajectory_arrays(tr, T: float, push_index: int = -1) -> dict:
     """The `trajectory.npz` arrays (K samples, S steps) from a `Trajectory`."""
     g = {k: np.asarray(getattr(tr, k)) for k in ("t", "com", "com_vel", "cop", "stance", "support", "status",
-                                                  "step_index", "step_duration", "fallen")}
+                                                  "step_index", "step_duration", "fallen", "touchdown")}
     landings = np.flatnonzero(np.diff(g["step_index"]) > 0) + 1
     starts = np.concatenate([[0], landings])
     footholds = g["stance"][starts]
@@ -31,11 +31,13 @@ def trajectory_arrays(tr, T: float, push_index: int = -1) -> dict:
     fall = int(np.argmax(g["fallen"])) if g["fallen"].any() else len(g["t"])
     ends = np.minimum(np.concatenate([landings, [len(g["t"])]]), max(fall, 1))
     ends = np.maximum(ends, starts)
+    # a step that starts or ends at a landing inside a sample (exact landing) starts or ends at its touchdown
+    lead = lambda i: np.where(np.isin(i, landings), T - g["touchdown"][np.maximum(i - 1, 0)], 0.0)
     return {
         "fallen": g["fallen"], "fall_time_s": np.asarray(g["t"][fall] if fall < len(g["t"]) else -1.0),
         "t_s": g["t"], "com_m": g["com"], "com_vel_mps": g["com_vel"], "cop_m": g["cop"],
         "stance_foot_m": g["stance"], "support": g["support"], "status": g["status"],
-        "footholds_m": footholds, "step_durations_s": (ends - starts) * T,
+        "footholds_m": footholds, "step_durations_s": (ends - starts) * T + lead(starts) - lead(ends),
         "planned_step_duration_s": g["step_duration"], "push_index": np.asarray(push_index),
     }
 

@@ -43,17 +43,29 @@ def test_margin_gradient_matches_central_differences():
         assert abs(float(g_th[j]) - fd) <= 1e-3 * abs(fd) + 1e-9
 
 
-def test_critical_push_gradient_matches_central_differences_and_stays_under_the_limit():
+@pytest.fixture(scope="module")
+def critical_90():
     spec, params, init, theta = _setup()
     dirs = np.array([90.0])
     th = theta[None]
-    c = surrogate.critical_push(th, dirs, params, init, spec)
+    return spec, params, init, th, dirs, surrogate.critical_push(th, dirs, params, init, spec)
+
+
+def test_critical_push_is_the_margins_root_and_stays_under_the_limit(critical_90):
+    spec, params, init, th, dirs, c = critical_90
     assert c.smooth[0] and abs(c.g[0] / c.dg_dv[0]) < 1e-6  # the bisection's root, to 1e-6 m/s
     ev = metric.evaluate(np.exp(th), dirs, PROBLEM)
     assert c.v[0] <= ev.limit[0, 0]
     assert abs(c.v[0] - ev.max_push[0, 0]) < 0.06  # the surrogate's v* is near the true metric's
+
+
+@pytest.mark.slow
+def test_critical_push_gradient_matches_central_differences(critical_90):
+    """dv*/da2 by the implicit function theorem against central differences of the whole bisection (a3's
+    gradient, and g's in a2 and v, are checked through the margin's in the default run)."""
+    spec, params, init, th, dirs, c = critical_90
     h = 1e-3
-    for j in (1,):  # a2 (a3's gradient is tested through the margin's, above)
+    for j in (1,):
         d = np.zeros(6); d[j] = h
         vp = surrogate.critical_push(th + d, dirs, params, init, spec).v[0]
         vm = surrogate.critical_push(th - d, dirs, params, init, spec).v[0]
@@ -61,6 +73,7 @@ def test_critical_push_gradient_matches_central_differences_and_stays_under_the_
         assert abs(c.grad[0, j] - fd) <= 0.05 * abs(fd) + 1e-6, (j, c.grad[0, j], fd)
 
 
+@pytest.mark.slow  # the sweep's own test of the same search (test_sweep.py) runs by default
 def test_batched_settings_equal_separate_runs():
     w = np.array([WEIGHT_SETS["tracking"], WEIGHT_SETS["paper"]], float)
     dirs = (0.0, 90.0)

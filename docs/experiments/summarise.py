@@ -5,6 +5,7 @@
     python docs/experiments/summarise.py push-phase DIR        # DIR/at<S>/sweep.csv -> DIR/table.csv, DIR/table.png
     python docs/experiments/summarise.py refine-width DIR      # DIR/rw_<W>/ (gpu/refine_width.sh W SECS --refine-width W)
                                                                # -> DIR/rounds.csv, DIR/table.csv, DIR/table.png
+    python docs/experiments/summarise.py landing DIR           # DIR/<size>_<landing>/sweep.csv -> DIR/table.csv, DIR/table.png
 """
 
 from __future__ import annotations
@@ -155,6 +156,42 @@ def refine_width(root: pathlib.Path) -> None:
     fig.tight_layout(); fig.savefig(root / "table.png", dpi=100); plt.close(fig)
 
 
+def landing(root: pathlib.Path) -> None:
+    """Max recoverable push per (size, method, direction) with the foot landing on the sample grid and at the
+    planned duration (`--landing exact`), beside the capture limit; a plot per size."""
+    runs = {}
+    for run in sorted(root.glob("*_*/sweep.csv")):
+        size, mode = run.parent.name.rsplit("_", 1)
+        with open(run) as f:
+            runs[size, mode] = {(r["method"], float(r["direction_deg"])): r for r in csv.DictReader(f)}
+    sizes = sorted({s for s, m in runs if (s, "sample") in runs and (s, "exact") in runs})
+    if not sizes:
+        raise SystemExit(f"no <size>_sample and <size>_exact sweeps under {root}")
+    table = []
+    for size in sizes:
+        a, b = runs[size, "sample"], runs[size, "exact"]
+        for key in sorted(a, key=lambda k: (k[0] != "variable", k[1])):
+            lim = float(b[key]["capture_limit_mps"])
+            table.append({"size": size, "method": key[0], "direction_deg": key[1],
+                          "max_push_sample_mps": float(a[key]["max_push_mps"]),
+                          "max_push_exact_mps": float(b[key]["max_push_mps"]),
+                          "capture_limit_mps": round(lim, 4),
+                          "fraction_sample": round(float(a[key]["max_push_mps"]) / lim, 4),
+                          "fraction_exact": round(float(b[key]["max_push_mps"]) / lim, 4)})
+    _write(root / "table.csv", table)
+    fig, axs = plt.subplots(1, len(sizes), figsize=(5.5 * len(sizes), 3.8), sharey=True, squeeze=False)
+    for ax, size in zip(axs[0], sizes):
+        for method, colour in (("variable", "tab:blue"), ("fixed", "tab:green")):
+            sel = [r for r in table if r["size"] == size and r["method"] == method]
+            d = [r["direction_deg"] for r in sel]
+            ax.plot(d, [r["max_push_exact_mps"] for r in sel], "o-", ms=3, color=colour, label=f"{method}, exact landing")
+            ax.plot(d, [r["max_push_sample_mps"] for r in sel], "x--", ms=3, color=colour, label=f"{method}, on the grid")
+        ax.plot(d, [r["capture_limit_mps"] for r in sel], "k:", label="capture limit")
+        ax.set_title(f"{size} size"); ax.set_xlabel("push direction [deg]")
+    axs[0][0].set_ylabel("max recoverable push [m/s]"); axs[0][-1].legend(fontsize=7)
+    fig.tight_layout(); fig.savefig(root / "table.png", dpi=100); plt.close(fig)
+
+
 def _write(path: pathlib.Path, rows: list) -> None:
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -163,7 +200,8 @@ def _write(path: pathlib.Path, rows: list) -> None:
 
 
 if __name__ == "__main__":
-    jobs = {"walks": walks, "window-tolerance": window_tolerance, "push-phase": push_phase, "refine-width": refine_width}
+    jobs = {"walks": walks, "window-tolerance": window_tolerance, "push-phase": push_phase, "refine-width": refine_width,
+            "landing": landing}
     if len(sys.argv) != 3 or sys.argv[1] not in jobs:
         raise SystemExit(__doc__)
     jobs[sys.argv[1]](pathlib.Path(sys.argv[2]))
