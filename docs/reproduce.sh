@@ -27,6 +27,7 @@ declare -A ABOUT=(
   [walks]="the paper's walking-push and push-recovery scenarios for every timing at the Herdt, fine and paper sizes (~10 min, and the search at the paper size: GPU, ~4 min on one H200)"
   [replay]="one fine-size sweep trial in full, 80 deg at 0.759 m/s, both timings (~3 min)"
   [tune]="flexjax tune: gradient tuning of a1..a5, fine size, variable timing, against CMA-ES and random search (~30 min)"
+  [tune_landing]="flexjax tune with the foot landing at the planned duration (--landing exact), so that the gradient sees the landing times (~35 min)"
   [tune_fixed]="flexjax tune for fixed timing, against the same baselines (~25-40 min)"
   [tune_exact]="flexjax tune for exact DCM timing, against the same baselines (~30 min)"
   [surrogate_rank]="the tuning surrogate's v* against the sweep's for 50 random weight settings x 3 directions (~70 min)"
@@ -112,6 +113,7 @@ case $exp in
     done ;;
   tune) run flexjax tune --out "$scratch" ;;
   tune_fixed) run flexjax tune --method fixed --out "$scratch" ;;
+  tune_landing) run flexjax tune --landing exact --out "$scratch" ;;
   tune_exact) run flexjax tune --method exact --out "$scratch" ;;
   surrogate_rank)
     run python docs/experiments/surrogate_rank.py --out "$scratch" --size fine --method variable --settings 50 \
