@@ -141,19 +141,30 @@ TUNING_COLUMNS = (("heldout", "mean_fraction_of_limit"), ("heldout", "min_fracti
                   ("train", "mean_fraction_of_limit"))
 
 
+#: The README's table of two runs side by side: '| weights | on the grid: held out | training | exact landing: ...',
+#: each held-out cell 'mean / min'
+TUNING_PAIR = ("| weights | on the grid: held out |", ("tune", "tune_landing"))
+
+
 def _tuning_tables(text: str, default: str | None):
-    """(experiment, label, cells) of every row of the tuning tables ('| weights | held-out mean | ...') in
-    a page; the experiment is the section's (`## ... (`name`)`), else `default`."""
-    experiment, inside = default, False
+    """(experiment, label, cells) of every row of the tuning tables ('| weights | held-out mean | ...', or
+    `TUNING_PAIR`'s two runs side by side) in a page; the experiment is the section's (`## ... (`name`)`), else
+    `default`."""
+    experiment, inside, pair = default, False, False
     for ln in text.splitlines():
         if ln.startswith("## "):
             found = re.findall(r"\(`(\w+)`", ln)
             experiment = found[0] if found else default
-        elif ln.startswith("| weights | held-out mean |"):
-            inside = True
+        elif ln.startswith("| weights | held-out mean |") or ln.startswith(TUNING_PAIR[0]):
+            inside, pair = True, ln.startswith(TUNING_PAIR[0])
         elif inside and ln.startswith("| ") and not ln.startswith("|---"):
             label, *cells = [c.strip().strip("*") for c in ln.strip("|").split("|")]
-            yield experiment, label, cells
+            cells = [re.sub(r"\s*\(.*\)$", "", c).strip("*") for c in cells]  # '0.768 / 0.555 (the start)'
+            if not pair:
+                yield experiment, label, cells
+                continue
+            for run, (held, train) in zip(TUNING_PAIR[1], (cells[:2], cells[2:]), strict=True):
+                yield run, label, [x.strip().strip("*") for x in held.split("/")] + [train.strip("*")]
         elif not ln.startswith("|"):
             inside = False
 
