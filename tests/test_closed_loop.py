@@ -31,16 +31,21 @@ def walks():
     return out
 
 
+def _lip_hold(c, v, p, omega, dt):
+    """The closed-form LIP (cosh / sinh) under the CoP p held for dt [s], both axes."""
+    ch, sh = np.cosh(omega * dt), np.sinh(omega * dt)
+    return p + (c - p) * ch + v / omega * sh, (c - p) * omega * sh + v * ch
+
+
 def _lip_rollout(com0, vel0, cop, omega, T, dv=None, push_at=None):
-    """Independent closed-form LIP solution per sample (cosh / sinh), both axes."""
+    """Independent closed-form LIP solution per sample, both axes."""
     c, v = np.array(com0, float), np.array(vel0, float)
     cs, vs = [], []
     for j in range(cop.shape[0]):
         if push_at is not None and j == push_at:
             v = v + dv
         cs.append(c.copy()); vs.append(v.copy())
-        ch, sh = np.cosh(omega * T), np.sinh(omega * T)
-        c, v = cop[j] + (c - cop[j]) * ch + v / omega * sh, (c - cop[j]) * omega * sh + v * ch
+        c, v = _lip_hold(c, v, cop[j], omega, T)
     return np.array(cs), np.array(vs)
 
 
@@ -359,7 +364,7 @@ def _landing_times(tr):
 
 
 def _two_piece_lip(tr, omega, T, push_at, dv):
-    """Independent closed-form LIP per sample (cosh / sinh): `cop` up to the touchdown, `cop_after` from it."""
+    """Independent closed-form LIP per sample (`_lip_hold`): `cop` up to the touchdown, `cop_after` from it."""
     com, vel = np.asarray(tr.com), np.asarray(tr.com_vel)
     cop, after, td = np.asarray(tr.cop), np.asarray(tr.cop_after), np.asarray(tr.touchdown)
     c, v, cs, vs = com[0].copy(), vel[0].copy(), [], []
@@ -368,8 +373,7 @@ def _two_piece_lip(tr, omega, T, push_at, dv):
             v = v + dv
         cs.append(c.copy()); vs.append(v.copy())
         for dt, p in ((td[j], cop[j]), (T - td[j], after[j])):
-            ch, sh = np.cosh(omega * dt), np.sinh(omega * dt)
-            c, v = p + (c - p) * ch + v / omega * sh, (c - p) * omega * sh + v * ch
+            c, v = _lip_hold(c, v, p, omega, dt)
     return np.array(cs), np.array(vs)
 
 
