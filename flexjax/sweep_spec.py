@@ -37,7 +37,8 @@ def _biped():
 PLANTS = {"lip": LIPPlant, "mjx": _biped}
 ALGORITHM_VERSION = 12  # part of the chunk key: a new version whenever the search, the QP, the plant, the fall
 # test or the limits compute something else, so chunks computed by another version are never reused (the key also
-# holds the resolved Params, MPCConfigs and initial states, `SweepSpec._resolved`)
+# holds the resolved Params, MPCConfigs and initial states, `SweepSpec._resolved`, and a plant other than the LIP's
+# own `version`, so a change to the biped leaves the LIP sweeps' keys alone)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -211,7 +212,10 @@ class SweepSpec:
                               ("landing", "sample")):
             if spec[name] == default:
                 del spec[name]
-        blob = json.dumps({"spec": spec, "resolved": self._resolved(), "algorithm": ALGORITHM_VERSION}, sort_keys=True)
+        key = {"spec": spec, "resolved": self._resolved(), "algorithm": ALGORITHM_VERSION}
+        if self.plant != "lip":
+            key["plant_version"] = self.plant_model().version
+        blob = json.dumps(key, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     def _resolved(self) -> dict:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -96,6 +97,7 @@ class BipedPlant:
             default recovers the largest pushes of the gains in docs/results/mjx_dcm_gain/.
     """
 
+    version: ClassVar[int] = 2  # part of an MJX sweep's key: a new version whenever the plant computes something else
     spec: robot.BipedSpec = robot.BipedSpec()
     model_path: str | None = None
     swing_height: float = 0.05
@@ -157,8 +159,11 @@ class BipedPlant:
         return c[:2], v[:2]
 
     def push(self, ps: BipedState, dv):
+        """Adds dv (2,) [m/s] to the floating base's horizontal velocity: the whole robot's CoM velocity changes
+        by dv. The bodies' spatial velocities (`cvel`, which `measure` reads) get the same change, so the push is
+        measured at once rather than after the next physics step."""
         d = ps.data
-        return dataclasses.replace(ps, data=d.replace(qvel=d.qvel.at[:2].add(dv)))
+        return dataclasses.replace(ps, data=d.replace(qvel=d.qvel.at[:2].add(dv), cvel=d.cvel.at[1:, 3:5].add(dv)))
 
     def landed(self, ps: BipedState, planned):
         """The swing foot's sole (x, y) at the end of the sample: the stance foot of the next step."""

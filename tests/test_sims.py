@@ -81,10 +81,12 @@ def test_com_velocity_and_push_against_finite_differences():
     d2 = mjx.forward(mx, dx.replace(qpos=mjx_integrate(mx, dx, h)))
     np.testing.assert_allclose((np.asarray(com_state(m, d2)[0]) - np.asarray(c)) / h, v, atol=1e-5)
     # a push changes the CoM velocity by exactly dv, its position not at all
-    pushed = mjx.forward(mx, PLANT.push(BipedState(dx, None, None, None), jnp.array([0.3, -0.1])).data)
-    (c1, v1) = com_state(m, pushed)
+    pushed = PLANT.push(BipedState(dx, None, None, None), jnp.array([0.3, -0.1]))
+    (c1, v1) = com_state(m, mjx.forward(mx, pushed.data))
     np.testing.assert_allclose(np.asarray(v1) - np.asarray(v), [0.3, -0.1, 0.0], atol=1e-12)
     np.testing.assert_allclose(c1, c, atol=1e-12)
+    # and the plant measures it at once, before any physics step recomputes the bodies' velocities
+    np.testing.assert_allclose(np.asarray(PLANT.measure(pushed)[1]) - np.asarray(v[:2]), [0.3, -0.1], atol=1e-12)
 
 
 def test_angular_momentum_against_mujoco():
