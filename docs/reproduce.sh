@@ -136,7 +136,7 @@ case $exp in
     run python docs/experiments/mjx_vs_lip.py --mjx "$scratch/mjx" --lip "$scratch/lip" --out "$scratch" ;;
   mjx_why)
     run python docs/experiments/mjx_why.py --sweep docs/results/mjx_sweep/mjx --out "$scratch" \
-      --cases fixed:0:0,fixed:0:0.28,fixed:0:0.3,variable:90:0.46,variable:90:0.48,fixed:180:0.24,fixed:180:0.26 ;;
+      --cases fixed:0:0,fixed:0:0.32,fixed:0:0.34,variable:90:0.44,variable:90:0.46,fixed:180:0.22,fixed:180:0.24 ;;
   mjx_dcm_gain)
     run python docs/experiments/mjx_dcm_gain.py --sweep docs/results/mjx_sweep/mjx --gains 0.5,1,2,3 \
       --directions 0,90,180 --out "$scratch" ;;

@@ -10,11 +10,14 @@ measured over the window after the push, up to its fall:
   (Table 2: 0.06 m ahead and behind, 0.04 m to the sides).
 * cmp_offset_*: the part of it due to the centroidal angular momentum L: |(-dL_y/dt, dL_x/dt)| / (m g) [m].
 * cop_tracking_*: the measured CoP against the CoP the planner applied (the controller's error) [m].
-* com_height_range_m: the CoM's height range (the LIP's is zero).
+* com_height_range_m: the CoM's height range (the LIP's is zero). trunk_tilt_max_deg: the trunk's largest roll or
+  pitch.
+* landing_error_max_m: the swing leg's error, the largest distance between where a foot landed and the foothold the
+  plan of the sample before had for it. min_step_s: the shortest step finished in the window (swing-leg speed).
 * torque_saturated: the fraction of samples with some joint servo at 99 % of its torque limit, and which joints.
 
     python docs/experiments/mjx_why.py --sweep docs/results/mjx_sweep/mjx --out DIR \
-        --cases fixed:0:0.26,fixed:0:0.28,variable:90:0.44,variable:90:0.46    # -> DIR/why.csv, DIR/why.png
+        --cases fixed:0:0,fixed:0:0.32,variable:90:0.44,variable:90:0.46    # -> DIR/why.csv, DIR/why.png
 """
 
 from __future__ import annotations
@@ -44,12 +47,21 @@ def measures(tr, body, i0: int, i_end: int, omega: float, T: float, mass: float,
     cmp = np.linalg.norm(np.stack([-dL[:, 1], dL[:, 0]], axis=1), axis=1) / (mass * 9.81)
     track = np.linalg.norm(p - tr.cop[k], axis=1)
     sat = np.abs(body.actuator_force[k]) >= 0.99 * torque_limit
+    # landings in the window: the step count rises from sample j - 1 to j, and the new stance foot is where it landed
+    j = np.arange(i0 + 1, last + 1)
+    j = j[tr.step_index[j] > tr.step_index[j - 1]]
+    landing = np.linalg.norm(tr.stance[j] - tr.footholds[j - 1, 0], axis=1)
+    starts = np.concatenate([[i0 - int(tr.k[i0])], j])  # the pushed step's first sample, then every landing
+    steps = np.diff(tr.t[starts]) if starts.size > 1 else np.array([np.nan])
     rms = lambda x: float(np.sqrt(np.nanmean(x ** 2)))
     return {"fall_time_s": float(tr.t[fall[0]]) if fall.size else "none", "samples": int(k.size),
             "lip_error_rms_m": rms(err), "lip_error_max_m": float(np.nanmax(err)),
             "cmp_offset_rms_m": rms(cmp), "cmp_offset_max_m": float(np.nanmax(cmp)),
             "cop_tracking_rms_m": rms(track), "cop_tracking_max_m": float(np.nanmax(track)),
             "com_height_range_m": float(np.ptp(body.com_height[k])),
+            "trunk_tilt_max_deg": float(np.degrees(np.max(np.abs(body.tilt[k])))),
+            "landing_error_max_m": float(np.max(landing)) if landing.size else float("nan"),
+            "min_step_s": float(np.min(steps)),
             "torque_saturated": float(np.mean(sat.any(axis=1))),
             "saturated_joints": " ".join(n for n, s in zip(joint_names, sat.any(axis=0)) if s)}
 
