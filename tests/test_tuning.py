@@ -94,13 +94,21 @@ def test_bad_tuning_input_is_refused_before_any_work():
         tune.TuneSpec(start=(1.0, -1.0, 1.0, 1.0, 1.0, 1.0))
     with pytest.raises(ConfigError, match="method"):
         metric.Problem(method="guess")
+    with pytest.raises(ConfigError, match="differ"):
+        tune.TuneSpec(problem=PROBLEM, heldout_push_at_s=(0.0, 0.2))
+    with pytest.raises(ConfigError, match="whole number"):
+        tune.TuneSpec(problem=PROBLEM, heldout_push_at_s=(0.15,))  # T = 0.1 s
+    with pytest.raises(ConfigError, match="before the nominal step"):
+        tune.TuneSpec(problem=PROBLEM, heldout_push_at_s=(0.5,))  # the 0.5 s step is over
+    with pytest.raises(ConfigError, match="start of a step"):
+        tune.TuneSpec(problem=metric.Problem(size="herdt", push_at_s=0.2))
     with pytest.raises(ConfigError, match="theta"):
         spec, params, init, theta = _setup()
         surrogate.critical_push(np.full((1, 6), np.nan), [0.0], params, init, spec)
 
 
-TINY = tune.TuneSpec(problem=PROBLEM, train_deg=(90.0,), heldout_deg=(45.0,), steps=2, eval_every=2,
-                     baselines=("random",), popsize=4)
+TINY = tune.TuneSpec(problem=PROBLEM, train_deg=(90.0,), heldout_deg=(45.0,), heldout_push_at_s=(0.2,), steps=2,
+                     eval_every=2, baselines=("random",), popsize=4)
 
 
 def test_tiny_tuning_run_improves_writes_its_outputs_and_resumes(tmp_path, monkeypatch):
@@ -121,6 +129,12 @@ def test_tiny_tuning_run_improves_writes_its_outputs_and_resumes(tmp_path, monke
     assert all(0 < float(r["heldout_mean_fraction_of_limit"]) <= 1.0 + 1e-9 for r in rows)
     for n, r in s["settings"].items():
         assert r["heldout"]["above_own_limit"] == 0 and r["train"]["above_own_limit"] == 0, n
+        # the held-out phase, in the training and the held-out direction, under each run's own limit
+        ph = r["phases"]["0.2"]
+        assert len(ph["max_push_mps"]) == 2 and ph["above_own_limit"] == 0 and ph["mean_fraction_of_limit"] > 0, n
+    assert s["heldout_phases"]["directions_deg"] == [90.0, 45.0]
+    assert s["settings"]["start"]["phases"]["0.2"]["mean_fraction_of_limit"] <= 1.0 + 1e-9
+    assert TINY.phase_problem(0.2).sweep.push_at_s == 0.2  # the phase's metric is the sweep's with --push-at
     budget = s["tuners"]["gradient"]["rollouts"]
     assert s["tuners"]["random"]["rollouts"] >= budget
     assert {w["v_ref_mps"] for w in s["walking"]["gradient"]} == {0.2, 0.4, 0.6}

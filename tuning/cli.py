@@ -6,7 +6,7 @@ import argparse
 import sys
 
 
-def _degrees(text: str) -> tuple:
+def _floats(text: str) -> tuple:
     return tuple(float(x) for x in text.split(",") if x.strip())
 
 
@@ -27,6 +27,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--v-ref", type=float, default=d.problem.v_ref[0], help="forward velocity reference m/s")
     p.add_argument("--train", default=",".join(f"{x:g}" for x in d.train_deg), help="training directions, deg")
     p.add_argument("--heldout", default=",".join(f"{x:g}" for x in d.heldout_deg), help="held-out directions, deg")
+    p.add_argument("--heldout-push-at", default=",".join(f"{x:g}" for x in d.heldout_push_at_s),
+                   help="held-out push phases, s after the step starts (comma-separated, or none): the final "
+                        "comparison also pushes there, in every direction; the tuning pushes at the step's start")
     p.add_argument("--start", default="tracking", help="starting weights: 'tracking' or 'paper'")
     p.add_argument("--steps", type=int, default=d.steps, help="gradient iterations")
     p.add_argument("--lr", type=float, default=d.lr,
@@ -50,12 +53,15 @@ def main(argv=None) -> int:
     a = build_parser().parse_args(argv)
     baselines = () if a.baselines.strip() in ("", "none") else tuple(b.strip() for b in a.baselines.split(","))
     spec = TuneSpec(problem=metric.Problem(size=a.size, method=a.method, v_ref=(a.v_ref, 0.0), landing=a.landing),
-                    train_deg=_degrees(a.train), heldout_deg=_degrees(a.heldout), start=a.start, steps=a.steps,
+                    train_deg=_floats(a.train), heldout_deg=_floats(a.heldout),
+                    heldout_push_at_s=() if a.heldout_push_at.strip() in ("", "none") else _floats(a.heldout_push_at),
+                    start=a.start, steps=a.steps,
                     lr=a.lr, baselines=baselines, popsize=a.popsize, eval_every=a.eval_every, seed=a.seed)
     s = tune(spec, a.out, progress=not a.quiet)
     for n, r in s["settings"].items():
         print(f"{n:>9}: held-out mean v*/limit {r['heldout']['mean_fraction_of_limit']:.3f} "
-              f"(min {r['heldout']['min_fraction_of_limit']:.3f}), training {r['train']['mean_fraction_of_limit']:.3f}")
+              f"(min {r['heldout']['min_fraction_of_limit']:.3f}), training {r['train']['mean_fraction_of_limit']:.3f}"
+              + "".join(f", pushed {p} s into the step {q['mean_fraction_of_limit']:.3f}" for p, q in r["phases"].items()))
     print(f"wrote {a.out}/params.json, curves.csv, curves.png, polar.png, summary.json")
     return 0
 

@@ -30,6 +30,8 @@ class Problem:
         resolution_mps, v_max_mps: the search's resolution and upper end [m/s].
         landing: `MPCConfig.landing` ("sample", or "exact": the landing time, and so the step
             duration, reaches the closed loop continuously; methods "variable" and "fixed").
+        push_at_s: the push comes this long after its step starts [s] (`RecoveryCriteria.push_at_s`:
+            a whole number of samples, before the nominal step ends).
     """
 
     size: str = "fine"
@@ -41,12 +43,14 @@ class Problem:
     resolution_mps: float = 0.01
     v_max_mps: float = 1.5
     landing: str = "sample"
+    push_at_s: float = 0.0
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ConfigError(f"method must be one of {sorted(METHODS)}, got {self.method!r}")
         object.__setattr__(self, "v_ref", tuple(float(v) for v in self.v_ref))
         self.sweep  # validates the size, the reference and the recovery test as the sweep does
+        recovery.push_sample(self.config(), self.criteria(), float(self.params().t_step))  # the push inside its step
 
     @functools.cached_property
     def sweep(self) -> SweepSpec:
@@ -54,7 +58,7 @@ class Problem:
         scenario, criteria and initial state are the metric's, so the two cannot drift apart)."""
         return SweepSpec(methods=(self.method,), size=self.size, v_ref=self.v_ref, window_s=self.window_s,
                          tol_mps=self.tol_mps, push_step=self.push_step, resolution_mps=self.resolution_mps,
-                         v_max_mps=self.v_max_mps, landing=self.landing)
+                         v_max_mps=self.v_max_mps, landing=self.landing, push_at_s=self.push_at_s)
 
     def config(self):
         return self.sweep.config(self.method)

@@ -1,5 +1,6 @@
 """The outputs of a tuning run: the tuned weights, the learning curves, the polar plot before and
-after, the held-out comparison against the named weight sets, and nominal walking before and after."""
+after, the held-out comparison against the named weight sets (held-out directions, and pushes at
+held-out phases of the step in every direction), and nominal walking before and after."""
 
 from __future__ import annotations
 
@@ -72,6 +73,14 @@ def write(spec, state: dict, out_dir: str) -> dict:
         state["final"] = final
         atomic_json(os.path.join(out_dir, "checkpoint.json"), state, indent=1)
     final = state["final"]
+    # held-out push phases, in every direction, each a stage of its own in the checkpoint
+    phase_dirs = tuple(spec.train_deg) + tuple(spec.heldout_deg)
+    for p in spec.heldout_push_at_s:
+        name = f"{p:g}"
+        if name not in final.setdefault("phases", {}):
+            ev = metric.evaluate(W, phase_dirs, spec.phase_problem(p))
+            final["phases"][name] = {"max_push": ev.max_push.tolist(), "limit": ev.limit.tolist()}
+            atomic_json(os.path.join(out_dir, "checkpoint.json"), state, indent=1)
     results = {}
     for i, n in enumerate(names):
         r = {"weights": dict(zip(NAMES, settings[n].tolist()))}
@@ -81,6 +90,13 @@ def write(spec, state: dict, out_dir: str) -> dict:
             r[part] = {"max_push_mps": v.tolist(), "mean_fraction_of_limit": float(np.mean(v / lim[part])),
                        "min_fraction_of_limit": float(np.min(v / lim[part])),
                        "above_own_limit": int(np.sum(v > own + 1e-9))}
+        r["phases"] = {}
+        for p, ph in final.get("phases", {}).items():
+            v, own = np.asarray(ph["max_push"])[i], np.asarray(ph["limit"])[i]
+            lim_p = np.asarray(ph["limit"])[0]  # the start's limits at this phase normalise every setting
+            r["phases"][p] = {"max_push_mps": v.tolist(), "mean_fraction_of_limit": float(np.mean(v / lim_p)),
+                              "min_fraction_of_limit": float(np.min(v / lim_p)),
+                              "above_own_limit": int(np.sum(v > own + 1e-9))}
         results[n] = r
     base = results["start"]["heldout"]["mean_fraction_of_limit"]
     tuners = {"gradient": state["gradient"], **{k: state[k] for k in spec.baselines}}
@@ -88,6 +104,8 @@ def write(spec, state: dict, out_dir: str) -> dict:
         "spec": dataclasses.asdict(spec), "key": spec.key(),
         "directions": {"train_deg": list(spec.train_deg), "heldout_deg": list(spec.heldout_deg),
                        "train_limit_mps": lim["train"].tolist(), "heldout_limit_mps": lim["heldout"].tolist()},
+        "heldout_phases": {"push_at_s": list(spec.heldout_push_at_s), "directions_deg": list(phase_dirs),
+                           "limit_mps": {p: ph["limit"][0] for p, ph in final.get("phases", {}).items()}},
         "settings": results,
         "heldout_gain_over_start": {n: results[n]["heldout"]["mean_fraction_of_limit"] / base - 1.0 for n in names},
         "tuners": {k: {"rollouts": v["rollouts"], "wall_s": v["wall_s"]} for k, v in tuners.items()},

@@ -45,6 +45,10 @@ class TuneSpec:
     Attributes:
         problem: `tuning.metric.Problem` (size, timing mode, v_ref, recovery test).
         train_deg, heldout_deg: training and held-out push directions [deg] (90 = +x, 0 = -y).
+        heldout_push_at_s: held-out push phases [s after the step starts]: the tuning pushes at
+            the start of a step only (`problem.push_at_s` = 0), and the final comparison also pushes
+            at each of these, in every direction (training and held-out). Each a whole number of
+            samples, > 0 and before the nominal step ends.
         start: the starting weights, a name of `flexjax.config.WEIGHT_SETS` or 6 numbers.
         tuned: indices (0-based) of the weights a1..a6 that are tuned. a6 is left out by default:
             the plan's step-duration optimum does not depend on it (its gradient is exactly 0).
@@ -60,6 +64,7 @@ class TuneSpec:
     problem: metric.Problem = metric.Problem()
     train_deg: tuple = (0.0, 45.0, 90.0, 135.0, 180.0)
     heldout_deg: tuple = (22.5, 67.5, 112.5, 157.5)
+    heldout_push_at_s: tuple = (0.1, 0.3)
     start: object = "tracking"
     tuned: tuple = (0, 1, 2, 3, 4)
     steps: int = 12
@@ -79,6 +84,16 @@ class TuneSpec:
         if set(self.train_deg) & set(self.heldout_deg):
             raise ConfigError(f"held-out directions {sorted(set(self.train_deg) & set(self.heldout_deg))} are also "
                               f"training directions")
+        if self.problem.push_at_s != 0.0:
+            raise ConfigError(f"the surrogate trains on pushes at the start of a step: problem.push_at_s must be 0, "
+                              f"got {self.problem.push_at_s} (held-out phases go in heldout_push_at_s)")
+        phases = tuple(float(p) for p in self.heldout_push_at_s)
+        if len(set(phases)) != len(phases) or 0.0 in phases:
+            raise ConfigError(f"held-out push phases {phases} must differ from each other and from the training "
+                              f"phase 0 s")
+        for p in phases:
+            self.phase_problem(p)  # a whole number of samples, inside the nominal step
+        object.__setattr__(self, "heldout_push_at_s", phases)
         object.__setattr__(self, "start", tuple(float(w) for w in self.start_weights()))
         tuned = tuple(sorted(set(int(i) for i in self.tuned)))
         if not tuned or tuned[0] < 0 or tuned[-1] > 5:
@@ -108,10 +123,15 @@ class TuneSpec:
             raise ConfigError(f"start weights must be 6 finite numbers > 0, got {s!r}")
         return w
 
+    def phase_problem(self, push_at_s: float) -> metric.Problem:
+        """The problem with the push `push_at_s` [s] after its step starts (a held-out phase)."""
+        return dataclasses.replace(self.problem, push_at_s=push_at_s)
+
     def key(self) -> str:
         d = dataclasses.asdict(self)
-        if d["problem"]["landing"] == "sample":
-            del d["problem"]["landing"]  # the default keys a run as it did without the option
+        for name, default in (("landing", "sample"), ("push_at_s", 0.0)):
+            if d["problem"][name] == default:
+                del d["problem"][name]  # the default keys a run as it did without the option
         blob = json.dumps(d, sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
