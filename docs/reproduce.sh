@@ -35,6 +35,7 @@ declare -A ABOUT=(
   [mjx_sweep_heldout]="the same at 22.5, 67.5, 112.5 and 157.5 deg, directions the controller's gain was not chosen on (~12 min)"
   [mjx_sweep_fine]="the MJX sweep beside the LIP's at the fine size (T = 0.05 s), 19 directions (GPU: ~5.5 min on one H100, ~4.5 of them compiling; then ~13 min of LIP sweep and comparison on a 2-core CPU)"
   [mjx_why]="what the LIP leaves out, measured on the robot's pushed walks at its largest recovered push and the next (~2 min)"
+  [mjx_why_fine]="the same at T = 0.05 s at 80 and 90 deg, where variable timing keeps least of the LIP's push (GPU: ~3.5 min on one H200)"
   [mjx_dcm_gain]="the walking controller's DCM feedback gain against the robot's and the LIP's maximum push (~15 min)"
   [mjx_scenario]="the paper's walking push on the MJX biped against the LIP, and its picture (~5 min)"
   [bench_cpu]="flexjax bench qp on the CPU: latency, throughput and accuracy against the reference solvers (~10 min)"
@@ -137,6 +138,9 @@ case $exp in
   mjx_why)
     run python docs/experiments/mjx_why.py --sweep docs/results/mjx_sweep/mjx --out "$scratch" \
       --cases fixed:0:0,fixed:0:0.32,fixed:0:0.34,variable:90:0.44,variable:90:0.46,fixed:180:0.22,fixed:180:0.24 ;;
+  mjx_why_fine)
+    run python docs/experiments/mjx_why.py --sweep docs/results/mjx_sweep_fine/mjx --out "$scratch" \
+      --cases variable:90:0,variable:90:0.54,variable:90:0.56,fixed:90:0.5,fixed:90:0.52,variable:80:0.52,variable:80:0.54 ;;
   mjx_dcm_gain)
     run python docs/experiments/mjx_dcm_gain.py --sweep docs/results/mjx_sweep/mjx --gains 0.5,1,2,3 \
       --directions 0,90,180 --out "$scratch" ;;

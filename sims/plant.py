@@ -93,8 +93,8 @@ class BipedPlant:
     Attributes:
         spec: `sims.robot.BipedSpec` (dimensions, gains, physics settings).
         model_path: an MJCF file to load instead of the built-in model (same names; `sims.robot.load`).
-        swing_height: swing foot lift [m]. k_dcm: the controller's DCM feedback gain (`sims.walker`); the
-            default recovers the largest pushes of the gains in docs/results/mjx_dcm_gain/.
+        swing_height: swing foot lift [m]. k_dcm: the controller's DCM feedback gain (`sims.walker`;
+            docs/results/mjx_dcm_gain/ compares gains).
     """
 
     version: ClassVar[int] = 2  # part of an MJX sweep's key: a new version whenever the plant computes something else
