@@ -147,24 +147,29 @@ TUNING_PAIR = ("| weights | on the grid: held out |", ("tune", "tune_landing"))
 
 
 def _tuning_tables(text: str, default: str | None):
-    """(experiment, label, cells) of every row of the tuning tables ('| weights | held-out mean | ...', or
+    """(experiment, label, cells, phases) of every row of the tuning tables ('| weights | held-out mean | ...', or
     `TUNING_PAIR`'s two runs side by side) in a page; the experiment is the section's (`## ... (`name`)`), else
-    `default`."""
-    experiment, inside, pair = default, False, False
+    `default`. phases: [(push phase, mean, min)] of a last column 'pushed 0.1 / 0.3 s into the step: mean (min)',
+    whose cells read '0.707 (0.394) / 0.537 (0.337)'."""
+    experiment, inside, pair, phases = default, False, False, []
     for ln in text.splitlines():
         if ln.startswith("## "):
             found = re.findall(r"\(`(\w+)`", ln)
             experiment = found[0] if found else default
         elif ln.startswith("| weights | held-out mean |") or ln.startswith(TUNING_PAIR[0]):
             inside, pair = True, ln.startswith(TUNING_PAIR[0])
+            found = re.findall(r"pushed ([\d. /]+) s into the step", ln)
+            phases = found[0].split(" / ") if found else []
         elif inside and ln.startswith("| ") and not ln.startswith("|---"):
             label, *cells = [c.strip().strip("*") for c in ln.strip("|").split("|")]
-            cells = [re.sub(r"\s*\(.*\)$", "", c).strip("*") for c in cells]  # '0.768 / 0.555 (the start)'
-            if not pair:
-                yield experiment, label, cells
+            at = [(p, m, lo) for p, (m, lo) in zip(phases, re.findall(r"([\d.]+) \(([\d.]+)\)", cells[-1]),
+                                                   strict=True)] if phases else []
+            cells = [re.sub(r"\s*\(.*\)$", "", c).strip("*") for c in cells[:len(cells) - bool(phases)]]
+            if not pair:  # cells: '0.768 / 0.555 (the start)' -> '0.768 / 0.555'
+                yield experiment, label, cells, at
                 continue
             for run, (held, train) in zip(TUNING_PAIR[1], (cells[:2], cells[2:]), strict=True):
-                yield run, label, [x.strip().strip("*") for x in held.split("/")] + [train.strip("*")]
+                yield run, label, [x.strip().strip("*") for x in held.split("/")] + [train.strip("*")], at
         elif not ln.startswith("|"):
             inside = False
 
@@ -175,13 +180,18 @@ def test_tuning_tables_match_their_summaries():
 
     checked = 0
     for page, default in ((README, "tune"), (ROOT / "docs" / "results.md", None)):
-        for experiment, label, cells in _tuning_tables(page.read_text(), default):
+        for experiment, label, cells, phases in _tuning_tables(page.read_text(), default):
             assert label in TUNING_LABELS, f"unknown tuning row {label!r} in {page.name}"
             s = json.load(open(RESULTS / experiment / "summary.json"))["settings"][TUNING_LABELS[label]]
             for cell, (part, key) in zip(cells, TUNING_COLUMNS, strict=True):
                 assert _same(cell, str(s[part][key])), (page.name, experiment, label, key, cell, s[part][key])
+            for p, mean, low in phases:
+                at = s["phases"][p]
+                assert _same(mean, str(at["mean_fraction_of_limit"])) and _same(low, str(at["min_fraction_of_limit"])), \
+                    (page.name, experiment, label, p, mean, low, at)
+                checked += 1
             checked += 1
-    assert checked >= 5
+    assert checked >= 15  # the tables' rows (and their phase cells)
 
 
 def test_biped_table_matches_its_result_file():
