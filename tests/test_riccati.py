@@ -432,7 +432,8 @@ def test_riccati_gradient_with_an_active_pure_state_row():
     assert solved >= 1
 
 
-@pytest.mark.parametrize("block", [1, pytest.param(4, marks=pytest.mark.slow)], ids=["stages", "blocks4"])
+@pytest.mark.slow  # ~30 s each; the default run checks the float32 plans and the float64 gradients
+@pytest.mark.parametrize("block", [1, 4], ids=["stages", "blocks4"])
 def test_riccati_float32_gradients_match_float64(block):
     """jax.grad of a scalar of float32 riccati plans (CoPs, footholds; states, params and the stage
     QP in float32) against the float64 gradient, which test_riccati_gradients_match_finite_differences
