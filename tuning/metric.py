@@ -49,8 +49,7 @@ class Problem:
         if self.method not in METHODS:
             raise ConfigError(f"method must be one of {sorted(METHODS)}, got {self.method!r}")
         object.__setattr__(self, "v_ref", tuple(float(v) for v in self.v_ref))
-        self.sweep  # validates the size, the reference and the recovery test as the sweep does
-        recovery.push_sample(self.config(), self.criteria(), float(self.params().t_step))  # the push inside its step
+        self.sweep  # validates the size, the reference, the recovery test and the push time as the sweep does
 
     @functools.cached_property
     def sweep(self) -> SweepSpec:
