@@ -50,11 +50,13 @@ def nominal_walking(config, params) -> list:
     return out
 
 
-def write(spec, state: dict, out_dir: str) -> dict:
+def write(spec, ck, out_dir: str) -> dict:
     """Write params.json, curves.csv, curves.png, polar.png and summary.json from a finished run's
-    checkpoint state; returns the summary."""
+    checkpoint (`tuning.tune`'s, which also keeps the final evaluations as they finish); returns the
+    summary."""
     from tuning.tune import NAMES, weights_of
 
+    state = ck.state
     problem = spec.problem
     se = state["start_eval"]
     lim = {"train": np.asarray(se["train_limit"]), "heldout": np.asarray(se["heldout_limit"])}
@@ -70,8 +72,7 @@ def write(spec, state: dict, out_dir: str) -> dict:
             ev = metric.evaluate(W, dirs, problem)
             final[part] = {"max_push": ev.max_push.tolist(), "limit": ev.limit.tolist()}
         final["walking"] = {n: walking(settings[n], problem) for n in ("start", "gradient")}
-        state["final"] = final
-        atomic_json(os.path.join(out_dir, "checkpoint.json"), state, indent=1)
+        ck.put(final=final)
     final = state["final"]
     # held-out push phases, in every direction, each a stage of its own in the checkpoint
     phase_dirs = tuple(spec.train_deg) + tuple(spec.heldout_deg)
@@ -80,7 +81,7 @@ def write(spec, state: dict, out_dir: str) -> dict:
         if name not in final.setdefault("phases", {}):
             ev = metric.evaluate(W, phase_dirs, spec.phase_problem(p))
             final["phases"][name] = {"max_push": ev.max_push.tolist(), "limit": ev.limit.tolist()}
-            atomic_json(os.path.join(out_dir, "checkpoint.json"), state, indent=1)
+            ck.put(final=final)
     results = {}
     for i, n in enumerate(names):
         r = {"weights": dict(zip(NAMES, settings[n].tolist()))}

@@ -299,4 +299,4 @@ def _finish(spec: TuneSpec, ck: _Checkpoint, out_dir: str) -> dict:
     """The outputs of a finished run (from its checkpoint alone)."""
     from tuning import report
 
-    return report.write(spec, ck.state, out_dir)
+    return report.write(spec, ck, out_dir)
