@@ -7,7 +7,8 @@ import sys
 
 
 def _floats(text: str) -> tuple:
-    return tuple(float(x) for x in text.split(",") if x.strip())
+    """Comma-separated numbers; "none" (or nothing) is none."""
+    return () if text.strip() in ("", "none") else tuple(float(x) for x in text.split(",") if x.strip())
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,9 +55,8 @@ def main(argv=None) -> int:
     baselines = () if a.baselines.strip() in ("", "none") else tuple(b.strip() for b in a.baselines.split(","))
     spec = TuneSpec(problem=metric.Problem(size=a.size, method=a.method, v_ref=(a.v_ref, 0.0), landing=a.landing),
                     train_deg=_floats(a.train), heldout_deg=_floats(a.heldout),
-                    heldout_push_at_s=() if a.heldout_push_at.strip() in ("", "none") else _floats(a.heldout_push_at),
-                    start=a.start, steps=a.steps,
-                    lr=a.lr, baselines=baselines, popsize=a.popsize, eval_every=a.eval_every, seed=a.seed)
+                    heldout_push_at_s=_floats(a.heldout_push_at), start=a.start, steps=a.steps, lr=a.lr,
+                    baselines=baselines, popsize=a.popsize, eval_every=a.eval_every, seed=a.seed)
     s = tune(spec, a.out, progress=not a.quiet)
     for n, r in s["settings"].items():
         print(f"{n:>9}: held-out mean v*/limit {r['heldout']['mean_fraction_of_limit']:.3f} "
